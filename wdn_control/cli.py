@@ -1,0 +1,122 @@
+"""Command line: parse, call the pipeline, render. No logic lives here."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from wdn_control import __version__
+from wdn_control.errors import WdnError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Learn pump ON/OFF pressure thresholds on a network's EPANET model.")
+out = Console()
+err = Console(stderr=True)
+
+
+def _fail(exc: Exception) -> None:
+    err.print(f"[bold red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.")) -> None:
+    if version:
+        out.print(__version__)
+        raise typer.Exit(0)
+
+
+@app.command()
+def info(network: Path = typer.Argument(..., help="An EPANET INP file.")) -> None:
+    """Show pumps, tanks, the current control and suggested sensors and threshold grids."""
+    from wdn_control.network import describe, load_model
+    from wdn_control.sensors import suggest
+
+    try:
+        wn = load_model(network)
+        inf = describe(wn, network)
+        sugg = suggest(wn, inf)
+    except WdnError as exc:
+        _fail(exc)
+    out.print(f"[bold]{network}[/]: {len(inf.junctions)} junctions, {len(inf.pumps)} pumps, "
+              f"{len(inf.tanks)} tanks; units {inf.flow_units} (pressure in {inf.pressure_unit}); "
+              f"duration {inf.duration_s / 3600:g} h, hydraulic step {inf.hydraulic_step_s} s")
+    t = Table(title="Pumps")
+    for c in ("pump", "suction", "discharge", "initial status", "controlled by"):
+        t.add_column(c)
+    for p in inf.pumps:
+        by = [c.name for c in inf.controls if p.id in _targets(c)]
+        t.add_row(p.id, p.suction, p.discharge, p.initial_status, ", ".join(by) or "-")
+    out.print(t)
+    t = Table(title="Tanks (m)")
+    for c in ("tank", "elevation", "initial level", "min level", "max level"):
+        t.add_column(c, justify="right" if c != "tank" else "left")
+    for k in inf.tanks:
+        t.add_row(k.id, f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}", f"{k.min_level_m:.2f}",
+                  f"{k.max_level_m:.2f}")
+    out.print(t)
+    t = Table(title="Current control")
+    t.add_column("name")
+    t.add_column("kind")
+    t.add_column("text")
+    for c in inf.controls[:60]:
+        t.add_row(c.name, c.kind, c.text)
+    if len(inf.controls) > 60:
+        t.add_row("...", "", f"{len(inf.controls) - 60} more")
+    out.print(t)
+    t = Table(title="Candidate sensors under the current control (m)")
+    for c in ("pump", "sensor", "why", "pressure range", "lower grid", "upper grid", "note"):
+        t.add_column(c)
+    for s in sugg:
+        t.add_row(s.pump, s.sensor, s.why, f"{s.p_min_m:.2f}-{s.p_max_m:.2f}",
+                  f"{s.lower[0]:g}-{s.lower[1]:g} step {s.lower[2]:g}",
+                  f"{s.upper[0]:g}-{s.upper[1]:g} step {s.upper[2]:g}", s.note)
+    out.print(t)
+
+
+def _targets(c: object) -> tuple[str, ...]:
+    return getattr(c, "targets", ())
+
+
+@app.command()
+def evaluate(
+    config: Path = typer.Option(..., "--config", help="The site TOML file."),
+    thresholds: Optional[Path] = typer.Option(None, "--thresholds",
+                                              help="CSV of thresholds (default: the current control)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    export_inp: Optional[Path] = typer.Option(None, "--export-inp",
+                                              help="Write the evaluated configuration as a standalone INP."),
+) -> None:
+    """Evaluate the current control (or given thresholds): cost, feasibility, margins."""
+    from wdn_control.pipeline import evaluate_job
+    from wdn_control.site import load_site
+
+    try:
+        site = load_site(config)
+        outcome, ev = evaluate_job(site, thresholds, export_inp)
+    except WdnError as exc:
+        _fail(exc)
+    try:
+        if as_json:
+            sys.stdout.write(json.dumps(outcome.as_dict(ev), indent=2) + "\n")
+        else:
+            from wdn_control.render import render_evaluation
+
+            render_evaluation(out, site, outcome)
+    finally:
+        ev.close()
+
+
+def main() -> None:
+    """Entry point of the ``wdn-control`` script."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

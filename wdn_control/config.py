@@ -1,0 +1,409 @@
+"""Site configuration: one TOML file per site, parsed into frozen dataclasses.
+
+Every mistake raises :class:`~wdn_control.errors.ConfigError` naming the file, the key
+and what was expected. Ids of pumps and nodes are checked against the network by
+:func:`wdn_control.network.check_config`, which needs the INP loaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wdn_control.errors import ConfigError
+from wdn_control.tariff import DAY_S, PriceBlock, Tariff
+
+ACQUISITIONS = ("ei", "aei", "lcb", "random")
+MODES = ("discrete", "relaxed")
+PRESSURE_UNITS = ("m", "bar", "psi")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Threshold values a sensor can be set to, metres of pressure head."""
+
+    min_m: float
+    max_m: float
+    step_m: float
+
+    def values(self) -> np.ndarray:
+        """The grid levels, min to max inclusive."""
+        n = int(round((self.max_m - self.min_m) / self.step_m))
+        return np.round(self.min_m + self.step_m * np.arange(n + 1), 9)
+
+
+@dataclass(frozen=True)
+class Period:
+    """A clock-time window ``[start_s, end_s)``; wraps midnight when start > end."""
+
+    name: str
+    start_s: int
+    end_s: int
+
+    @property
+    def wraps(self) -> bool:
+        return self.start_s > self.end_s
+
+    @property
+    def whole_day(self) -> bool:
+        return self.start_s == self.end_s or (self.start_s == 0 and self.end_s == DAY_S)
+
+    def contains(self, clock_s: float) -> bool:
+        c = clock_s % DAY_S
+        if self.whole_day:
+            return True
+        if self.wraps:
+            return c >= self.start_s or c < self.end_s
+        return self.start_s <= c < self.end_s
+
+
+DEFAULT_PERIODS = (Period("day", 6 * 3600, 23 * 3600), Period("night", 23 * 3600, 6 * 3600))
+
+
+@dataclass(frozen=True)
+class PumpControl:
+    """One controlled pump: its sensor, its periods and its threshold grids.
+
+    ``sensor`` is None in the file when the default (the pump's discharge node) is
+    wanted; :func:`wdn_control.network.check_config` fills it in.
+    """
+
+    pump: str
+    sensor: str | None
+    periods: tuple[Period, ...]
+    lower: Grid
+    upper: Grid
+    bypass: tuple[str, ...] = ()  # links closed while the pump runs, opened when it stops
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """What "safe" means at this site (DESIGN §2, c3)."""
+
+    service_pressure_m: float = 20.0
+    pressure_floor: str = "calibrated"  # "calibrated" | "service"
+    tank_end_tolerance_m: float = 0.1
+    tank_min_margin_m: float = 0.0
+    max_starts_per_day: int | None = None
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """Settings of the SMBO loop (paper §4.2; mlrMBO defaults where the paper is silent)."""
+
+    initial_design: int = 10
+    budget: int = 200
+    acquisition: str = "ei"
+    seed: int = 1
+    mode: str = "discrete"
+    lcb_beta: float = 1.0
+    aei_noise: float = 1e-6
+    n_trees: int = 100
+    focus_points: int = 1000
+    focus_maxit: int = 5
+    focus_restarts: int = 3
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """How exports speak to the plant."""
+
+    scada_pressure_unit: str = "m"
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """A parsed, validated site configuration."""
+
+    path: Path
+    name: str
+    network: Path
+    currency: str
+    tariff: Tariff
+    feasibility: Feasibility
+    pumps: tuple[PumpControl, ...]
+    optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
+    export: ExportSettings = field(default_factory=ExportSettings)
+    config_hash: str = ""
+
+
+# --- parsing helpers ----------------------------------------------------------------
+
+_TIME = re.compile(r"^(\d{1,2}):(\d{2})$")
+
+
+class _Reader:
+    """Typed access to one TOML table, with errors that name file and key."""
+
+    def __init__(self, path: Path, table: dict[str, Any], prefix: str) -> None:
+        self.path, self.table, self.prefix = path, table, prefix
+
+    def key(self, k: str) -> str:
+        return f"{self.prefix}.{k}" if self.prefix else k
+
+    def fail(self, k: str, msg: str) -> ConfigError:
+        return ConfigError(self.path, self.key(k), msg)
+
+    def check_keys(self, allowed: set[str]) -> None:
+        for k in self.table:
+            if k not in allowed:
+                raise self.fail(k, f"unknown key; expected one of: {', '.join(sorted(allowed))}")
+
+    def get(self, k: str, kind: type | tuple[type, ...], default: Any = ..., *,
+            what: str = "") -> Any:
+        if k not in self.table:
+            if default is ...:
+                raise self.fail(k, f"missing; expected {what or _kind_name(kind)}")
+            return default
+        v = self.table[k]
+        if kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
+            raise self.fail(k, f"expected {what or _kind_name(kind)}, got {v!r}")
+        return v
+
+    def number(self, k: str, default: Any = ..., *, lo: float | None = None,
+               hi: float | None = None, strict_lo: bool = False) -> float:
+        v = self.get(k, float, default, what="a number")
+        if v is None:
+            return v
+        if lo is not None and (v < lo or (strict_lo and v == lo)):
+            raise self.fail(k, f"expected a number {'>' if strict_lo else '>='} {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise self.fail(k, f"expected a number <= {hi}, got {v}")
+        return float(v)
+
+    def integer(self, k: str, default: Any = ..., *, lo: int | None = None) -> int:
+        v = self.get(k, int, default, what="an integer")
+        if v is not None and lo is not None and v < lo:
+            raise self.fail(k, f"expected an integer >= {lo}, got {v}")
+        return v
+
+    def choice(self, k: str, options: tuple[str, ...], default: Any = ...) -> str:
+        v = self.get(k, str, default, what=f"one of {', '.join(options)}")
+        if v not in options:
+            raise self.fail(k, f"expected one of {', '.join(options)}, got {v!r}")
+        return v
+
+    def clock(self, k: str, default: Any = ..., *, allow_24: bool = False) -> int:
+        v = self.get(k, str, default, what='a clock time "HH:MM"')
+        if isinstance(v, int):
+            return v
+        m = _TIME.match(v)
+        if not m:
+            raise self.fail(k, f'expected a clock time "HH:MM", got {v!r}')
+        h, mi = int(m.group(1)), int(m.group(2))
+        if mi > 59 or h > 24 or (h == 24 and (mi or not allow_24)):
+            raise self.fail(k, f'expected a clock time "HH:MM" between 00:00 and '
+                               f'{"24:00" if allow_24 else "23:59"}, got {v!r}')
+        return h * 3600 + mi * 60
+
+    def sub(self, k: str, required: bool = False) -> "_Reader":
+        v = self.table.get(k)
+        if v is None:
+            if required:
+                raise self.fail(k, "missing table")
+            v = {}
+        if not isinstance(v, dict):
+            raise self.fail(k, f"expected a table, got {v!r}")
+        return _Reader(self.path, v, self.key(k))
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    names = {str: "a string", float: "a number", int: "an integer", bool: "true or false",
+             list: "a list", dict: "a table"}
+    if isinstance(kind, tuple):
+        return " or ".join(names.get(k, k.__name__) for k in kind)
+    return names.get(kind, kind.__name__)
+
+
+# --- sections -----------------------------------------------------------------------------
+
+def _tariff(r: _Reader) -> Tariff:
+    r.check_keys({"hourly", "blocks", "demand_charge"})
+    dc = r.number("demand_charge", 0.0, lo=0.0)
+    if ("hourly" in r.table) == ("blocks" in r.table):
+        raise r.fail("hourly", "give exactly one of 'hourly' (24 prices) or 'blocks'")
+    if "hourly" in r.table:
+        prices = r.get("hourly", list)
+        if len(prices) != 24 or not all(isinstance(p, (int, float)) and not isinstance(p, bool)
+                                        and p >= 0 for p in prices):
+            raise r.fail("hourly", f"expected 24 non-negative prices per kWh, got {prices!r}")
+        return Tariff.hourly([float(p) for p in prices], dc)
+    raw = r.get("blocks", list)
+    blocks = []
+    for i, b in enumerate(raw):
+        if not isinstance(b, dict):
+            raise r.fail(f"blocks[{i}]", f"expected a table {{start, end, price}}, got {b!r}")
+        br = _Reader(r.path, b, r.key(f"blocks[{i}]"))
+        br.check_keys({"start", "end", "price"})
+        s, e = br.clock("start"), br.clock("end", allow_24=True)
+        if e <= s:
+            raise br.fail("end", f"expected an end after start ({b['start']}); "
+                                 "split a block across midnight into two")
+        blocks.append(PriceBlock(s, e, br.number("price", lo=0.0)))
+    blocks.sort(key=lambda b: b.start_s)
+    edge = 0
+    for b in blocks:
+        if b.start_s != edge:
+            raise r.fail("blocks", f"blocks must cover 00:00-24:00 without gaps or overlaps; "
+                                   f"problem at {edge // 3600:02d}:{edge % 3600 // 60:02d}")
+        edge = b.end_s
+    if edge != DAY_S:
+        raise r.fail("blocks", "blocks must end at 24:00")
+    return Tariff(tuple(blocks), dc)
+
+
+def _grid(r: _Reader, k: str) -> Grid:
+    g = r.sub(k, required=True)
+    g.check_keys({"min", "max", "step"})
+    lo, hi = g.number("min", lo=0.0), g.number("max", lo=0.0)
+    step = g.number("step", lo=0.0, strict_lo=True)
+    if hi < lo:
+        raise g.fail("max", f"empty grid: max {hi} is below min {lo}")
+    n = (hi - lo) / step
+    if abs(n - round(n)) > 1e-6:
+        raise g.fail("step", f"expected a step that divides max - min ({hi - lo:g}), got {step:g}")
+    return Grid(lo, hi, step)
+
+
+def _pump(r: _Reader) -> PumpControl:
+    r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass"})
+    pid = r.get("id", str)
+    sensor = r.get("sensor", str, None)
+    bypass = r.get("bypass", list, [], what="a list of link ids")
+    if not all(isinstance(b, str) for b in bypass):
+        raise r.fail("bypass", f"expected a list of link ids (strings), got {bypass!r}")
+    lower, upper = _grid(r, "lower"), _grid(r, "upper")
+    if lower.min_m >= upper.max_m:
+        raise r.fail("lower", f"lower grid ({lower.min_m:g}-{lower.max_m:g} m) lies entirely at "
+                              f"or above the upper grid ({upper.min_m:g}-{upper.max_m:g} m): "
+                              "no pair with on_below < off_above exists")
+    periods = DEFAULT_PERIODS
+    if "periods" in r.table:
+        raw = r.get("periods", list)
+        if not raw:
+            raise r.fail("periods", "expected at least one period")
+        out = []
+        for i, p in enumerate(raw):
+            if not isinstance(p, dict):
+                raise r.fail(f"periods[{i}]", f"expected a table {{name, start, end}}, got {p!r}")
+            pr = _Reader(r.path, p, r.key(f"periods[{i}]"))
+            pr.check_keys({"name", "start", "end"})
+            name = pr.get("name", str)
+            if not re.fullmatch(r"[A-Za-z0-9]+", name):
+                raise pr.fail("name", f"expected letters and digits only, got {name!r}")
+            out.append(Period(name, pr.clock("start"), pr.clock("end", allow_24=True)))
+        _check_periods(r, out)
+        periods = tuple(out)
+    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass))
+
+
+def _check_periods(r: _Reader, periods: list[Period]) -> None:
+    """Periods of one pump must tile the day exactly once."""
+    names = [p.name for p in periods]
+    if len(set(names)) != len(names):
+        raise r.fail("periods", f"period names must be unique, got {names}")
+    cover = np.zeros(DAY_S // 60, dtype=int)
+    for p in periods:
+        minutes = np.arange(DAY_S // 60) * 60
+        cover += np.array([p.contains(m) for m in minutes])
+    if not np.all(cover == 1):
+        bad = int(np.argmax(cover != 1)) * 60
+        raise r.fail("periods", "periods must cover the whole day exactly once; "
+                                f"{'gap' if cover[bad // 60] == 0 else 'overlap'} at "
+                                f"{bad // 3600:02d}:{bad % 3600 // 60:02d}")
+
+
+def _feasibility(r: _Reader) -> Feasibility:
+    r.check_keys({"service_pressure_m", "pressure_floor", "tank_end_tolerance_m",
+                  "tank_min_margin_m", "max_starts_per_day"})
+    return Feasibility(
+        service_pressure_m=r.number("service_pressure_m", 20.0, lo=0.0),
+        pressure_floor=r.choice("pressure_floor", ("calibrated", "service"), "calibrated"),
+        tank_end_tolerance_m=r.number("tank_end_tolerance_m", 0.1, lo=0.0),
+        tank_min_margin_m=r.number("tank_min_margin_m", 0.0, lo=0.0),
+        max_starts_per_day=r.integer("max_starts_per_day", None, lo=1),
+    )
+
+
+def _optimizer(r: _Reader) -> OptimizerSettings:
+    d = OptimizerSettings()
+    r.check_keys(set(d.__dataclass_fields__))
+    return OptimizerSettings(
+        initial_design=r.integer("initial_design", d.initial_design, lo=2),
+        budget=r.integer("budget", d.budget, lo=0),
+        acquisition=r.choice("acquisition", ACQUISITIONS, d.acquisition),
+        seed=r.integer("seed", d.seed, lo=0),
+        mode=r.choice("mode", MODES, d.mode),
+        lcb_beta=r.number("lcb_beta", d.lcb_beta, lo=0.0),
+        aei_noise=r.number("aei_noise", d.aei_noise, lo=0.0),
+        n_trees=r.integer("n_trees", d.n_trees, lo=2),
+        focus_points=r.integer("focus_points", d.focus_points, lo=1),
+        focus_maxit=r.integer("focus_maxit", d.focus_maxit, lo=1),
+        focus_restarts=r.integer("focus_restarts", d.focus_restarts, lo=1),
+    )
+
+
+SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export"}
+
+
+def load_config(path: str | Path) -> SiteConfig:
+    """Read and validate a site TOML file.
+
+    Parameters
+    ----------
+    path : the site configuration file.
+
+    Raises
+    ------
+    ConfigError
+        on any mistake, naming the file and the key.
+    """
+    path = Path(path)
+    try:
+        raw_bytes = path.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(path, "-", "file not found") from None
+    except OSError as exc:
+        raise ConfigError(path, "-", f"cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw_bytes.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(path, "-", f"not valid TOML: {exc}") from None
+    root = _Reader(path, data, "")
+    root.check_keys(SECTIONS)
+    site = root.sub("site", required=True)
+    site.check_keys({"name", "network", "currency"})
+    name = site.get("name", str)
+    net_rel = site.get("network", str, what="a path to the INP file, relative to this file")
+    network = (path.parent / net_rel).resolve()
+    if not network.is_file():
+        raise site.fail("network", f"INP file not found: {network}")
+    currency = site.get("currency", str, "EUR")
+    tariff = _tariff(root.sub("tariff", required=True))
+    feas = _feasibility(root.sub("feasibility"))
+    raw_pumps = root.get("pumps", list, what="a list of [[pumps]] tables")
+    if not raw_pumps:
+        raise root.fail("pumps", "expected at least one [[pumps]] table")
+    pumps = []
+    for i, p in enumerate(raw_pumps):
+        if not isinstance(p, dict):
+            raise root.fail(f"pumps[{i}]", "expected a [[pumps]] table")
+        pumps.append(_pump(_Reader(path, p, f"pumps[{i}]")))
+    ids = [p.pump for p in pumps]
+    if len(set(ids)) != len(ids):
+        raise root.fail("pumps", f"each pump may be listed once, got {ids}")
+    opt = _optimizer(root.sub("optimizer"))
+    ex = root.sub("export")
+    ex.check_keys({"scada_pressure_unit"})
+    export = ExportSettings(ex.choice("scada_pressure_unit", PRESSURE_UNITS, "m"))
+    digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
+    return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
+                      opt, export, digest)

@@ -1,0 +1,98 @@
+"""Write the INP files that EPANET runs: the current control, or threshold rules.
+
+Both come from the site's INP through WNTR (the model and writer), set to a 24-h day,
+with the tariff in ``[ENERGY]`` (price 1 per kWh times a price pattern holding the
+tariff), ``ENERGY YES`` in ``[REPORT]``, and per-pump prices removed so that the site
+tariff applies to every pump. For threshold control, the controls and rules acting on
+the controlled pumps are removed (all others kept) and the wdn-control rules are put at
+the head of ``[RULES]``.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import wntr
+
+from wdn_control.config import SiteConfig
+from wdn_control.network import NetworkInfo
+from wdn_control.problem import ThresholdSet, ThresholdSpace
+from wdn_control.rules import RuleSlot, rules_block
+from wdn_control.tariff import DAY_S
+
+TARIFF_PATTERN = "WDN_TARIFF"
+
+
+@dataclass(frozen=True)
+class InpText:
+    """An INP file's text and, for threshold control, where each threshold sits."""
+
+    text: str
+    slots: tuple[RuleSlot, ...] = ()
+
+
+def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) -> list[str]:
+    """Names of the controls and rules whose actions act on any of ``pumps``."""
+    names = []
+    wanted = set(pumps)
+    for name, ctl in wn.controls():
+        acts = list(getattr(ctl, "_then_actions", []) or []) + list(getattr(ctl, "_else_actions", []) or [])
+        if any(a.target()[0].name in wanted for a in acts):
+            names.append(name)
+    return names
+
+
+def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
+              space: ThresholdSpace | None = None, thresholds: ThresholdSet | None = None,
+              patterns: Mapping[str, Sequence[float]] | None = None) -> InpText:
+    """The INP text of one day under the current control or under ``thresholds``.
+
+    Parameters
+    ----------
+    cfg : the site (tariff and controlled pumps).
+    info : the network description.
+    space, thresholds : give both for threshold control; neither for the current control.
+    patterns : demand pattern id -> multipliers to use instead of the INP's (a scenario).
+    """
+    wn = wntr.network.WaterNetworkModel(str(info.path))
+    wn.options.time.duration = DAY_S
+    if patterns:
+        for pid, mult in patterns.items():
+            wn.get_pattern(pid).multipliers = list(mult)
+    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
+    prices = cfg.tariff.pattern(info.pattern_step_s, start)
+    if TARIFF_PATTERN in wn.pattern_name_list:
+        wn.remove_pattern(TARIFF_PATTERN)
+    wn.add_pattern(TARIFF_PATTERN, list(prices))
+    wn.options.energy.global_price = 1.0 / 3.6e6  # 1 currency/kWh; WNTR stores per J
+    wn.options.energy.global_pattern = TARIFF_PATTERN
+    wn.options.energy.demand_charge = cfg.tariff.demand_charge
+    wn.options.report.energy = "YES"
+    for p in wn.pump_name_list:
+        pump = wn.get_link(p)
+        pump.energy_price = None
+        pump.energy_pattern = None
+    slots: tuple[RuleSlot, ...] = ()
+    block = ""
+    if space is not None:
+        if thresholds is None:
+            raise ValueError("threshold control needs thresholds")
+        for name in controls_replaced(wn, [x for q in space.pairs for x in (q.pump, *q.bypass)]):
+            wn.remove_control(name)
+        block, slots = rules_block(space, thresholds, info.flow_units)
+    with tempfile.TemporaryDirectory(prefix="wdn-inp-") as tmp:
+        out = Path(tmp) / "model.inp"
+        wntr.network.write_inpfile(wn, str(out), units=info.flow_units)
+        text = out.read_text()
+    text = text.replace("[RULES]\n", "[RULES]\n" + block + "\n", 1) if block else text
+    return InpText(_title(text, cfg, space is not None), slots)
+
+
+def _title(text: str, cfg: SiteConfig, rules: bool) -> str:
+    what = "learned threshold rules" if rules else "current control"
+    line = f"wdn-control: site {cfg.name}, {what}, 24 h, tariff in [ENERGY]"
+    return re.sub(r"\[TITLE\]\n", f"[TITLE]\n{line}\n", text, count=1)

@@ -1,0 +1,213 @@
+"""The network layer: read an INP with WNTR, describe it, and check a site config against it.
+
+WNTR is the model and the INP reader/writer; EPANET 2.3 is asked first whether the file
+is valid, because its messages name the offending line.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import wntr
+
+from wdn_control.config import PumpControl, SiteConfig
+from wdn_control.errors import ConfigError, NetworkError
+from wdn_control.simulation import engine
+
+US_UNITS = {"CFS", "GPM", "MGD", "IMGD", "AFD"}
+
+
+@dataclass(frozen=True)
+class PumpInfo:
+    """A pump of the network."""
+
+    id: str
+    suction: str
+    discharge: str
+    initial_status: str
+
+
+@dataclass(frozen=True)
+class TankInfo:
+    """A tank; levels in metres above its bottom."""
+
+    id: str
+    elevation_m: float
+    init_level_m: float
+    min_level_m: float
+    max_level_m: float
+
+
+@dataclass(frozen=True)
+class ControlInfo:
+    """One control or rule of the INP, as text, with the links it acts on."""
+
+    name: str
+    text: str
+    targets: tuple[str, ...]
+    kind: str  # "control" | "rule"
+
+
+@dataclass(frozen=True)
+class NetworkInfo:
+    """What the tool needs to know of a network."""
+
+    path: Path
+    flow_units: str
+    us_units: bool
+    duration_s: int
+    hydraulic_step_s: int
+    pattern_step_s: int
+    pattern_start_s: int
+    start_clock_s: int
+    pumps: tuple[PumpInfo, ...]
+    tanks: tuple[TankInfo, ...]
+    junctions: tuple[str, ...]
+    links: tuple[str, ...]
+    demand_junctions: tuple[str, ...]
+    controls: tuple[ControlInfo, ...]
+
+    @property
+    def pressure_unit(self) -> str:
+        return "psi" if self.us_units else "m"
+
+    def pump(self, pump_id: str) -> PumpInfo:
+        for p in self.pumps:
+            if p.id == pump_id:
+                return p
+        raise KeyError(pump_id)
+
+
+def _epanet_check(path: Path) -> None:
+    """Open the file in EPANET 2.3; raise NetworkError with its messages and line numbers."""
+    with tempfile.TemporaryDirectory(prefix="wdn-check-") as tmp:
+        rpt = Path(tmp) / "check.rpt"
+        try:
+            proj = engine.Project(path, report=rpt)
+        except engine.EpanetError as exc:
+            text = rpt.read_text(errors="replace") if rpt.exists() else ""
+            raise NetworkError(_describe_epanet_errors(path, text, exc)) from None
+        try:
+            if proj.count(engine.NODECOUNT) == 0:
+                raise NetworkError(f"{path}: no network found (no junctions, tanks or "
+                                   "reservoirs): is this an EPANET INP file?")
+        finally:
+            proj.close()
+
+
+def _describe_epanet_errors(path: Path, report: str, exc: engine.EpanetError) -> str:
+    lines = path.read_text(errors="replace").splitlines()
+    msgs = []
+    blocks = re.findall(r"(Error \d+:[^\n]*)\n((?:[ \t]+\S[^\n]*\n?)?)", report)
+    for head, echo in blocks:
+        if head.startswith("Error 200"):
+            continue
+        where = ""
+        echo = echo.strip()
+        if echo:
+            want = echo.split(";")[0].split()
+            for n, src in enumerate(lines, 1):
+                if want and src.split(";")[0].split() == want:
+                    where = f"line {n}: "
+                    break
+        msgs.append(f"{where}{head.rstrip(':')}" + (f" -> {echo}" if echo else ""))
+    if not msgs:
+        msgs.append(str(exc))
+    shown = msgs[:5] + ([f"... and {len(msgs) - 5} more"] if len(msgs) > 5 else [])
+    return f"{path}: EPANET cannot read this INP file:\n  " + "\n  ".join(shown)
+
+
+def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
+    """Read an INP file into a WNTR model.
+
+    Raises
+    ------
+    NetworkError
+        naming the file, and the line where EPANET tells it, when the file is missing,
+        truncated or malformed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise NetworkError(f"{path}: INP file not found")
+    _epanet_check(path)
+    try:
+        return wntr.network.WaterNetworkModel(str(path))
+    except Exception as exc:  # WNTR raises many types for one bad file
+        raise NetworkError(f"{path}: WNTR cannot read this INP file: {exc}") from None
+
+
+def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInfo:
+    """Summarise a loaded model (SI units)."""
+    pumps = tuple(
+        PumpInfo(p, wn.get_link(p).start_node_name, wn.get_link(p).end_node_name,
+                 str(wn.get_link(p).initial_status))
+        for p in wn.pump_name_list)
+    tanks = tuple(
+        TankInfo(t, wn.get_node(t).elevation, wn.get_node(t).init_level,
+                 wn.get_node(t).min_level, wn.get_node(t).max_level)
+        for t in wn.tank_name_list)
+    demand = tuple(j for j in wn.junction_name_list
+                   if any(d.base_value > 0 for d in wn.get_node(j).demand_timeseries_list))
+    controls = []
+    for name, ctl in wn.controls():
+        targets = tuple(sorted({obj.name for obj in ctl.requires()
+                                if isinstance(obj, wntr.network.elements.Link)}
+                               & {a.target()[0].name for a in _actions(ctl)}))
+        kind = "rule" if isinstance(ctl, wntr.network.controls.Rule) else "control"
+        controls.append(ControlInfo(name, str(ctl), targets, kind))
+    t = wn.options.time
+    return NetworkInfo(
+        path=Path(path), flow_units=wn.options.hydraulic.inpfile_units.upper(),
+        us_units=wn.options.hydraulic.inpfile_units.upper() in US_UNITS,
+        duration_s=int(t.duration), hydraulic_step_s=int(t.hydraulic_timestep),
+        pattern_step_s=int(t.pattern_timestep), pattern_start_s=int(t.pattern_start),
+        start_clock_s=int(t.start_clocktime), pumps=pumps, tanks=tanks,
+        junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
+        demand_junctions=demand,
+        controls=tuple(controls))
+
+
+def _actions(ctl: object) -> list:
+    acts = list(getattr(ctl, "_then_actions", []) or []) + list(getattr(ctl, "_else_actions", []) or [])
+    return acts
+
+
+def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
+    """Check the config's ids against the network and fill in default sensors.
+
+    Returns
+    -------
+    SiteConfig
+        the same config with every pump's ``sensor`` set.
+    """
+    from dataclasses import replace
+
+    nodes = set(info.junctions)
+    pump_ids = {p.id for p in info.pumps}
+    out: list[PumpControl] = []
+    for i, pc in enumerate(cfg.pumps):
+        if pc.pump not in pump_ids:
+            raise ConfigError(cfg.path, f"pumps[{i}].id",
+                              f"unknown pump {pc.pump!r} in {info.path.name}; pumps are: "
+                              f"{', '.join(sorted(pump_ids)) or 'none'}")
+        sensor = pc.sensor or info.pump(pc.pump).discharge
+        if sensor not in nodes:
+            raise ConfigError(cfg.path, f"pumps[{i}].sensor",
+                              f"unknown junction {sensor!r} in {info.path.name}; a sensor must "
+                              "be a junction of the network")
+        for b in pc.bypass:
+            if b not in info.links:
+                raise ConfigError(cfg.path, f"pumps[{i}].bypass",
+                                  f"unknown link {b!r} in {info.path.name}")
+        out.append(replace(pc, sensor=sensor))
+    from wdn_control.tariff import DAY_S
+
+    start = (info.pattern_start_s + info.start_clock_s) % DAY_S
+    if not cfg.tariff.representable(info.pattern_step_s, start):
+        raise ConfigError(cfg.path, "tariff",
+                          f"price changes must fall on the network's pattern step "
+                          f"({info.pattern_step_s} s) to be written as an EPANET price pattern")
+    return replace(cfg, pumps=tuple(out))

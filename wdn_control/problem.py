@@ -1,0 +1,160 @@
+"""Problem encoding (paper eq. 4, c1 and c2): decision vector <-> threshold rules.
+
+The vector has ``2 tau`` coordinates: ``x[j]`` is the ON-below threshold of pair ``j``
+and ``x[j + tau]`` its OFF-above threshold, pairs ordered pump by pump, period by period
+(as in the site config). Every value is metres of pressure head at the pump's sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wdn_control.config import Grid, Period, PumpControl
+
+ON, OFF = "on_below", "off_above"
+# Smallest gap kept between a pair in relaxed mode: below EPANET's 0.001 premise
+# tolerance the two rules could both hold.
+MIN_GAP_M = 0.01
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """One decision variable."""
+
+    name: str  # "335/night/on_below"
+    pump: str
+    period: str
+    kind: str  # ON or OFF
+    grid: Grid
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """The ON/OFF thresholds of one pump in one period."""
+
+    pump: str
+    period: Period
+    sensor: str
+    on_below_m: float
+    off_above_m: float
+
+
+@dataclass(frozen=True)
+class ThresholdSet:
+    """A full candidate: one :class:`Threshold` per pair, in space order."""
+
+    thresholds: tuple[Threshold, ...]
+
+    def get(self, pump: str, period: str) -> Threshold:
+        for t in self.thresholds:
+            if t.pump == pump and t.period.name == period:
+                return t
+        raise KeyError(f"{pump}/{period}")
+
+
+@dataclass(frozen=True)
+class _Pair:
+    pump: str
+    period: Period
+    sensor: str
+    lower: Grid
+    upper: Grid
+    bypass: tuple[str, ...] = ()
+
+
+class ThresholdSpace:
+    """The search space of one site.
+
+    Parameters
+    ----------
+    pumps : the controlled pumps, sensors resolved.
+    """
+
+    def __init__(self, pumps: tuple[PumpControl, ...]) -> None:
+        self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass)
+                           for p in pumps for per in p.periods)
+        tau = len(self.pairs)
+        self.tau = tau
+        self.coordinates = tuple(
+            [Coordinate(f"{q.pump}/{q.period.name}/{ON}", q.pump, q.period.name, ON, q.lower)
+             for q in self.pairs]
+            + [Coordinate(f"{q.pump}/{q.period.name}/{OFF}", q.pump, q.period.name, OFF, q.upper)
+               for q in self.pairs])
+        self.lower_bounds = np.array([c.grid.min_m for c in self.coordinates])
+        self.upper_bounds = np.array([c.grid.max_m for c in self.coordinates])
+        self.levels = tuple(c.grid.values() for c in self.coordinates)
+
+    @property
+    def dim(self) -> int:
+        return 2 * self.tau
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.coordinates)
+
+    def satisfies_c2(self, x: np.ndarray) -> bool:
+        """True when ``on_below < off_above`` for every pair."""
+        x = np.asarray(x, dtype=float)
+        return bool(np.all(x[: self.tau] < x[self.tau:]))
+
+    def in_bounds(self, x: np.ndarray) -> bool:
+        x = np.asarray(x, dtype=float)
+        return bool(np.all(x >= self.lower_bounds - 1e-9) and np.all(x <= self.upper_bounds + 1e-9))
+
+    def on_grid(self, x: np.ndarray) -> bool:
+        return all(np.min(np.abs(lv - v)) < 1e-7 for lv, v in zip(self.levels, x))
+
+    def to_set(self, x: np.ndarray) -> ThresholdSet:
+        """Decision vector (m) -> thresholds."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.dim,):
+            raise ValueError(f"expected a vector of {self.dim} thresholds, got shape {x.shape}")
+        return ThresholdSet(tuple(
+            Threshold(q.pump, q.period, q.sensor, float(x[j]), float(x[j + self.tau]))
+            for j, q in enumerate(self.pairs)))
+
+    def to_vector(self, ts: ThresholdSet) -> np.ndarray:
+        """Thresholds -> decision vector (m)."""
+        x = np.empty(self.dim)
+        for j, q in enumerate(self.pairs):
+            t = ts.get(q.pump, q.period.name)
+            x[j], x[j + self.tau] = t.on_below_m, t.off_above_m
+        return x
+
+    def midpoint(self) -> np.ndarray:
+        """A valid point in the middle of the box (on the grid), used for templates."""
+        x = np.array([lv[len(lv) // 2] for lv in self.levels])
+        return self.repair(x, discrete=True)
+
+    def repair(self, x: np.ndarray, discrete: bool) -> np.ndarray:
+        """Map a point of the box onto the grid (discrete) and make it satisfy c2.
+
+        A violating pair is moved apart the least: the upper threshold is raised to the
+        next level above the lower one when it can be, otherwise the lower one is lowered.
+        Config validation guarantees that some valid pair exists for every pump.
+        """
+        x = np.clip(np.asarray(x, dtype=float), self.lower_bounds, self.upper_bounds)
+        if discrete:
+            x = np.array([lv[np.argmin(np.abs(lv - v))] for lv, v in zip(self.levels, x)])
+        tau = self.tau
+        for j in range(tau):
+            lo, hi = x[j], x[j + tau]
+            if lo < hi:
+                continue
+            up_lv, lo_lv = self.levels[j + tau], self.levels[j]
+            if discrete:
+                above = up_lv[up_lv > lo + 1e-9]
+                if above.size:
+                    x[j + tau] = above[0]
+                else:
+                    x[j] = lo_lv[lo_lv < up_lv[-1] - 1e-9][-1]
+                    x[j + tau] = up_lv[-1]
+            else:
+                if lo + MIN_GAP_M <= self.upper_bounds[j + tau]:
+                    x[j + tau] = lo + MIN_GAP_M
+                else:
+                    x[j + tau] = self.upper_bounds[j + tau]
+                    x[j] = x[j + tau] - MIN_GAP_M
+        return x

@@ -1,0 +1,116 @@
+"""EPANET ``[RULES]`` text for threshold control, in the INP's own units.
+
+Per pump and period two rules carry the paper's hysteresis::
+
+    RULE 335_DAY_ON
+    IF SYSTEM CLOCKTIME >= 6:00 AM
+    AND SYSTEM CLOCKTIME < 11:00 PM
+    AND JUNCTION 40 PRESSURE < 12.8
+    AND PUMP 335 STATUS = CLOSED
+    THEN PUMP 335 STATUS = OPEN
+
+A window across midnight is written ``IF CLOCKTIME >= 11 PM OR CLOCKTIME < 6 AM AND ...``:
+EPANET folds premises left to right, so the OR rescues only the first premise and the
+AND premises that follow apply to the window as a whole (proved by a test). Either way
+the pressure premise has the same index in every rule, which lets the evaluator change
+thresholds in memory with ``EN_setpremisevalue``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from wntr.epanet.util import FlowUnits, HydParam, from_si
+
+from wdn_control.config import Period
+from wdn_control.problem import ThresholdSet, ThresholdSpace
+from wdn_control.tariff import DAY_S
+
+MAX_ID = 31  # EPANET's MAXID
+
+
+@dataclass(frozen=True)
+class RuleSlot:
+    """Where one decision coordinate lives in the rules: 1-based rule id, premise index."""
+
+    coordinate: int
+    rule_id: str
+    premise: int
+
+
+def clock_text(s: int) -> str:
+    """Clock time in EPANET's rule syntax: ``11:00 PM``."""
+    s %= DAY_S
+    h, m = divmod(s // 60, 60)
+    suffix = "AM" if h < 12 else "PM"
+    h12 = h % 12 or 12
+    return f"{h12}:{m:02d} {suffix}"
+
+
+def rule_id(pump: str, period: str, kind: str) -> str:
+    """A readable rule id within EPANET's 31 characters."""
+    base = re.sub(r"[^A-Za-z0-9_.-]", "_", pump)
+    tail = f"_{period.upper()}_{kind}"
+    return (base[: MAX_ID - len(tail)] + tail)[:MAX_ID]
+
+
+def pressure_to_inp(value_m: float, flow_units: str) -> float:
+    """Metres of head -> the INP's pressure unit (psi for US units), rounded as written."""
+    v = from_si(FlowUnits[flow_units], value_m, HydParam.Pressure)
+    return float(f"{v:.6g}")
+
+
+def _window(period: Period) -> list[str]:
+    if period.whole_day:
+        return []
+    a, b = clock_text(period.start_s), clock_text(period.end_s)
+    if period.wraps:
+        return [f"SYSTEM CLOCKTIME >= {a}", f"OR SYSTEM CLOCKTIME < {b}"]
+    if period.end_s == DAY_S:
+        return [f"SYSTEM CLOCKTIME >= {a}"]
+    if period.start_s == 0:
+        return [f"SYSTEM CLOCKTIME < {b}"]
+    return [f"SYSTEM CLOCKTIME >= {a}", f"AND SYSTEM CLOCKTIME < {b}"]
+
+
+def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tuple[str, tuple[RuleSlot, ...]]:
+    """The rules for a candidate, and where each coordinate sits.
+
+    Parameters
+    ----------
+    space : the site's search space.
+    ts : thresholds, metres.
+    flow_units : the INP's flow units (``GPM``, ``LPS``...), which fix the pressure unit.
+
+    Returns
+    -------
+    text, slots
+        ``text`` has no ``[RULES]`` header; ``slots[i]`` locates coordinate ``i``.
+    """
+    unit = "psi" if flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD") else "m"
+    lines: list[str] = ["; wdn-control threshold rules: pressure values in " + unit]
+    slots: list[RuleSlot] = []
+    tau = space.tau
+    for j, q in enumerate(space.pairs):
+        t = ts.get(q.pump, q.period.name)
+        window = _window(q.period)
+        for kind, op, value, status, action, coord in (
+                ("ON", "<", t.on_below_m, "CLOSED", "OPEN", j),
+                ("OFF", ">", t.off_above_m, "OPEN", "CLOSED", j + tau)):
+            rid = rule_id(q.pump, q.period.name, kind)
+            prem = list(window)
+            joiner = "AND" if prem else "IF"
+            prem.append(f"{joiner} JUNCTION {q.sensor} PRESSURE {op} "
+                        f"{pressure_to_inp(value, flow_units):.6g}")
+            slots.append(RuleSlot(coord, rid, len(prem)))
+            prem.append(f"AND PUMP {q.pump} STATUS = {status}")
+            if not prem[0].startswith("IF"):
+                prem[0] = "IF " + prem[0]
+            lines.append(f"RULE {rid}")
+            lines.extend(prem)
+            lines.append(f"THEN PUMP {q.pump} STATUS = {action}")
+            for b in q.bypass:  # a bypass is closed while its pump runs
+                lines.append(f"AND LINK {b} STATUS = {status}")
+            lines.append("")
+    return "\n".join(lines), tuple(sorted(slots, key=lambda s: s.coordinate))

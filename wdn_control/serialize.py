@@ -1,0 +1,73 @@
+"""Results as plain JSON-ready data, in the shapes of ``run.json`` (DESIGN §6)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from wdn_control.problem import ThresholdSpace
+from wdn_control.simulation.results import EvaluationResult, ScenarioResult, Violation
+
+
+def hhmm(s: int) -> str:
+    """Seconds after midnight -> ``HH:MM`` (24:00 allowed)."""
+    h, r = divmod(int(s), 3600)
+    return f"{h:02d}:{r // 60:02d}"
+
+
+def _num(v: float) -> float | None:
+    return None if v is None or (isinstance(v, float) and math.isnan(v)) else round(float(v), 6)
+
+
+def violation_dict(v: Violation) -> dict[str, Any]:
+    return {"check": v.check, "subject": v.subject, "value": _num(v.value),
+            "limit": _num(v.limit), "margin": _num(v.margin), "unit": v.unit,
+            "time": hhmm(v.time_s) if v.time_s is not None else None, "count": v.count,
+            "message": v.message}
+
+
+def scenario_dict(s: ScenarioResult) -> dict[str, Any]:
+    r = s.run
+    return {
+        "name": s.scenario, "weight": _num(s.weight), "cost": _num(r.cost),
+        "feasible": s.feasible, "violations": [violation_dict(v) for v in s.violations],
+        "energy_cost": _num(r.energy_cost), "demand_charge": _num(r.demand_cost),
+        "energy_kwh": _num(r.energy_kwh),
+        "min_pressure": ({"value_m": _num(r.min_pressure_m), "node": r.min_pressure_node,
+                          "time": hhmm(r.min_pressure_time_s)} if r.completed else None),
+        "pumps": [{"pump": p.pump, "energy_kwh": _num(p.energy_kwh), "cost": _num(p.cost),
+                   "starts": p.starts, "hours_on": _num(p.hours_on), "peak_kw": _num(p.peak_kw)}
+                  for p in r.pumps],
+        "tanks": [{"tank": t.tank, "start_m": _num(t.start_m), "end_m": _num(t.end_m),
+                   "min_m": _num(t.min_m), "max_m": _num(t.max_m),
+                   "min_limit_m": _num(t.min_limit_m), "max_limit_m": _num(t.max_limit_m)}
+                  for t in r.tanks],
+        "warnings": [{"time": hhmm(w.time_s), "code": w.code, "text": w.text} for w in r.warnings],
+        "error": ({"time": hhmm(r.error.time_s), "code": r.error.code, "text": r.error.text}
+                  if r.error else None),
+    }
+
+
+def thresholds_list(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) -> list[dict[str, Any]]:
+    """The thresholds of ``x`` as run.json's ``thresholds`` entries."""
+    out = []
+    for t in space.to_set(np.asarray(x, dtype=float)).thresholds:
+        out.append({"pump": t.pump, "period": t.period.name, "sensor": t.sensor,
+                    "start": hhmm(t.period.start_s), "end": hhmm(t.period.end_s),
+                    "on_below_m": _num(t.on_below_m), "off_above_m": _num(t.off_above_m)})
+    return out
+
+
+def result_dict(res: EvaluationResult, space: ThresholdSpace | None = None) -> dict[str, Any]:
+    """``baseline`` / ``best`` entry of run.json."""
+    d: dict[str, Any] = {
+        "label": res.label, "cost": _num(res.cost), "feasible": res.feasible,
+        "energy_kwh": _num(res.energy_kwh) if res.completed else None,
+        "objective": res.objective,
+        "per_scenario": [scenario_dict(s) for s in res.per_scenario],
+    }
+    if res.x is not None and space is not None:
+        d["thresholds"] = thresholds_list(space, res.x)
+    return d

@@ -1,0 +1,146 @@
+"""The evaluator: what does a set of thresholds cost on these demand days, and is it safe?
+
+Two EPANET projects are opened once per process and re-run for every evaluation: the
+site under its current control (the baseline, which also calibrates the pressure
+floors) and the site under threshold rules, whose premise values are changed in memory.
+Scenarios change the demand patterns in memory too; nothing is re-opened per scenario.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wdn_control.config import SiteConfig
+from wdn_control.inpfile import InpText, write_inp
+from wdn_control.network import NetworkInfo
+from wdn_control.problem import ThresholdSet, ThresholdSpace
+from wdn_control.rules import pressure_to_inp
+from wdn_control.simulation import feasibility
+from wdn_control.simulation.results import EvaluationResult, ScenarioResult
+from wdn_control.simulation.simulator import Simulator
+
+
+@dataclass(frozen=True)
+class DemandScenario:
+    """A demand day: multipliers per demand pattern id (empty: the INP's own demand)."""
+
+    name: str
+    weight: float = 1.0
+    patterns: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+REFERENCE = DemandScenario("reference", 1.0, {})
+
+
+class Evaluator:
+    """Evaluate the current control and candidate thresholds of one site.
+
+    Parameters
+    ----------
+    cfg : the site, sensors resolved (:func:`wdn_control.network.check_config`).
+    info : the network description.
+    scenarios : the demand days; weights need not be normalised.
+    objective : ``mean``, ``worst`` or ``cvar:ALPHA`` over scenarios.
+    """
+
+    def __init__(self, cfg: SiteConfig, info: NetworkInfo,
+                 scenarios: Sequence[DemandScenario] = (REFERENCE,),
+                 objective: str = "mean") -> None:
+        if not scenarios:
+            raise ValueError("at least one scenario is needed")
+        self.cfg, self.info = cfg, info
+        self.space = ThresholdSpace(cfg.pumps)
+        self.scenarios = tuple(scenarios)
+        self.objective = objective
+        self.sensors = tuple(dict.fromkeys(q.sensor for q in self.space.pairs))
+        self._rules: Simulator | None = None
+        self._base: Simulator | None = None
+        self._limits: dict[str, feasibility.Limits] = {}
+        self._baseline: EvaluationResult | None = None
+
+    # -- engines (opened on first use, once) -----------------------------------------------
+    def _rules_sim(self) -> Simulator:
+        if self._rules is None:
+            text = write_inp(self.cfg, self.info, space=self.space,
+                             thresholds=self.space.to_set(self.space.midpoint()))
+            self._rules = Simulator(text, self.info, self.sensors)
+        return self._rules
+
+    def _base_sim(self) -> Simulator:
+        if self._base is None:
+            self._base = Simulator(write_inp(self.cfg, self.info), self.info, self.sensors)
+        return self._base
+
+    def close(self) -> None:
+        for s in (self._rules, self._base):
+            if s is not None:
+                s.close()
+        self._rules = self._base = None
+
+    def __enter__(self) -> "Evaluator":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- evaluations --------------------------------------------------------------------------
+    def limits(self, scenario: DemandScenario) -> feasibility.Limits:
+        """Feasibility limits of a scenario, calibrated on the current control."""
+        if scenario.name not in self._limits:
+            self.baseline()
+        return self._limits[scenario.name]
+
+    def baseline(self, trace: bool = False) -> EvaluationResult:
+        """The current control (the INP's own controls and rules) on every scenario."""
+        if self._baseline is not None and not trace:
+            return self._baseline
+        t0 = time.perf_counter()
+        sim = self._base_sim()
+        per = []
+        for sc in self.scenarios:
+            sim.set_patterns(sc.patterns)
+            run = sim.run(trace=trace)
+            lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
+            self._limits[sc.name] = lim
+            per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim)))
+        res = EvaluationResult("current control", None, tuple(per), self.objective,
+                               time.perf_counter() - t0)
+        if not trace:
+            self._baseline = res
+        return res
+
+    def evaluate(self, x: np.ndarray | ThresholdSet, trace: bool = False,
+                 label: str = "candidate") -> EvaluationResult:
+        """Thresholds (a decision vector in metres, or a :class:`ThresholdSet`)."""
+        if isinstance(x, ThresholdSet):
+            x = self.space.to_vector(x)
+        x = np.asarray(x, dtype=float)
+        if not self.space.satisfies_c2(x):
+            raise ValueError("thresholds violate on_below < off_above (c2)")
+        if not self._limits:
+            self.baseline()
+        t0 = time.perf_counter()
+        sim = self._rules_sim()
+        sim.set_premises([pressure_to_inp(v, self.info.flow_units) for v in x])
+        per = []
+        for sc in self.scenarios:
+            sim.set_patterns(sc.patterns)
+            run = sim.run(trace=trace)
+            per.append(ScenarioResult(sc.name, sc.weight, run,
+                                      feasibility.check(run, self._limits[sc.name])))
+        return EvaluationResult(label, tuple(float(v) for v in x), tuple(per), self.objective,
+                                time.perf_counter() - t0)
+
+    def inp_text(self, x: np.ndarray | ThresholdSet | None,
+                 scenario: DemandScenario | None = None) -> InpText:
+        """The standalone INP of exactly what :meth:`evaluate` runs (``None``: baseline)."""
+        sc = scenario or self.scenarios[0]
+        if x is None:
+            return write_inp(self.cfg, self.info, patterns=sc.patterns)
+        ts = x if isinstance(x, ThresholdSet) else self.space.to_set(np.asarray(x, dtype=float))
+        return write_inp(self.cfg, self.info, space=self.space, thresholds=ts,
+                         patterns=sc.patterns)

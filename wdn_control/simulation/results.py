@@ -1,0 +1,196 @@
+"""Frozen results of a simulated day and of a candidate over a scenario set (SI units)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimMessage:
+    """An EPANET warning or error at a simulation time (s)."""
+
+    time_s: int
+    code: int
+    text: str
+
+
+@dataclass(frozen=True)
+class PumpStats:
+    """One pump over the day: energy (kWh), cost (currency), starts, hours ON, peak kW."""
+
+    pump: str
+    energy_kwh: float
+    cost: float
+    starts: int
+    hours_on: float
+    peak_kw: float
+
+
+@dataclass(frozen=True)
+class TankStats:
+    """One tank over the day; levels in metres above the tank bottom."""
+
+    tank: str
+    start_m: float
+    end_m: float
+    min_m: float
+    max_m: float
+    min_limit_m: float
+    max_limit_m: float
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Time series at every hydraulic step (``times_s[k]`` is the start of step ``k``)."""
+
+    times_s: np.ndarray
+    pump_ids: tuple[str, ...]
+    pump_on: np.ndarray  # (steps, pumps) bool
+    pump_kw: np.ndarray  # (steps, pumps)
+    sensor_ids: tuple[str, ...]
+    sensor_pressure_m: np.ndarray  # (steps, sensors)
+    tank_ids: tuple[str, ...]
+    tank_level_m: np.ndarray  # (steps, tanks)
+    min_pressure_m: np.ndarray  # (steps,) lowest pressure at a demand junction
+
+
+@dataclass(frozen=True)
+class DayRun:
+    """Raw outcome of one 24-h hydraulic run."""
+
+    completed: bool
+    error: SimMessage | None
+    warnings: tuple[SimMessage, ...]
+    energy_cost: float
+    demand_cost: float
+    pumps: tuple[PumpStats, ...]
+    tanks: tuple[TankStats, ...]
+    min_pressure_m: float
+    min_pressure_node: str
+    min_pressure_time_s: int
+    junction_min_m: np.ndarray = field(repr=False)
+    junction_min_time_s: np.ndarray = field(repr=False)
+    n_steps: int
+    wall_s: float
+    trace: Trace | None = field(default=None, repr=False)
+
+    @property
+    def cost(self) -> float:
+        """Energy cost plus demand charge, currency per day."""
+        return self.energy_cost + self.demand_cost
+
+    @property
+    def energy_kwh(self) -> float:
+        return float(sum(p.energy_kwh for p in self.pumps))
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A failed feasibility check, with its margin (negative: by how much it failed).
+
+    ``count`` is how many subjects failed the same check (e.g. junctions below their
+    floor); ``subject`` is the worst of them.
+    """
+
+    check: str
+    subject: str
+    value: float
+    limit: float
+    margin: float
+    unit: str
+    time_s: int | None
+    count: int
+    message: str
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    """One candidate on one demand scenario."""
+
+    scenario: str
+    weight: float
+    run: DayRun
+    violations: tuple[Violation, ...]
+
+    @property
+    def feasible(self) -> bool:
+        return not self.violations
+
+    @property
+    def cost(self) -> float:
+        return self.run.cost
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """One candidate over a scenario set: the robust objective and the verdict."""
+
+    label: str
+    x: tuple[float, ...] | None
+    per_scenario: tuple[ScenarioResult, ...]
+    objective: str
+    wall_s: float
+
+    @property
+    def feasible(self) -> bool:
+        return all(s.feasible for s in self.per_scenario)
+
+    @property
+    def completed(self) -> bool:
+        return all(s.run.completed for s in self.per_scenario)
+
+    @property
+    def cost(self) -> float:
+        """The objective over scenarios (nan when a simulation failed)."""
+        if not self.completed:
+            return float("nan")
+        costs = np.array([s.cost for s in self.per_scenario])
+        weights = np.array([s.weight for s in self.per_scenario])
+        return aggregate(costs, weights, self.objective)
+
+    @property
+    def energy_kwh(self) -> float:
+        w = np.array([s.weight for s in self.per_scenario])
+        e = np.array([s.run.energy_kwh for s in self.per_scenario])
+        return float(np.sum(w * e) / np.sum(w))
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        """Every violation, prefixed with its scenario when there are several."""
+        many = len(self.per_scenario) > 1
+        return tuple((f"{s.scenario}: " if many else "") + v.message
+                     for s in self.per_scenario for v in s.violations)
+
+
+def aggregate(costs: np.ndarray, weights: np.ndarray, objective: str) -> float:
+    """Robust objective over scenarios.
+
+    Parameters
+    ----------
+    costs : daily cost per scenario, currency.
+    weights : scenario weights (normalised here).
+    objective : ``mean`` (weighted mean), ``worst`` (maximum) or ``cvar:ALPHA`` (the
+        weighted mean of the worst ``1 - ALPHA`` share of the weight).
+    """
+    costs = np.asarray(costs, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    if objective == "mean":
+        return float(np.sum(w * costs))
+    if objective == "worst":
+        return float(np.max(costs))
+    if objective.startswith("cvar:"):
+        alpha = float(objective.split(":", 1)[1])
+        tail = 1.0 - alpha
+        order = np.argsort(-costs)
+        acc, total = 0.0, 0.0
+        for i in order:
+            take = min(w[i], tail - acc)
+            if take <= 0:
+                break
+            total += take * costs[i]
+            acc += take
+        return float(total / acc)
+    raise ValueError(f"unknown objective {objective!r}")

@@ -1,0 +1,72 @@
+"""Read thresholds that a user or an operator hands in as CSV.
+
+Two shapes are accepted: ``pump, period, on_below_m, off_above_m`` (metres), or the
+SCADA export itself (``pump_id, period, switch_on_below, switch_off_above, unit``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from wdn_control.errors import InputError
+from wdn_control.problem import ThresholdSpace
+from wdn_control.units import FACTORS_M, to_metres
+
+
+def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
+    """Thresholds CSV -> decision vector (m).
+
+    Raises
+    ------
+    InputError
+        naming the file, the row (1 = first data row) and the column.
+    """
+    path = Path(path)
+    try:
+        df = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a readable CSV file: {exc}") from None
+    cols = {c.strip().lower(): c for c in df.columns}
+    pump_c = cols.get("pump") or cols.get("pump_id")
+    period_c = cols.get("period")
+    if "on_below_m" in cols:
+        on_c, off_c, unit_c = cols["on_below_m"], cols.get("off_above_m"), None
+    else:
+        on_c, off_c, unit_c = cols.get("switch_on_below"), cols.get("switch_off_above"), cols.get("unit")
+    missing = [n for n, c in (("pump", pump_c), ("period", period_c), ("on_below_m", on_c),
+                              ("off_above_m", off_c)) if c is None]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected "
+                         "pump, period, on_below_m, off_above_m (or the SCADA export's columns)")
+    x = np.full(space.dim, np.nan)
+    index = {(q.pump, q.period.name): j for j, q in enumerate(space.pairs)}
+    for row, rec in enumerate(df.to_dict("records"), start=1):
+        key = (rec[pump_c].strip(), rec[period_c].strip())
+        if key not in index:
+            raise InputError(f"{path}: row {row}, columns {pump_c}/{period_c}: {key[0]}/{key[1]} "
+                             f"is not a controlled pump/period of this site; expected one of "
+                             f"{', '.join(f'{p}/{q}' for p, q in index)}")
+        unit = rec[unit_c].strip() if unit_c else "m"
+        if unit not in FACTORS_M:
+            raise InputError(f"{path}: row {row}, column {unit_c}: unknown unit {unit!r}; "
+                             f"expected one of {', '.join(FACTORS_M)}")
+        j = index[key]
+        for col, k in ((on_c, j), (off_c, j + space.tau)):
+            try:
+                x[k] = to_metres(float(rec[col]), unit)
+            except ValueError:
+                raise InputError(f"{path}: row {row}, column {col}: expected a number, "
+                                 f"got {rec[col]!r}") from None
+        if not x[j] < x[j + space.tau]:
+            raise InputError(f"{path}: row {row}: {on_c} ({rec[on_c]}) must be below "
+                             f"{off_c} ({rec[off_c]})")
+    missing_pairs = [f"{q.pump}/{q.period.name}" for j, q in enumerate(space.pairs) if np.isnan(x[j])]
+    if missing_pairs:
+        raise InputError(f"{path}: no row for {', '.join(missing_pairs)}; every controlled "
+                         "pump and period needs one")
+    return x
