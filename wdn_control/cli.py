@@ -25,11 +25,16 @@ def _fail(exc: Exception) -> None:
     raise typer.Exit(2)
 
 
-@app.callback()
-def _root(version: bool = typer.Option(False, "--version", help="Print the version and exit.")) -> None:
-    if version:
+def _print_version(value: bool) -> None:
+    if value:
         out.print(__version__)
         raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                       help="Print the version and exit.")) -> None:
+    """Learn pump ON/OFF pressure thresholds on a network's EPANET model."""
 
 
 @app.command()

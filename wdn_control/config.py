@@ -87,7 +87,8 @@ class Feasibility:
     """What "safe" means at this site (DESIGN §2, c3)."""
 
     service_pressure_m: float = 20.0
-    pressure_floor: str = "calibrated"  # "calibrated" | "service"
+    calibrate: bool = True  # floors relative to the current control (feasibility.py)
+    pressure_allowance_m: float = 0.0
     tank_end_tolerance_m: float = 0.1
     tank_min_margin_m: float = 0.0
     max_starts_per_day: int | None = None
@@ -322,11 +323,12 @@ def _check_periods(r: _Reader, periods: list[Period]) -> None:
 
 
 def _feasibility(r: _Reader) -> Feasibility:
-    r.check_keys({"service_pressure_m", "pressure_floor", "tank_end_tolerance_m",
-                  "tank_min_margin_m", "max_starts_per_day"})
+    r.check_keys({"service_pressure_m", "calibrate", "pressure_allowance_m",
+                  "tank_end_tolerance_m", "tank_min_margin_m", "max_starts_per_day"})
     return Feasibility(
         service_pressure_m=r.number("service_pressure_m", 20.0, lo=0.0),
-        pressure_floor=r.choice("pressure_floor", ("calibrated", "service"), "calibrated"),
+        calibrate=r.get("calibrate", bool, True),
+        pressure_allowance_m=r.number("pressure_allowance_m", 0.0, lo=0.0),
         tank_end_tolerance_m=r.number("tank_end_tolerance_m", 0.1, lo=0.0),
         tank_min_margin_m=r.number("tank_min_margin_m", 0.0, lo=0.0),
         max_starts_per_day=r.integer("max_starts_per_day", None, lo=1),

@@ -71,7 +71,7 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     wn.options.energy.global_price = 1.0 / 3.6e6  # 1 currency/kWh; WNTR stores per J
     wn.options.energy.global_pattern = TARIFF_PATTERN
     wn.options.energy.demand_charge = cfg.tariff.demand_charge
-    wn.options.report.energy = "YES"
+    wn.options.report.status = "NO"  # a status log of every switch is not needed
     for p in wn.pump_name_list:
         pump = wn.get_link(p)
         pump.energy_price = None
@@ -89,7 +89,18 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
         wntr.network.write_inpfile(wn, str(out), units=info.flow_units)
         text = out.read_text()
     text = text.replace("[RULES]\n", "[RULES]\n" + block + "\n", 1) if block else text
-    return InpText(_title(text, cfg, space is not None), slots)
+    return InpText(_title(_energy_report_on(text), cfg, space is not None), slots)
+
+
+def _energy_report_on(text: str) -> str:
+    """``ENERGY YES`` in ``[REPORT]`` (WNTR 1.5 writes the STATUS value there instead)."""
+    head, sep, rest = text.partition("[REPORT]\n")
+    if not sep:
+        raise ValueError("WNTR wrote no [REPORT] section")
+    body, nxt, tail = rest.partition("\n[")
+    lines = [ln for ln in body.splitlines() if not ln.strip().upper().startswith("ENERGY")]
+    lines.insert(0, "ENERGY     YES")
+    return head + sep + "\n".join(lines) + "\n" + nxt + tail
 
 
 def _title(text: str, cfg: SiteConfig, rules: bool) -> str:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 
 from wntr.epanet.util import FlowUnits, HydParam, from_si
 
@@ -55,10 +56,18 @@ def rule_id(pump: str, period: str, kind: str) -> str:
     return (base[: MAX_ID - len(tail)] + tail)[:MAX_ID]
 
 
+@lru_cache(maxsize=None)
+def _per_metre(flow_units: str) -> float:
+    return float(from_si(FlowUnits[flow_units], 1.0, HydParam.Pressure))
+
+
 def pressure_to_inp(value_m: float, flow_units: str) -> float:
-    """Metres of head -> the INP's pressure unit (psi for US units), rounded as written."""
-    v = from_si(FlowUnits[flow_units], value_m, HydParam.Pressure)
-    return float(f"{v:.6g}")
+    """Metres of head -> the INP's pressure unit (psi for US units), rounded as written.
+
+    The rules text and the in-memory premise values both come from here, so that a file
+    and the evaluator hold the very same numbers.
+    """
+    return float(f"{value_m * _per_metre(flow_units):.6g}")
 
 
 def _window(period: Period) -> list[str]:

@@ -70,8 +70,8 @@ def _load() -> ctypes.CDLL:
         "EN_getlinktype": [p, i, pi],
         "EN_getnodevalue": [p, i, i, pd],
         "EN_getlinkvalue": [p, i, i, pd],
-        "EN_getnodevalues": [p, i, pd],
-        "EN_getlinkvalues": [p, i, pd],
+        "EN_getnodevalues": [p, i, p],  # an address: callers pass numpy buffers' .ctypes.data
+        "EN_getlinkvalues": [p, i, p],
         "EN_gettimeparam": [p, i, pl],
         "EN_settimeparam": [p, i, ctypes.c_long],
         "EN_getpatternindex": [p, c, pi],
@@ -190,14 +190,14 @@ class Project:
 
     def node_values(self, prop: int, out: np.ndarray) -> np.ndarray:
         """Fill ``out`` (float64, one per node, 0-based) with a node property."""
-        self._check(_LIB.EN_getnodevalues(
-            self._h, prop, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double))))
+        assert out.dtype == np.float64 and out.flags.c_contiguous and out.size >= self.count(NODECOUNT)
+        self._check(_LIB.EN_getnodevalues(self._h, prop, out.ctypes.data))
         return out
 
     def link_values(self, prop: int, out: np.ndarray) -> np.ndarray:
         """Fill ``out`` (float64, one per link, 0-based) with a link property."""
-        self._check(_LIB.EN_getlinkvalues(
-            self._h, prop, out.ctypes.data_as(ctypes.POINTER(ctypes.c_double))))
+        assert out.dtype == np.float64 and out.flags.c_contiguous and out.size >= self.count(LINKCOUNT)
+        self._check(_LIB.EN_getlinkvalues(self._h, prop, out.ctypes.data))
         return out
 
     def time_param(self, what: int) -> int:
@@ -249,7 +249,9 @@ class Project:
             self._hyd_open = True
 
     def init_hydraulics(self) -> None:
-        self._check(_LIB.EN_initH(self._h, 0))
+        """Start a run with flows re-initialised (flag 10), so that a run never depends on
+        the one before it: the same thresholds give the same numbers in any order."""
+        self._check(_LIB.EN_initH(self._h, 10))
 
     def run_hydraulics(self) -> tuple[int, int]:
         """Solve at the current time; return ``(time_s, code)`` (code 0 or a warning)."""

@@ -5,10 +5,13 @@ at least its pressure floor at every hydraulic step; every tank stayed above its
 minimum level (plus a margin) and ended the day no lower than it started, less a
 tolerance; and, when the site sets it, no pump started more often than allowed.
 
-The pressure floor is calibrated per site (DESIGN §5): ``min(service pressure, the
-junction's minimum under the current control on the same demand day)`` -- nobody
-worse off than today, nobody below standard who is above it now. With
-``pressure_floor = "service"`` the floor is the service pressure everywhere.
+With ``calibrate = true`` (the default) the limits are set against the current control
+on the same demand day (DESIGN §5), so that today's control is feasible and nobody is
+worse off than today: a junction at or above the service pressure today must stay at
+or above it; a junction below it today must stay at or above today's minimum less
+``pressure_allowance_m``; a tank must end no lower than ``start - tolerance`` or, if
+today's control ends it lower still, than today's end level. With ``calibrate =
+false`` the floor is the service pressure everywhere and the tank rule is plain.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ class Limits:
     junctions: tuple[str, ...]
     pressure_floor_m: np.ndarray = field(repr=False)
     settings: Feasibility = field(default_factory=Feasibility)
+    tank_end_floor_m: dict[str, float] = field(default_factory=dict)  # calibrated ends
 
 
 def service_limits(junctions: tuple[str, ...], settings: Feasibility) -> Limits:
@@ -38,11 +42,15 @@ def service_limits(junctions: tuple[str, ...], settings: Feasibility) -> Limits:
 
 
 def calibrate(baseline: DayRun, junctions: tuple[str, ...], settings: Feasibility) -> Limits:
-    """Floors from the current control's run on the same scenario."""
-    if settings.pressure_floor == "service" or not baseline.completed:
+    """Limits from the current control's run on the same scenario."""
+    if not settings.calibrate or not baseline.completed:
         return service_limits(junctions, settings)
-    floor = np.minimum(settings.service_pressure_m, baseline.junction_min_m)
-    return Limits(junctions, floor, settings)
+    svc = settings.service_pressure_m
+    base = baseline.junction_min_m
+    floor = np.where(base >= svc, svc, base - settings.pressure_allowance_m)
+    ends = {t.tank: min(t.start_m - settings.tank_end_tolerance_m, t.end_m)
+            for t in baseline.tanks}
+    return Limits(junctions, floor, settings, ends)
 
 
 def _hhmm(t: int | None) -> str:
@@ -90,13 +98,13 @@ def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
                 "tank_min_level", t.tank, t.min_m, floor, t.min_m - floor, "m", None, 1,
                 f"tank {t.tank} fell to {t.min_m:.2f} m, at or below its lowest allowed "
                 f"level {floor:.2f} m (margin {t.min_m - floor:.2f} m)"))
-        need = t.start_m - s.tank_end_tolerance_m
+        need = limits.tank_end_floor_m.get(t.tank, t.start_m - s.tank_end_tolerance_m)
         if t.end_m < need - EPS_M:
             out.append(Violation(
                 "tank_end_level", t.tank, t.end_m, need, t.end_m - need, "m", 86400, 1,
-                f"tank {t.tank} ended the day at {t.end_m:.2f} m, below its start "
-                f"{t.start_m:.2f} m less the tolerance {s.tank_end_tolerance_m:.2f} m "
-                f"(margin {t.end_m - need:.2f} m)"))
+                f"tank {t.tank} ended the day at {t.end_m:.2f} m, below {need:.2f} m (start "
+                f"{t.start_m:.2f} m less the tolerance {s.tank_end_tolerance_m:.2f} m, or "
+                f"today's end level if lower; margin {t.end_m - need:.2f} m)"))
     if s.max_starts_per_day is not None:
         for p in run.pumps:
             if p.starts > s.max_starts_per_day:

@@ -10,6 +10,7 @@ charge is the charge per kW times the peak of the summed pump power, as EPANET d
 
 from __future__ import annotations
 
+import ctypes
 import re
 import shutil
 import tempfile
@@ -24,6 +25,7 @@ from wdn_control.inpfile import TARIFF_PATTERN, InpText
 from wdn_control.network import NetworkInfo
 from wdn_control.simulation import engine
 from wdn_control.simulation.results import DayRun, PumpStats, SimMessage, TankStats, Trace
+
 
 
 class Simulator:
@@ -57,10 +59,12 @@ class Simulator:
         self.tank_max = np.array([p.node_value(i + 1, engine.MAXLEVEL) for i in self.tank_idx]) * self._hf
         self.junctions = info.demand_junctions
         self.junc_idx = np.array([p.node_index(j) - 1 for j in self.junctions], dtype=int)
+        self._jcols = np.arange(len(self.junc_idx))
         self.sensor_ids = tuple(sensors)
         self.sensor_idx = np.array([p.node_index(s) - 1 for s in self.sensor_ids], dtype=int)
         self.rule_index = {p.rule_id(k): k for k in range(1, p.count(engine.RULECOUNT) + 1)}
         self._slot_rules = np.array([self.rule_index[s.rule_id] for s in self.slots], dtype=int)
+        self.duration = p.time_param(engine.DURATION)
         self.pstep = p.time_param(engine.PATTERNSTEP)
         self.pstart = p.time_param(engine.PATTERNSTART)
         self.prices = p.pattern_values(p.pattern_index(TARIFF_PATTERN))
@@ -68,10 +72,8 @@ class Simulator:
         self.patterns = {p.pattern_id(k): k for k in range(1, p.count(engine.PATCOUNT) + 1)}
         self._original = {pid: p.pattern_values(k) for pid, k in self.patterns.items()}
         self._current_patterns: frozenset[str] = frozenset()
-        self._buf_nodes = np.empty(self.n_nodes)
-        self._buf_head = np.empty(self.n_nodes)
-        self._buf_e = np.empty(self.n_links)
-        self._buf_s = np.empty(self.n_links)
+        self._need_head = abs(_specific_gravity(inp.text) - 1.0) > 1e-12
+        self._rows(256)
         p.open_hydraulics()
 
     def close(self) -> None:
@@ -100,97 +102,134 @@ class Simulator:
         self._current_patterns = frozenset(patterns)
 
     # -- the run ----------------------------------------------------------------------
+    def _rows(self, n: int) -> None:
+        """(Re)allocate the per-step buffers EPANET writes into, ``n`` steps long."""
+        self._P = np.empty((n, self.n_nodes))  # EN_PRESSURE of every node
+        self._E = np.empty((n, self.n_links))  # EN_ENERGY of every link (kW; 0 when off)
+        self._H = np.empty((n, self.n_nodes)) if self._need_head else None
+        self._cap = n
+
     def run(self, trace: bool = False) -> DayRun:
-        """Run the day. EPANET errors become a failed :class:`DayRun`, never an exception."""
+        """Run the day. EPANET errors become a failed :class:`DayRun`, never an exception.
+
+        The loop only calls EPANET: each step's pressures and pump powers are written by
+        ``EN_getnodevalues`` / ``EN_getlinkvalues`` straight into a row of a preallocated
+        array; every statistic is computed afterwards, vectorised.
+        """
         t0 = time.perf_counter()
         p = self.p
-        n_p, n_j = len(self.pump_idx), len(self.junc_idx)
-        jmin = np.full(n_j, np.inf)
-        jmin_t = np.zeros(n_j, dtype=np.int64)
-        kwh = np.zeros(n_p)
-        cost = np.zeros(n_p)
-        on_s = np.zeros(n_p)
-        peak_pump = np.zeros(n_p)
-        starts = np.zeros(n_p, dtype=int)
-        prev_on: np.ndarray | None = None
-        peak_total = 0.0
+        lib, h = engine._LIB, p._h
+        t_c, dt_c = ctypes.c_long(), ctypes.c_long()
+        times: list[int] = []
+        steps_s: list[int] = []
         warnings: list[SimMessage] = []
-        rows_t, rows_on, rows_kw, rows_sens, rows_tank, rows_min = [], [], [], [], [], []
-        tank_first = tank_last = None
-        tmin = np.full(len(self.tank_idx), np.inf)
-        tmax = np.full(len(self.tank_idx), -np.inf)
         t = 0
-        steps = 0
+        by_t, by_dt = ctypes.byref(t_c), ctypes.byref(dt_c)
+        get_n, get_l, run_h, next_h = (lib.EN_getnodevalues, lib.EN_getlinkvalues,
+                                       lib.EN_runH, lib.EN_nextH)
+        PRESSURE, ENERGY, HEAD = engine.PRESSURE, engine.ENERGY, engine.HEAD
         try:
             p.init_hydraulics()
+            k = 0
+            rp, re_, rh = self._P.ctypes.data, self._E.ctypes.data, 0
+            sp, se = self._P.strides[0], self._E.strides[0]
+            if self._H is not None:
+                rh = self._H.ctypes.data
             while True:
-                t, code = p.run_hydraulics()
+                code = run_h(h, by_t)
+                t = t_c.value
                 if code:
+                    p._check(code)
                     warnings.append(SimMessage(t, code, engine.WARNINGS.get(code, engine.error_text(code))))
-                p.node_values(engine.PRESSURE, self._buf_nodes)
-                p.node_values(engine.HEAD, self._buf_head)
-                p.link_values(engine.ENERGY, self._buf_e)
-                p.link_values(engine.STATUS, self._buf_s)
-                pj = self._buf_nodes[self.junc_idx] * self._pf
-                lower = pj < jmin
-                jmin = np.where(lower, pj, jmin)
-                jmin_t = np.where(lower, t, jmin_t)
-                levels = (self._buf_head[self.tank_idx] - self.tank_elev) * self._hf
-                if tank_first is None:
-                    tank_first = levels
-                tank_last = levels
-                tmin = np.minimum(tmin, levels)
-                tmax = np.maximum(tmax, levels)
-                kw = self._buf_e[self.pump_idx]
-                on = self._buf_s[self.pump_idx] > 0.5
-                if prev_on is not None:
-                    starts += on & ~prev_on
-                prev_on = on
-                dt, code = p.next_hydraulics()
+                if k == self._cap:
+                    self._grow()
+                    rp, re_ = self._P.ctypes.data, self._E.ctypes.data
+                    if self._H is not None:
+                        rh = self._H.ctypes.data
+                get_n(h, PRESSURE, rp + k * sp)
+                get_l(h, ENERGY, re_ + k * se)
+                if rh:
+                    get_n(h, HEAD, rh + k * sp)
+                code = next_h(h, by_dt)
                 if code:
+                    p._check(code)
                     warnings.append(SimMessage(t, code, engine.WARNINGS.get(code, engine.error_text(code))))
-                steps += 1
-                if trace:
-                    rows_t.append(t)
-                    rows_on.append(on)
-                    rows_kw.append(kw.copy())
-                    rows_sens.append(self._buf_nodes[self.sensor_idx] * self._pf)
-                    rows_tank.append(levels)
-                    rows_min.append(pj.min() if n_j else np.nan)
-                if dt <= 0:
+                times.append(t)
+                steps_s.append(dt_c.value)
+                k += 1
+                if dt_c.value <= 0:
                     break
-                price = self.prices[((t + self.pstart) // self.pstep) % len(self.prices)]
-                e = kw * (dt / 3600.0)
-                kwh += e
-                cost += e * price
-                on_s += on * dt
-                peak_pump = np.maximum(peak_pump, kw)
-                peak_total = max(peak_total, float(kw.sum()))
         except engine.EpanetError as exc:
             err = SimMessage(int(t), exc.code, str(exc))
             self._reset_hydraulics()
             return self._failed(err, tuple(warnings), time.perf_counter() - t0)
-        k = int(np.argmin(jmin)) if n_j else 0
+        if t < self.duration:
+            # EPANET halts a run it cannot balance ("UNBALANCED STOP"): a failed day.
+            why = warnings[-1].text if warnings else "stopped early"
+            err = SimMessage(int(t), warnings[-1].code if warnings else 0,
+                             f"EPANET stopped the run: {why}")
+            return self._failed(err, tuple(warnings), time.perf_counter() - t0)
+        return self._summarise(k, np.array(times), np.array(steps_s, dtype=float), warnings,
+                               trace, t0)
+
+    def _grow(self) -> None:
+        old = (self._P, self._E, self._H)
+        n = self._cap
+        self._rows(2 * n)
+        self._P[:n], self._E[:n] = old[0], old[1]
+        if self._H is not None:
+            self._H[:n] = old[2]
+
+    def _summarise(self, n: int, times: np.ndarray, dts: np.ndarray, warnings: list[SimMessage],
+                   trace: bool, t0: float) -> DayRun:
+        P = self._P[:n]
+        kw = self._E[:n][:, self.pump_idx]
+        on = kw > 0.0  # an open pump draws power; a closed one (or one at shut-off head) none
+        pj = P[:, self.junc_idx] * self._pf
+        if self._H is None:  # specific gravity 1: a tank's pressure is its level
+            levels = P[:, self.tank_idx] * self._pf
+        else:
+            levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
+        # the loop ends on the state at 24:00, which lasts no time: rows [:-1] carry energy
+        hours = dts[:-1] / 3600.0
+        price = self.prices[((times[:-1] + self.pstart) // self.pstep) % len(self.prices)]
+        kw_l = kw[:-1]
+        kwh = hours @ kw_l
+        cost = (hours * price) @ kw_l
+        if n > 1:
+            peak_pump = kw_l.max(axis=0)
+            peak_total = float(kw_l.sum(axis=1).max())
+        else:
+            peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
+        starts = (on[1:] > on[:-1]).sum(axis=0)
+        on_h = hours @ on[:-1]
+        n_j = pj.shape[1]
+        if n_j:
+            kmin = pj.argmin(axis=0)
+            jmin = pj[kmin, self._jcols]
+            jmin_t = times[kmin]
+            j = int(np.argmin(jmin))
         tr = None
         if trace:
-            tr = Trace(np.array(rows_t), self.pump_ids, np.array(rows_on), np.array(rows_kw),
-                       self.sensor_ids, np.array(rows_sens).reshape(len(rows_t), -1),
-                       self.tank_ids, np.array(rows_tank).reshape(len(rows_t), -1),
-                       np.array(rows_min))
+            tr = Trace(times.copy(), self.pump_ids, on.copy(), kw.copy(), self.sensor_ids,
+                       P[:, self.sensor_idx] * self._pf, self.tank_ids, levels.copy(),
+                       pj.min(axis=1) if n_j else np.full(n, np.nan))
         pumps = tuple(PumpStats(pid, float(kwh[i]), float(cost[i]), int(starts[i]),
-                                float(on_s[i] / 3600.0), float(peak_pump[i]))
+                                float(on_h[i]), float(peak_pump[i]))
                       for i, pid in enumerate(self.pump_ids))
-        tanks = tuple(TankStats(tid, float(tank_first[i]), float(tank_last[i]), float(tmin[i]),
+        tmin, tmax = levels.min(axis=0), levels.max(axis=0)
+        tanks = tuple(TankStats(tid, float(levels[0, i]), float(levels[-1, i]), float(tmin[i]),
                                 float(tmax[i]), float(self.tank_min[i]), float(self.tank_max[i]))
-                      for i, tid in enumerate(self.tank_ids)) if tank_first is not None else ()
+                      for i, tid in enumerate(self.tank_ids))
         return DayRun(
             completed=True, error=None, warnings=tuple(warnings),
             energy_cost=float(cost.sum()), demand_cost=float(self.demand_charge * peak_total),
             pumps=pumps, tanks=tanks,
-            min_pressure_m=float(jmin[k]) if n_j else float("nan"),
-            min_pressure_node=self.junctions[k] if n_j else "",
-            min_pressure_time_s=int(jmin_t[k]) if n_j else 0,
-            junction_min_m=jmin, junction_min_time_s=jmin_t, n_steps=steps,
+            min_pressure_m=float(jmin[j]) if n_j else float("nan"),
+            min_pressure_node=self.junctions[j] if n_j else "",
+            min_pressure_time_s=int(jmin_t[j]) if n_j else 0,
+            junction_min_m=jmin if n_j else np.array([]),
+            junction_min_time_s=jmin_t if n_j else np.array([]), n_steps=n,
             wall_s=time.perf_counter() - t0, trace=tr)
 
     def _reset_hydraulics(self) -> None:
@@ -205,6 +244,11 @@ class Simulator:
         nan = float("nan")
         return DayRun(False, err, warnings, nan, nan, (), (), nan, "", 0,
                       np.array([]), np.array([]), 0, wall, None)
+
+
+def _specific_gravity(text: str) -> float:
+    m = re.search(r"^\s*SPECIFIC\s+GRAVITY\s+([-+0-9.eE]+)", text, flags=re.I | re.M)
+    return float(m.group(1)) if m else 1.0
 
 
 def _demand_charge(text: str) -> float:

@@ -1,0 +1,47 @@
+"""Independent checks for tests: WNTR's EpanetSimulator on an exported INP file."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import wntr
+
+from wdn_control.config import Feasibility
+
+
+def wntr_day(inp: Path) -> dict:
+    """Run an INP with WNTR's EPANET simulator; return pressures, tank levels, pump status."""
+    wn = wntr.network.WaterNetworkModel(str(inp))
+    with tempfile.TemporaryDirectory() as tmp:
+        res = wntr.sim.EpanetSimulator(wn).run_sim(file_prefix=str(Path(tmp) / "x"))
+    dj = [j for j in wn.junction_name_list
+          if any(d.base_value > 0 for d in wn.get_node(j).demand_timeseries_list)]
+    levels = {t: res.node["head"][t] - wn.get_node(t).elevation for t in wn.tank_name_list}
+    limits = {t: (wn.get_node(t).min_level, wn.get_node(t).max_level) for t in wn.tank_name_list}
+    return {"p": res.node["pressure"][dj], "levels": levels, "limits": limits,
+            "status": res.link["status"][wn.pump_name_list]}
+
+
+def wntr_feasible(cand: dict, base: dict, s: Feasibility) -> bool:
+    """The verdict of DESIGN §2 computed from WNTR results at report steps."""
+    base_min = base["p"].min()
+    floor = np.where(base_min >= s.service_pressure_m, s.service_pressure_m,
+                     base_min - s.pressure_allowance_m)
+    if (cand["p"].min().values < floor - 1e-3).any():
+        return False
+    for t, lv in cand["levels"].items():
+        lo, _ = cand["limits"][t]
+        if lv.min() < lo + s.tank_min_margin_m + 1e-3:
+            return False
+        b = base["levels"][t]
+        need = min(b.iloc[0] - s.tank_end_tolerance_m, b.iloc[-1])
+        if lv.iloc[-1] < need - 1e-3:
+            return False
+    if s.max_starts_per_day is not None:
+        st = cand["status"].astype(float).values > 0.5
+        starts = (st[1:] & ~st[:-1]).sum(axis=0)
+        if (starts > s.max_starts_per_day).any():
+            return False
+    return True

@@ -1,0 +1,95 @@
+"""The command line: every command has --help; evaluate prints the documented JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import DEMO, NET3_INP
+from wdn_control.reference import epanet_energy_report
+
+COMMANDS = ["info", "evaluate"]
+
+
+def _cli(*args, timeout=300):
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_help(cmd):
+    r = _cli(cmd, "--help")
+    assert r.returncode == 0 and "Usage" in r.stdout and len(r.stdout) > 100
+
+
+def test_root_help_lists_commands():
+    r = _cli("--help")
+    assert r.returncode == 0
+    for c in COMMANDS:
+        assert c in r.stdout
+
+
+def test_evaluate_json_and_export(tmp_path):
+    out = tmp_path / "base.inp"
+    r = _cli("evaluate", "--config", str(DEMO), "--json", "--export-inp", str(out))
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    for k in ("cost", "feasible", "per_scenario", "exported_inp_cost", "label"):
+        assert k in d
+    s = d["per_scenario"][0]
+    for k in ("name", "weight", "cost", "feasible", "violations"):
+        assert k in s
+    assert d["feasible"] is True
+    rep = epanet_energy_report(out)
+    assert rep.total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3)
+    assert "ENERGY     YES" in out.read_text() and "GLOBAL PATTERN" in out.read_text()
+
+
+def test_evaluate_thresholds_csv(tmp_path):
+    csv = tmp_path / "t.csv"
+    csv.write_text("pump,period,on_below_m,off_above_m\n"
+                   "10,day,8.4,9.9\n10,night,9.6,9.7\n335,day,4.1,7.2\n335,night,3.9,4.0\n")
+    out = tmp_path / "cand.inp"
+    r = _cli("evaluate", "--config", str(DEMO), "--thresholds", str(csv), "--json",
+             "--export-inp", str(out))
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert {t["pump"] for t in d["thresholds"]} == {"10", "335"}
+    assert epanet_energy_report(out).total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3)
+    assert d["cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
+    r = _cli("evaluate", "--config", str(DEMO), "--thresholds", str(csv))
+    assert r.returncode == 0 and "given thresholds" in r.stdout
+
+
+@pytest.mark.parametrize("body,expect", [
+    ("pump,period,on_below_m,off_above_m\n10,day,x,9\n", "row 1, column on_below_m"),
+    ("pump,period,on_below_m,off_above_m\n10,dusk,1,9\n", "10/dusk is not a controlled"),
+    ("pump,period,on_below_m\n10,day,1\n", "missing column(s) off_above_m"),
+    ("pump,period,on_below_m,off_above_m\n10,day,9.5,9\n", "must be below"),
+])
+def test_evaluate_bad_thresholds(tmp_path, body, expect):
+    csv = tmp_path / "t.csv"
+    csv.write_text(body)
+    r = _cli("evaluate", "--config", str(DEMO), "--thresholds", str(csv))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert str(csv) in r.stderr and expect in r.stderr, r.stderr
+
+
+def test_info_shows_tables():
+    r = _cli("info", str(NET3_INP))
+    assert r.returncode == 0, r.stderr
+    for text in ("Pumps", "Tanks", "Current control", "Candidate sensors", "335", "beside tank"):
+        assert text in r.stdout
+
+
+def test_python_m_and_script_agree():
+    from pathlib import Path
+    exe = Path(sys.executable).parent / "wdn-control"
+    assert exe.exists(), "the console script is installed beside the interpreter"
+    r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == _cli("--version").stdout.strip()

@@ -1,0 +1,102 @@
+"""Every configuration or INP mistake: a message naming file, key (or line) and what was
+expected; exit code 2; no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import NET3_INP, site_text
+from wdn_control.errors import ConfigError, NetworkError
+from wdn_control.site import load_site
+
+BAD = [
+    ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "site.network", "INP file not found"),
+    ("unknown_pump", (('id = "335"', 'id = "999"'),), "pumps[1].id", "unknown pump '999'"),
+    ("unknown_sensor", (('sensor = "40"', 'sensor = "4000"'),), "pumps[1].sensor", "unknown junction '4000'"),
+    ("empty_grid", (("lower = { min = 2.0, max = 6.0", "lower = { min = 7.0, max = 6.0"),),
+     "pumps[1].lower.max", "empty grid"),
+    ("lower_above_upper", (("lower = { min = 2.0, max = 6.0", "lower = { min = 9.0, max = 12.0"),),
+     "pumps[1].lower", "entirely at or above the upper grid"),
+    ("bad_time", (('start = "19:00", end = "23:00"', 'start = "19:00", end = "25:00"'),),
+     "tariff.blocks[2].end", 'clock time "HH:MM"'),
+    ("unknown_key", (("seed = 1", "seed = 1\nsede = 2"),), "optimizer.sede", "unknown key"),
+    ("bad_type", (("budget = 200", 'budget = "lots"'),), "optimizer.budget", "expected an integer"),
+    ("bad_acq", (('acquisition = "ei"', 'acquisition = "ucb"'),), "optimizer.acquisition", "one of ei, aei, lcb"),
+    ("bad_step", (("step = 0.1 }\n\n# Pump 335", "step = 0.3 }\n\n# Pump 335"),), "pumps[0].upper.step",
+     "divides max - min"),
+    ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "tariff.blocks",
+     "without gaps"),
+    ("bypass", (('bypass = ["330"]', 'bypass = ["331x"]'),), "pumps[1].bypass", "unknown link"),
+]
+
+
+@pytest.mark.parametrize("name,edits,key,expect", BAD, ids=[b[0] for b in BAD])
+def test_config_mistakes(tmp_path, name, edits, key, expect):
+    p = tmp_path / "site.toml"
+    p.write_text(site_text(*edits))
+    with pytest.raises(ConfigError) as ei:
+        load_site(p)
+    msg = str(ei.value)
+    assert str(p) in msg and f"[{key}]" in msg and expect in msg, msg
+
+
+def test_missing_config_file(tmp_path):
+    with pytest.raises(ConfigError, match="file not found"):
+        load_site(tmp_path / "nope.toml")
+
+
+def test_not_toml(tmp_path):
+    p = tmp_path / "site.toml"
+    p.write_text("[site\nname=")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_site(p)
+
+
+def _inp_variant(tmp_path, kind: str):
+    src = NET3_INP.read_text()
+    p = tmp_path / f"{kind}.inp"
+    if kind == "truncated":
+        p.write_text(src[: len(src) // 3])
+    elif kind == "malformed":
+        p.write_text(src.replace("[PIPES]\n", "[PIPES]\n 9999  NOPE  10  100 12 100\n", 1))
+    elif kind == "garbage":
+        p.write_text("this is not an EPANET file\n")
+    return p
+
+
+@pytest.mark.parametrize("kind,expect", [
+    ("truncated", "line "), ("malformed", "line 116: Error 203: undefined node NOPE"),
+    ("garbage", "no network found"), ("missing", "INP file not found")])
+def test_bad_inp(tmp_path, kind, expect):
+    p = _inp_variant(tmp_path, kind) if kind != "missing" else tmp_path / "missing.inp"
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(site_text((str(NET3_INP), str(p))))
+    exc = ConfigError if kind == "missing" else NetworkError
+    with pytest.raises(exc) as ei:
+        load_site(cfg)
+    assert str(p) in str(ei.value) and expect in str(ei.value), str(ei.value)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_cli_config_error_exit_2_no_traceback(tmp_path):
+    p = tmp_path / "site.toml"
+    p.write_text(site_text(('id = "335"', 'id = "999"')))
+    r = _cli("evaluate", "--config", str(p))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr + r.stdout
+    assert "pumps[1].id" in r.stderr and "unknown pump" in r.stderr
+
+
+def test_cli_bad_inp_exit_2_no_traceback(tmp_path):
+    p = _inp_variant(tmp_path, "malformed")
+    r = _cli("info", str(p))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr + r.stdout
+    assert "undefined node NOPE" in r.stderr and "line 116" in r.stderr
