@@ -118,6 +118,58 @@ def evaluate(
         ev.close()
 
 
+@app.command()
+def optimize(
+    config: Path = typer.Option(..., "--config", help="The site TOML file."),
+    budget: Optional[int] = typer.Option(None, "--budget", min=0,
+                                         help="Evaluations after the initial design (default: the config's)."),
+    acquisition: Optional[str] = typer.Option(None, "--acquisition",
+                                              help="ei, aei, lcb or random (default: the config's)."),
+    mode: Optional[str] = typer.Option(None, "--mode", help="discrete or relaxed (default: the config's)."),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Random seed (default: the config's)."),
+    out_dir: Path = typer.Option(Path("runs/latest"), "--out", help="The run folder to write."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run whose log is in --out."),
+) -> None:
+    """Learn thresholds with random-forest SMBO; write run.json, the log and the exports."""
+    from wdn_control.pipeline import optimize_job
+    from wdn_control.render import OptimizeProgress
+    from wdn_control.site import load_site
+
+    try:
+        if acquisition is not None and acquisition not in ("ei", "aei", "lcb", "random"):
+            raise WdnError(f"--acquisition: expected ei, aei, lcb or random, got {acquisition!r}")
+        if mode is not None and mode not in ("discrete", "relaxed"):
+            raise WdnError(f"--mode: expected discrete or relaxed, got {mode!r}")
+        site = load_site(config)
+        o = site.cfg.optimizer
+        total = o.initial_design + (o.budget if budget is None else budget)
+        with OptimizeProgress(out, total, site.cfg.currency) as prog:
+            outcome = optimize_job(site, out_dir, budget=budget, acquisition=acquisition,
+                                   mode=mode, seed=seed, resume=resume, on_eval=prog.update)
+    except WdnError as exc:
+        _fail(exc)
+    from wdn_control.render import render_run
+
+    render_run(out, outcome)
+
+
+@app.command()
+def export(
+    run_dir: Path = typer.Option(..., "--run", help="A run folder written by optimize."),
+    fmt: str = typer.Option(..., "--format", help="rules (the [RULES] block), inp or scada."),
+    out_path: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: in the run folder)."),
+    unit: Optional[str] = typer.Option(None, "--unit", help="SCADA pressure unit: m, bar or psi."),
+) -> None:
+    """Export a run's thresholds as EPANET [RULES], a standalone INP, or a SCADA CSV."""
+    from wdn_control.export import export_from_run
+
+    try:
+        path = export_from_run(run_dir, fmt, out_path, unit)
+    except WdnError as exc:
+        _fail(exc)
+    out.print(f"wrote {path}")
+
+
 def main() -> None:
     """Entry point of the ``wdn-control`` script."""
     app()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from dataclasses import dataclass
@@ -71,3 +72,78 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
     text = ev.inp_text(x)
     out = write_atomic(export_inp, text.text) if export_inp is not None else None
     return EvaluateOutcome(res, base, out, inp_cost(site, text)), ev
+
+
+@dataclass(frozen=True)
+class OptimizeOutcome:
+    """What ``optimize`` did: the run folder, its run.json content, how it stopped."""
+
+    folder: Path
+    run: dict[str, Any]
+    stopped: str
+    resumed: int
+
+
+def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
+                 acquisition: str | None = None, mode: str | None = None,
+                 seed: int | None = None, resume: bool = False,
+                 on_eval: Any = None, deadline_s: float | None = None,
+                 warm: list[np.ndarray] | None = None) -> OptimizeOutcome:
+    """Learn thresholds for a site; write run.json, the evaluation log and the exports.
+
+    Parameters
+    ----------
+    site : the site.
+    out_dir : the run folder (created).
+    budget, acquisition, mode, seed : override the site config's optimizer settings.
+    resume : continue the run whose log is in ``out_dir``.
+    on_eval : progress callback ``(record, result_or_None)``.
+    deadline_s : stop after this many seconds with the best so far.
+    warm : points that join the initial design (warm start).
+    """
+    import time
+    from dataclasses import replace
+
+    from wdn_control.optimize.loop import best_record, best_seen, run_loop
+    from wdn_control.optimize.maximizer import FocusSearch
+    from wdn_control.optimize.optimizer import make_optimizer
+    from wdn_control.optimize.space import SearchSpace
+    from wdn_control.runfile import LOG, RUN_JSON, build_run
+
+    o = site.cfg.optimizer
+    o = replace(o, budget=o.budget if budget is None else budget,
+                acquisition=o.acquisition if acquisition is None else acquisition,
+                mode=o.mode if mode is None else mode, seed=o.seed if seed is None else seed)
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    with Evaluator(site.cfg, site.info) as ev:
+        base = ev.baseline(trace=True)
+        space = SearchSpace(ev.space, discrete=o.mode == "discrete")
+        opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
+                             **({} if o.acquisition == "random" else dict(
+                                 n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
+                                 focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts))))
+        n_init = len(opt.initial)
+        deadline = time.monotonic() + deadline_s if deadline_s else None
+        loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume)
+        rec = best_record(loop.records)
+        best = exported = None
+        if rec is not None:
+            best = ev.evaluate(np.array(rec.trial.x), trace=True, label="optimised")
+            exported = inp_cost(site, ev.inp_text(np.array(rec.trial.x)))
+        run = build_run(
+            network=site.info.path.name, config_hash=site.cfg.config_hash, mode=o.mode,
+            acquisition=o.acquisition, seed=o.seed, currency=site.cfg.currency,
+            scenarios=[{"name": s.name, "weight": s.weight} for s in ev.scenarios],
+            best_seen=best_seen(loop.records), baseline=base, best=best,
+            exported_inp_cost=exported, space=ev.space,
+            extra={"site": site.cfg.name, "config_path": str(site.cfg.path),
+                   "flow_units": site.info.flow_units, "initial_design": n_init, "budget": o.budget,
+                   "stopped": loop.stopped, "resumed_evaluations": loop.resumed,
+                   "feasible_evaluations": sum(r.trial.feasible for r in loop.records),
+                   "coordinates": list(ev.space.names)})
+        write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
+        if best is not None:
+            from wdn_control.export import write_exports
+            write_exports(site, ev, run, folder)
+    return OptimizeOutcome(folder, run, loop.stopped, loop.resumed)

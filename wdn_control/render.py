@@ -53,3 +53,60 @@ def render_evaluation(con: Console, site: Any, outcome: Any) -> None:
     if outcome.exported_inp is not None:
         con.print(f"wrote {outcome.exported_inp} (its cost under the evaluator: "
                   f"{outcome.exported_inp_cost:.2f} {cur}/day)")
+
+
+class OptimizeProgress:
+    """A rich progress bar: evaluations done, best seen, share feasible, ETA."""
+
+    def __init__(self, con: Console, total: int, currency: str) -> None:
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                   TimeElapsedColumn, TimeRemainingColumn)
+
+        self.currency = currency
+        self.best = float("inf")
+        self.n = self.feasible = 0
+        self.progress = Progress(
+            TextColumn("[bold]optimising[/]"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("best {task.fields[best]}"), TextColumn("feasible {task.fields[share]}"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=con)
+        self.task = self.progress.add_task("opt", total=total, best="-", share="-")
+
+    def __enter__(self) -> "OptimizeProgress":
+        self.progress.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.stop()
+
+    def update(self, rec: Any, res: Any) -> None:
+        t = rec.trial
+        self.n += 1
+        if t.feasible:
+            self.feasible += 1
+            self.best = min(self.best, t.cost)
+        best = f"{self.best:.2f} {self.currency}" if self.best < float("inf") else "-"
+        self.progress.update(self.task, advance=1, best=best,
+                             share=f"{100 * self.feasible / self.n:.0f}%")
+
+
+def render_run(con: Console, outcome: Any) -> None:
+    """Summary after ``optimize``."""
+    run = outcome.run
+    cur = run["currency"]
+    con.print(f"run folder: {outcome.folder}  ({run['evaluations']} evaluations, "
+              f"{run['feasible_evaluations']} feasible; stopped: {outcome.stopped}"
+              + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
+    con.print(f"current control: {run['baseline']['cost']:.2f} {cur}/day")
+    if run["best"] is None:
+        con.print("[red]no feasible thresholds found[/]: nothing exported")
+        return
+    sv = run["savings"]
+    con.print(f"optimised: {run['best']['cost']:.2f} {cur}/day; saving {sv['per_day']:.2f} "
+              f"{cur}/day ({sv['percent']:.1f} %), {sv['per_year']:.0f} {cur}/year")
+    t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)
+    for c in ("pump", "period", "sensor", "window", "ON below", "OFF above"):
+        t.add_column(c)
+    for th in run["best"]["thresholds"]:
+        t.add_row(th["pump"], th["period"], th["sensor"], f"{th['start']}-{th['end']}",
+                  f"{th['on_below_m']:.2f}", f"{th['off_above_m']:.2f}")
+    con.print(t)

@@ -1,0 +1,224 @@
+"""The optimizer: c2 always holds, focus search finds known optima, SMBO improves on the
+demo and its result is confirmed independently; runs are reproducible and resumable."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import DEMO
+from wdn_control.config import Grid, Period, PumpControl
+from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.optimizer import SMBO, Trial, make_optimizer
+from wdn_control.optimize.space import SearchSpace
+from wdn_control.problem import ThresholdSpace
+from wdn_control.reference import epanet_energy_report
+from wdn_control.thresholds_io import read_thresholds_csv
+
+DAY = (Period("day", 6 * 3600, 23 * 3600), Period("night", 23 * 3600, 6 * 3600))
+
+
+def toy_space(overlap: bool = True) -> ThresholdSpace:
+    """Two pumps, day/night; grids overlap so that c2 binds."""
+    lo = Grid(2.0, 6.0, 0.5) if overlap else Grid(2.0, 3.0, 0.5)
+    return ThresholdSpace((PumpControl("A", "s1", DAY, lo, Grid(3.0, 7.0, 0.5)),
+                           PumpControl("B", "s2", DAY, Grid(10.0, 14.0, 0.25), Grid(11.0, 15.0, 0.25))))
+
+
+def toy_eval(x: np.ndarray) -> tuple[float, bool]:
+    """A cheap objective with a hidden constraint: feasible when gaps are wide enough."""
+    tau = len(x) // 2
+    gap = x[tau:] - x[:tau]
+    return float(np.sum((x - 5.0) ** 2) / 10 + np.sum(1.0 / gap)), bool(np.all(gap > 0.9))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), discrete=st.booleans(), acq=st.sampled_from(["ei", "aei", "lcb", "random"]))
+def test_c2_never_violated(seed, discrete, acq):
+    space = SearchSpace(toy_space(), discrete)
+    opt = make_optimizer(space, acq, seed, 6, focus=FocusSearch(60, 2, 2)) if acq != "random" \
+        else make_optimizer(space, acq, seed, 6)
+    for _ in range(14):
+        p = opt.ask()
+        assert space.space.satisfies_c2(p.x), p.x
+        assert space.space.in_bounds(p.x)
+        if discrete:
+            assert space.space.on_grid(p.x)
+        cost, feas = toy_eval(p.x)
+        opt.tell(Trial(tuple(p.x), cost, feas, p.phase))
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 10_000), discrete=st.booleans())
+def test_samples_valid(seed, discrete):
+    space = SearchSpace(toy_space(), discrete)
+    rng = np.random.default_rng(seed)
+    for X in (space.lhs(50, rng), space.uniform(50, rng)):
+        assert all(space.valid(x) for x in X)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_focus_search_finds_known_optimum_mixed(seed):
+    """Pump A on a 0.5 m grid (discrete levels), pump B continuous: a separable quadratic
+    whose optimum is a valid grid point for A."""
+    whole = (Period("all", 0, 86400),)
+    ts = ThresholdSpace((PumpControl("A", "s1", whole, Grid(2.0, 6.0, 0.5), Grid(3.0, 7.0, 0.5)),
+                         PumpControl("B", "s2", (Period("all", 0, 86400),), Grid(10.0, 14.0, 0.25),
+                                     Grid(11.0, 15.0, 0.25))))
+    space = SearchSpace(ts, (True, False))
+    target = np.array([4.0, 12.1, 5.0, 12.8])
+    assert space.valid(target)
+
+    def f(X):
+        return -np.sum((X - target) ** 2, axis=1)
+
+    x, v = FocusSearch(1000, 5, 3).maximize(f, space, np.random.default_rng(seed))
+    d = space.coord_discrete
+    np.testing.assert_array_equal(x[d], target[d])
+    np.testing.assert_allclose(x[~d], target[~d], atol=0.05)
+
+
+def test_focus_search_shrinks_numeric_ranges_by_half():
+    space = SearchSpace(toy_space(), False)
+    r0 = space.full_region()
+    best = space.lhs(1, np.random.default_rng(0))[0]
+    r1 = FocusSearch._shrink(r0, best, space, np.random.default_rng(0))
+    w0, w1 = r0.hi - r0.lo, r1.hi - r1.lo
+    assert np.all(w1 <= w0 / 2 + 1e-12)
+    assert np.all((r1.lo <= best) & (best <= r1.hi))
+
+
+def test_lhs_initial_design_is_latin():
+    """Each lower threshold's LHS strata are all hit once (here: relaxed, 8 points)."""
+    space = SearchSpace(toy_space(overlap=False), discrete=False)
+    X = space.lhs(8, np.random.default_rng(0))
+    sp = space.space
+    u = (X[:, 0] - sp.lower_bounds[0]) / (min(sp.upper_bounds[0], sp.upper_bounds[4] - 0.01) - sp.lower_bounds[0])
+    assert sorted(np.floor(u * 8).astype(int)) == list(range(8))
+
+
+def test_smbo_beats_random_on_toy():
+    """At the same budget and initial design, EI's best is no worse than random search's
+    on average over seeds (a cheap check that the model is used)."""
+    res = {"ei": [], "random": []}
+    for seed in range(4):
+        for acq in res:
+            space = SearchSpace(toy_space(), True)
+            opt = make_optimizer(space, acq, seed, 8, **({} if acq == "random" else
+                                                         {"focus": FocusSearch(300, 3, 2)}))
+            best = np.inf
+            for _ in range(40):
+                p = opt.ask()
+                c, f = toy_eval(p.x)
+                opt.tell(Trial(tuple(p.x), c, f, p.phase))
+                if f:
+                    best = min(best, c)
+            res[acq].append(best)
+    assert np.mean(res["ei"]) <= np.mean(res["random"])
+
+
+def test_explores_when_nothing_feasible():
+    space = SearchSpace(toy_space(), True)
+    opt = SMBO(space, "ei", 0, [], focus=FocusSearch(100, 2, 1))
+    x0 = space.lhs(3, np.random.default_rng(0))
+    for x in x0:
+        opt.tell(Trial(tuple(x), float("nan"), False, "initial"))
+    p = opt.ask()
+    assert p.phase == "explore" and "no feasible evaluation yet" in p.note
+    assert space.valid(p.x)
+
+
+def _cli(*args, **kw):
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, env=env, **kw)
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r"
+    r = _cli("optimize", "--config", str(DEMO), "--budget", "30", "--seed", "3", "--out", str(out),
+             timeout=600)
+    assert r.returncode == 0, r.stderr
+    return out, json.loads((out / "run.json").read_text())
+
+
+def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
+    out, run = demo_run
+    assert run["evaluations"] == 40 and len(run["best_seen"]) == 40
+    assert run["best"]["feasible"] and run["baseline"]["feasible"]
+    assert run["best"]["cost"] < run["baseline"]["cost"]
+    assert run["savings"]["per_day"] == pytest.approx(run["baseline"]["cost"] - run["best"]["cost"], abs=1e-3)
+    # best seen is the running minimum of the feasible costs in the log
+    log = [json.loads(l) for l in (out / "evaluations.jsonl").read_text().splitlines()]
+    assert [r["i"] for r in log] == list(range(40))
+    for rec in log:
+        assert set(rec) >= {"x", "cost", "feasible", "reasons", "wall_s", "phase"}
+        assert rec["feasible"] or rec["reasons"]
+    running = np.minimum.accumulate([r["cost"] if r["feasible"] else np.inf for r in log])
+    np.testing.assert_allclose([np.inf if v is None else v for v in run["best_seen"]], running)
+    # independently: EPANET 2.3's report on the exported INP, and a fresh evaluator on the
+    # thresholds read back from the SCADA export
+    assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(run["best"]["cost"], rel=1e-3)
+    from wdn_control.simulation.evaluator import Evaluator
+    with Evaluator(demo_site.cfg, demo_site.info) as ev:
+        x = read_thresholds_csv(out / "scada.csv", ev.space)
+        again = ev.evaluate(x)
+        assert again.feasible and again.cost == pytest.approx(run["best"]["cost"], rel=1e-9)
+
+
+def test_same_seed_same_run(demo_run, tmp_path):
+    out, run = demo_run
+    r = _cli("optimize", "--config", str(DEMO), "--budget", "30", "--seed", "3", "--out",
+             str(tmp_path / "again"), timeout=600)
+    assert r.returncode == 0, r.stderr
+    again = json.loads((tmp_path / "again" / "run.json").read_text())
+    assert again["best_seen"] == run["best_seen"]
+    assert again["best"]["thresholds"] == run["best"]["thresholds"]
+
+
+def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
+    out = tmp_path / "r"
+    env = {**os.environ, "COLUMNS": "200"}
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "optimize", "--config", str(DEMO),
+                          "--budget", "200", "--out", str(out)], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = out / "evaluations.jsonl"
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        if log.exists() and len(log.read_text().splitlines()) >= 14:
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    run = json.loads((out / "run.json").read_text())
+    n = len(log.read_text().splitlines())
+    assert run["stopped"] == "interrupted" and run["evaluations"] == n >= 14
+    # resume to a smaller total: the log grows to exactly initial + budget, no index twice
+    r = _cli("optimize", "--config", str(DEMO), "--budget", str(n + 5 - 10), "--out", str(out),
+             "--resume", timeout=600)
+    assert r.returncode == 0, r.stderr
+    idx = [json.loads(l)["i"] for l in log.read_text().splitlines()]
+    assert idx == list(range(n + 5))
+    run2 = json.loads((out / "run.json").read_text())
+    assert run2["resumed_evaluations"] == n and run2["evaluations"] == n + 5
+
+
+def test_output_folder_with_a_log_is_not_overwritten(demo_run):
+    out, run = demo_run
+    before = (out / "evaluations.jsonl").read_text()
+    r = _cli("optimize", "--config", str(DEMO), "--budget", "5", "--out", str(out), timeout=300)
+    assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
+    assert (out / "evaluations.jsonl").read_text() == before

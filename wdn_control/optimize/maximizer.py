@@ -1,0 +1,59 @@
+"""Focus search (mlrMBO ``infillOptFocus``), the paper's acquisition maximiser.
+
+For each of ``restarts`` and each of ``maxit`` iterations: draw ``points`` candidates (a
+Latin hypercube over the current region), keep the best; then shrink every numeric range
+to best +/- range/4 (half the width, clipped to the bounds) and, for each discrete
+coordinate, drop one random level that the best point does not use. Return the best over
+all restarts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from wdn_control.optimize.space import Region, SearchSpace
+
+
+@dataclass(frozen=True)
+class FocusSearch:
+    """Settings of the maximiser."""
+
+    points: int = 1000
+    maxit: int = 5
+    restarts: int = 3
+
+    def maximize(self, f: Callable[[np.ndarray], np.ndarray], space: SearchSpace,
+                 rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """The point with the largest ``f`` (``f`` maps (n, d) -> (n,); -inf excludes)."""
+        best_x, best_v = None, -np.inf
+        for _ in range(self.restarts):
+            region = space.full_region()
+            for _ in range(self.maxit):
+                X = space.lhs(self.points, rng, region)
+                v = f(X)
+                i = int(np.argmax(v))
+                if v[i] > best_v or best_x is None:
+                    best_x, best_v = X[i].copy(), float(v[i])
+                region = self._shrink(region, X[i], space, rng)
+        return best_x, best_v
+
+    @staticmethod
+    def _shrink(region: Region, best: np.ndarray, space: SearchSpace,
+                rng: np.random.Generator) -> Region:
+        width = region.hi - region.lo
+        lo = np.maximum(space.space.lower_bounds, best - width / 4)
+        hi = np.minimum(space.space.upper_bounds, best + width / 4)
+        levels = []
+        for i, (lv, b) in enumerate(zip(region.levels, best)):
+            if lv is None:  # numeric: keep the halved range
+                levels.append(None)
+                continue
+            lo[i], hi[i] = region.lo[i], region.hi[i]
+            others = np.flatnonzero(np.abs(lv - b) > 1e-9)
+            if lv.size > 1 and others.size:
+                lv = np.delete(lv, rng.choice(others))
+            levels.append(lv)
+        return Region(lo, hi, tuple(levels))

@@ -1,0 +1,188 @@
+"""Ask/tell optimizers: random-forest SMBO (EI, AEI, LCB) and random search.
+
+Both take the same calls: ``ask()`` returns the next point to evaluate, ``tell(trial)``
+records what the evaluation found. A failed or infeasible evaluation is data (the
+feasibility model learns from it), never an exception. Every random draw of proposal
+``i`` comes from a generator seeded with ``(seed, i)``, so that a run resumed from its
+log proposes exactly what the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from wdn_control.optimize.acquisition import (augmented_expected_improvement, effective_best,
+                                              expected_improvement, lower_confidence_bound)
+from wdn_control.optimize.feasible_region import FeasibleRegion
+from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.space import SearchSpace
+from wdn_control.optimize.surrogate import ForestSurrogate
+
+log = logging.getLogger("wdn_control.optimize")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One evaluation as the optimizer sees it (cost in currency/day, nan if failed)."""
+
+    x: tuple[float, ...]
+    cost: float
+    feasible: bool
+    phase: str = "smbo"  # "initial" | "warm" | "smbo" | "random"
+    reasons: tuple[str, ...] = ()
+    wall_s: float = 0.0
+    acquisition: float | None = None
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """What ``ask`` returns: the point, its phase, and why (for the log)."""
+
+    x: np.ndarray
+    phase: str
+    acquisition: float | None = None
+    note: str = ""
+
+
+@dataclass
+class _History:
+    trials: list[Trial] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        X = np.array([t.x for t in self.trials], dtype=float)
+        y = np.array([t.cost for t in self.trials], dtype=float)
+        f = np.array([t.feasible for t in self.trials], dtype=bool)
+        return X, y, f
+
+
+class RandomSearch:
+    """Uniform valid points: the honest baseline, behind the same interface."""
+
+    name = "random"
+
+    def __init__(self, space: SearchSpace, seed: int, initial: list[np.ndarray] | None = None) -> None:
+        self.space, self.seed = space, seed
+        self.history = _History()
+        self.initial = [np.asarray(x, float) for x in (initial or [])]
+
+    def _rng(self) -> np.random.Generator:
+        return np.random.default_rng([self.seed, len(self.history.trials)])
+
+    def ask(self) -> Proposal:
+        n = len(self.history.trials)
+        if n < len(self.initial):
+            return Proposal(self.initial[n], "initial")
+        return Proposal(self.space.uniform(1, self._rng())[0], "random")
+
+    def tell(self, trial: Trial) -> None:
+        self.history.trials.append(trial)
+
+
+class SMBO(RandomSearch):
+    """Random-forest SMBO with a learned feasible region (paper §2-§4.2).
+
+    Parameters
+    ----------
+    space : the search space (discrete grid or relaxed box).
+    acquisition : ``ei``, ``aei`` or ``lcb``.
+    seed : the run's seed.
+    initial : the initial design (LHS, plus warm-start points).
+    n_trees, lcb_beta, aei_noise, focus : the method's knobs.
+    """
+
+    def __init__(self, space: SearchSpace, acquisition: str, seed: int,
+                 initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
+                 aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch()) -> None:
+        super().__init__(space, seed, initial)
+        if acquisition not in ("ei", "aei", "lcb"):
+            raise ValueError(f"unknown acquisition {acquisition!r}")
+        self.name = acquisition
+        self.acq = acquisition
+        self.n_trees = n_trees
+        # mlrMBO: beta 1 for all-numeric spaces, 2 otherwise
+        self.beta = lcb_beta if lcb_beta is not None else (1.0 if not space.coord_discrete.any() else 2.0)
+        self.noise = aei_noise
+        self.focus = focus
+        self.region = FeasibleRegion(space.space.lower_bounds, space.space.upper_bounds)
+
+    def ask(self) -> Proposal:
+        n = len(self.history.trials)
+        if n < len(self.initial):
+            return Proposal(self.initial[n], "initial")
+        rng = self._rng()
+        X, y, feas = self.history.arrays()
+        self.region.fit(X, feas)
+        seen = {tuple(np.round(r, 9)) for r in X}
+        if not feas.any():
+            note = "no feasible evaluation yet: exploring far from the infeasible ones"
+            log.info(note)
+            x, v = self.focus.maximize(lambda C: self._novelty(C, X, seen), self.space, rng)
+            return Proposal(x, "explore", v, note)
+        note = ("no infeasible evaluation yet: acquisition maximised over the whole space"
+                if self.region.state == "all_feasible" else "")
+        if note:
+            log.info(note)
+        model = ForestSurrogate(self.n_trees, seed=int(rng.integers(2**31 - 1))).fit(X[feas], y[feas])
+        ref = self._reference(model, X[feas], y[feas])
+
+        def f(C: np.ndarray) -> np.ndarray:
+            mu, sd = model.predict(C)
+            if self.acq == "ei":
+                a = expected_improvement(mu, sd, ref)
+            elif self.acq == "aei":
+                a = augmented_expected_improvement(mu, sd, ref, self.noise)
+            else:
+                a = lower_confidence_bound(mu, sd, self.beta)
+            a = np.where(self.region.score(C) > 0, a, -np.inf)
+            return self._exclude_seen(C, a, seen)
+
+        x, v = self.focus.maximize(f, self.space, rng)
+        if not np.isfinite(v):
+            # nothing predicted feasible and new: the most feasible-looking unseen point
+            note = "no candidate predicted feasible: taking the one the classifier trusts most"
+            log.info(note)
+            x, v = self.focus.maximize(lambda C: self._exclude_seen(C, self.region.score(C), seen),
+                                       self.space, rng)
+            return Proposal(x, "explore", v, note)
+        return Proposal(x, "smbo", v, note)
+
+    def _reference(self, model: ForestSurrogate, Xf: np.ndarray, yf: np.ndarray) -> float:
+        if self.acq == "aei":
+            mu, sd = model.predict(Xf)
+            return effective_best(mu, sd)
+        return float(yf.min())
+
+    @staticmethod
+    def _exclude_seen(C: np.ndarray, a: np.ndarray, seen: set) -> np.ndarray:
+        """A deterministic simulator repeats itself: never propose an evaluated point."""
+        if not seen:
+            return a
+        dup = np.array([tuple(np.round(r, 9)) in seen for r in C])
+        return np.where(dup, -np.inf, a)
+
+    def _novelty(self, C: np.ndarray, X: np.ndarray, seen: set) -> np.ndarray:
+        lo, hi = self.space.space.lower_bounds, self.space.space.upper_bounds
+        span = np.where(hi > lo, hi - lo, 1.0)
+        d = cdist((C - lo) / span, (X - lo) / span).min(axis=1)
+        return self._exclude_seen(C, d, seen)
+
+
+def initial_design(space: SearchSpace, n: int, seed: int,
+                   warm: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Warm-start points first (repaired onto the space), then an ``n``-point LHS."""
+    pts = [space.repair(np.asarray(w, float)) for w in (warm or [])]
+    lhs = space.lhs(n, np.random.default_rng([seed, 10**6]))
+    return pts + [p for p in lhs]
+
+
+def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: int,
+                   warm: list[np.ndarray] | None = None, **knobs) -> RandomSearch:
+    """The optimizer of a run: SMBO for ``ei|aei|lcb``, random search for ``random``."""
+    init = initial_design(space, n_initial, seed, warm)
+    if acquisition == "random":
+        return RandomSearch(space, seed, init)
+    return SMBO(space, acquisition, seed, init, **knobs)

@@ -1,0 +1,115 @@
+"""The search space of the optimizer: grid (discrete) or box (relaxed), always with c2.
+
+Points are drawn from a *region* -- per coordinate, an interval (relaxed) or a set of
+allowed grid levels (discrete) -- through one map from the unit cube: for pair ``j`` the
+lower threshold takes quantile ``u[j]`` of its region, and the upper threshold takes
+quantile ``u[j + tau]`` of the part of its region that lies above the lower one. Every
+point so drawn satisfies ``on_below < off_above`` (c2) by construction, and a Latin
+hypercube in ``u`` stays a Latin hypercube coordinate by coordinate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import qmc
+
+from wdn_control.problem import MIN_GAP_M, ThresholdSpace
+
+
+@dataclass(frozen=True)
+class Region:
+    """Where candidates may be drawn: per coordinate, the allowed grid levels (discrete)
+    or, where ``levels[i]`` is None, the interval ``[lo[i], hi[i]]`` (relaxed)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    levels: tuple[np.ndarray | None, ...]
+
+
+class SearchSpace:
+    """Sampling, LHS and repair on a site's thresholds.
+
+    Parameters
+    ----------
+    space : the site's threshold space.
+    discrete : True for the paper's grid (c1), False for the relaxed box; or one flag per
+        pair (pump x period) for a mixed space.
+    """
+
+    def __init__(self, space: ThresholdSpace, discrete: bool | tuple[bool, ...]) -> None:
+        self.space = space
+        self.tau = space.tau
+        self.dim = space.dim
+        flags = (discrete,) * self.tau if isinstance(discrete, bool) else tuple(discrete)
+        if len(flags) != self.tau:
+            raise ValueError(f"expected {self.tau} discreteness flags, got {len(flags)}")
+        self.pair_discrete = flags
+        self.coord_discrete = np.array(flags + flags, dtype=bool)
+        self.discrete = all(flags)
+
+    def full_region(self) -> Region:
+        sp = self.space
+        return Region(sp.lower_bounds.copy(), sp.upper_bounds.copy(),
+                      tuple(np.array(lv) if d else None
+                            for lv, d in zip(sp.levels, self.coord_discrete)))
+
+    # -- the map from the unit cube --------------------------------------------------------
+    def from_unit(self, u: np.ndarray, region: Region | None = None) -> np.ndarray:
+        """Unit-cube points (n, d) -> valid points (n, d) in ``region`` where possible."""
+        region = region or self.full_region()
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        tau = self.tau
+        x = np.empty_like(u)
+        for j in range(tau):
+            k = j + tau
+            if self.pair_discrete[j]:
+                lo_lv, hi_lv = region.levels[j], region.levels[k]
+                # a lower level needs some upper level above it
+                ok_lo = lo_lv[lo_lv < hi_lv.max() - 1e-9]
+                if ok_lo.size == 0:  # region of the pair collapsed: use the whole grid
+                    lo_lv = np.array(self.space.levels[j])
+                    hi_lv = np.array(self.space.levels[k])
+                    ok_lo = lo_lv[lo_lv < hi_lv.max() - 1e-9]
+                a = ok_lo[np.minimum((u[:, j] * ok_lo.size).astype(int), ok_lo.size - 1)]
+                x[:, j] = a
+                hs = np.sort(hi_lv)
+                first = np.searchsorted(hs, a + 1e-9, side="left")  # first level above a
+                count = hs.size - first  # >= 1 by the choice of ok_lo
+                pick = first + np.minimum((u[:, k] * count).astype(int), count - 1)
+                x[:, k] = hs[pick]
+            else:
+                lo_a, lo_b = region.lo[j], min(region.hi[j], region.hi[k] - MIN_GAP_M)
+                if lo_b < lo_a:
+                    lo_a, lo_b = self.space.lower_bounds[j], min(
+                        self.space.upper_bounds[j], self.space.upper_bounds[k] - MIN_GAP_M)
+                a = lo_a + u[:, j] * (lo_b - lo_a)
+                x[:, j] = a
+                b_lo = np.maximum(region.lo[k], a + MIN_GAP_M)
+                b_hi = np.maximum(region.hi[k], b_lo)
+                x[:, k] = b_lo + u[:, k] * (b_hi - b_lo)
+        return x
+
+    def lhs(self, n: int, rng: np.random.Generator, region: Region | None = None) -> np.ndarray:
+        """``n`` valid points from a Latin hypercube (``scipy.stats.qmc``)."""
+        u = qmc.LatinHypercube(d=self.dim, rng=rng).random(n)
+        return self.from_unit(u, region)
+
+    def uniform(self, n: int, rng: np.random.Generator, region: Region | None = None) -> np.ndarray:
+        """``n`` valid points, independent uniform draws."""
+        return self.from_unit(rng.random((n, self.dim)), region)
+
+    def repair(self, x: np.ndarray) -> np.ndarray:
+        """Any point of the box -> the nearest valid point (grid where discrete, c2)."""
+        x = np.asarray(x, dtype=float)
+        on_grid = self.space.repair(x, discrete=True)
+        free = self.space.repair(x, discrete=False)
+        return np.where(self.coord_discrete, on_grid, free)
+
+    def valid(self, x: np.ndarray) -> bool:
+        x = np.asarray(x, dtype=float)
+        ok = self.space.satisfies_c2(x) and self.space.in_bounds(x)
+        grid = all(np.min(np.abs(lv - v)) < 1e-7
+                   for lv, v, d in zip(self.space.levels, x, self.coord_discrete) if d)
+        return ok and grid

@@ -1,0 +1,35 @@
+"""Random-forest surrogate (paper §2.1): ``mu`` the forest mean, ``sigma`` the spread of
+the trees' predictions, as SMAC does. Trained on feasible evaluations only."""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.ensemble import RandomForestRegressor
+
+
+class ForestSurrogate:
+    """scikit-learn random forest with a per-point mean and standard deviation.
+
+    Parameters
+    ----------
+    n_trees : number of trees.
+    seed : random state of the forest (bootstrap, feature draws).
+    max_features : share of features tried at each split (1/3, R randomForest's
+        regression default that mlrMBO inherits).
+    """
+
+    def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3) -> None:
+        self.model = RandomForestRegressor(n_estimators=n_trees, max_features=max_features,
+                                           random_state=seed, n_jobs=1)
+        self.fitted = False
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> "ForestSurrogate":
+        self.model.fit(np.asarray(X, dtype=float), np.asarray(y, dtype=float))
+        self.fitted = True
+        return self
+
+    def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and spread (population standard deviation) of the trees' predictions."""
+        X = np.asarray(X, dtype=np.float32)  # the trees' own dtype: no per-tree conversion
+        per_tree = np.stack([t.predict(X, check_input=False) for t in self.model.estimators_])
+        return per_tree.mean(axis=0), per_tree.std(axis=0)
