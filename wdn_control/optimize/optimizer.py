@@ -116,11 +116,12 @@ class SMBO(RandomSearch):
         rng = self._rng()
         X, y, feas = self.history.arrays()
         self.region.fit(X, feas)
-        seen = {tuple(np.round(r, 9)) for r in X}
+        seen = _Seen(X)
         if not feas.any():
             note = "no feasible evaluation yet: exploring far from the infeasible ones"
             log.info(note)
-            x, v = self.focus.maximize(lambda C: self._novelty(C, X, seen), self.space, rng)
+            x, v = self.focus.maximize(lambda C: seen.first_new(C, self._novelty(C, X)),
+                                       self.space, rng)
             return Proposal(x, "explore", v, note)
         note = ("no infeasible evaluation yet: acquisition maximised over the whole space"
                 if self.region.state == "all_feasible" else "")
@@ -137,15 +138,14 @@ class SMBO(RandomSearch):
                 a = augmented_expected_improvement(mu, sd, ref, self.noise)
             else:
                 a = lower_confidence_bound(mu, sd, self.beta)
-            a = np.where(self.region.score(C) > 0, a, -np.inf)
-            return self._exclude_seen(C, a, seen)
+            return seen.first_new(C, a, self.region.score)
 
         x, v = self.focus.maximize(f, self.space, rng)
         if not np.isfinite(v):
             # nothing predicted feasible and new: the most feasible-looking unseen point
             note = "no candidate predicted feasible: taking the one the classifier trusts most"
             log.info(note)
-            x, v = self.focus.maximize(lambda C: self._exclude_seen(C, self.region.score(C), seen),
+            x, v = self.focus.maximize(lambda C: seen.first_new(C, self.region.score(C)),
                                        self.space, rng)
             return Proposal(x, "explore", v, note)
         return Proposal(x, "smbo", v, note)
@@ -156,19 +156,47 @@ class SMBO(RandomSearch):
             return effective_best(mu, sd)
         return float(yf.min())
 
-    @staticmethod
-    def _exclude_seen(C: np.ndarray, a: np.ndarray, seen: set) -> np.ndarray:
-        """A deterministic simulator repeats itself: never propose an evaluated point."""
-        if not seen:
-            return a
-        dup = np.array([tuple(np.round(r, 9)) in seen for r in C])
-        return np.where(dup, -np.inf, a)
-
-    def _novelty(self, C: np.ndarray, X: np.ndarray, seen: set) -> np.ndarray:
+    def _novelty(self, C: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Distance (in the unit box) to the nearest evaluated point."""
         lo, hi = self.space.space.lower_bounds, self.space.space.upper_bounds
         span = np.where(hi > lo, hi - lo, 1.0)
-        d = cdist((C - lo) / span, (X - lo) / span).min(axis=1)
-        return self._exclude_seen(C, d, seen)
+        return cdist((C - lo) / span, (X - lo) / span).min(axis=1)
+
+
+class _Seen:
+    """Evaluated points, and the candidate filter of the acquisition maximiser.
+
+    A deterministic simulator repeats itself, so an evaluated point is never proposed
+    again; and the acquisition is maximised only where the feasibility model predicts
+    feasible. Both checks only decide which candidate is the arg-max, so they are applied
+    to the candidates in decreasing order of acquisition, a chunk at a time, until the
+    first that passes: the rest cannot win and keep their values.
+    """
+
+    CHUNK = 64
+
+    def __init__(self, X: np.ndarray) -> None:
+        self.keys = {self._key(r) for r in X}
+
+    @staticmethod
+    def _key(r: np.ndarray) -> bytes:
+        return np.round(r, 9).tobytes()
+
+    def first_new(self, C: np.ndarray, a: np.ndarray, score=None) -> np.ndarray:
+        a = np.asarray(a, dtype=float).copy()
+        order = np.argsort(-a, kind="stable")
+        start, size = 0, self.CHUNK
+        while start < len(order):
+            idx = order[start:start + size]
+            rounded = np.round(C[idx], 9)
+            ok = np.array([r.tobytes() not in self.keys for r in rounded])
+            if score is not None and ok.any():
+                ok[ok] = score(C[idx[ok]]) > 0
+            a[idx[~ok]] = -np.inf
+            if ok.any():
+                return a
+            start, size = start + size, 2 * size  # few classifier calls even if most fail
+        return a
 
 
 def initial_design(space: SearchSpace, n: int, seed: int,
