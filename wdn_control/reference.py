@@ -59,3 +59,44 @@ def parse_energy_report(text: str) -> EnergyReport:
         raise ValueError("no Total Cost in the EPANET energy report")
     return EnergyReport(pumps, float(dc.group(1)) if dc else 0.0, float(tot.group(1)),
                         ver.group(1) if ver else "?")
+
+
+@dataclass(frozen=True)
+class StatusChange:
+    """A link status change in EPANET's status log."""
+
+    time_s: int
+    kind: str  # "Pump", "Pipe", ...
+    link: str
+    old: str
+    new: str
+
+
+def epanet_status_log(inp: str | Path) -> list[StatusChange]:
+    """Run a copy of ``inp`` with ``STATUS YES`` through EPANET 2.3 and parse its status log.
+
+    Only the report section changes (no effect on hydraulics); the log lists every status
+    change with its time, e.g. ``4:48:00: Pump 335 changed from open to closed``.
+    """
+    text = Path(inp).read_text()
+    head, sep, rest = text.partition("[REPORT]\n")
+    if not sep:
+        raise ValueError(f"{inp}: no [REPORT] section")
+    body, nxt, tail = rest.partition("\n[")
+    lines = [ln for ln in body.splitlines() if not ln.strip().upper().startswith("STATUS")]
+    text = head + sep + "\n".join(["STATUS     YES"] + lines) + "\n" + nxt + tail
+    with tempfile.TemporaryDirectory(prefix="wdn-ref-") as tmp:
+        p = Path(tmp) / "status.inp"
+        p.write_text(text)
+        rpt = Path(tmp) / "status.rpt"
+        ph = tk.createproject()
+        try:
+            tk.runproject(ph, str(p), str(rpt), str(Path(tmp) / "status.out"), None)
+        finally:
+            tk.deleteproject(ph)
+        log = rpt.read_text(errors="replace")
+    out = []
+    for m in re.finditer(r"^\s*(\d+):(\d\d):(\d\d): (\w+) (\S+) changed from (\w+) to (\w+)", log, re.M):
+        h, mi, s = (int(g) for g in m.group(1, 2, 3))
+        out.append(StatusChange(h * 3600 + mi * 60 + s, m.group(4), m.group(5), m.group(6), m.group(7)))
+    return out

@@ -1,0 +1,277 @@
+"""The paper's protocol (Candelieri et al., §4.2) on a site, with peers at the same budget.
+
+For each of ``--designs`` initial designs (a 10-point Latin hypercube per design seed,
+the same for every method): RF-SMBO with EI, AEI and LCB, in discrete and relaxed mode,
+10 + 200 evaluations; random search; and the peers SMAC3 (HPO facade, random forest),
+Optuna TPE and scikit-optimize ``forest_minimize``, started from the same initial design
+where the peer allows it. Every evaluation is the real 24-h EPANET simulation.
+
+Results are appended run by run to a JSON-lines file, so an interrupted benchmark resumes
+where it stopped; ``--report`` turns them into figures (best seen mean +/- sd against
+evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
+
+    python benchmarks/paper_protocol.py --site demo --designs 10 [--jobs 1]
+    python benchmarks/paper_protocol.py --site demo --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from wdn_control.optimize.loop import best_seen as running_best
+from wdn_control.optimize.loop import run_loop
+from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.optimizer import RandomSearch, SMBO, Trial, initial_design
+from wdn_control.optimize.space import SearchSpace
+from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.site import load_site
+
+ROOT = Path(__file__).resolve().parents[1]
+SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
+         "net6": ROOT / "deployments" / "net6" / "site.toml"}
+OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
+PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
+N_INIT, BUDGET = 10, 200
+
+
+class _Counter:
+    """Wraps the evaluator: every evaluation as (cost or nan, feasible)."""
+
+    def __init__(self, ev: Evaluator, space: SearchSpace) -> None:
+        self.ev, self.space, self.trials = ev, space, []
+
+    def __call__(self, x: np.ndarray) -> tuple[float, bool]:
+        r = self.ev.evaluate(np.asarray(x, float))
+        c = r.cost if r.completed else math.nan
+        self.trials.append(Trial(tuple(map(float, x)), c, r.feasible, "", (), r.wall_s))
+        return c, r.feasible
+
+
+def _levels(space: SearchSpace) -> list[np.ndarray]:
+    return [np.asarray(lv) for lv in space.space.levels]
+
+
+# -- our SMBO and random search -------------------------------------------------------------
+def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
+    acq, mode = method.split("-")
+    space = SearchSpace(ev.space, mode == "discrete")
+    init = initial_design(space, N_INIT, design)
+    if acq == "random":
+        opt = RandomSearch(space, design, init)
+    else:
+        opt = SMBO(space, acq, design, init, focus=FocusSearch())
+    out = run_loop(ev, opt, N_INIT + BUDGET, log)
+    return [r.trial for r in out.records]
+
+
+# -- peers ------------------------------------------------------------------------------------
+def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[Trial]:
+    from ConfigSpace import Configuration, ConfigurationSpace, OrdinalHyperparameter
+    from ConfigSpace import ForbiddenGreaterThanRelation, ForbiddenEqualsRelation, ForbiddenOrConjunction
+    from smac import HyperparameterOptimizationFacade, Scenario
+    from smac.runhistory.dataclasses import TrialValue
+    from smac.runhistory.enumerations import StatusType
+
+    space = SearchSpace(ev.space, True)
+    names = [n.replace("/", "__") for n in ev.space.names]
+    cs = ConfigurationSpace(seed=design)
+    hps = [OrdinalHyperparameter(n, [float(v) for v in lv]) for n, lv in zip(names, _levels(space))]
+    cs.add(hps)
+    tau = space.tau
+    for j in range(tau):  # c2 as forbidden relations: lower >= upper is never proposed
+        cs.add(ForbiddenOrConjunction(ForbiddenGreaterThanRelation(hps[j], hps[j + tau]),
+                                      ForbiddenEqualsRelation(hps[j], hps[j + tau])))
+    scen = Scenario(cs, deterministic=True, n_trials=N_INIT + BUDGET, seed=design,
+                    crash_cost=penalty, output_directory=workdir / f"smac-{design}")
+    init = [Configuration(cs, values=dict(zip(names, map(float, x))))
+            for x in initial_design(space, N_INIT, design)]
+    idesign = HyperparameterOptimizationFacade.get_initial_design(scen, n_configs=0,
+                                                                  additional_configs=init)
+    smac = HyperparameterOptimizationFacade(scen, lambda config, seed=0: 0.0, initial_design=idesign,
+                                            overwrite=True, logging_level=40)
+    f = _Counter(ev, space)
+    for _ in range(N_INIT + BUDGET):
+        info = smac.ask()
+        x = np.array([info.config[n] for n in names], dtype=float)
+        c, ok = f(x)
+        if ok:
+            smac.tell(info, TrialValue(cost=c))
+        else:
+            smac.tell(info, TrialValue(cost=penalty, status=StatusType.CRASHED))
+    return f.trials
+
+
+def run_optuna(ev: Evaluator, design: int) -> list[Trial]:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    space = SearchSpace(ev.space, True)
+    names = ev.space.names
+    grids = [c.grid for c in ev.space.coordinates]
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=design))
+    for x in initial_design(space, N_INIT, design):
+        study.enqueue_trial(dict(zip(names, map(float, x))))
+    f = _Counter(ev, space)
+    for _ in range(N_INIT + BUDGET):
+        t = study.ask()
+        x = np.array([t.suggest_float(n, g.min_m, g.max_m, step=g.step_m) for n, g in zip(names, grids)])
+        c, ok = f(space.repair(x))  # TPE has no c2: repair, as a user would
+        if ok:
+            study.tell(t, c)
+        else:
+            study.tell(t, state=optuna.trial.TrialState.FAIL)
+    return f.trials
+
+
+def run_skopt(ev: Evaluator, design: int, penalty: float) -> list[Trial]:
+    from skopt import forest_minimize
+    from skopt.space import Integer
+
+    space = SearchSpace(ev.space, True)
+    lv = _levels(space)
+    dims = [Integer(0, len(v) - 1) for v in lv]  # grid level indices, ordered
+    f = _Counter(ev, space)
+
+    def to_x(ix):
+        return np.array([v[i] for v, i in zip(lv, ix)], dtype=float)
+
+    def obj(ix):
+        c, ok = f(space.repair(to_x(ix)))  # skopt has no c2: repair, as a user would
+        return c if ok else penalty  # infeasible: a finite penalty (skopt needs one)
+
+    x0 = [[int(np.argmin(np.abs(v - xi))) for v, xi in zip(lv, x)]
+          for x in initial_design(space, N_INIT, design)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        forest_minimize(obj, dims, x0=x0, n_calls=N_INIT + BUDGET, n_initial_points=0,
+                        random_state=design, base_estimator="RF")
+    return f.trials
+
+
+def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
+    site = load_site(SITES[site_name])
+    with Evaluator(site.cfg, site.info) as ev:
+        base = ev.baseline().cost
+        t0 = time.perf_counter()
+        if method.startswith("smac"):
+            trials = run_smac(ev, design, tmp, penalty=2 * base)
+        elif method.startswith("optuna"):
+            trials = run_optuna(ev, design)
+        elif method.startswith("skopt"):
+            trials = run_skopt(ev, design, penalty=2 * base)
+        else:
+            log = tmp / f"{site_name}-{method}-{design}.jsonl"
+            log.unlink(missing_ok=True)
+            trials = run_ours(ev, method, design, log)
+        wall = time.perf_counter() - t0
+    from wdn_control.optimize.loop import Record
+    bs = running_best([Record(i, t) for i, t in enumerate(trials)])
+    return {"site": site_name, "method": method, "design": design, "baseline": base,
+            "best_seen": bs, "feasible": sum(t.feasible for t in trials),
+            "evaluations": len(trials), "wall_s": wall,
+            "sim_s": sum(t.wall_s for t in trials)}
+
+
+def run(args: argparse.Namespace) -> None:
+    import tempfile
+
+    out = args.results
+    done = set()
+    if out.exists():
+        for line in out.read_text().splitlines():
+            d = json.loads(line)
+            done.add((d["method"], d["design"]))
+    methods = args.methods.split(",") if args.methods else OURS + PEERS
+    todo = [(m, d) for d in range(args.first_design, args.designs) for m in methods
+            if (m, d) not in done]
+    print(f"{len(todo)} runs to do on {args.site}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="wdn-proto-") as tmp:
+        for m, d in todo:
+            r = one(args.site, m, d, Path(tmp))
+            with open(out, "a") as fh:
+                fh.write(json.dumps(r) + "\n")
+            last = r["best_seen"][-1]
+            print(f"{m:16s} design {d}: best {last if last is None else round(last, 2)} "
+                  f"({r['feasible']} feasible, {r['wall_s']:.0f} s)", flush=True)
+
+
+def report(args: argparse.Namespace) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(l) for p in sorted(args.results.parent.glob(args.results.stem + "*.jsonl"))
+            for l in p.read_text().splitlines()]
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r["method"], []).append(r)
+    base = rows[0]["baseline"]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
+    table = []
+    for m in OURS + PEERS:
+        if m not in by:
+            continue
+        runs = by[m]
+        B = np.array([[np.nan if v is None else v for v in r["best_seen"]] for r in runs], float)
+        finals = B[:, -1]
+        ax = axes[0] if (m.endswith("discrete")) else axes[1]
+        mean, sd = np.nanmean(B, axis=0), np.nanstd(B, axis=0)
+        k = np.arange(1, B.shape[1] + 1)
+        ax.plot(k, mean, label=m)
+        ax.fill_between(k, mean - sd, mean + sd, alpha=0.15)
+        table.append((m, len(runs), np.nanmin(finals), np.nanmedian(finals), np.nanmean(finals),
+                      np.nanstd(finals), np.mean([r["feasible"] / r["evaluations"] for r in runs]),
+                      np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET)))
+    for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
+        ax.axhline(base, color="k", ls="--", lw=1, label="current control")
+        ax.axvline(N_INIT, color="grey", ls=":", lw=1)
+        ax.set_title(f"{args.site}: {title}")
+        ax.set_xlabel("evaluations")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("best seen cost (currency/day), mean ± sd over designs")
+    fig.tight_layout()
+    png = ROOT / "docs" / f"protocol_{args.site}.png"
+    fig.savefig(png, dpi=110)
+    lines = [f"| method | designs | best final | median final | mean ± sd final | saving of best vs current ({base:.2f}) | feasible share | optimizer s/eval |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for m, n, b, med, mu, sd, fs, ov in table:
+        lines.append(f"| {m} | {n} | {b:.2f} | {med:.2f} | {mu:.2f} ± {sd:.2f} | "
+                     f"{base - b:.2f} ({100 * (base - b) / base:.1f} %) | {100 * fs:.0f} % | {ov:.3f} |")
+    md = ROOT / "docs" / f"protocol_{args.site}.md"
+    md.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {png} and {md}")
+
+
+def main() -> None:
+    global BUDGET
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--site", choices=sorted(SITES), default="demo")
+    ap.add_argument("--designs", type=int, default=10, help="designs 0 .. N-1")
+    ap.add_argument("--first-design", type=int, default=0, help="start at this design (split a run)")
+    ap.add_argument("--methods", default="", help="comma-separated subset (default: all)")
+    ap.add_argument("--results", type=Path, default=None)
+    ap.add_argument("--report", action="store_true")
+    ap.add_argument("--budget", type=int, default=BUDGET, help="evaluations after the initial design")
+    args = ap.parse_args()
+    args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
+    BUDGET = args.budget
+    meta = {"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}
+    if args.report:
+        report(args)
+    else:
+        print(json.dumps(meta))
+        run(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,165 @@
+"""Exports do in EPANET exactly what the optimizer evaluated.
+
+Independent path: EPANET 2.3 runs ``rules.inp`` as a file (``ENrunproject``); its energy
+report gives the cost and its status log gives every pump switch with its time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import DEMO
+from wdn_control.config import Grid, Period
+from wdn_control.export.scada import COLUMNS
+from wdn_control.pipeline import optimize_job, write_atomic
+from wdn_control.reference import epanet_energy_report, epanet_status_log
+from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.site import Site
+from wdn_control.thresholds_io import read_thresholds_csv
+from wdn_control.units import to_metres
+
+
+def switches_from_trace(tr, pump):
+    i = tr.pump_ids.index(pump)
+    on = tr.pump_on[:, i]
+    ch = np.flatnonzero(on[1:] != on[:-1]) + 1
+    return [(int(tr.times_s[k]), "open" if on[k] else "closed") for k in ch]
+
+
+def switches_from_epanet(log, pump):
+    return [(c.time_s, c.new) for c in log if c.kind == "Pump" and c.link == pump]
+
+
+def check_run_folder(site, out):
+    run = json.loads((out / "run.json").read_text())
+    rep = epanet_energy_report(out / "rules.inp")
+    assert rep.version.startswith("2.3")
+    assert rep.total_cost == pytest.approx(run["best"]["exported_inp_cost"], rel=1e-3)
+    assert run["best"]["exported_inp_cost"] == pytest.approx(run["best"]["cost"], rel=1e-6)
+    text = (out / "rules.inp").read_text()
+    assert "ENERGY     YES" in text and "GLOBAL PATTERN         WDN_TARIFF" in text
+    assert (out / "rules.txt").read_text().split("\n", 1)[1].strip() in text
+    with Evaluator(site.cfg, site.info) as ev:
+        x = read_thresholds_csv(out / "scada.csv", ev.space)
+        tr = ev.evaluate(x, trace=True).per_scenario[0].run.trace
+    log = epanet_status_log(out / "rules.inp")
+    for q in {t["pump"] for t in run["best"]["thresholds"]}:
+        assert switches_from_epanet(log, q) == switches_from_trace(tr, q), q
+    return run
+
+
+@pytest.fixture(scope="module")
+def demo_out(demo_site, tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp") / "run"
+    optimize_job(demo_site, out, budget=15, seed=2)
+    return out
+
+
+def test_net3_exports_match_epanet(demo_site, demo_out):
+    run = check_run_folder(demo_site, demo_out)
+    assert "psi" in (demo_out / "rules.txt").read_text()
+    assert run["best"]["feasible"]
+
+
+def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
+    sp = net6_eval.space
+    rng = np.random.default_rng(5)
+    for _ in range(40):  # a feasible warm-start point, so that the short run has a best
+        x = sp.repair(rng.uniform(sp.lower_bounds, sp.upper_bounds), True)
+        if net6_eval.evaluate(x).feasible:
+            break
+    else:
+        pytest.fail("no feasible Net6 point in 40 draws")
+    out = tmp_path / "run6"
+    optimize_job(net6_site, out, budget=0, warm=[x], seed=1)
+    check_run_folder(net6_site, out)
+
+
+def test_night_window_across_midnight(demo_site, tmp_path):
+    """Pump 335 forced ON by its night rules and OFF by its day rules, night = 23:30-02:00:
+    EPANET switches it ON at 23:30 and OFF at 02:00, and the evaluator agrees."""
+    cfg = demo_site.cfg
+    wide = Grid(0.0, 200.0, 0.1)
+    p335 = replace(cfg.pumps[1], periods=(Period("day", 2 * 3600, 23 * 3600 + 1800),
+                                          Period("night", 23 * 3600 + 1800, 2 * 3600)),
+                   lower=wide, upper=wide)
+    cfg = replace(cfg, pumps=(cfg.pumps[0], p335))
+    site = Site(cfg, demo_site.info)
+    with Evaluator(cfg, demo_site.info) as ev:
+        names = ev.space.names
+        x = np.array([{"10/day/on_below": 8.4, "10/night/on_below": 9.6, "10/day/off_above": 9.9,
+                       "10/night/off_above": 9.7, "335/day/on_below": 0.1, "335/day/off_above": 0.2,
+                       "335/night/on_below": 150.0, "335/night/off_above": 160.0}[n] for n in names])
+        res = ev.evaluate(x, trace=True)
+        inp = write_atomic(tmp_path / "night.inp", ev.inp_text(x).text)
+    assert "IF SYSTEM CLOCKTIME >= 11:30 PM\nOR SYSTEM CLOCKTIME < 2:00 AM" in inp.read_text()
+    got = switches_from_epanet(epanet_status_log(inp), "335")
+    # open at the start (the INP's initial status), closed at 02:00, open again at 23:30
+    assert got == [(2 * 3600, "closed"), (23 * 3600 + 1800, "open")]
+    assert switches_from_trace(res.per_scenario[0].run.trace, "335") == got
+
+
+@pytest.mark.parametrize("unit", ["m", "bar", "psi"])
+def test_scada_csv_round_trip(demo_site, demo_out, unit, tmp_path):
+    run = json.loads((demo_out / "run.json").read_text())
+    from wdn_control.export.scada import scada_csv
+    p = tmp_path / f"scada_{unit}.csv"
+    p.write_text(scada_csv(run, unit), encoding="utf-8")
+    df = pd.read_csv(p)
+    assert list(df.columns) == COLUMNS
+    assert (df["unit"] == unit).all() and (df["quantity"] == "pressure").all()
+    assert len(df) == len(run["best"]["thresholds"])
+    pd.to_datetime(df["valid_from"], format="ISO8601")
+    for t in run["best"]["thresholds"]:
+        row = df[(df.pump_id.astype(str) == t["pump"]) & (df.period == t["period"])].iloc[0]
+        assert to_metres(row.switch_on_below, unit) == pytest.approx(t["on_below_m"], abs=1e-3)
+        assert to_metres(row.switch_off_above, unit) == pytest.approx(t["off_above_m"], abs=1e-3)
+        assert row.start == t["start"] and row.end == t["end"]
+
+
+def _cli(*args):
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=300, env=env)
+
+
+@pytest.mark.parametrize("fmt,name", [("rules", "rules.txt"), ("inp", "rules.inp"), ("scada", "scada.csv")])
+def test_export_command(demo_out, fmt, name, tmp_path):
+    target = tmp_path / f"x_{name}"
+    r = _cli("export", "--run", str(demo_out), "--format", fmt, "--out", str(target))
+    assert r.returncode == 0, r.stderr
+    def body(t):  # WNTR stamps its INP header with the writing time
+        return [ln for ln in t.splitlines() if not ln.startswith("; Created")]
+    assert body(target.read_text()) == body((demo_out / name).read_text())
+
+
+def test_export_scada_in_psi(demo_out, tmp_path):
+    r = _cli("export", "--run", str(demo_out), "--format", "scada", "--unit", "psi",
+             "--out", str(tmp_path / "s.csv"))
+    assert r.returncode == 0, r.stderr
+    assert set(pd.read_csv(tmp_path / "s.csv")["unit"]) == {"psi"}
+
+
+@pytest.mark.parametrize("case", ["no_run_json", "corrupt", "not_a_dir", "missing_key"])
+def test_export_bad_run_folder(tmp_path, case):
+    d = tmp_path / "run"
+    if case != "not_a_dir":
+        d.mkdir()
+    if case == "corrupt":
+        (d / "run.json").write_text('{"network": "Net3.inp", "best": ')
+    if case == "missing_key":
+        (d / "run.json").write_text('{"network": "Net3.inp"}')
+    r = _cli("export", "--run", str(d), "--format", "rules")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert str(d) in r.stderr
+    expect = {"no_run_json": "missing", "corrupt": "not valid JSON", "not_a_dir": "no such run folder",
+              "missing_key": "missing key"}[case]
+    assert expect in r.stderr, r.stderr
