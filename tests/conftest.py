@@ -42,6 +42,7 @@ def net6_eval(net6_site: Site):
 def site_text(*replace: tuple[str, str]) -> str:
     """The demo config's text with some lines replaced (old, new), network path absolute."""
     text = DEMO.read_text().replace('"../../sample_networks/net3/Net3.inp"', f'"{NET3_INP}"')
+    text = text.replace('"../../sample_networks/', f'"{ROOT}/sample_networks/')
     for old, new in replace:
         assert old in text, old
         text = text.replace(old, new)

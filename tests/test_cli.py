@@ -61,7 +61,11 @@ def test_evaluate_thresholds_csv(tmp_path):
     d = json.loads(r.stdout)
     assert {t["pump"] for t in d["thresholds"]} == {"10", "335"}
     assert epanet_energy_report(out).total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3)
-    assert d["cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
+    # the INP holds the reference (first) scenario's demand; the cost is the robust mean
+    assert d["per_scenario"][0]["cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
+    w = [s["weight"] for s in d["per_scenario"]]
+    c = [s["cost"] for s in d["per_scenario"]]
+    assert len(w) == 7 and d["cost"] == pytest.approx(sum(a * b for a, b in zip(w, c)) / sum(w), rel=1e-6)
     r = _cli("evaluate", "--config", str(DEMO), "--thresholds", str(csv))
     assert r.returncode == 0 and "given thresholds" in r.stdout
 

@@ -30,6 +30,13 @@ BAD = [
     ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "tariff.blocks",
      "without gaps"),
     ("bypass", (('bypass = ["330"]', 'bypass = ["331x"]'),), "pumps[1].bypass", "unknown link"),
+    ("demand_pattern", (('patterns = ["1"]', 'patterns = ["99"]'),), "demand.columns[0].patterns",
+     "unknown pattern '99'"),
+    ("demand_tz", (('timezone = "Europe/Rome"', 'timezone = "Mars/Olympus"'),), "demand.timezone",
+     "unknown time zone"),
+    ("demand_objective", (('objective = "mean"', 'objective = "cvar:1.5"'),), "demand.objective",
+     "cvar:ALPHA"),
+    ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "demand.history", "history file not found"),
 ]
 
 

@@ -43,11 +43,13 @@ def check_run_folder(site, out):
     rep = epanet_energy_report(out / "rules.inp")
     assert rep.version.startswith("2.3")
     assert rep.total_cost == pytest.approx(run["best"]["exported_inp_cost"], rel=1e-3)
-    assert run["best"]["exported_inp_cost"] == pytest.approx(run["best"]["cost"], rel=1e-6)
+    # the INP holds the first scenario's demand
+    assert run["best"]["exported_inp_cost"] == pytest.approx(run["best"]["per_scenario"][0]["cost"], rel=1e-6)
     text = (out / "rules.inp").read_text()
     assert "ENERGY     YES" in text and "GLOBAL PATTERN         WDN_TARIFF" in text
     assert (out / "rules.txt").read_text().split("\n", 1)[1].strip() in text
-    with Evaluator(site.cfg, site.info) as ev:
+    from wdn_control.pipeline import make_evaluator
+    with make_evaluator(site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         tr = ev.evaluate(x, trace=True).per_scenario[0].run.trace
     log = epanet_status_log(out / "rules.inp")
@@ -79,8 +81,9 @@ def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
     else:
         pytest.fail("no feasible Net6 point in 40 draws")
     out = tmp_path / "run6"
-    optimize_job(net6_site, out, budget=0, warm=[x], seed=1)
-    check_run_folder(net6_site, out)
+    one_day = Site(replace(net6_site.cfg, demand=None), net6_site.info)  # the INP's own day
+    optimize_job(one_day, out, budget=0, warm=[x], seed=1)
+    check_run_folder(one_day, out)
 
 
 def test_night_window_across_midnight(demo_site, tmp_path):

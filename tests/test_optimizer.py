@@ -169,12 +169,14 @@ def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
     np.testing.assert_allclose([np.inf if v is None else v for v in run["best_seen"]], running)
     # independently: EPANET 2.3's report on the exported INP, and a fresh evaluator on the
     # thresholds read back from the SCADA export
-    assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(run["best"]["cost"], rel=1e-3)
-    from wdn_control.simulation.evaluator import Evaluator
-    with Evaluator(demo_site.cfg, demo_site.info) as ev:
+    ref = run["best"]["per_scenario"][0]
+    assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(ref["cost"], rel=1e-3)
+    from wdn_control.pipeline import make_evaluator
+    with make_evaluator(demo_site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         again = ev.evaluate(x)
         assert again.feasible and again.cost == pytest.approx(run["best"]["cost"], rel=1e-9)
+        assert [s.scenario for s in again.per_scenario] == [s["name"] for s in run["scenarios"]]
 
 
 def test_same_seed_same_run(demo_run, tmp_path):

@@ -170,6 +170,21 @@ def export(
     out.print(f"wrote {path}")
 
 
+@app.command()
+def scenarios(config: Path = typer.Option(..., "--config", help="The site TOML file.")) -> None:
+    """Show the demand scenarios drawn from the site's history, and the cleaning report."""
+    from wdn_control.pipeline import site_scenarios
+    from wdn_control.render import render_scenarios
+    from wdn_control.site import load_site
+
+    try:
+        site = load_site(config)
+        sc, report, objective = site_scenarios(site)
+    except WdnError as exc:
+        _fail(exc)
+    render_scenarios(out, site, sc, report, objective)
+
+
 def main() -> None:
     """Entry point of the ``wdn-control`` script."""
     app()

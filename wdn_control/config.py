@@ -119,6 +119,30 @@ class ExportSettings:
 
 
 @dataclass(frozen=True)
+class DemandColumn:
+    """A historian flow column and the network demand patterns it drives."""
+
+    column: str
+    patterns: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class DemandSettings:
+    """Where the demand history is and how scenarios are drawn from it."""
+
+    history: Path
+    columns: tuple[DemandColumn, ...]
+    timestamp: str = "timestamp"
+    timezone: str = "UTC"
+    select: str = "representative"  # | "recent"
+    window_days: int = 28
+    scenarios: int = 7
+    objective: str = "mean"  # | "worst" | "cvar:ALPHA"
+    max_gap_hours: float = 2.0
+    spike_factor: float = 4.0
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """A parsed, validated site configuration."""
 
@@ -132,6 +156,7 @@ class SiteConfig:
     optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
     export: ExportSettings = field(default_factory=ExportSettings)
     config_hash: str = ""
+    demand: DemandSettings | None = None
 
 
 # --- parsing helpers ----------------------------------------------------------------
@@ -353,7 +378,54 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
     )
 
 
-SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export"}
+def _demand(r: _Reader, base: Path) -> DemandSettings | None:
+    if not r.table:
+        return None
+    d = DemandSettings(Path("."), ())
+    r.check_keys({"history", "columns", "timestamp", "timezone", "select", "window_days",
+                  "scenarios", "objective", "max_gap_hours", "spike_factor"})
+    hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
+    if not hist.is_file():
+        raise r.fail("history", f"history file not found: {hist}")
+    tz = r.get("timezone", str, d.timezone, what="an IANA time zone such as Europe/Rome, or UTC")
+    try:
+        from zoneinfo import ZoneInfo
+
+        ZoneInfo(tz)
+    except Exception:
+        raise r.fail("timezone", f"unknown time zone {tz!r}; expected an IANA name such as "
+                                 "Europe/Rome, or UTC") from None
+    raw = r.get("columns", list, what="a list of {column, patterns} tables")
+    cols = []
+    for i, c in enumerate(raw):
+        if not isinstance(c, dict):
+            raise r.fail(f"columns[{i}]", f"expected a table {{column, patterns}}, got {c!r}")
+        cr = _Reader(r.path, c, r.key(f"columns[{i}]"))
+        cr.check_keys({"column", "patterns"})
+        pats = cr.get("patterns", list, what="a list of pattern ids")
+        if not pats or not all(isinstance(x, str) for x in pats):
+            raise cr.fail("patterns", f"expected a non-empty list of pattern ids, got {pats!r}")
+        cols.append(DemandColumn(cr.get("column", str), tuple(pats)))
+    if not cols:
+        raise r.fail("columns", "expected at least one {column, patterns} table")
+    obj = r.get("objective", str, d.objective, what='"mean", "worst" or "cvar:ALPHA"')
+    if obj not in ("mean", "worst"):
+        try:
+            alpha = float(obj.split(":", 1)[1]) if obj.startswith("cvar:") else None
+        except ValueError:
+            alpha = None
+        if alpha is None or not 0.0 <= alpha < 1.0:
+            raise r.fail("objective", f'expected "mean", "worst" or "cvar:ALPHA" with 0 <= ALPHA < 1, got {obj!r}')
+    return DemandSettings(
+        history=hist, columns=tuple(cols), timestamp=r.get("timestamp", str, d.timestamp),
+        timezone=tz, select=r.choice("select", ("representative", "recent"), d.select),
+        window_days=r.integer("window_days", d.window_days, lo=1),
+        scenarios=r.integer("scenarios", d.scenarios, lo=1), objective=obj,
+        max_gap_hours=r.number("max_gap_hours", d.max_gap_hours, lo=0.0),
+        spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True))
+
+
+SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand"}
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -406,6 +478,7 @@ def load_config(path: str | Path) -> SiteConfig:
     ex = root.sub("export")
     ex.check_keys({"scada_pressure_unit"})
     export = ExportSettings(ex.choice("scada_pressure_unit", PRESSURE_UNITS, "m"))
+    demand = _demand(root.sub("demand"), path.parent)
     digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest)
+                      opt, export, digest, demand)

@@ -67,6 +67,7 @@ class NetworkInfo:
     tanks: tuple[TankInfo, ...]
     junctions: tuple[str, ...]
     links: tuple[str, ...]
+    patterns: dict[str, float]  # pattern id -> mean multiplier
     demand_junctions: tuple[str, ...]
     controls: tuple[ControlInfo, ...]
 
@@ -166,6 +167,8 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         pattern_step_s=int(t.pattern_timestep), pattern_start_s=int(t.pattern_start),
         start_clock_s=int(t.start_clocktime), pumps=pumps, tanks=tanks,
         junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
+        patterns={p: float(sum(wn.get_pattern(p).multipliers) / max(len(wn.get_pattern(p).multipliers), 1))
+                  for p in wn.pattern_name_list},
         demand_junctions=demand,
         controls=tuple(controls))
 
@@ -203,9 +206,16 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
                 raise ConfigError(cfg.path, f"pumps[{i}].bypass",
                                   f"unknown link {b!r} in {info.path.name}")
         out.append(replace(pc, sensor=sensor))
+    if cfg.demand is not None:
+        for i, c in enumerate(cfg.demand.columns):
+            for pid in c.patterns:
+                if pid not in info.patterns:
+                    raise ConfigError(cfg.path, f"demand.columns[{i}].patterns",
+                                      f"unknown pattern {pid!r} in {info.path.name}; patterns "
+                                      f"are: {', '.join(sorted(info.patterns))}")
     from wdn_control.tariff import DAY_S
 
-    start = (info.pattern_start_s + info.start_clock_s) % DAY_S
+    start = (info.start_clock_s - info.pattern_start_s) % DAY_S  # clock time of pattern period 0
     if not cfg.tariff.representable(info.pattern_step_s, start):
         raise ConfigError(cfg.path, "tariff",
                           f"price changes must fall on the network's pattern step "

@@ -31,6 +31,38 @@ def write_atomic(path: str | Path, text: str) -> Path:
     return path
 
 
+def site_scenarios(site: Site):
+    """The site's demand scenarios (and the cleaning report), or the INP's own day.
+
+    Returns
+    -------
+    scenarios, report, objective
+        ``report`` is None when the site has no demand history.
+    """
+    from wdn_control.scenarios.history import read_history
+    from wdn_control.scenarios.select import ColumnMap, build_scenarios
+    from wdn_control.simulation.evaluator import REFERENCE
+
+    d = site.cfg.demand
+    if d is None:
+        return (REFERENCE,), None, "mean"
+    prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
+                        site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
+    if not prof.dates:
+        from wdn_control.errors import InputError
+        raise InputError(f"{d.history}: no day survived cleaning; see the report of "
+                         "'wdn-control scenarios'")
+    mapping = [ColumnMap(c.column, c.patterns) for c in d.columns]
+    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios)
+    return sc, prof.report, d.objective
+
+
+def make_evaluator(site: Site) -> Evaluator:
+    """The site's evaluator over its demand scenarios, with its robust objective."""
+    sc, _, objective = site_scenarios(site)
+    return Evaluator(site.cfg, site.info, sc, objective)
+
+
 def inp_cost(site: Site, inp: InpText) -> float:
     """The evaluator's cost for exactly this INP text (opened as its own project)."""
     with Simulator(inp, site.info) as sim:
@@ -63,7 +95,7 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
     outcome, evaluator
         the caller closes the evaluator.
     """
-    ev = Evaluator(site.cfg, site.info)
+    ev = make_evaluator(site)
     x: np.ndarray | None = None
     if thresholds_csv is not None:
         x = read_thresholds_csv(thresholds_csv, ev.space)
@@ -116,7 +148,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                 mode=o.mode if mode is None else mode, seed=o.seed if seed is None else seed)
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
-    with Evaluator(site.cfg, site.info) as ev:
+    with make_evaluator(site) as ev:
         base = ev.baseline(trace=True)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
         opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
@@ -134,7 +166,10 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
         run = build_run(
             network=site.info.path.name, config_hash=site.cfg.config_hash, mode=o.mode,
             acquisition=o.acquisition, seed=o.seed, currency=site.cfg.currency,
-            scenarios=[{"name": s.name, "weight": s.weight} for s in ev.scenarios],
+            scenarios=[{"name": s.name, "weight": s.weight,
+                        "patterns": {k: list(v) for k, v in s.patterns.items()}}
+                       for s in ev.scenarios],
+            objective=ev.objective,
             best_seen=best_seen(loop.records), baseline=base, best=best,
             exported_inp_cost=exported, space=ev.space,
             extra={"site": site.cfg.name, "config_path": str(site.cfg.path),

@@ -110,3 +110,45 @@ def render_run(con: Console, outcome: Any) -> None:
         t.add_row(th["pump"], th["period"], th["sensor"], f"{th['start']}-{th['end']}",
                   f"{th['on_below_m']:.2f}", f"{th['off_above_m']:.2f}")
     con.print(t)
+
+
+_BARS = "▁▂▃▄▅▆▇█"
+
+
+def sparkline(values: Any) -> str:
+    """A one-line profile of a day's multipliers."""
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if v.size == 0 or np.ptp(v) == 0:
+        return _BARS[0] * v.size
+    k = np.round((v - v.min()) / np.ptp(v) * (len(_BARS) - 1)).astype(int)
+    return "".join(_BARS[i] for i in k)
+
+
+def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objective: str) -> None:
+    """The ``scenarios`` command's output."""
+    if report is None:
+        con.print("this site has no [demand] history: the INP's own demand day is the only scenario")
+        return
+    t = Table(title=f"Demand scenarios ({site.cfg.demand.select}, objective {objective})")
+    for c in ("scenario (day)", "weight", "pattern", "mean multiplier", "profile 00-24 h"):
+        t.add_column(c)
+    for s in scenarios:
+        for pid, mult in s.patterns.items():
+            t.add_row(s.name, f"{s.weight:.3f}", pid, f"{sum(mult) / len(mult):.3f}", sparkline(mult))
+    con.print(t)
+    con.print(f"weights sum to {sum(s.weight for s in scenarios):.6f}")
+    r = report
+    con.print(f"[bold]cleaning report[/] for {r.file}: {r.rows} rows; {r.duplicates} duplicated "
+              f"timestamps dropped; {r.missing} empty, {r.negative} negative and {r.spikes} "
+              f"spike values removed; {r.interpolated_steps} steps interpolated; "
+              f"{len(r.kept)} days kept, {len(r.dropped)} dropped")
+    t = Table(title="Days dropped or noted")
+    t.add_column("day")
+    t.add_column("kept")
+    t.add_column("why")
+    for d in r.days:
+        if not d.kept or d.reason:
+            t.add_row(d.date, "yes" if d.kept else "no", d.reason)
+    con.print(t)

@@ -46,7 +46,8 @@ def savings(baseline: float, best: float | None) -> dict[str, float] | None:
 
 
 def build_run(*, network: str, config_hash: str, mode: str, acquisition: str, seed: int,
-              currency: str, scenarios: list[dict[str, Any]], best_seen: list[float | None],
+              currency: str, scenarios: list[dict[str, Any]], objective: str,
+              best_seen: list[float | None],
               baseline: EvaluationResult, best: EvaluationResult | None,
               exported_inp_cost: float | None, space: ThresholdSpace,
               extra: dict[str, Any]) -> dict[str, Any]:
@@ -62,7 +63,7 @@ def build_run(*, network: str, config_hash: str, mode: str, acquisition: str, se
         "network": network, "config_hash": config_hash,
         "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "software": f"wdn-control {__version__}", "mode": mode, "acquisition": acquisition,
-        "seed": seed, "currency": currency, "scenarios": scenarios,
+        "seed": seed, "currency": currency, "scenarios": scenarios, "objective": objective,
         "evaluations": len(best_seen), "best_seen": best_seen,
         "baseline": base, "best": b,
         "savings": savings(baseline.cost, best.cost if best is not None else None),

@@ -67,7 +67,7 @@ def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None
     """``wdn-control export``: one export of an existing run folder."""
     from wdn_control.pipeline import write_atomic
     from wdn_control.runfile import read_run
-    from wdn_control.simulation.evaluator import Evaluator
+    from wdn_control.simulation.evaluator import DemandScenario, Evaluator
     from wdn_control.site import load_site
 
     run_dir = Path(run_dir)
@@ -85,5 +85,8 @@ def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None
         raise InputError(f"{cfg}: the site config or its network changed since this run "
                          f"(hash {site.cfg.config_hash} != {run['config_hash']})")
     target = Path(out) if out else run_dir / FORMATS[fmt]
-    with Evaluator(site.cfg, site.info) as ev:
+    ref = run["scenarios"][0] if run.get("scenarios") else {"name": "reference", "weight": 1.0}
+    scenario = DemandScenario(ref["name"], float(ref.get("weight", 1.0)),
+                              {k: tuple(v) for k, v in (ref.get("patterns") or {}).items()})
+    with Evaluator(site.cfg, site.info, (scenario,)) as ev:
         return write_atomic(target, render(site, ev, run, fmt, unit))
