@@ -185,6 +185,121 @@ def scenarios(config: Path = typer.Option(..., "--config", help="The site TOML f
     render_scenarios(out, site, sc, report, objective)
 
 
+@app.command()
+def report(
+    run_dir: Path = typer.Option(..., "--run", help="A run folder written by optimize or nightly."),
+    out_path: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: report.html in the run folder)."),
+    unit: str = typer.Option("m", "--unit", help="Pressure unit of the thresholds table: m, bar or psi."),
+) -> None:
+    """Write the self-contained HTML cost-saving report of a run (opens offline)."""
+    from wdn_control.report import write_report
+
+    try:
+        if unit not in ("m", "bar", "psi"):
+            raise WdnError(f"--unit: expected m, bar or psi, got {unit!r}")
+        path = write_report(run_dir, out_path, unit)
+    except WdnError as exc:
+        _fail(exc)
+    out.print(f"wrote {path}")
+
+
+@app.command()
+def nightly(
+    config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
+    once: bool = typer.Option(False, "--once", help="Run tonight's job now, once (required)."),
+    resume: bool = typer.Option(False, "--resume", help="Resume the interrupted night (default: automatic)."),
+    fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
+) -> None:
+    """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
+    from wdn_control.nightly import run_night
+    from wdn_control.render import OptimizeProgress
+    from wdn_control.site import load_site
+
+    if not once:
+        err.print("[bold red]error:[/] use --once to run one night now, or 'wdn-control serve' to schedule it")
+        raise typer.Exit(2)
+    try:
+        site = load_site(config)
+        n = site.cfg.nightly
+        total = site.cfg.optimizer.initial_design + (n.budget if n else 0) + 4
+        with OptimizeProgress(out, total, site.cfg.currency) as prog:
+            outcome = run_night(site, resume=True if resume else (False if fresh else None),
+                                on_eval=prog.update)
+    except KeyboardInterrupt:
+        err.print("interrupted: the evaluations so far are stored; run again to resume")
+        raise typer.Exit(130)
+    except WdnError as exc:
+        _fail(exc)
+    mark = "[green]" if outcome.gate.passed else "[yellow]"
+    out.print(f"{mark}{outcome.gate.reason}[/]")
+    out.print(f"run {outcome.run_id}: published {outcome.folder}"
+              + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))
+    out.print(f"report: {outcome.report}")
+
+
+@app.command()
+def serve(
+    config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
+    every: Optional[float] = typer.Option(None, "--every", min=0.1,
+                                          help="Run every N seconds instead of the cron schedule (commissioning, tests)."),
+) -> None:
+    """Run the nightly job on its schedule (APScheduler) until SIGTERM or SIGINT."""
+    from wdn_control.service import serve as run_service
+    from wdn_control.site import load_site
+
+    try:
+        site = load_site(config)
+        run_service(site, every)
+    except WdnError as exc:
+        _fail(exc)
+
+
+@app.command()
+def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly]).")) -> None:
+    """History of nightly runs: date, baseline, best, saving, gate verdict, deployed?"""
+    from wdn_control.nightly import settings
+    from wdn_control.render import render_runs
+    from wdn_control.site import load_site
+    from wdn_control.store import Store
+
+    try:
+        site = load_site(config)
+        with Store(settings(site).store) as st:
+            rows, deps = st.runs(site.cfg.name), st.deployments(site.cfg.name)
+    except WdnError as exc:
+        _fail(exc)
+    render_runs(out, site, rows, deps)
+
+
+@app.command()
+def deploy(
+    config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
+    run_id: int = typer.Option(..., "--run", help="The run id (see 'wdn-control runs')."),
+) -> None:
+    """Operator approval: deploy a run that passed the safety gate (manual-approval sites)."""
+    from wdn_control.nightly import approve
+    from wdn_control.site import load_site
+
+    try:
+        pub = approve(load_site(config), run_id)
+    except WdnError as exc:
+        _fail(exc)
+    out.print(f"deployed run {run_id}: latest -> {pub}")
+
+
+@app.command()
+def rollback(config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly]).")) -> None:
+    """Go back to the previous deployment; latest repointed."""
+    from wdn_control.nightly import rollback as do_rollback
+    from wdn_control.site import load_site
+
+    try:
+        pub, rid = do_rollback(load_site(config))
+    except WdnError as exc:
+        _fail(exc)
+    out.print(f"rolled back to run {rid}: latest -> {pub}")
+
+
 def main() -> None:
     """Entry point of the ``wdn-control`` script."""
     app()

@@ -143,6 +143,24 @@ class DemandSettings:
 
 
 @dataclass(frozen=True)
+class NightlySettings:
+    """The nightly job: where it keeps its store and publishes, when and how long it runs."""
+
+    store: Path
+    outbox: Path
+    workdir: Path
+    log: Path
+    schedule: str = "0 2 * * *"
+    timezone: str = "UTC"
+    budget: int = 60
+    deadline_minutes: float = 60.0
+    gate_margin: float = 0.01  # fraction of the baseline cost
+    manual_approval: bool = False
+    misfire_grace_s: int = 3600
+    warm_best: int = 3
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """A parsed, validated site configuration."""
 
@@ -157,6 +175,7 @@ class SiteConfig:
     export: ExportSettings = field(default_factory=ExportSettings)
     config_hash: str = ""
     demand: DemandSettings | None = None
+    nightly: NightlySettings | None = None
 
 
 # --- parsing helpers ----------------------------------------------------------------
@@ -425,7 +444,46 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
         spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True))
 
 
-SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand"}
+def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
+    if not r.table:
+        return None
+    d = NightlySettings(Path("."), Path("."), Path("."), Path("."))
+    r.check_keys({"store", "outbox", "workdir", "log", "schedule", "timezone", "budget",
+                  "deadline_minutes", "gate_margin", "manual_approval", "misfire_grace_s",
+                  "warm_best"})
+
+    def path(k: str, default: str) -> Path:
+        return (base / r.get(k, str, default, what="a path, relative to this file")).resolve()
+
+    store = path("store", "runs/store.sqlite")
+    sched = r.get("schedule", str, d.schedule, what='a crontab line such as "0 2 * * *"')
+    if len(sched.split()) != 5:
+        raise r.fail("schedule", f'expected a crontab line with 5 fields ("0 2 * * *"), got {sched!r}')
+    try:
+        from apscheduler.triggers.cron import CronTrigger
+
+        CronTrigger.from_crontab(sched)
+    except ValueError as exc:
+        raise r.fail("schedule", f"not a valid crontab line: {exc}") from None
+    tz = r.get("timezone", str, d.timezone, what="an IANA time zone")
+    try:
+        from zoneinfo import ZoneInfo
+
+        ZoneInfo(tz)
+    except Exception:
+        raise r.fail("timezone", f"unknown time zone {tz!r}; expected an IANA name such as Europe/Rome") from None
+    return NightlySettings(
+        store=store, outbox=path("outbox", "runs/outbox"), workdir=path("workdir", "runs/work"),
+        log=path("log", "runs/nightly.log"), schedule=sched, timezone=tz,
+        budget=r.integer("budget", d.budget, lo=0),
+        deadline_minutes=r.number("deadline_minutes", d.deadline_minutes, lo=0.0, strict_lo=True),
+        gate_margin=r.number("gate_margin", d.gate_margin, lo=0.0, hi=1.0),
+        manual_approval=r.get("manual_approval", bool, d.manual_approval),
+        misfire_grace_s=r.integer("misfire_grace_s", d.misfire_grace_s, lo=1),
+        warm_best=r.integer("warm_best", d.warm_best, lo=0))
+
+
+SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly"}
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -479,6 +537,7 @@ def load_config(path: str | Path) -> SiteConfig:
     ex.check_keys({"scada_pressure_unit"})
     export = ExportSettings(ex.choice("scada_pressure_unit", PRESSURE_UNITS, "m"))
     demand = _demand(root.sub("demand"), path.parent)
+    nightly = _nightly(root.sub("nightly"), path.parent)
     digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest, demand)
+                      opt, export, digest, demand, nightly)

@@ -27,11 +27,14 @@ def write_atomic(path: str | Path, text: str) -> Path:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
         f.write(text)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
     os.replace(tmp, path)
     return path
 
 
-def site_scenarios(site: Site):
+def site_scenarios(site: Site, before: str | None = None):
     """The site's demand scenarios (and the cleaning report), or the INP's own day.
 
     Returns
@@ -48,6 +51,11 @@ def site_scenarios(site: Site):
         return (REFERENCE,), None, "mean"
     prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
                         site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
+    if before is not None:  # the nightly job learns from the days up to yesterday
+        from wdn_control.scenarios.history import DailyProfiles
+        n = sum(1 for x in prof.dates if x < before)
+        prof = DailyProfiles(prof.dates[:n], prof.step_s, {k: v[:n] for k, v in prof.values.items()},
+                             prof.report)
     if not prof.dates:
         from wdn_control.errors import InputError
         raise InputError(f"{d.history}: no day survived cleaning; see the report of "
@@ -57,9 +65,9 @@ def site_scenarios(site: Site):
     return sc, prof.report, d.objective
 
 
-def make_evaluator(site: Site) -> Evaluator:
+def make_evaluator(site: Site, before: str | None = None) -> Evaluator:
     """The site's evaluator over its demand scenarios, with its robust objective."""
-    sc, _, objective = site_scenarios(site)
+    sc, _, objective = site_scenarios(site, before)
     return Evaluator(site.cfg, site.info, sc, objective)
 
 
@@ -120,7 +128,9 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                  acquisition: str | None = None, mode: str | None = None,
                  seed: int | None = None, resume: bool = False,
                  on_eval: Any = None, deadline_s: float | None = None,
-                 warm: list[np.ndarray] | None = None) -> OptimizeOutcome:
+                 warm: list[np.ndarray] | None = None, baseline_x: np.ndarray | None = None,
+                 baseline_label: str = "deployed rules", before: str | None = None,
+                 stop: Any = None, report: bool = True) -> OptimizeOutcome:
     """Learn thresholds for a site; write run.json, the evaluation log and the exports.
 
     Parameters
@@ -132,6 +142,11 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
     on_eval : progress callback ``(record, result_or_None)``.
     deadline_s : stop after this many seconds with the best so far.
     warm : points that join the initial design (warm start).
+    baseline_x, baseline_label : thresholds to compare against instead of the INP's current
+        control (the nightly job's deployed rules).
+    before : use demand days before this date only (ISO).
+    stop : an event that, once set, stops the loop after the evaluation in flight.
+    report : write report.html.
     """
     import time
     from dataclasses import replace
@@ -148,8 +163,10 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                 mode=o.mode if mode is None else mode, seed=o.seed if seed is None else seed)
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
-    with make_evaluator(site) as ev:
+    with make_evaluator(site, before) as ev:
         base = ev.baseline(trace=True)
+        if baseline_x is not None:
+            base = ev.evaluate(np.asarray(baseline_x, float), trace=True, label=baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
         opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
                              **({} if o.acquisition == "random" else dict(
@@ -157,7 +174,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                                  focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts))))
         n_init = len(opt.initial)
         deadline = time.monotonic() + deadline_s if deadline_s else None
-        loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume)
+        loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume, stop)
         rec = best_record(loop.records)
         best = exported = None
         if rec is not None:
@@ -181,4 +198,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
         if best is not None:
             from wdn_control.export import write_exports
             write_exports(site, ev, run, folder)
+    if report:
+        from wdn_control.report import write_report
+        write_report(folder, unit=site.cfg.export.scada_pressure_unit)
     return OptimizeOutcome(folder, run, loop.stopped, loop.resumed)

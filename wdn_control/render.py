@@ -97,6 +97,7 @@ def render_run(con: Console, outcome: Any) -> None:
               f"{run['feasible_evaluations']} feasible; stopped: {outcome.stopped}"
               + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
     con.print(f"current control: {run['baseline']['cost']:.2f} {cur}/day")
+    con.print(f"report: {outcome.folder / 'report.html'}")
     if run["best"] is None:
         con.print("[red]no feasible thresholds found[/]: nothing exported")
         return
@@ -151,4 +152,23 @@ def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objec
     for d in r.days:
         if not d.kept or d.reason:
             t.add_row(d.date, "yes" if d.kept else "no", d.reason)
+    con.print(t)
+
+
+def render_runs(con: Console, site: Any, rows: Any, deps: Any) -> None:
+    """``wdn-control runs``."""
+    cur = site.cfg.currency
+    current = deps[-1].run_id if deps else None
+    deployed = {d.run_id for d in deps}
+    t = Table(title=f"Nightly runs of {site.cfg.name}")
+    for c in ("id", "night", "status", "baseline", f"best {cur}/day", f"saving {cur}/day", "gate", "deployed"):
+        t.add_column(c)
+    for r in rows:
+        sav = (r.baseline_cost - r.best_cost) if r.baseline_cost is not None and r.best_cost is not None else None
+        t.add_row(str(r.id), r.night, r.status,
+                  f"{r.baseline_cost:.2f} ({r.baseline_label})" if r.baseline_cost is not None else "-",
+                  f"{r.best_cost:.2f}" if r.best_cost is not None else "-",
+                  f"{sav:.2f}" if sav is not None else "-",
+                  "-" if r.gate_passed is None else ("passed" if r.gate_passed else "failed"),
+                  "current" if r.id == current else ("earlier" if r.id in deployed else "no"))
     con.print(t)

@@ -13,6 +13,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,7 +84,8 @@ def trial_of(res: EvaluationResult, phase: str, acquisition: float | None) -> Tr
 
 def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
              on_eval: Callable[[Record, EvaluationResult | None], None] | None = None,
-             deadline: float | None = None, resume: bool = False) -> LoopOutcome:
+             deadline: float | None = None, resume: bool = False,
+             stop: Any = None) -> LoopOutcome:
     """Run ``opt`` on ``ev`` until ``total`` evaluations (initial design included).
 
     Parameters
@@ -95,6 +97,8 @@ def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
     on_eval : called after each evaluation (progress display).
     deadline : ``time.monotonic()`` value after which the loop stops with the best so far.
     resume : continue from the records already in ``log_path``.
+    stop : an object with ``is_set()`` (a ``threading.Event``): once set, the loop stops
+        after the evaluation in flight (a service's SIGTERM).
     """
     names = ev.space.names
     records: list[Record] = []
@@ -115,6 +119,9 @@ def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
             while len(records) < total:
                 if deadline is not None and time.monotonic() > deadline:
                     stopped = "deadline"
+                    break
+                if stop is not None and stop.is_set():
+                    stopped = "interrupted"
                     break
                 prop = opt.ask()
                 res = ev.evaluate(prop.x, label=f"evaluation {len(records)}")

@@ -1,0 +1,183 @@
+"""The nightly service: store, lock, resume after SIGKILL, gate, publication, rollback,
+the scheduler, and a corrupt or locked store."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import site_text
+from wdn_control.nightly import run_night
+from wdn_control.site import load_site
+from wdn_control.store import Store, night_lock
+
+
+def make_site(tmp_path: Path, budget: int = 6, margin: float = 0.01, extra: str = "") -> Path:
+    text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"))
+    text += f"""
+[nightly]
+store = "{tmp_path}/store.sqlite"
+outbox = "{tmp_path}/outbox"
+workdir = "{tmp_path}/work"
+log = "{tmp_path}/nightly.log"
+schedule = "0 2 * * *"
+timezone = "Europe/Rome"
+budget = {budget}
+deadline_minutes = 20
+gate_margin = {margin}
+{extra}
+"""
+    p = tmp_path / "site.toml"
+    p.write_text(text)
+    return p
+
+
+def cli(*args, timeout=600, **kw):
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env, **kw)
+
+
+def latest(tmp_path: Path) -> Path:
+    return (tmp_path / "outbox" / "latest").resolve()
+
+
+def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_path):
+    cfg = make_site(tmp_path)
+    r = cli("nightly", "--config", str(cfg), "--once")
+    assert r.returncode == 0, r.stderr
+    assert "published" in r.stdout and "report:" in r.stdout
+    first = latest(tmp_path)
+    for f in ("rules.txt", "rules.inp", "scada.csv", "report.html", "run.json"):
+        assert (first / f).is_file(), f
+    run1 = json.loads((first / "run.json").read_text())
+    assert run1["gate"]["passed"] and run1["baseline"]["label"] == "current control"
+    with Store(tmp_path / "store.sqlite") as st:
+        assert len(st.evaluations(run1["gate"]["run_id"])) == run1["evaluations"]
+    # night 2: deployed rules are the baseline and the warm start; passes again
+    site = load_site(cfg)
+    out2 = run_night(site)
+    assert out2.gate.passed and latest(tmp_path) == out2.folder
+    run2 = json.loads((out2.folder / "run.json").read_text())
+    assert run2["baseline"]["label"].startswith("deployed rules (run 1)")
+    log2 = next((tmp_path / "work").glob("*-run2")) / "evaluations.jsonl"
+    first_x = json.loads(log2.read_text().splitlines()[0])["x"]
+    deployed = {f"{t['pump']}/{t['period']}/{k}": t[f"{k}_m"] for t in run1["best"]["thresholds"]
+                for k in ("on_below", "off_above")}
+    assert first_x == pytest.approx(deployed)  # the deployed thresholds were evaluated first
+    # night 3: an impossible margin: the gate fails, latest stays, the report says why
+    cfg3 = make_site(tmp_path, margin=0.99)
+    out3 = run_night(load_site(cfg3))
+    assert not out3.gate.passed and latest(tmp_path) == out2.folder
+    assert not (out3.folder / "rules.inp").exists() and (out3.folder / "report.html").exists()
+    assert "kept the deployed rules" in (out3.folder / "report.html").read_text()
+    r = cli("runs", "--config", str(cfg3))
+    assert r.returncode == 0 and "failed" in r.stdout and "passed" in r.stdout and "current" in r.stdout
+    # rollback: back to night 1's rules
+    r = cli("rollback", "--config", str(cfg3))
+    assert r.returncode == 0, r.stderr
+    assert latest(tmp_path) == first
+    with Store(tmp_path / "store.sqlite") as st:
+        kinds = [d.kind for d in st.deployments("demo")]
+    assert kinds == ["gate", "gate", "rollback"]
+
+
+def test_manual_approval(tmp_path):
+    cfg = make_site(tmp_path, extra="manual_approval = true")
+    out = run_night(load_site(cfg))
+    assert out.gate.passed and not out.deployed and "awaiting operator approval" in out.gate.reason
+    assert not (tmp_path / "outbox" / "latest").exists()
+    r = cli("deploy", "--config", str(cfg), "--run", str(out.run_id))
+    assert r.returncode == 0, r.stderr
+    assert latest(tmp_path) == out.folder
+
+
+def test_second_concurrent_night_refused(tmp_path):
+    cfg = make_site(tmp_path)
+    with night_lock(tmp_path / "store.sqlite", "demo"):
+        r = cli("nightly", "--config", str(cfg), "--once")
+    assert r.returncode == 2 and "already running" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "outbox").exists()
+
+
+def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
+    cfg = make_site(tmp_path, budget=40)
+    env = {**os.environ, "COLUMNS": "200"}
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    db = tmp_path / "store.sqlite"
+    t0 = time.time()
+    n = 0
+    while time.time() - t0 < 180:
+        time.sleep(0.3)
+        if db.exists():
+            try:
+                c = sqlite3.connect(db, timeout=1)
+                n = c.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0]
+                c.close()
+            except sqlite3.Error:
+                continue
+            if n >= 12:
+                break
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    assert n >= 12
+    r = cli("nightly", "--config", str(cfg), "--once")  # resumes automatically
+    assert r.returncode == 0, r.stderr
+    run = json.loads((latest(tmp_path) / "run.json").read_text())
+    assert run["resumed_evaluations"] >= 12
+    with Store(db) as st:
+        rows = st.evaluations(run["gate"]["run_id"])
+        assert [e["i"] for e in rows] == list(range(run["evaluations"]))
+        assert [r.status for r in st.runs("demo")] == ["done"]
+    assert run["evaluations"] == run["initial_design"] + 40
+
+
+def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
+    cfg = make_site(tmp_path, budget=2)
+    env = {**os.environ, "COLUMNS": "200"}
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg), "--every", "1"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    t0 = time.time()
+    while time.time() - t0 < 180 and not (tmp_path / "outbox" / "latest").exists():
+        time.sleep(0.5)
+    assert (tmp_path / "outbox" / "latest").exists(), "the scheduled night never published"
+    p.send_signal(signal.SIGTERM)
+    out, errtext = p.communicate(timeout=300)
+    assert p.returncode == 0, errtext
+    text = (tmp_path / "nightly.log").read_text()
+    assert "serving site demo" in text and "night done" in text and "signal SIGTERM" in text
+    assert "stopped after" in text
+
+
+def test_corrupt_store_not_overwritten(tmp_path):
+    cfg = make_site(tmp_path)
+    db = tmp_path / "store.sqlite"
+    db.write_bytes(b"this is not a database" * 100)
+    before = db.read_bytes()
+    r = cli("nightly", "--config", str(cfg), "--once")
+    assert r.returncode == 2 and "not a readable SQLite database" in r.stderr
+    assert "Traceback" not in r.stderr and db.read_bytes() == before
+
+
+def test_locked_store_clear_error(tmp_path):
+    cfg = make_site(tmp_path)
+    db = tmp_path / "store.sqlite"
+    Store(db).close()
+    c = sqlite3.connect(db, isolation_level=None)
+    c.execute("PRAGMA journal_mode=DELETE")
+    c.execute("BEGIN EXCLUSIVE")
+    try:
+        r = cli("runs", "--config", str(cfg), timeout=120)
+    finally:
+        c.execute("ROLLBACK")
+        c.close()
+    assert r.returncode == 2 and "locked" in r.stderr and "Traceback" not in r.stderr

@@ -1,0 +1,91 @@
+"""The HTML report, opened in a real headless Chromium: every chart rendered, no script
+error, headline numbers equal to run.json, and no network resource referenced."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from wdn_control.pipeline import optimize_job
+from wdn_control.report.html import _fmt
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def dump_dom(path, tmp_path) -> str:
+    assert CHROMIUM, "Debian's chromium is needed (installed by .ci/run)"
+    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
+                        # no host resolves: a chart that needed the network could not render
+                        "--host-resolver-rules=MAP * ~NOTFOUND",
+                        "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+@pytest.fixture(scope="module")
+def demo_report(demo_site, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "run"
+    optimize_job(demo_site, out, budget=12, seed=4)
+    return out, json.loads((out / "run.json").read_text())
+
+
+def test_report_renders_in_chromium(demo_report, tmp_path):
+    out, run = demo_report
+    dom = dump_dom(out / "report.html", tmp_path)
+    n_sensors = len({t["sensor"] for t in run["best"]["thresholds"]})
+    expected = 3 + n_sensors  # best seen, pump timeline, one per sensor, tanks
+    assert f'data-charts="{expected}"' in dom
+    for i in range(expected):
+        block = dom.split(f'id="chart-{i}"', 1)[1].split('class="chart"', 1)[0]
+        assert 'class="main-svg"' in block, f"chart {i} has no plotly SVG"
+    errors = re.search(r'<pre id="js-errors"[^>]*>(.*?)</pre>', dom, re.S).group(1)
+    assert errors.strip() == "", errors
+    def shown(i):
+        return re.search(rf'<span id="{i}">([^<]*)</span>', dom).group(1)
+    assert shown("cost-current") == _fmt(run["baseline"]["cost"])
+    assert shown("cost-optimised") == _fmt(run["best"]["cost"])
+    assert shown("saving-day") == _fmt(run["savings"]["per_day"])
+    assert shown("saving-year") == _fmt(run["savings"]["per_year"], 0)
+    assert shown("saving-percent") == _fmt(run["savings"]["percent"], 1)
+    # the thresholds table is the SCADA export, row for row
+    rows = (out / "scada.csv").read_text().strip().splitlines()[1:]
+    table = dom.split('id="thresholds"', 1)[1].split("</table>", 1)[0]
+    assert table.count("<tr>") == len(rows) + 1
+
+
+NETWORK_REF = r"""(?:src|href)\s*=\s*["']?(?:https?:)?//"""
+
+
+def _markup(text: str) -> str:
+    """The page without script bodies (plotly.js holds URL strings it never loads here)."""
+    return re.sub(r"<script\b[^>]*>.*?</script>", "<script></script>", text, flags=re.S | re.I)
+
+
+def test_report_is_self_contained(demo_report, tmp_path):
+    out, _ = demo_report
+    text = (out / "report.html").read_text()
+    assert "<script src" not in text.lower() and "<link" not in text.lower()
+    assert not re.search(NETWORK_REF, _markup(text), re.I)
+    assert "Plotly.newPlot" in text and len(text) > 1_000_000  # plotly.js is inlined
+    dom = dump_dom(out / "report.html", tmp_path)  # and after the scripts ran
+    assert not re.search(NETWORK_REF, _markup(dom), re.I)
+
+
+def test_report_command(demo_report, tmp_path):
+    import sys
+    out, _ = demo_report
+    target = tmp_path / "r.html"
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "report", "--run", str(out), "--out",
+                        str(target), "--unit", "psi"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "psi" in target.read_text()
+    bad = subprocess.run([sys.executable, "-m", "wdn_control", "report", "--run", str(tmp_path / "none")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "no such run folder" in bad.stderr and "Traceback" not in bad.stderr
