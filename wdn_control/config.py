@@ -143,6 +143,24 @@ class DemandSettings:
 
 
 @dataclass(frozen=True)
+class ExecutionSettings:
+    """Where evaluations run (``wdn_control.execution``)."""
+
+    executor: str = "processes"  # "serial" | "processes" | "dask"
+    workers: int = 0  # 0: one per CPU core
+    scheduler: str | None = None  # Dask scheduler address; None: a LocalCluster
+    batch: int = 0  # proposals per iteration; 0: one per worker
+
+    def n_workers(self) -> int:
+        import os
+
+        return self.workers or max(1, os.cpu_count() or 1)
+
+    def q(self) -> int:
+        return 1 if self.executor == "serial" and not self.batch else (self.batch or self.n_workers())
+
+
+@dataclass(frozen=True)
 class NightlySettings:
     """The nightly job: where it keeps its store and publishes, when and how long it runs."""
 
@@ -176,6 +194,7 @@ class SiteConfig:
     config_hash: str = ""
     demand: DemandSettings | None = None
     nightly: NightlySettings | None = None
+    execution: ExecutionSettings = field(default_factory=ExecutionSettings)
 
 
 # --- parsing helpers ----------------------------------------------------------------
@@ -483,7 +502,19 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
         warm_best=r.integer("warm_best", d.warm_best, lo=0))
 
 
-SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly"}
+def _execution(r: _Reader) -> ExecutionSettings:
+    d = ExecutionSettings()
+    r.check_keys({"executor", "workers", "scheduler", "batch"})
+    sched = r.get("scheduler", str, None, what='a Dask scheduler address such as "tcp://host:8786"')
+    if sched is not None and not sched.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        raise r.fail("scheduler", f'expected a Dask scheduler address such as "tcp://host:8786", got {sched!r}')
+    return ExecutionSettings(executor=r.choice("executor", ("serial", "processes", "dask"), d.executor),
+                             workers=r.integer("workers", d.workers, lo=0), scheduler=sched,
+                             batch=r.integer("batch", d.batch, lo=0))
+
+
+SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly",
+            "execution"}
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -538,6 +569,7 @@ def load_config(path: str | Path) -> SiteConfig:
     export = ExportSettings(ex.choice("scada_pressure_unit", PRESSURE_UNITS, "m"))
     demand = _demand(root.sub("demand"), path.parent)
     nightly = _nightly(root.sub("nightly"), path.parent)
+    execution = _execution(root.sub("execution"))
     digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest, demand, nightly)
+                      opt, export, digest, demand, nightly, execution)

@@ -174,7 +174,15 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                                  focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts))))
         n_init = len(opt.initial)
         deadline = time.monotonic() + deadline_s if deadline_s else None
-        loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume, stop)
+        from wdn_control.execution import make_executor
+
+        x = site.cfg.execution
+        executor = make_executor(x.executor, ev, x.n_workers(), x.scheduler)
+        try:
+            loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume,
+                            stop, executor, x.q())
+        finally:
+            executor.close()
         rec = best_record(loop.records)
         best = exported = None
         if rec is not None:
@@ -193,6 +201,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                    "flow_units": site.info.flow_units, "initial_design": n_init, "budget": o.budget,
                    "stopped": loop.stopped, "resumed_evaluations": loop.resumed,
                    "feasible_evaluations": sum(r.trial.feasible for r in loop.records),
+                   "execution": {"executor": x.executor, "workers": executor.workers, "batch": x.q()},
                    "coordinates": list(ev.space.names)})
         write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
         if best is not None:

@@ -26,17 +26,22 @@ class EnergyReport:
     version: str
 
 
-def epanet_energy_report(inp: str | Path) -> EnergyReport:
-    """Run ``inp`` with EPANET 2.3 (hydraulics, quality, report) and parse its energy table."""
+def run_file(inp_text: str) -> str:
+    """Run an INP (given as text) as a whole with EPANET 2.3; return its report's text."""
     with tempfile.TemporaryDirectory(prefix="wdn-ref-") as tmp:
-        rpt = Path(tmp) / "ref.rpt"
+        p, rpt = Path(tmp) / "ref.inp", Path(tmp) / "ref.rpt"
+        p.write_text(inp_text)
         ph = tk.createproject()
         try:
-            tk.runproject(ph, str(inp), str(rpt), str(Path(tmp) / "ref.out"), None)
+            tk.runproject(ph, str(p), str(rpt), str(Path(tmp) / "ref.out"), None)
         finally:
             tk.deleteproject(ph)
-        text = rpt.read_text(errors="replace")
-    return parse_energy_report(text)
+        return rpt.read_text(errors="replace")
+
+
+def epanet_energy_report(inp: str | Path) -> EnergyReport:
+    """Run ``inp`` with EPANET 2.3 (hydraulics, quality, report) and parse its energy table."""
+    return parse_energy_report(run_file(Path(inp).read_text()))
 
 
 def parse_energy_report(text: str) -> EnergyReport:
@@ -84,17 +89,7 @@ def epanet_status_log(inp: str | Path) -> list[StatusChange]:
         raise ValueError(f"{inp}: no [REPORT] section")
     body, nxt, tail = rest.partition("\n[")
     lines = [ln for ln in body.splitlines() if not ln.strip().upper().startswith("STATUS")]
-    text = head + sep + "\n".join(["STATUS     YES"] + lines) + "\n" + nxt + tail
-    with tempfile.TemporaryDirectory(prefix="wdn-ref-") as tmp:
-        p = Path(tmp) / "status.inp"
-        p.write_text(text)
-        rpt = Path(tmp) / "status.rpt"
-        ph = tk.createproject()
-        try:
-            tk.runproject(ph, str(p), str(rpt), str(Path(tmp) / "status.out"), None)
-        finally:
-            tk.deleteproject(ph)
-        log = rpt.read_text(errors="replace")
+    log = run_file(head + sep + "\n".join(["STATUS     YES"] + lines) + "\n" + nxt + tail)
     out = []
     for m in re.finditer(r"^\s*(\d+):(\d\d):(\d\d): (\w+) (\S+) changed from (\w+) to (\w+)", log, re.M):
         h, mi, s = (int(g) for g in m.group(1, 2, 3))

@@ -9,8 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
-
+from wdn_control.csvio import read_csv_text
 from wdn_control.errors import InputError
 from wdn_control.problem import ThresholdSpace
 from wdn_control.units import FACTORS_M, to_metres
@@ -25,12 +24,7 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
         naming the file, the row (1 = first data row) and the column.
     """
     path = Path(path)
-    try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a readable CSV file: {exc}") from None
+    df = read_csv_text(path, "thresholds file")
     cols = {c.strip().lower(): c for c in df.columns}
     pump_c = cols.get("pump") or cols.get("pump_id")
     period_c = cols.get("period")

@@ -85,7 +85,7 @@ def trial_of(res: EvaluationResult, phase: str, acquisition: float | None) -> Tr
 def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
              on_eval: Callable[[Record, EvaluationResult | None], None] | None = None,
              deadline: float | None = None, resume: bool = False,
-             stop: Any = None) -> LoopOutcome:
+             stop: Any = None, executor: Any = None, batch: int = 1) -> LoopOutcome:
     """Run ``opt`` on ``ev`` until ``total`` evaluations (initial design included).
 
     Parameters
@@ -99,6 +99,8 @@ def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
     resume : continue from the records already in ``log_path``.
     stop : an object with ``is_set()`` (a ``threading.Event``): once set, the loop stops
         after the evaluation in flight (a service's SIGTERM).
+    executor : where evaluations run (``wdn_control.execution``); default: ``ev`` here.
+    batch : proposals per iteration, evaluated together by the executor.
     """
     names = ev.space.names
     records: list[Record] = []
@@ -123,16 +125,21 @@ def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
                 if stop is not None and stop.is_set():
                     stopped = "interrupted"
                     break
-                prop = opt.ask()
-                res = ev.evaluate(prop.x, label=f"evaluation {len(records)}")
-                rec = Record(len(records), trial_of(res, prop.phase, prop.acquisition), prop.note)
-                fh.write(_line(rec, names) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-                opt.tell(rec.trial)
-                records.append(rec)
-                if on_eval:
-                    on_eval(rec, res)
+                q = max(1, min(batch, total - len(records)))
+                props = [opt.ask()] if q == 1 else opt.ask_batch(q)
+                if executor is None:
+                    results = [ev.evaluate(p.x, label=f"evaluation {len(records)}") for p in props]
+                else:
+                    results = executor.evaluate_batch([p.x for p in props])
+                for prop, res in zip(props, results):
+                    rec = Record(len(records), trial_of(res, prop.phase, prop.acquisition), prop.note)
+                    fh.write(_line(rec, names) + "\n")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                    opt.tell(rec.trial)
+                    records.append(rec)
+                    if on_eval:
+                        on_eval(rec, res)
         except KeyboardInterrupt:
             stopped = "interrupted"
     return LoopOutcome(tuple(records), stopped, resumed)

@@ -81,6 +81,26 @@ class RandomSearch:
     def tell(self, trial: Trial) -> None:
         self.history.trials.append(trial)
 
+    def ask_batch(self, q: int) -> list[Proposal]:
+        """``q`` proposals to evaluate in parallel (constant liar, CL-min, for SMBO).
+
+        Each proposal is told to the model as if it had cost the best feasible cost seen
+        (a lie), so that the next one is drawn elsewhere; the lies are withdrawn before
+        returning. Random search simply draws ``q`` points.
+        """
+        props: list[Proposal] = []
+        n = len(self.history.trials)
+        feas = [t.cost for t in self.history.trials if t.feasible]
+        lie = min(feas) if feas else float("nan")
+        try:
+            for _ in range(q):
+                p = self.ask()
+                props.append(p)
+                self.history.trials.append(Trial(tuple(p.x), lie, bool(feas), "lie"))
+        finally:
+            del self.history.trials[n:]
+        return props
+
 
 class SMBO(RandomSearch):
     """Random-forest SMBO with a learned feasible region (paper §2-§4.2).

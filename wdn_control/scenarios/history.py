@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from wdn_control.csvio import read_csv_text
 from wdn_control.errors import InputError
 
 
@@ -89,12 +90,7 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
         naming the file, the row (1 = first data row) and the column.
     """
     path = Path(path)
-    try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except FileNotFoundError:
-        raise InputError(f"{path}: history file not found") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a readable CSV file: {exc}") from None
+    raw = read_csv_text(path, "history file")
     for c in [timestamp, *columns]:
         if c not in raw.columns:
             raise InputError(f"{path}: missing column {c!r}; the file has: {', '.join(raw.columns)}")

@@ -1,0 +1,125 @@
+"""Execution backends: serial, local processes and Dask give the same results for the
+same proposals; a worker killed mid-run loses nothing and doubles nothing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import NET6
+from wdn_control.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+from wdn_control.optimize.loop import read_log, run_loop
+from wdn_control.optimize.optimizer import make_optimizer
+from wdn_control.optimize.space import SearchSpace
+from wdn_control.simulation.evaluator import REFERENCE, Evaluator
+
+
+def points(space, n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [space.repair(rng.uniform(space.lower_bounds, space.upper_bounds), True) for _ in range(n)]
+
+
+def same(a, b):
+    assert a.feasible == b.feasible and a.reasons == b.reasons
+    np.testing.assert_allclose([s.cost for s in a.per_scenario], [s.cost for s in b.per_scenario], rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def demo_job(demo_site):
+    from wdn_control.pipeline import make_evaluator
+    ev = make_evaluator(demo_site)
+    yield ev, Job(str(demo_site.cfg.path), ev.scenarios, ev.objective)
+    ev.close()
+
+
+def test_dask_local_cluster_equals_serial(demo_job):
+    ev, job = demo_job
+    xs = points(ev.space, 6)
+    serial = SerialExecutor(ev).evaluate_batch(xs)
+    dx = DaskExecutor(job, 2)
+    try:
+        assert dx.workers == 2
+        got = dx.evaluate_batch(xs)
+        pids = set(dx.client.run(os.getpid).values())
+    finally:
+        dx.close()
+    assert len(pids) == 2 and os.getpid() not in pids
+    for a, b in zip(serial, got):
+        same(a, b)
+
+
+def test_processes_equal_serial(demo_job):
+    ev, job = demo_job
+    xs = points(ev.space, 5, seed=1)
+    serial = SerialExecutor(ev).evaluate_batch(xs)
+    px = ProcessExecutor(job, 2)
+    try:
+        got = px.evaluate_batch(xs)
+    finally:
+        px.close()
+    for a, b in zip(serial, got):
+        same(a, b)
+
+
+def test_killed_process_worker_is_retried(net6_site):
+    """Net6 days take ~0.25 s: kill a worker while the batch runs."""
+    job = Job(str(NET6), (REFERENCE,), "mean")
+    with Evaluator(net6_site.cfg, net6_site.info) as ev:
+        xs = points(ev.space, 6, seed=3)
+        serial = SerialExecutor(ev).evaluate_batch(xs)
+    px = ProcessExecutor(job, 2)
+    try:
+        victim = px.pids()[0]
+        threading.Timer(1.0, os.kill, (victim, signal.SIGKILL)).start()
+        got = px.evaluate_batch(xs)
+        assert victim not in px.pids()
+    finally:
+        px.close()
+    assert len(got) == 6
+    for a, b in zip(serial, got):
+        same(a, b)
+
+
+def test_dask_worker_killed_mid_run_loses_and_doubles_nothing(demo_job, tmp_path):
+    ev, job = demo_job
+    space = SearchSpace(ev.space, True)
+    opt = make_optimizer(space, "ei", 5, 6)
+    dx = DaskExecutor(job, 2)
+    killed = []
+
+    def kill_one():
+        pids = list(dx.client.run(os.getpid).values())
+        os.kill(pids[0], signal.SIGKILL)
+        killed.append(pids[0])
+
+    try:
+        threading.Timer(4.0, kill_one).start()
+        out = run_loop(ev, opt, 40, tmp_path / "log.jsonl", executor=dx, batch=2)
+        time.sleep(0.5)
+        assert killed and killed[0] not in dx.client.run(os.getpid).values()
+    finally:
+        dx.close()
+    recs = read_log(tmp_path / "log.jsonl", ev.space.names)
+    assert [r.index for r in recs] == list(range(40)) and len(out.records) == 40
+    assert out.stopped == "budget"
+    # nothing lost: every evaluation has its simulated result (a worker loss would say so)
+    assert all("worker" not in " ".join(r.trial.reasons) for r in recs)
+
+
+def test_batch_proposals_differ_and_keep_c2(demo_job):
+    ev, _ = demo_job
+    space = SearchSpace(ev.space, True)
+    opt = make_optimizer(space, "ei", 1, 4)
+    for x in points(ev.space, 8, seed=7):
+        from wdn_control.optimize.loop import trial_of
+        opt.tell(trial_of(ev.evaluate(x), "initial", None))
+    batch = opt.ask_batch(4)
+    xs = [tuple(p.x) for p in batch]
+    assert len(set(xs)) == 4 and all(space.valid(np.array(x)) for x in xs)
+    assert len(opt.history.trials) == 8  # the lies are withdrawn
