@@ -123,3 +123,20 @@ def test_batch_proposals_differ_and_keep_c2(demo_job):
     xs = [tuple(p.x) for p in batch]
     assert len(set(xs)) == 4 and all(space.valid(np.array(x)) for x in xs)
     assert len(opt.history.trials) == 8  # the lies are withdrawn
+
+
+def test_scenarios_of_one_candidate_split_across_workers(demo_job):
+    ev, job = demo_job
+    from wdn_control.execution import split
+    tasks = split(job, [np.zeros(8)], 2)
+    assert len(tasks) == 2 and sum(len(t[1].scenarios) for t in tasks) == len(job.scenarios)
+    x = points(ev.space, 1, seed=9)
+    serial = SerialExecutor(ev).evaluate_batch(x)[0]
+    px = ProcessExecutor(job, 2)
+    try:
+        got = px.evaluate_batch(x)[0]
+    finally:
+        px.close()
+    same(serial, got)
+    assert got.cost == pytest.approx(serial.cost, rel=1e-12)
+    assert [s.scenario for s in got.per_scenario] == [s.scenario for s in serial.per_scenario]

@@ -130,6 +130,7 @@ def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
     assert n >= 12
+    time.sleep(1.5)  # its worker processes notice and exit
     r = cli("nightly", "--config", str(cfg), "--once")  # resumes automatically
     assert r.returncode == 0, r.stderr
     run = json.loads((latest(tmp_path) / "run.json").read_text())

@@ -19,6 +19,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,17 @@ class Job:
     config: str
     scenarios: tuple[DemandScenario, ...]
     objective: str
+
+    @property
+    def key(self) -> str:
+        """Identity of the evaluator a worker keeps: config file (content), scenarios, objective."""
+        import hashlib
+
+        h = hashlib.sha256(Path(self.config).read_bytes())
+        for s in self.scenarios:
+            h.update(repr((s.name, s.weight, sorted(s.patterns.items()))).encode())
+        h.update(self.objective.encode())
+        return h.hexdigest()
 
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
@@ -57,16 +69,17 @@ _WORKER: dict[str, Any] = {}
 
 
 def _evaluator(job: Job) -> Evaluator:
-    ev = _WORKER.get("ev")
-    if ev is None or _WORKER.get("job") != job:
+    """This worker's evaluator for ``job`` (one per scenario subset), opened once."""
+    cache = _WORKER.setdefault("evaluators", {})
+    key = job.key
+    ev = cache.get(key)
+    if ev is None:
         from wdn_control.site import load_site
 
-        if ev is not None:
-            ev.close()
         site = load_site(job.config)
         ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective)
         ev.baseline()
-        _WORKER.update(ev=ev, job=job)
+        cache[key] = ev
     return ev
 
 
@@ -75,8 +88,38 @@ def evaluate_one(job: Job, x: np.ndarray) -> EvaluationResult:
     return _evaluator(job).evaluate(np.asarray(x, float))
 
 
+def _watch_parent(parent: int) -> None:
+    """A worker whose parent was killed exits instead of lingering."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def worker_pid(_: int = 0) -> int:
     return os.getpid()
+
+
+def split(job: Job, xs: list[np.ndarray], workers: int) -> list[tuple[int, Job]]:
+    """Tasks for a batch: each candidate's scenarios cut into chunks when there are fewer
+    candidates than workers, so that the scenarios of one candidate run in parallel too."""
+    per = max(1, min(len(job.scenarios), workers // max(1, len(xs))))
+    size = -(-len(job.scenarios) // per)
+    parts = [Job(job.config, job.scenarios[k:k + size], job.objective)
+             for k in range(0, len(job.scenarios), size)]
+    return [(i, part) for i in range(len(xs)) for part in parts]
+
+
+def merge(x: np.ndarray, pieces: list[EvaluationResult], objective: str) -> EvaluationResult:
+    """One candidate's result from its scenario chunks (in scenario order)."""
+    per = tuple(s for p in pieces for s in p.per_scenario)
+    return EvaluationResult(pieces[0].label, tuple(float(a) for a in x), per, objective,
+                            sum(p.wall_s for p in pieces))
 
 
 # -- backends -------------------------------------------------------------------------------
@@ -108,29 +151,32 @@ class ProcessExecutor:
     def _pool(self) -> ProcessPoolExecutor:
         # spawn, not fork: a worker must not inherit the parent's open EPANET projects or
         # the nightly lock (a forked child would hold the lock after the parent is killed)
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                   initializer=_watch_parent, initargs=(os.getpid(),))
 
     def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
-        out: list[EvaluationResult | None] = [None] * len(xs)
-        todo = list(range(len(xs)))
+        tasks = split(self.job, xs, self.workers)
+        done: list[EvaluationResult | None] = [None] * len(tasks)
+        todo = list(range(len(tasks)))
         for attempt in (1, 2):
-            futs = {i: self.pool.submit(evaluate_one, self.job, xs[i]) for i in todo}
+            futs = {k: self.pool.submit(evaluate_one, tasks[k][1], xs[tasks[k][0]]) for k in todo}
             lost = []
-            for i, f in futs.items():
+            for k, f in futs.items():
                 try:
-                    out[i] = f.result()
+                    done[k] = f.result()
                 except BrokenProcessPool as exc:
-                    lost.append((i, f"worker process died ({exc})"))
+                    lost.append((k, f"worker process died ({exc})"))
             if not lost:
                 break
-            log.warning("a worker died: %d evaluation(s) lost, attempt %d", len(lost), attempt)
+            log.warning("a worker died: %d task(s) lost, attempt %d", len(lost), attempt)
             self.pool.shutdown(wait=False, cancel_futures=True)
             self.pool = self._pool()
-            todo = [i for i, _ in lost]
+            todo = [k for k, _ in lost]
             if attempt == 2:
-                for i, why in lost:
-                    out[i] = failed_result(xs[i], self.job, f"lost twice: {why}")
-        return out  # type: ignore[return-value]
+                for k, why in lost:
+                    i, part = tasks[k]
+                    done[k] = failed_result(xs[i], part, f"lost twice: {why}")
+        return _collect(xs, tasks, done, self.job.objective)
 
     def pids(self) -> list[int]:
         return sorted(set(self.pool.map(worker_pid, range(4 * self.workers))))
@@ -164,19 +210,29 @@ class DaskExecutor:
     def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
         from distributed import KilledWorker
 
-        futs = self.client.map(evaluate_one, [self.job] * len(xs), list(xs), pure=False)
-        out = []
-        for x, f in zip(xs, futs):
+        tasks = split(self.job, xs, self.workers)
+        futs = self.client.map(evaluate_one, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
+                               pure=False)
+        done = []
+        for (i, part), f in zip(tasks, futs):
             try:
-                out.append(f.result())
+                done.append(f.result())
             except KilledWorker as exc:
-                out.append(failed_result(x, self.job, f"lost twice to dying workers ({exc})"))
-        return out
+                done.append(failed_result(xs[i], part, f"lost twice to dying workers ({exc})"))
+        return _collect(xs, tasks, done, self.job.objective)
 
     def close(self) -> None:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def _collect(xs: list[np.ndarray], tasks: list[tuple[int, Job]], done: list[Any],
+             objective: str) -> list[EvaluationResult]:
+    pieces: list[list[EvaluationResult]] = [[] for _ in xs]
+    for (i, _), r in zip(tasks, done):
+        pieces[i].append(r)
+    return [merge(x, p, objective) if len(p) > 1 else p[0] for x, p in zip(xs, pieces)]
 
 
 def make_executor(kind: str, ev: Evaluator, workers: int = 2,
