@@ -16,7 +16,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import DEMO
 from wdn_control.config import Grid, Period
 from wdn_control.export.scada import COLUMNS
 from wdn_control.pipeline import optimize_job, write_atomic
@@ -95,7 +94,7 @@ def test_night_window_across_midnight(demo_site, tmp_path):
                                           Period("night", 23 * 3600 + 1800, 2 * 3600)),
                    lower=wide, upper=wide)
     cfg = replace(cfg, pumps=(cfg.pumps[0], p335))
-    site = Site(cfg, demo_site.info)
+
     with Evaluator(cfg, demo_site.info) as ev:
         names = ev.space.names
         x = np.array([{"10/day/on_below": 8.4, "10/night/on_below": 9.6, "10/day/off_above": 9.9,

@@ -160,10 +160,13 @@ def run_night(site: Site, resume: bool | None = None, stop: Any = None,
             folder = n.workdir / f"{night}-run{run_id}"
             store.db.execute("UPDATE runs SET folder = ? WHERE id = ?", (str(folder), run_id))
             do_resume = False
-        deployed = store.current(site.cfg.name)
+        # the deployment in force when this night started (a resumed night keeps its own)
+        deps = [d for d in store.deployments(site.cfg.name)
+                if not do_resume or d.deployed_at <= store.run(run_id).started_at]
+        deployed = deps[-1] if deps else None
         base_x = x_of(space, deployed.thresholds) if deployed else None
         warm = [base_x] if base_x is not None else []
-        for ev in store.best_evaluations(site.cfg.name, n.warm_best):
+        for ev in store.best_evaluations(site.cfg.name, n.warm_best, run_id):
             w = x_of(space, ev)
             if w is not None and not any(np.allclose(w, v) for v in warm):
                 warm.append(w)

@@ -182,11 +182,12 @@ class Store:
                  "reasons": json.loads(r or "[]"), "wall_s": w, "acquisition": a}
                 for i, ph, x, c, f, r, w, a in rows]
 
-    def best_evaluations(self, site: str, k: int) -> list[dict[str, float]]:
-        """The ``k`` cheapest feasible evaluations of earlier runs of the site (x by name)."""
+    def best_evaluations(self, site: str, k: int, before_run: int) -> list[dict[str, float]]:
+        """The ``k`` cheapest feasible evaluations of the site's runs before ``before_run``."""
         rows = self.db.execute(
             "SELECT e.x FROM evaluations e JOIN runs r ON r.id = e.run_id WHERE r.site = ? "
-            "AND e.feasible = 1 ORDER BY e.cost ASC LIMIT ?", (site, k))
+            "AND r.id < ? AND e.feasible = 1 ORDER BY e.cost ASC, e.run_id, e.i LIMIT ?",
+            (site, before_run, k))
         return [json.loads(x) for (x,) in rows]
 
     # -- deployments ----------------------------------------------------------------------
