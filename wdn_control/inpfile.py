@@ -37,13 +37,11 @@ class InpText:
 
 def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) -> list[str]:
     """Names of the controls and rules whose actions act on any of ``pumps``."""
-    names = []
+    from wdn_control.network import control_actions
+
     wanted = set(pumps)
-    for name, ctl in wn.controls():
-        acts = list(getattr(ctl, "_then_actions", []) or []) + list(getattr(ctl, "_else_actions", []) or [])
-        if any(a.target()[0].name in wanted for a in acts):
-            names.append(name)
-    return names
+    return [name for name, ctl in wn.controls()
+            if any(a.target()[0].name in wanted for a in control_actions(ctl))]
 
 
 def write_inp(cfg: SiteConfig, info: NetworkInfo, *,

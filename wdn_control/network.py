@@ -154,9 +154,7 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
                    if any(d.base_value > 0 for d in wn.get_node(j).demand_timeseries_list))
     controls = []
     for name, ctl in wn.controls():
-        targets = tuple(sorted({obj.name for obj in ctl.requires()
-                                if isinstance(obj, wntr.network.elements.Link)}
-                               & {a.target()[0].name for a in _actions(ctl)}))
+        targets = tuple(sorted({a.target()[0].name for a in control_actions(ctl)}))
         kind = "rule" if isinstance(ctl, wntr.network.controls.Rule) else "control"
         controls.append(ControlInfo(name, str(ctl), targets, kind))
     t = wn.options.time
@@ -173,9 +171,9 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         controls=tuple(controls))
 
 
-def _actions(ctl: object) -> list:
-    acts = list(getattr(ctl, "_then_actions", []) or []) + list(getattr(ctl, "_else_actions", []) or [])
-    return acts
+def control_actions(ctl: object) -> list:
+    """The THEN and ELSE actions of a WNTR control or rule."""
+    return list(getattr(ctl, "_then_actions", []) or []) + list(getattr(ctl, "_else_actions", []) or [])
 
 
 def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
