@@ -19,7 +19,7 @@ from pathlib import Path
 import wntr
 
 from wdn_control.config import SiteConfig
-from wdn_control.network import NetworkInfo
+from wdn_control.network import NetworkInfo, control_actions
 from wdn_control.problem import ThresholdSet, ThresholdSpace
 from wdn_control.rules import RuleSlot, rules_block
 from wdn_control.tariff import DAY_S
@@ -37,8 +37,6 @@ class InpText:
 
 def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) -> list[str]:
     """Names of the controls and rules whose actions act on any of ``pumps``."""
-    from wdn_control.network import control_actions
-
     wanted = set(pumps)
     return [name for name, ctl in wn.controls()
             if any(a.target()[0].name in wanted for a in control_actions(ctl))]
