@@ -231,7 +231,9 @@ def report(args: argparse.Namespace) -> None:
         table.append((m, len(runs), np.nanmin(finals), np.nanmedian(finals), np.nanmean(finals),
                       np.nanstd(finals), np.mean([r["feasible"] / r["evaluations"] for r in runs]),
                       np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET)))
+    lows = [t[2] for t in table]
     for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
+        ax.set_ylim(0.95 * min(lows), 1.15 * base)  # the initial designs' worst points off-scale
         ax.axhline(base, color="k", ls="--", lw=1, label="current control")
         ax.axvline(N_INIT, color="grey", ls=":", lw=1)
         ax.set_title(f"{args.site}: {title}")

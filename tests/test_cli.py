@@ -12,7 +12,8 @@ import pytest
 from conftest import DEMO, NET3_INP
 from wdn_control.reference import epanet_energy_report
 
-COMMANDS = ["info", "evaluate"]
+COMMANDS = ["info", "evaluate", "scenarios", "optimize", "export", "report", "nightly", "serve", "runs",
+            "deploy", "rollback"]
 
 
 def _cli(*args, timeout=300):

@@ -106,19 +106,20 @@ def worker_pid(_: int = 0) -> int:
 
 
 def split(job: Job, xs: list[np.ndarray], workers: int) -> list[tuple[int, Job]]:
-    """Tasks for a batch: each candidate's scenarios cut into chunks when there are fewer
-    candidates than workers, so that the scenarios of one candidate run in parallel too."""
+    """Tasks for a batch: each candidate's scenarios dealt round-robin into chunks when
+    there are fewer candidates than workers, so that the scenarios of one candidate run
+    in parallel too (round-robin, not halves: neighbouring days cost alike)."""
     per = max(1, min(len(job.scenarios), workers // max(1, len(xs))))
-    size = -(-len(job.scenarios) // per)
-    parts = [Job(job.config, job.scenarios[k:k + size], job.objective)
-             for k in range(0, len(job.scenarios), size)]
+    parts = [Job(job.config, job.scenarios[k::per], job.objective) for k in range(per)]
     return [(i, part) for i in range(len(xs)) for part in parts]
 
 
 def merge(x: np.ndarray, pieces: list[EvaluationResult], objective: str) -> EvaluationResult:
-    """One candidate's result from its scenario chunks (in scenario order)."""
-    per = tuple(s for p in pieces for s in p.per_scenario)
-    return EvaluationResult(pieces[0].label, tuple(float(a) for a in x), per, objective,
+    """One candidate's result from its round-robin chunks, scenarios back in order."""
+    per = len(pieces)
+    n = sum(len(p.per_scenario) for p in pieces)
+    ordered = [pieces[k % per].per_scenario[k // per] for k in range(n)]
+    return EvaluationResult(pieces[0].label, tuple(float(a) for a in x), tuple(ordered), objective,
                             sum(p.wall_s for p in pieces))
 
 
