@@ -22,6 +22,7 @@ from wdn_control.store import Store, night_lock
 
 def make_site(tmp_path: Path, budget: int = 6, margin: float = 0.01, extra: str = "") -> Path:
     text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"))
+    text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
     text += f"""
 [nightly]
 store = "{tmp_path}/store.sqlite"
