@@ -127,7 +127,7 @@ def optimize(
                                               help="ei, aei, lcb or random (default: the config's)."),
     mode: Optional[str] = typer.Option(None, "--mode", help="discrete or relaxed (default: the config's)."),
     seed: Optional[int] = typer.Option(None, "--seed", min=0, help="Random seed (default: the config's)."),
-    out_dir: Path = typer.Option(Path("runs/latest"), "--out", help="The run folder to write."),
+    out_dir: Path = typer.Option(Path("reports/latest"), "--out", help="The run folder to write (default: reports/latest)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run whose log is in --out."),
 ) -> None:
     """Learn thresholds with random-forest SMBO; write run.json, the log and the exports."""
