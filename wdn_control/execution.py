@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from wdn_control.simulation.evaluator import DemandScenario, Evaluator
-from wdn_control.simulation.results import EvaluationResult, ScenarioResult
+from wdn_control.simulation.results import (DayRun, EvaluationResult, ScenarioResult, SimMessage,
+                                            Violation)
 
 log = logging.getLogger("wdn_control.execution")
 
@@ -52,13 +53,9 @@ class Job:
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
     """An evaluation lost twice to dying workers: infeasible, with the reason."""
-    from wdn_control.simulation.results import DayRun, SimMessage
-
     nan = float("nan")
     run = DayRun(False, SimMessage(0, 0, reason), (), nan, nan, (), (), nan, "", 0,
                  np.array([]), np.array([]), 0, 0.0, None)
-    from wdn_control.simulation.results import Violation
-
     v = Violation("worker", "execution", 0.0, 0.0, -1.0, "", None, 1, reason)
     per = tuple(ScenarioResult(s.name, s.weight, run, (v,)) for s in job.scenarios)
     return EvaluationResult("failed", tuple(float(a) for a in x), per, job.objective, 0.0)

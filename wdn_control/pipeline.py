@@ -164,7 +164,9 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     with make_evaluator(site, before) as ev:
-        base = ev.baseline(trace=True)
+        # the current control calibrates the limits; its trace is needed only when it is
+        # also the baseline of the run
+        base = ev.baseline(trace=baseline_x is None)
         if baseline_x is not None:
             base = ev.evaluate(np.asarray(baseline_x, float), trace=True, label=baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
