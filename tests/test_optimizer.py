@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from conftest import DEMO
 from wdn_control.config import Grid, Period, PumpControl
-from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.optimizer import SMBO, Trial, make_optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.problem import ThresholdSpace
@@ -124,6 +124,51 @@ def test_smbo_beats_random_on_toy():
                     best = min(best, c)
             res[acq].append(best)
     assert np.mean(res["ei"]) <= np.mean(res["random"])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), discrete=st.booleans())
+def test_neighbours_valid_and_near(seed, discrete):
+    """Local candidates keep c2, the bounds and the grid, and stay near their anchor."""
+    space = SearchSpace(toy_space(), discrete)
+    rng = np.random.default_rng(seed)
+    anchors = space.lhs(3, rng)
+    C = space.neighbours(anchors, 40, rng, scale=0.1, moves=2.0)
+    assert C.shape == (120, space.dim)
+    assert all(space.valid(x) for x in C)
+    moved = np.abs(C - np.repeat(anchors, 40, axis=0))
+    if discrete:  # at most two levels of the 0.5 m (A) and 0.25 m (B) grids
+        assert np.all(moved[:, [0, 1, 4, 5]] <= 1.0 + 1e-9)
+        assert np.all(moved[:, [2, 3, 6, 7]] <= 0.5 + 1e-9)
+    assert np.mean((moved > 0).sum(axis=1)) <= 3.0  # about two coordinates of eight
+    assert np.mean(moved.max(axis=1) > 0) > 0.5  # most candidates move (c2 keeps some)
+
+
+def test_looks_near_the_feasible_ones_when_the_region_is_thin():
+    """One feasible point among many infeasible ones in 8 dimensions: the SVM predicts
+    feasible only close to it, and five uniform candidates miss that region; the SMBO
+    then maximises the acquisition near the feasible evaluation, where the paper's focus
+    search alone would fall back to the classifier's most trusted point."""
+    space = SearchSpace(toy_space(), False)
+    rng = np.random.default_rng(3)
+    centre = space.repair(0.5 * (space.space.lower_bounds + space.space.upper_bounds))
+    far = space.lhs(30, rng)
+    far = far[np.abs(far - centre).max(axis=1) > 1.0]
+    trials = [Trial(tuple(centre), 10.0, True, "initial")]
+    trials += [Trial(tuple(x), 20.0, False, "initial") for x in far]
+    weak = FocusSearch(points=3, maxit=1, restarts=1)
+    props = {}
+    for name, local in (("local", LocalSearch(points=400)), ("paper", LocalSearch(points=0))):
+        opt = SMBO(space, "ei", 0, [], focus=weak, local=local)
+        for t in trials:
+            opt.tell(t)
+        props[name] = opt.ask()
+    p = props["local"]
+    assert p.phase == "smbo" and "near the best feasible" in p.note, p
+    assert space.valid(p.x)
+    assert np.abs(p.x - centre).max() < 1.0
+    assert opt.region.score(np.atleast_2d(p.x))[0] > 0
+    assert props["paper"].phase == "explore"
 
 
 def test_explores_when_nothing_feasible():

@@ -109,6 +109,8 @@ class OptimizerSettings:
     focus_points: int = 1000
     focus_maxit: int = 5
     focus_restarts: int = 3
+    local_points: int = 1000
+    local_anchors: int = 5
 
 
 @dataclass(frozen=True)
@@ -413,6 +415,8 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         focus_points=r.integer("focus_points", d.focus_points, lo=1),
         focus_maxit=r.integer("focus_maxit", d.focus_maxit, lo=1),
         focus_restarts=r.integer("focus_restarts", d.focus_restarts, lo=1),
+        local_points=r.integer("local_points", d.local_points, lo=0),
+        local_anchors=r.integer("local_anchors", d.local_anchors, lo=1),
     )
 
 

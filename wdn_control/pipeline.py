@@ -152,7 +152,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
     from dataclasses import replace
 
     from wdn_control.optimize.loop import best_record, best_seen, run_loop
-    from wdn_control.optimize.maximizer import FocusSearch
+    from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
     from wdn_control.optimize.optimizer import make_optimizer
     from wdn_control.optimize.space import SearchSpace
     from wdn_control.runfile import LOG, RUN_JSON, build_run
@@ -173,7 +173,8 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
         opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
                              **({} if o.acquisition == "random" else dict(
                                  n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
-                                 focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts))))
+                                 focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
+                                 local=LocalSearch(o.local_anchors, o.local_points))))
         n_init = len(opt.initial)
         deadline = time.monotonic() + deadline_s if deadline_s else None
         from wdn_control.execution import make_executor

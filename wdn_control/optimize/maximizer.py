@@ -5,6 +5,11 @@ Latin hypercube over the current region), keep the best; then shrink every numer
 to best +/- range/4 (half the width, clipped to the bounds) and, for each discrete
 coordinate, drop one random level that the best point does not use. Return the best over
 all restarts.
+
+Local search draws candidates near the best feasible evaluations (as SMAC's local search
+does around its incumbents). The SMBO uses it when no focus-search candidate is predicted
+feasible: in 40-50 dimensions the feasible region that the classifier learns is thin and
+uniform candidates seldom land in it.
 """
 
 from __future__ import annotations
@@ -57,3 +62,30 @@ class FocusSearch:
                 lv = np.delete(lv, rng.choice(others))
             levels.append(lv)
         return Region(lo, hi, tuple(levels))
+
+
+@dataclass(frozen=True)
+class LocalSearch:
+    """Candidates near anchors (the best feasible evaluations), ``points`` in all.
+
+    ``scale`` is the normal step of a relaxed coordinate as a share of its range; about
+    ``moves`` coordinates change per candidate (see ``SearchSpace.neighbours``).
+    ``points = 0`` turns it off (the paper's focus search alone).
+    """
+
+    anchors: int = 5
+    points: int = 1000
+    scale: float = 0.1
+    moves: float = 2.0
+
+    def maximize(self, f: Callable[[np.ndarray], np.ndarray], space: SearchSpace,
+                 anchors: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray | None, float]:
+        """The best candidate and its value; (None, -inf) without anchors or points."""
+        anchors = np.atleast_2d(np.asarray(anchors, dtype=float))[: self.anchors]
+        if self.points <= 0 or anchors.size == 0:
+            return None, -np.inf
+        C = space.neighbours(anchors, max(1, self.points // len(anchors)), rng,
+                             self.scale, self.moves)
+        v = f(C)
+        i = int(np.argmax(v))
+        return C[i].copy(), float(v[i])

@@ -18,7 +18,7 @@ from scipy.spatial.distance import cdist
 from wdn_control.optimize.acquisition import (augmented_expected_improvement, effective_best,
                                               expected_improvement, lower_confidence_bound)
 from wdn_control.optimize.feasible_region import FeasibleRegion
-from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.optimize.surrogate import ForestSurrogate
 
@@ -111,12 +111,15 @@ class SMBO(RandomSearch):
     acquisition : ``ei``, ``aei`` or ``lcb``.
     seed : the run's seed.
     initial : the initial design (LHS, plus warm-start points).
-    n_trees, lcb_beta, aei_noise, focus : the method's knobs.
+    n_trees, lcb_beta, aei_noise, focus, local : the method's knobs (``local``: candidates
+        near the best feasible evaluations, used when focus search finds no candidate that
+        the classifier predicts feasible).
     """
 
     def __init__(self, space: SearchSpace, acquisition: str, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
-                 aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch()) -> None:
+                 aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
+                 local: LocalSearch = LocalSearch()) -> None:
         super().__init__(space, seed, initial)
         if acquisition not in ("ei", "aei", "lcb"):
             raise ValueError(f"unknown acquisition {acquisition!r}")
@@ -127,6 +130,7 @@ class SMBO(RandomSearch):
         self.beta = lcb_beta if lcb_beta is not None else (1.0 if not space.coord_discrete.any() else 2.0)
         self.noise = aei_noise
         self.focus = focus
+        self.local = local
         self.region = FeasibleRegion(space.space.lower_bounds, space.space.upper_bounds)
 
     def ask(self) -> Proposal:
@@ -162,6 +166,15 @@ class SMBO(RandomSearch):
 
         x, v = self.focus.maximize(f, self.space, rng)
         if not np.isfinite(v):
+            # In 40-50 dimensions the region the classifier predicts feasible is thin and
+            # uniform candidates seldom land in it: look near the best feasible evaluations.
+            anchors = X[feas][np.argsort(y[feas], kind="stable")]
+            x, v = self.local.maximize(f, self.space, anchors, rng)
+            if np.isfinite(v):
+                note = ("no focus-search candidate predicted feasible: acquisition maximised "
+                        "near the best feasible evaluations")
+                log.info(note)
+                return Proposal(x, "smbo", v, note)
             # nothing predicted feasible and new: the most feasible-looking unseen point
             note = "no candidate predicted feasible: taking the one the classifier trusts most"
             log.info(note)

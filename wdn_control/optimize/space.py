@@ -100,6 +100,41 @@ class SearchSpace:
         """``n`` valid points, independent uniform draws."""
         return self.from_unit(rng.random((n, self.dim)), region)
 
+    def neighbours(self, anchors: np.ndarray, n: int, rng: np.random.Generator,
+                   scale: float = 0.1, moves: float = 2.0) -> np.ndarray:
+        """``n`` valid points near each anchor (the anchors must be valid).
+
+        Each coordinate moves with probability ``moves / dim`` (at least one per point):
+        a relaxed one by a normal step of ``scale`` x its range (m), clipped to the box; a
+        discrete one by one or two grid levels. A pair that the move would take out of c2
+        keeps the anchor's values.
+        """
+        A = np.repeat(np.atleast_2d(np.asarray(anchors, dtype=float)), n, axis=0)
+        X = A.copy()
+        m, d = X.shape
+        move = rng.random((m, d)) < min(1.0, moves / d)
+        still = ~move.any(axis=1)
+        move[np.flatnonzero(still), rng.integers(d, size=int(still.sum()))] = True
+        lo, hi = self.space.lower_bounds, self.space.upper_bounds
+        for i in range(d):
+            rows = np.flatnonzero(move[:, i])
+            if rows.size == 0:
+                continue
+            if self.coord_discrete[i]:
+                lv = np.asarray(self.space.levels[i], dtype=float)
+                at = np.abs(lv[None, :] - X[rows, i][:, None]).argmin(axis=1)
+                step = rng.choice(np.array([-2, -1, 1, 2]), size=rows.size)
+                X[rows, i] = lv[np.clip(at + step, 0, lv.size - 1)]
+            else:
+                step = rng.normal(0.0, scale * (hi[i] - lo[i]), rows.size)
+                X[rows, i] = np.clip(X[rows, i] + step, lo[i], hi[i])
+        tau = self.tau
+        gap = np.where(np.array(self.pair_discrete), 1e-9, MIN_GAP_M - 1e-12)
+        bad = X[:, tau:] - X[:, :tau] < gap
+        X[:, :tau] = np.where(bad, A[:, :tau], X[:, :tau])
+        X[:, tau:] = np.where(bad, A[:, tau:], X[:, tau:])
+        return X
+
     def repair(self, x: np.ndarray) -> np.ndarray:
         """Any point of the box -> the nearest valid point (grid where discrete, c2)."""
         x = np.asarray(x, dtype=float)
