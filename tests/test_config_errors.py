@@ -25,6 +25,8 @@ BAD = [
     ("unknown_key", (("seed = 1", "seed = 1\nsede = 2"),), "optimizer.sede", "unknown key"),
     ("bad_type", (("budget = 200", 'budget = "lots"'),), "optimizer.budget", "expected an integer"),
     ("bad_acq", (('acquisition = "ei"', 'acquisition = "ucb"'),), "optimizer.acquisition", "one of ei, aei, lcb"),
+    ("bad_local", (("seed = 1", "seed = 1\nlocal_points = -5"),), "optimizer.local_points",
+     "expected an integer >= 0"),
     ("bad_step", (("step = 0.1 }\n\n# Pump 335", "step = 0.3 }\n\n# Pump 335"),), "pumps[0].upper.step",
      "divides max - min"),
     ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "tariff.blocks",

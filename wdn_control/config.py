@@ -103,7 +103,7 @@ class OptimizerSettings:
     acquisition: str = "ei"
     seed: int = 1
     mode: str = "discrete"
-    lcb_beta: float = 1.0
+    lcb_beta: float | None = None  # None: 2 on the grid, 1 relaxed (mlrMBO)
     aei_noise: float = 1e-6
     n_trees: int = 100
     focus_points: int = 1000
