@@ -11,7 +11,10 @@ where it stopped; ``--report`` turns them into figures (best seen mean +/- sd ag
 evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 
     python benchmarks/paper_protocol.py --site demo --designs 10 [--jobs 1]
-    python benchmarks/paper_protocol.py --site demo --report
+    python benchmarks/paper_protocol.py --site demo --report [--compare OTHER.jsonl]
+
+``--local-points 0`` runs our SMBO with the paper's focus search alone (no local search
+near the best feasible evaluations when focus search finds nothing predicted feasible).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
-from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.optimizer import RandomSearch, SMBO, Trial, initial_design
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
@@ -40,6 +43,7 @@ SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
 OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200
+LOCAL_POINTS = LocalSearch().points  # --local-points 0: the paper's focus search alone
 
 
 class _Counter:
@@ -67,7 +71,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     if acq == "random":
         opt = RandomSearch(space, design, init)
     else:
-        opt = SMBO(space, acq, design, init, focus=FocusSearch())
+        opt = SMBO(space, acq, design, init, focus=FocusSearch(),
+                   local=LocalSearch(points=LOCAL_POINTS))
     out = run_loop(ev, opt, N_INIT + BUDGET, log)
     return [r.trial for r in out.records]
 
@@ -177,7 +182,9 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
     return {"site": site_name, "method": method, "design": design, "baseline": base,
             "best_seen": bs, "feasible": sum(t.feasible for t in trials),
             "evaluations": len(trials), "wall_s": wall,
-            "sim_s": sum(t.wall_s for t in trials)}
+            "sim_s": sum(t.wall_s for t in trials),
+            **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt")
+               else {"local_points": LOCAL_POINTS})}
 
 
 def run(args: argparse.Namespace) -> None:
@@ -252,10 +259,38 @@ def report(args: argparse.Namespace) -> None:
     md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {png} and {md}")
+    if args.compare:
+        compare(by, args)
+
+
+def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
+    """Our methods against runs of the same designs in ``--compare`` (e.g. focus search
+    alone, ``--local-points 0``): mean final best, and how many runs beat their design."""
+    old: dict[tuple[str, int], dict] = {}
+    for line in args.compare.read_text().splitlines():
+        d = json.loads(line)
+        old[(d["method"], d["design"])] = d
+    lines = ["| method | designs compared | mean final, compared runs | mean final, these runs | "
+             "runs better than their initial design, compared / these |",
+             "| --- | ---: | ---: | ---: | ---: |"]
+    for m in OURS:
+        pairs = [(old[(m, r["design"])], r) for r in by.get(m, []) if (m, r["design"]) in old]
+        if not pairs:
+            continue
+        fin = lambda r: r["best_seen"][-1]
+        beat = lambda r: r["best_seen"][-1] is not None and (
+            r["best_seen"][N_INIT - 1] is None or r["best_seen"][-1] < r["best_seen"][N_INIT - 1])
+        lines.append(f"| {m} | {len(pairs)} | {np.mean([fin(a) for a, _ in pairs]):.2f} | "
+                     f"{np.mean([fin(b) for _, b in pairs]):.2f} | "
+                     f"{sum(map(beat, (a for a, _ in pairs)))} / {sum(map(beat, (b for _, b in pairs)))} |")
+    md = ROOT / "docs" / f"protocol_{args.site}_compare.md"
+    md.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {md}")
 
 
 def main() -> None:
-    global BUDGET
+    global BUDGET, LOCAL_POINTS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
     ap.add_argument("--designs", type=int, default=10, help="designs 0 .. N-1")
@@ -264,9 +299,13 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=None)
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--budget", type=int, default=BUDGET, help="evaluations after the initial design")
+    ap.add_argument("--local-points", type=int, default=LOCAL_POINTS,
+                    help="SMBO's local-search candidates (0: focus search alone, as the paper)")
+    ap.add_argument("--compare", type=Path, default=None,
+                    help="with --report: results of the same designs to compare our methods with")
     args = ap.parse_args()
     args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
-    BUDGET = args.budget
+    BUDGET, LOCAL_POINTS = args.budget, args.local_points
     meta = {"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}
     if args.report:
         report(args)
