@@ -13,8 +13,8 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
     python benchmarks/paper_protocol.py --site demo --designs 10 [--jobs 1]
     python benchmarks/paper_protocol.py --site demo --report [--compare OTHER.jsonl]
 
-``--local-points 0`` runs our SMBO with the paper's focus search alone (no local search
-near the best feasible evaluations when focus search finds nothing predicted feasible).
+``--local-points N`` adds our local search (N neighbours of the best feasible evaluations,
+tried when focus search finds no candidate predicted feasible) to the paper's method.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
 OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200
-LOCAL_POINTS = LocalSearch().points  # --local-points 0: the paper's focus search alone
+LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
 
 
 class _Counter:
@@ -265,11 +265,12 @@ def report(args: argparse.Namespace) -> None:
 
 def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
     """Our methods against runs of the same designs in ``--compare`` (e.g. focus search
-    alone, ``--local-points 0``): mean final best, and how many runs beat their design."""
+    alone, or with ``--local-points``): mean final best, and how many runs beat their design."""
     old: dict[tuple[str, int], dict] = {}
-    for line in args.compare.read_text().splitlines():
-        d = json.loads(line)
-        old[(d["method"], d["design"])] = d
+    for path in sorted(args.compare.parent.glob(args.compare.stem + "*.jsonl")):
+        for line in path.read_text().splitlines():
+            d = json.loads(line)
+            old[(d["method"], d["design"])] = d
     lines = ["| method | designs compared | mean final, compared runs | mean final, these runs | "
              "runs better than their initial design, compared / these |",
              "| --- | ---: | ---: | ---: | ---: |"]
@@ -300,7 +301,7 @@ def main() -> None:
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--budget", type=int, default=BUDGET, help="evaluations after the initial design")
     ap.add_argument("--local-points", type=int, default=LOCAL_POINTS,
-                    help="SMBO's local-search candidates (0: focus search alone, as the paper)")
+                    help="local-search candidates of our SMBO (default 0: the paper's focus search alone)")
     ap.add_argument("--compare", type=Path, default=None,
                     help="with --report: results of the same designs to compare our methods with")
     args = ap.parse_args()

@@ -146,9 +146,10 @@ def test_neighbours_valid_and_near(seed, discrete):
 
 def test_looks_near_the_feasible_ones_when_the_region_is_thin():
     """One feasible point among many infeasible ones in 8 dimensions: the SVM predicts
-    feasible only close to it, and five uniform candidates miss that region; the SMBO
-    then maximises the acquisition near the feasible evaluation, where the paper's focus
-    search alone would fall back to the classifier's most trusted point."""
+    feasible only close to it, and three uniform candidates miss that region; with local
+    search the SMBO then maximises the acquisition near the feasible evaluation, where the
+    paper's focus search alone (the default) falls back to the classifier's most trusted
+    point."""
     space = SearchSpace(toy_space(), False)
     rng = np.random.default_rng(3)
     centre = space.repair(0.5 * (space.space.lower_bounds + space.space.upper_bounds))
@@ -158,8 +159,8 @@ def test_looks_near_the_feasible_ones_when_the_region_is_thin():
     trials += [Trial(tuple(x), 20.0, False, "initial") for x in far]
     weak = FocusSearch(points=3, maxit=1, restarts=1)
     props = {}
-    for name, local in (("local", LocalSearch(points=400)), ("paper", LocalSearch(points=0))):
-        opt = SMBO(space, "ei", 0, [], focus=weak, local=local)
+    for name, knobs in (("local", {"local": LocalSearch(points=400)}), ("paper", {})):
+        opt = SMBO(space, "ei", 0, [], focus=weak, **knobs)
         for t in trials:
             opt.tell(t)
         props[name] = opt.ask()

@@ -109,7 +109,7 @@ class OptimizerSettings:
     focus_points: int = 1000
     focus_maxit: int = 5
     focus_restarts: int = 3
-    local_points: int = 1000
+    local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
 
 

@@ -7,9 +7,9 @@ coordinate, drop one random level that the best point does not use. Return the b
 all restarts.
 
 Local search draws candidates near the best feasible evaluations (as SMAC's local search
-does around its incumbents). The SMBO uses it when no focus-search candidate is predicted
-feasible: in 40-50 dimensions the feasible region that the classifier learns is thin and
-uniform candidates seldom land in it.
+does around its incumbents). The SMBO can use it when no focus-search candidate is
+predicted feasible, which is frequent in 40-50 dimensions where the region the classifier
+learns is thin; it is off by default (see docs/benchmarks.md for when it helped).
 """
 
 from __future__ import annotations

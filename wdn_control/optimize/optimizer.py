@@ -111,15 +111,15 @@ class SMBO(RandomSearch):
     acquisition : ``ei``, ``aei`` or ``lcb``.
     seed : the run's seed.
     initial : the initial design (LHS, plus warm-start points).
-    n_trees, lcb_beta, aei_noise, focus, local : the method's knobs (``local``: candidates
-        near the best feasible evaluations, used when focus search finds no candidate that
-        the classifier predicts feasible).
+    n_trees, lcb_beta, aei_noise, focus, local : the method's knobs. ``local``: candidates
+        near the best feasible evaluations, tried when focus search finds no candidate
+        that the classifier predicts feasible; off by default (the paper's method).
     """
 
     def __init__(self, space: SearchSpace, acquisition: str, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
-                 local: LocalSearch = LocalSearch()) -> None:
+                 local: LocalSearch = LocalSearch(points=0)) -> None:
         super().__init__(space, seed, initial)
         if acquisition not in ("ei", "aei", "lcb"):
             raise ValueError(f"unknown acquisition {acquisition!r}")
@@ -166,8 +166,8 @@ class SMBO(RandomSearch):
 
         x, v = self.focus.maximize(f, self.space, rng)
         if not np.isfinite(v):
-            # In 40-50 dimensions the region the classifier predicts feasible is thin and
-            # uniform candidates seldom land in it: look near the best feasible evaluations.
+            # in 40-50 dimensions the region predicted feasible is thin and uniform
+            # candidates seldom land in it: optionally look near the best feasible ones
             anchors = X[feas][np.argsort(y[feas], kind="stable")]
             x, v = self.local.maximize(f, self.space, anchors, rng)
             if np.isfinite(v):
