@@ -231,7 +231,12 @@ def report(args: argparse.Namespace) -> None:
         B = np.array([[np.nan if v is None else v for v in r["best_seen"]] for r in runs], float)
         finals = B[:, -1]
         ax = axes[0] if (m.endswith("discrete")) else axes[1]
-        mean, sd = np.nanmean(B, axis=0), np.nanstd(B, axis=0)
+        # drawn from the first evaluation at which every design has a feasible point: a
+        # mean over the designs that have one so far would rise as the others join
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean, sd = np.nanmean(B, axis=0), np.nanstd(B, axis=0)
+        mean[np.isnan(B).any(axis=0)] = np.nan
         k = np.arange(1, B.shape[1] + 1)
         ax.plot(k, mean, label=m)
         ax.fill_between(k, mean - sd, mean + sd, alpha=0.15)
@@ -240,13 +245,15 @@ def report(args: argparse.Namespace) -> None:
                       np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET)))
     lows = [t[2] for t in table]
     for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
-        ax.set_ylim(0.95 * min(lows), 1.15 * base)  # the initial designs' worst points off-scale
+        span = base - min(lows)
+        ax.set_ylim(min(lows) - 0.1 * span, base + 0.15 * span)  # early worst points off-scale
         ax.axhline(base, color="k", ls="--", lw=1, label="current control")
         ax.axvline(N_INIT, color="grey", ls=":", lw=1)
         ax.set_title(f"{args.site}: {title}")
         ax.set_xlabel("evaluations")
         ax.legend(fontsize=8)
-    axes[0].set_ylabel("best seen cost (currency/day), mean ± sd over designs")
+    axes[0].set_ylabel("best seen cost (currency/day), mean ± sd over designs\n"
+                       "(from the first evaluation with a feasible point in every design)")
     fig.tight_layout()
     png = ROOT / "docs" / f"protocol_{args.site}.png"
     fig.savefig(png, dpi=110)
@@ -271,8 +278,9 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
         for line in path.read_text().splitlines():
             d = json.loads(line)
             old[(d["method"], d["design"])] = d
-    lines = ["| method | designs compared | mean final, compared runs | mean final, these runs | "
-             "runs better than their initial design, compared / these |",
+    a, b = args.compare.stem, args.results.stem
+    lines = [f"| method | designs | mean final, {a} | mean final, {b} | "
+             f"runs better than their initial design, {a} / {b} |",
              "| --- | ---: | ---: | ---: | ---: |"]
     for m in OURS:
         pairs = [(old[(m, r["design"])], r) for r in by.get(m, []) if (m, r["design"]) in old]
