@@ -129,6 +129,9 @@ def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     from wdn_control.execution import split
     tasks = split(job, [np.zeros(8)], 2)
     assert len(tasks) == 2 and sum(len(t[1].scenarios) for t in tasks) == len(job.scenarios)
+    # each chunk is its own evaluator on a worker; the whole job stays the whole job
+    assert len({t[1].key for t in tasks} | {job.key}) == 3 and job.part(0, 1) is job
+    assert Job(job.config, job.scenarios, job.objective).key == job.key  # content, not identity
     x = points(ev.space, 1, seed=9)
     serial = SerialExecutor(ev).evaluate_batch(x)[0]
     px = ProcessExecutor(job, 2)

@@ -183,3 +183,21 @@ def test_locked_store_clear_error(tmp_path):
         c.execute("ROLLBACK")
         c.close()
     assert r.returncode == 2 and "locked" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_rollback_with_one_deployed_run_is_refused(tmp_path):
+    """Two deployments of the same run (gate, then an operator's approval): there is no
+    earlier rule set to go back to; a clear error, nothing stored changes."""
+    from wdn_control.errors import InputError
+    from wdn_control.nightly import rollback
+
+    cfg = make_site(tmp_path)
+    with Store(tmp_path / "store.sqlite") as st:
+        rid = st.start_run("demo", "2026-12-01", "h", lambda i: str(tmp_path / f"work-{i}"))
+        assert st.run(rid).folder == str(tmp_path / f"work-{rid}")
+        for kind in ("gate", "approved"):
+            st.deploy("demo", rid, kind, str(tmp_path), [])
+    with pytest.raises(InputError, match="nothing to roll back to"):
+        rollback(load_site(cfg))
+    with Store(tmp_path / "store.sqlite") as st:
+        assert [d.kind for d in st.deployments("demo")] == ["gate", "approved"]

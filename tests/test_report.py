@@ -89,3 +89,18 @@ def test_report_command(demo_report, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "wdn_control", "report", "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "no such run folder" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_baseline_and_method_named_as_run(demo_report):
+    """A nightly run's baseline is the deployed rules, and a random-search run is not
+    called RF-SMBO: the page says what was compared and how it was found."""
+    from wdn_control.report.html import render_report
+
+    _, run = demo_report
+    page = render_report(run)
+    assert "Current control" in page and "RF-SMBO, ei" in page
+    nightly = {**run, "acquisition": "random",
+               "baseline": {**run["baseline"], "label": "deployed rules (run 3)"}}
+    page = render_report(nightly)
+    assert "Deployed rules (run 3)" in page and "Current control" not in page
+    assert "random search, discrete" in page and "RF-SMBO" not in page

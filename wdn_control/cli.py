@@ -221,7 +221,8 @@ def nightly(
     try:
         site = load_site(config)
         n = site.cfg.nightly
-        total = site.cfg.optimizer.initial_design + (n.budget if n else 0) + 4
+        # warm starts (deployed rules + best earlier ones), initial design, budget
+        total = (1 + n.warm_best + site.cfg.optimizer.initial_design + n.budget) if n else 0
         with OptimizeProgress(out, total, site.cfg.currency) as prog:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
                                 on_eval=prog.update)

@@ -420,6 +420,19 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
     )
 
 
+def _timezone(r: _Reader, default: str) -> str:
+    """The table's ``timezone`` key: an IANA name (``Europe/Rome``) or ``UTC``."""
+    from zoneinfo import ZoneInfo
+
+    tz = r.get("timezone", str, default, what="an IANA time zone such as Europe/Rome, or UTC")
+    try:
+        ZoneInfo(tz)
+    except Exception:
+        raise r.fail("timezone", f"unknown time zone {tz!r}; expected an IANA name such as "
+                                 "Europe/Rome, or UTC") from None
+    return tz
+
+
 def _demand(r: _Reader, base: Path) -> DemandSettings | None:
     if not r.table:
         return None
@@ -429,14 +442,7 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
     hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
     if not hist.is_file():
         raise r.fail("history", f"history file not found: {hist}")
-    tz = r.get("timezone", str, d.timezone, what="an IANA time zone such as Europe/Rome, or UTC")
-    try:
-        from zoneinfo import ZoneInfo
-
-        ZoneInfo(tz)
-    except Exception:
-        raise r.fail("timezone", f"unknown time zone {tz!r}; expected an IANA name such as "
-                                 "Europe/Rome, or UTC") from None
+    tz = _timezone(r, d.timezone)
     raw = r.get("columns", list, what="a list of {column, patterns} tables")
     cols = []
     for i, c in enumerate(raw):
@@ -488,13 +494,7 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
         CronTrigger.from_crontab(sched)
     except ValueError as exc:
         raise r.fail("schedule", f"not a valid crontab line: {exc}") from None
-    tz = r.get("timezone", str, d.timezone, what="an IANA time zone")
-    try:
-        from zoneinfo import ZoneInfo
-
-        ZoneInfo(tz)
-    except Exception:
-        raise r.fail("timezone", f"unknown time zone {tz!r}; expected an IANA name such as Europe/Rome") from None
+    tz = _timezone(r, d.timezone)
     return NightlySettings(
         store=store, outbox=path("outbox", "runs/outbox"), workdir=path("workdir", "runs/work"),
         log=path("log", "runs/nightly.log"), schedule=sched, timezone=tz,

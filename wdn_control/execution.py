@@ -33,22 +33,32 @@ log = logging.getLogger("wdn_control.execution")
 
 @dataclass(frozen=True)
 class Job:
-    """What a worker needs to build its evaluator (all picklable)."""
+    """What a worker needs to build its evaluator (all picklable).
+
+    ``key`` identifies the evaluator a worker keeps: a hash of the config file's content,
+    the scenarios and the objective, computed once here (not per evaluation on the worker).
+    """
 
     config: str
     scenarios: tuple[DemandScenario, ...]
     objective: str
+    key: str = ""
 
-    @property
-    def key(self) -> str:
-        """Identity of the evaluator a worker keeps: config file (content), scenarios, objective."""
-        import hashlib
+    def __post_init__(self) -> None:
+        if not self.key:
+            import hashlib
 
-        h = hashlib.sha256(Path(self.config).read_bytes())
-        for s in self.scenarios:
-            h.update(repr((s.name, s.weight, sorted(s.patterns.items()))).encode())
-        h.update(self.objective.encode())
-        return h.hexdigest()
+            h = hashlib.sha256(Path(self.config).read_bytes())
+            for s in self.scenarios:
+                h.update(repr((s.name, s.weight, sorted(s.patterns.items()))).encode())
+            h.update(self.objective.encode())
+            object.__setattr__(self, "key", h.hexdigest())
+
+    def part(self, k: int, per: int) -> "Job":
+        """Scenarios ``k, k + per, ...`` of this job (a round-robin chunk)."""
+        if per == 1:
+            return self
+        return Job(self.config, self.scenarios[k::per], self.objective, f"{self.key}:{k}/{per}")
 
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
@@ -107,7 +117,7 @@ def split(job: Job, xs: list[np.ndarray], workers: int) -> list[tuple[int, Job]]
     there are fewer candidates than workers, so that the scenarios of one candidate run
     in parallel too (round-robin, not halves: neighbouring days cost alike)."""
     per = max(1, min(len(job.scenarios), workers // max(1, len(xs))))
-    parts = [Job(job.config, job.scenarios[k::per], job.objective) for k in range(per)]
+    parts = [job.part(k, per) for k in range(per)]
     return [(i, part) for i in range(len(xs)) for part in parts]
 
 

@@ -10,6 +10,7 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from statistics import fmean
 
 import wntr
 
@@ -165,8 +166,7 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         pattern_step_s=int(t.pattern_timestep), pattern_start_s=int(t.pattern_start),
         start_clock_s=int(t.start_clocktime), pumps=pumps, tanks=tanks,
         junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
-        patterns={p: float(sum(wn.get_pattern(p).multipliers) / max(len(wn.get_pattern(p).multipliers), 1))
-                  for p in wn.pattern_name_list},
+        patterns={p: fmean(wn.get_pattern(p).multipliers) for p in wn.pattern_name_list},
         demand_junctions=demand,
         controls=tuple(controls))
 

@@ -156,9 +156,9 @@ def run_night(site: Site, resume: bool | None = None, stop: Any = None,
         else:
             if pending is not None:
                 store.finish_run(pending.id, "abandoned")
-            run_id = store.start_run(site.cfg.name, night, "", site.cfg.config_hash)
-            folder = n.workdir / f"{night}-run{run_id}"
-            store.db.execute("UPDATE runs SET folder = ? WHERE id = ?", (str(folder), run_id))
+            run_id = store.start_run(site.cfg.name, night, site.cfg.config_hash,
+                                     lambda i: str(n.workdir / f"{night}-run{i}"))
+            folder = Path(store.run(run_id).folder)
             do_resume = False
         # the deployment in force when this night started (a resumed night keeps its own)
         deps = [d for d in store.deployments(site.cfg.name)
@@ -241,7 +241,10 @@ def rollback(site: Site) -> tuple[Path, int]:
                              f"site {site.cfg.name!r})")
         cur = deps[-1]
         # the deployment that was current before the current one took over
-        prev = next(d for d in reversed(deps[:-1]) if d.run_id != cur.run_id)
+        prev = next((d for d in reversed(deps[:-1]) if d.run_id != cur.run_id), None)
+        if prev is None:
+            raise InputError(f"{n.store}: nothing to roll back to (every deployment of site "
+                             f"{site.cfg.name!r} is run {cur.run_id})")
         store.deploy(site.cfg.name, prev.run_id, "rollback", prev.folder, prev.thresholds)
         repoint_latest(n.outbox, Path(prev.folder))
         return Path(prev.folder), prev.run_id

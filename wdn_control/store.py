@@ -16,7 +16,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from wdn_control.errors import WdnError
 
@@ -139,11 +139,15 @@ class Store:
             raise
 
     # -- runs -------------------------------------------------------------------------------
-    def start_run(self, site: str, night: str, folder: str, config_hash: str) -> int:
+    def start_run(self, site: str, night: str, config_hash: str,
+                  folder_of: Callable[[int], str]) -> int:
+        """A new running run; its work folder, named after its id, in the same transaction."""
         with self._tx() as db:
             cur = db.execute("INSERT INTO runs (site, night, started_at, status, folder, config_hash) "
-                             "VALUES (?, ?, ?, 'running', ?, ?)", (site, night, now(), folder, config_hash))
-            return int(cur.lastrowid)
+                             "VALUES (?, ?, ?, 'running', '', ?)", (site, night, now(), config_hash))
+            run_id = int(cur.lastrowid)
+            db.execute("UPDATE runs SET folder = ? WHERE id = ?", (folder_of(run_id), run_id))
+            return run_id
 
     def finish_run(self, run_id: int, status: str, **fields: Any) -> None:
         cols = ["status = ?", "finished_at = ?"] + [f"{k} = ?" for k in fields]
@@ -202,10 +206,6 @@ class Store:
         rows = self.db.execute("SELECT id, site, run_id, deployed_at, kind, folder, thresholds "
                                "FROM deployments WHERE site = ? ORDER BY id", (site,))
         return [Deployment(i, s, r, d, k, f, json.loads(t)) for i, s, r, d, k, f, t in rows]
-
-    def current(self, site: str) -> Deployment | None:
-        d = self.deployments(site)
-        return d[-1] if d else None
 
 
 @contextmanager

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from wdn_control.csvio import read_csv_text
 from wdn_control.errors import InputError
 from wdn_control.problem import ThresholdSpace

@@ -13,9 +13,9 @@ import math
 import os
 import time
 from collections.abc import Callable
-from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from wdn_control.errors import InputError
 from wdn_control.optimize.optimizer import RandomSearch, Trial

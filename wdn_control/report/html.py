@@ -73,8 +73,9 @@ def fig_best_seen(runs: list[dict[str, Any]], currency: str) -> go.Figure:
         ys = run["best_seen"]
         fig.add_trace(go.Scatter(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
                                  name=f"{run['acquisition']} ({run['mode']})"))
-    base = runs[0]["baseline"]["cost"]
-    fig.add_hline(y=base, line_dash="dash", line_color="#555", annotation_text="current control")
+    base = runs[0]["baseline"]
+    fig.add_hline(y=base["cost"], line_dash="dash", line_color="#555",
+                  annotation_text=base.get("label", "current control"))
     fig.add_vline(x=runs[0].get("initial_design", 10), line_dash="dot", line_color="#999")
     _layout(fig, "Best cost found against simulations run", f"{currency} per day")
     fig.update_layout(xaxis_title="evaluations")
@@ -83,8 +84,7 @@ def fig_best_seen(runs: list[dict[str, Any]], currency: str) -> go.Figure:
 
 def fig_pumps(run: dict[str, Any]) -> go.Figure:
     bt, ot = run["baseline"]["trace"], run["best"]["trace"]
-    pumps = [t["pump"] for t in run["best"]["thresholds"]]
-    pumps = list(dict.fromkeys(pumps))
+    pumps = list(dict.fromkeys(t["pump"] for t in run["best"]["thresholds"]))
     fig = go.Figure()
     for k, p in enumerate(pumps):
         off = 2.5 * (len(pumps) - 1 - k)
@@ -175,7 +175,8 @@ def render_report(run: dict[str, Any], compare: list[dict[str, Any]] | None = No
         parts.append("<div class='verdict no'>No feasible thresholds were found: keep the current control.</div>")
     else:
         sv = run["savings"]
-        cards = [("Current control", f"<span id='cost-current'>{_fmt(base['cost'])}</span> {cur}/day", ""),
+        label = html.escape(base.get("label", "current control"))  # the nightly: deployed rules
+        cards = [(label[:1].upper() + label[1:], f"<span id='cost-current'>{_fmt(base['cost'])}</span> {cur}/day", ""),
                  ("Optimised", f"<span id='cost-optimised'>{_fmt(best['cost'])}</span> {cur}/day", "good"),
                  ("Saving per day", f"<span id='saving-day'>{_fmt(sv['per_day'])}</span> {cur}", "good"),
                  ("Saving per year", f"<span id='saving-year'>{_fmt(sv['per_year'], 0)}</span> {cur}", "good"),
@@ -235,7 +236,9 @@ def _safety(base: dict[str, Any], best: dict[str, Any]) -> str:
 def _provenance(run: dict[str, Any]) -> str:
     sc = ", ".join(f"{s['name']} ({s['weight']:.3f})" for s in run["scenarios"])
     rows = [["network", run["network"]], ["config hash", run["config_hash"]],
-            ["scenarios (weight)", sc], ["method", f"RF-SMBO, {run['acquisition']}, {run['mode']}"],
+            ["scenarios (weight)", sc],
+            ["method", ("random search" if run["acquisition"] == "random"
+                        else f"RF-SMBO, {run['acquisition']}") + f", {run['mode']}"],
             ["evaluations", f"{run['evaluations']} ({run.get('initial_design', '?')} initial + budget {run.get('budget', '?')}; "
                             f"{run.get('feasible_evaluations', '?')} feasible)"],
             ["seed", run["seed"]], ["created", run["created_at"]], ["software", run.get("software", "")],

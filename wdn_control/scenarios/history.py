@@ -98,8 +98,9 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
     data = pd.DataFrame(index=ts)
     n_missing = n_neg = 0
     for c in columns:
-        v = pd.to_numeric(raw[c].str.strip().replace("", np.nan), errors="coerce")
-        bad = v.isna() & (raw[c].str.strip() != "") & ~raw[c].str.strip().str.lower().isin(["nan", "na", "null"])
+        text = raw[c].str.strip()
+        v = pd.to_numeric(text.replace("", np.nan), errors="coerce")
+        bad = v.isna() & (text != "") & ~text.str.lower().isin(["nan", "na", "null"])
         if bad.any():
             row = int(np.flatnonzero(bad.to_numpy())[0]) + 1
             raise InputError(f"{path}: row {row}, column {c!r}: expected a number, got "
