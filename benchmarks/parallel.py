@@ -26,9 +26,8 @@ from wdn_control.execution import DaskExecutor, Job, ProcessExecutor, SerialExec
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.pipeline import site_scenarios
-from wdn_control.scenarios.select import ColumnMap, build_scenarios
-from wdn_control.scenarios.history import read_history
+from wdn_control.pipeline import site_profiles, site_scenarios
+from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.site import load_site
 
@@ -38,11 +37,8 @@ DEMO = ROOT / "deployments" / "demo" / "site.toml"
 
 
 def recent(site, k):
-    d = site.cfg.demand
-    pr = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
-                      site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
-    return build_scenarios(pr, [ColumnMap(c.column, c.patterns) for c in d.columns],
-                           site.info.patterns, "recent", 28, k)
+    pr, mapping = site_profiles(site)
+    return build_scenarios(pr, mapping, site.info.patterns, "recent", 28, k)
 
 
 def executors(ev, job, workers=2):

@@ -25,29 +25,17 @@ import numpy as np
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.scenarios.history import DailyProfiles, read_history
-from wdn_control.scenarios.select import ColumnMap, build_scenarios, day_patterns
+from wdn_control.pipeline import site_profiles
+from wdn_control.scenarios.select import build_scenarios, day_patterns
 from wdn_control.simulation.evaluator import DemandScenario, Evaluator
 from wdn_control.site import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def profiles_of(site) -> tuple[DailyProfiles, list[ColumnMap]]:
-    d = site.cfg.demand
-    pr = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
-                      site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
-    return pr, [ColumnMap(c.column, c.patterns) for c in d.columns]
-
-
-def cut(pr: DailyProfiles, upto: int) -> DailyProfiles:
-    return DailyProfiles(pr.dates[:upto], pr.step_s, {k: v[:upto] for k, v in pr.values.items()},
-                         pr.report)
-
-
 def timing(name: str, reps: int) -> list[dict]:
     site = load_site(ROOT / "deployments" / name / "site.toml")
-    pr, m = profiles_of(site)
+    pr, m = site_profiles(site)
     rows = []
     rng = np.random.default_rng(0)
     for k in (1, 7, 14):
@@ -79,10 +67,10 @@ def optimum(site, scenarios, budget: int, seed: int, log: Path) -> np.ndarray | 
 
 def holdout(budget: int, seeds: int, tmp: Path) -> dict:
     site = load_site(ROOT / "deployments" / "demo" / "site.toml")
-    pr, m = profiles_of(site)
+    pr, m = site_profiles(site)
     n_hold = 14
     upto = len(pr.dates) - n_hold
-    train = cut(pr, upto)
+    train = pr.head(upto)
     robust_set = build_scenarios(train, m, site.info.patterns, "representative", 28, 7)
     last = upto - 1
     single = (DemandScenario(pr.dates[last], 1.0,

@@ -34,6 +34,23 @@ def write_atomic(path: str | Path, text: str) -> Path:
     return path
 
 
+def site_profiles(site: Site):
+    """The site's cleaned demand days and its column -> patterns map (needs ``[demand]``).
+
+    Returns
+    -------
+    profiles : DailyProfiles
+    mapping : list of ColumnMap
+    """
+    from wdn_control.scenarios.history import read_history
+    from wdn_control.scenarios.select import ColumnMap
+
+    d = site.cfg.demand
+    prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
+                        site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
+    return prof, [ColumnMap(c.column, c.patterns) for c in d.columns]
+
+
 def site_scenarios(site: Site, before: str | None = None):
     """The site's demand scenarios (and the cleaning report), or the INP's own day.
 
@@ -42,25 +59,19 @@ def site_scenarios(site: Site, before: str | None = None):
     scenarios, report, objective
         ``report`` is None when the site has no demand history.
     """
-    from wdn_control.scenarios.history import read_history
-    from wdn_control.scenarios.select import ColumnMap, build_scenarios
+    from wdn_control.errors import InputError
+    from wdn_control.scenarios.select import build_scenarios
     from wdn_control.simulation.evaluator import REFERENCE
 
     d = site.cfg.demand
     if d is None:
         return (REFERENCE,), None, "mean"
-    prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
-                        site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
+    prof, mapping = site_profiles(site)
     if before is not None:  # the nightly job learns from the days up to yesterday
-        from wdn_control.scenarios.history import DailyProfiles
-        n = sum(1 for x in prof.dates if x < before)
-        prof = DailyProfiles(prof.dates[:n], prof.step_s, {k: v[:n] for k, v in prof.values.items()},
-                             prof.report)
+        prof = prof.head(sum(1 for x in prof.dates if x < before))
     if not prof.dates:
-        from wdn_control.errors import InputError
         raise InputError(f"{d.history}: no day survived cleaning; see the report of "
                          "'wdn-control scenarios'")
-    mapping = [ColumnMap(c.column, c.patterns) for c in d.columns]
     sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios)
     return sc, prof.report, d.objective
 

@@ -68,6 +68,11 @@ class DailyProfiles:
     values: dict[str, np.ndarray] = field(repr=False)
     report: CleaningReport = field(repr=False, default=None)  # type: ignore[assignment]
 
+    def head(self, n: int) -> "DailyProfiles":
+        """The first ``n`` days (a history cut at a date), same cleaning report."""
+        return DailyProfiles(self.dates[:n], self.step_s, {k: v[:n] for k, v in self.values.items()},
+                             self.report)
+
 
 def read_history(path: str | Path, timestamp: str, columns: list[str], timezone: str,
                  step_s: int, max_gap_hours: float = 2.0,
