@@ -10,7 +10,6 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from statistics import fmean
 
 import wntr
 
@@ -166,9 +165,15 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         pattern_step_s=int(t.pattern_timestep), pattern_start_s=int(t.pattern_start),
         start_clock_s=int(t.start_clocktime), pumps=pumps, tanks=tanks,
         junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
-        patterns={p: fmean(wn.get_pattern(p).multipliers) for p in wn.pattern_name_list},
+        patterns={p: _mean(wn.get_pattern(p).multipliers) for p in wn.pattern_name_list},
         demand_junctions=demand,
         controls=tuple(controls))
+
+
+def _mean(values) -> float:
+    # plain sum / n, not statistics.fmean: the last bit feeds every scenario's multipliers,
+    # and a run's trajectory follows it
+    return float(sum(values) / max(len(values), 1))
 
 
 def control_actions(ctl: object) -> list:
