@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.config import load_config
-from wdn_control.network import check_config, describe, load_model
+from wdn_control.formats.inpfile import write_inp
+from wdn_control.formats.rules import pressure_to_inp
+from wdn_control.model.config import load_config
+from wdn_control.model.network import check_config, describe, load_model
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.simulation.simulator import raw_hydraulics
-from wdn_control.inpfile import write_inp
-from wdn_control.rules import pressure_to_inp
+from wdn_control.simulation.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 LIB = Path(wntr.__file__).parent / "library" / "networks"
@@ -47,6 +47,19 @@ id = "~@Pump-13"
 lower = {{ min = 20.0, max = 30.0, step = 0.5 }}
 upper = {{ min = 25.0, max = 40.0, step = 0.5 }}
 """
+
+
+def raw_hydraulics(sim: Simulator) -> int:
+    """The floor: run the day's hydraulics with no reads at all. Returns the step count."""
+    p = sim.p
+    p.init_hydraulics()
+    n = 0
+    while True:
+        p.run_hydraulics()
+        dt, _ = p.next_hydraulics()
+        n += 1
+        if dt <= 0:
+            return n
 
 
 def _site(name: str, tmp: Path):

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from wdn_control.config import DEFAULT_PERIODS, Grid, PumpControl
+from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
+from wdn_control.model.problem import ThresholdSpace
 from wdn_control.optimize.optimizer import SMBO, Trial
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.problem import ThresholdSpace
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -29,13 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from wdn_control.model.site import load_site
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.optimizer import RandomSearch, SMBO, Trial, initial_design
+from wdn_control.optimize.optimizer import SMBO, RandomSearch, Trial, initial_design
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.site import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
@@ -79,8 +79,14 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
 
 # -- peers ------------------------------------------------------------------------------------
 def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[Trial]:
-    from ConfigSpace import Configuration, ConfigurationSpace, OrdinalHyperparameter
-    from ConfigSpace import ForbiddenGreaterThanRelation, ForbiddenEqualsRelation, ForbiddenOrConjunction
+    from ConfigSpace import (
+        Configuration,
+        ConfigurationSpace,
+        ForbiddenEqualsRelation,
+        ForbiddenGreaterThanRelation,
+        ForbiddenOrConjunction,
+        OrdinalHyperparameter,
+    )
     from smac import HyperparameterOptimizationFacade, Scenario
     from smac.runhistory.dataclasses import TrialValue
     from smac.runhistory.enumerations import StatusType

@@ -22,14 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from wdn_control.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+from wdn_control.model.site import load_site
+from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+from wdn_control.ops.jobs import site_profiles, site_scenarios
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.pipeline import site_profiles, site_scenarios
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.site import load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 NET6 = ROOT / "deployments" / "net6" / "site.toml"

@@ -22,13 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from wdn_control.model.demand import DemandScenario
+from wdn_control.model.site import load_site
+from wdn_control.ops.jobs import site_profiles
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.pipeline import site_profiles
 from wdn_control.scenarios.select import build_scenarios, day_patterns
-from wdn_control.simulation.evaluator import DemandScenario, Evaluator
-from wdn_control.site import load_site
+from wdn_control.simulation.evaluator import Evaluator
 
 ROOT = Path(__file__).resolve().parents[1]
 

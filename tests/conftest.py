@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from wdn_control.model.site import Site, load_site
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.site import Site, load_site
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "deployments" / "demo" / "site.toml"

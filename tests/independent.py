@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.config import Feasibility
+from wdn_control.model.config import Feasibility
 
 
 def wntr_day(inp: Path) -> dict:

@@ -7,8 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from wdn_control.optimize.acquisition import (augmented_expected_improvement, effective_best,
-                                              expected_improvement, lower_confidence_bound)
+from wdn_control.optimize.acquisition import (
+    augmented_expected_improvement,
+    effective_best,
+    expected_improvement,
+    lower_confidence_bound,
+)
 
 MU = np.array([10.0, 12.0, 9.0, 11.0])
 SD = np.array([2.0, 0.5, 1e-9, 1.0])

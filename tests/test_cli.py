@@ -8,9 +8,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import DEMO, NET3_INP
-from wdn_control.reference import epanet_energy_report
+from epanet_reference import epanet_energy_report
 
 COMMANDS = ["info", "evaluate", "scenarios", "optimize", "export", "report", "nightly", "serve", "runs",
             "deploy", "rollback"]

@@ -7,10 +7,10 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import NET3_INP, site_text
+
 from wdn_control.errors import ConfigError, NetworkError
-from wdn_control.site import load_site
+from wdn_control.model.site import load_site
 
 BAD = [
     ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "site.network", "INP file not found"),

@@ -10,13 +10,14 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import NET6
-from wdn_control.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+
+from wdn_control.model.demand import REFERENCE
+from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
 from wdn_control.optimize.loop import read_log, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.simulation.evaluator import REFERENCE, Evaluator
+from wdn_control.simulation.evaluator import Evaluator
 
 
 def points(space, n, seed=0):
@@ -31,7 +32,7 @@ def same(a, b):
 
 @pytest.fixture(scope="module")
 def demo_job(demo_site):
-    from wdn_control.pipeline import make_evaluator
+    from wdn_control.ops.jobs import make_evaluator
     ev = make_evaluator(demo_site)
     yield ev, Job(str(demo_site.cfg.path), ev.scenarios, ev.objective)
     ev.close()
@@ -126,7 +127,7 @@ def test_batch_proposals_differ_and_keep_c2(demo_job):
 
 def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     ev, job = demo_job
-    from wdn_control.execution import split
+    from wdn_control.ops.execution import split
     tasks = split(job, [np.zeros(8)], 2)
     assert len(tasks) == 2 and sum(len(t[1].scenarios) for t in tasks) == len(job.scenarios)
     # each chunk is its own evaluator on a worker; the whole job stays the whole job

@@ -15,15 +15,16 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from epanet_reference import epanet_energy_report, epanet_status_log
 
-from wdn_control.config import Grid, Period
 from wdn_control.export.scada import COLUMNS
-from wdn_control.pipeline import optimize_job, write_atomic
-from wdn_control.reference import epanet_energy_report, epanet_status_log
+from wdn_control.fileio import write_atomic
+from wdn_control.formats.thresholds_csv import read_thresholds_csv
+from wdn_control.model.config import Grid, Period
+from wdn_control.model.site import Site
+from wdn_control.model.units import to_metres
+from wdn_control.ops.jobs import optimize_job
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.site import Site
-from wdn_control.thresholds_io import read_thresholds_csv
-from wdn_control.units import to_metres
 
 
 def switches_from_trace(tr, pump):
@@ -47,7 +48,7 @@ def check_run_folder(site, out):
     text = (out / "rules.inp").read_text()
     assert "ENERGY     YES" in text and "GLOBAL PATTERN         WDN_TARIFF" in text
     assert (out / "rules.txt").read_text().split("\n", 1)[1].strip() in text
-    from wdn_control.pipeline import make_evaluator
+    from wdn_control.ops.jobs import make_evaluator
     with make_evaluator(site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         tr = ev.evaluate(x, trace=True).per_scenario[0].run.trace

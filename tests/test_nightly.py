@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import site_text
-from wdn_control.nightly import run_night
-from wdn_control.site import load_site
-from wdn_control.store import Store, night_lock
+
+from wdn_control.model.site import load_site
+from wdn_control.ops.nightly import run_night
+from wdn_control.ops.store import Store, night_lock
 
 
 def make_site(tmp_path: Path, budget: int = 6, margin: float = 0.01, extra: str = "") -> Path:
@@ -189,7 +189,7 @@ def test_rollback_with_one_deployed_run_is_refused(tmp_path):
     """Two deployments of the same run (gate, then an operator's approval): there is no
     earlier rule set to go back to; a clear error, nothing stored changes."""
     from wdn_control.errors import InputError
-    from wdn_control.nightly import rollback
+    from wdn_control.ops.nightly import rollback
 
     cfg = make_site(tmp_path)
     with Store(tmp_path / "store.sqlite") as st:

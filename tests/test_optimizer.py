@@ -12,17 +12,17 @@ import time
 
 import numpy as np
 import pytest
+from conftest import DEMO
+from epanet_reference import epanet_energy_report
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import DEMO
-from wdn_control.config import Grid, Period, PumpControl
+from wdn_control.formats.thresholds_csv import read_thresholds_csv
+from wdn_control.model.config import Grid, Period, PumpControl
+from wdn_control.model.problem import ThresholdSpace
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.optimizer import SMBO, Trial, make_optimizer
 from wdn_control.optimize.space import SearchSpace
-from wdn_control.problem import ThresholdSpace
-from wdn_control.reference import epanet_energy_report
-from wdn_control.thresholds_io import read_thresholds_csv
 
 DAY = (Period("day", 6 * 3600, 23 * 3600), Period("night", 23 * 3600, 6 * 3600))
 
@@ -216,7 +216,7 @@ def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
     # thresholds read back from the SCADA export
     ref = run["best"]["per_scenario"][0]
     assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(ref["cost"], rel=1e-3)
-    from wdn_control.pipeline import make_evaluator
+    from wdn_control.ops.jobs import make_evaluator
     with make_evaluator(demo_site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         again = ev.evaluate(x)

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wdn_control.rules import clock_text, rules_block
+from wdn_control.formats.rules import clock_text, rules_block
 
 
 def test_names(demo_eval):

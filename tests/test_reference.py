@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
+from epanet_reference import epanet_energy_report
 from independent import wntr_day, wntr_feasible
-from wdn_control.pipeline import inp_cost, write_atomic
-from wdn_control.reference import epanet_energy_report
+
+from wdn_control.fileio import write_atomic
+from wdn_control.ops.jobs import inp_cost
 
 # Net3 order: 10/day/on, 10/night/on, 335/day/on, 335/night/on, then the four off_above.
 NET3_CASES = [
@@ -81,8 +82,8 @@ def test_demand_charge_against_epanet(demo_site, tmp_path):
     """
     from dataclasses import replace
 
+    from wdn_control.model.site import Site
     from wdn_control.simulation.evaluator import Evaluator
-    from wdn_control.site import Site
     dc = 2.5
     cfg = replace(demo_site.cfg, tariff=replace(demo_site.cfg.tariff, demand_charge=dc))
     with Evaluator(cfg, demo_site.info) as ev:

@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from wdn_control.pipeline import optimize_job
+from wdn_control.ops.jobs import optimize_job
 from wdn_control.report.html import _fmt
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -10,12 +10,13 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-
 from conftest import DEMO
+
 from wdn_control.errors import InputError
+from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import read_history
 from wdn_control.scenarios.select import ColumnMap, build_scenarios
-from wdn_control.simulation.evaluator import DemandScenario, Evaluator
+from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import aggregate
 
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import wntr
-
 from conftest import NET3_INP, site_text
+
+from wdn_control.model.site import load_site
+from wdn_control.model.units import from_metres, to_metres
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.site import load_site
-from wdn_control.units import from_metres, to_metres
 
 CASES = [[8.4, 9.6, 4.1, 3.9, 9.9, 9.7, 7.2, 4.0], [6.0, 9.5, 4.0, 5.5, 8.0, 10.5, 5.0, 8.5]]
 

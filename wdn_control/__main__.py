@@ -1,6 +1,6 @@
 """``python -m wdn_control``."""
 
-from wdn_control.cli import main
+from wdn_control.cli.commands import main
 
 if __name__ == "__main__":
     main()

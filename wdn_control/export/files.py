@@ -9,8 +9,8 @@ import numpy as np
 
 from wdn_control.errors import InputError
 from wdn_control.export.scada import scada_csv
-from wdn_control.rules import rules_block
-from wdn_control.units import FACTORS_M
+from wdn_control.formats.rules import rules_block
+from wdn_control.model.units import FACTORS_M
 
 FORMATS = {"rules": "rules.txt", "inp": "rules.inp", "scada": "scada.csv"}
 
@@ -28,7 +28,7 @@ def _x(run: dict[str, Any], names: tuple[str, ...]) -> np.ndarray:
 
 
 def rules_txt(site: Any, run: dict[str, Any]) -> str:
-    from wdn_control.problem import ThresholdSpace
+    from wdn_control.model.problem import ThresholdSpace
 
     space = ThresholdSpace(site.cfg.pumps)
     text, _ = rules_block(space, space.to_set(_x(run, space.names)), site.info.flow_units)
@@ -57,7 +57,7 @@ def write_exports(site: Any, ev: Any, run: dict[str, Any], folder: Path,
                   formats: tuple[str, ...] = ("rules", "inp", "scada"),
                   unit: str | None = None) -> dict[str, Path]:
     """Write the chosen exports into ``folder`` under their standard names."""
-    from wdn_control.pipeline import write_atomic
+    from wdn_control.fileio import write_atomic
 
     return {f: write_atomic(folder / FORMATS[f], render(site, ev, run, f, unit)) for f in formats}
 
@@ -65,10 +65,11 @@ def write_exports(site: Any, ev: Any, run: dict[str, Any], folder: Path,
 def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None,
                     unit: str | None = None) -> Path:
     """``wdn-control export``: one export of an existing run folder."""
-    from wdn_control.pipeline import write_atomic
-    from wdn_control.runfile import read_run
-    from wdn_control.simulation.evaluator import DemandScenario, Evaluator
-    from wdn_control.site import load_site
+    from wdn_control.fileio import write_atomic
+    from wdn_control.model.demand import DemandScenario
+    from wdn_control.model.site import load_site
+    from wdn_control.records.run import read_run
+    from wdn_control.simulation.evaluator import Evaluator
 
     run_dir = Path(run_dir)
     run = read_run(run_dir)

@@ -6,7 +6,7 @@ from typing import Any
 
 import pandas as pd
 
-from wdn_control.units import from_metres
+from wdn_control.model.units import from_metres
 
 COLUMNS = ["site", "pump_id", "sensor_id", "quantity", "unit", "period", "start", "end",
            "switch_on_below", "switch_off_above", "valid_from", "run_id",

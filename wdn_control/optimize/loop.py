@@ -99,7 +99,7 @@ def run_loop(ev: Evaluator, opt: RandomSearch, total: int, log_path: Path,
     resume : continue from the records already in ``log_path``.
     stop : an object with ``is_set()`` (a ``threading.Event``): once set, the loop stops
         after the evaluation in flight (a service's SIGTERM).
-    executor : where evaluations run (``wdn_control.execution``); default: ``ev`` here.
+    executor : where evaluations run (``wdn_control.ops.execution``); default: ``ev`` here.
     batch : proposals per iteration, evaluated together by the executor.
     """
     names = ev.space.names

@@ -15,8 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from wdn_control.optimize.acquisition import (augmented_expected_improvement, effective_best,
-                                              expected_improvement, lower_confidence_bound)
+from wdn_control.optimize.acquisition import (
+    augmented_expected_improvement,
+    effective_best,
+    expected_improvement,
+    lower_confidence_bound,
+)
 from wdn_control.optimize.feasible_region import FeasibleRegion
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.space import SearchSpace

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from wdn_control.problem import MIN_GAP_M, ThresholdSpace
+from wdn_control.model.problem import MIN_GAP_M, ThresholdSpace
 
 
 @dataclass(frozen=True)

@@ -249,8 +249,8 @@ def _provenance(run: dict[str, Any]) -> str:
 def write_report(run_dir: str | Path, out: str | Path | None = None,
                  unit: str = "m", gate: dict[str, Any] | None = None) -> Path:
     """Write ``report.html`` of a run folder (or to ``out``)."""
-    from wdn_control.pipeline import write_atomic
-    from wdn_control.runfile import read_run
+    from wdn_control.fileio import write_atomic
+    from wdn_control.records.run import read_run
 
     run = read_run(run_dir)
     target = Path(out) if out else Path(run_dir) / "report.html"

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from wdn_control.csvio import read_csv_text
 from wdn_control.errors import InputError
+from wdn_control.fileio import read_csv_text
 
 
 @dataclass(frozen=True)

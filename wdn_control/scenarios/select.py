@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.cluster import KMeans
 
+from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import DailyProfiles
-from wdn_control.simulation.evaluator import DemandScenario
 
 
 @dataclass(frozen=True)

@@ -9,31 +9,19 @@ Scenarios change the demand patterns in memory too; nothing is re-opened per sce
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 
 import numpy as np
 
-from wdn_control.config import SiteConfig
-from wdn_control.inpfile import InpText, write_inp
-from wdn_control.network import NetworkInfo
-from wdn_control.problem import ThresholdSet, ThresholdSpace
-from wdn_control.rules import pressure_to_inp
+from wdn_control.formats.inpfile import InpText, write_inp
+from wdn_control.formats.rules import pressure_to_inp
+from wdn_control.model.config import SiteConfig
+from wdn_control.model.demand import REFERENCE, DemandScenario
+from wdn_control.model.network import NetworkInfo
+from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.results import EvaluationResult, ScenarioResult
 from wdn_control.simulation.simulator import Simulator
-
-
-@dataclass(frozen=True)
-class DemandScenario:
-    """A demand day: multipliers per demand pattern id (empty: the INP's own demand)."""
-
-    name: str
-    weight: float = 1.0
-    patterns: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
-
-
-REFERENCE = DemandScenario("reference", 1.0, {})
 
 
 class Evaluator:
@@ -41,7 +29,7 @@ class Evaluator:
 
     Parameters
     ----------
-    cfg : the site, sensors resolved (:func:`wdn_control.network.check_config`).
+    cfg : the site, sensors resolved (:func:`wdn_control.model.network.check_config`).
     info : the network description.
     scenarios : the demand days; weights need not be normalised.
     objective : ``mean``, ``worst`` or ``cvar:ALPHA`` over scenarios.

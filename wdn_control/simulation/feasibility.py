@@ -6,7 +6,7 @@ minimum level (plus a margin) and ended the day no lower than it started, less a
 tolerance; and, when the site sets it, no pump started more often than allowed.
 
 With ``calibrate = true`` (the default) the limits are set against the current control
-on the same demand day (DESIGN §5), so that today's control is feasible and nobody is
+on the same demand day (docs/design.md §5), so that today's control is feasible and nobody is
 worse off than today: a junction at or above the service pressure today must stay at
 or above it; a junction below it today must stay at or above today's minimum less
 ``pressure_allowance_m``; a tank must end no lower than ``start - tolerance`` or, if
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wdn_control.config import Feasibility
+from wdn_control.model.config import Feasibility
 from wdn_control.simulation.results import DayRun, Violation
 
 EPS_M = 1e-6  # numerical slack, metres

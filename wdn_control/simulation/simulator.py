@@ -1,6 +1,6 @@
 """Run 24-h hydraulics on an EPANET project opened once, and integrate the energy bill.
 
-Cost is integrated over EPANET's actual hydraulic steps (DESIGN §5): after each
+Cost is integrated over EPANET's actual hydraulic steps (docs/design.md §5): after each
 solution at time ``t`` the pump power that EPANET reports (``EN_ENERGY``, kW) is held
 for the step ``dt`` that ``EN_nextH`` returns and priced with the price pattern in
 force at ``t`` (EPANET cuts steps at pattern boundaries, so no step straddles a price
@@ -21,11 +21,16 @@ from pathlib import Path
 import numpy as np
 from wntr.epanet.util import FlowUnits, HydParam, to_si
 
-from wdn_control.inpfile import TARIFF_PATTERN, InpText
-from wdn_control.network import NetworkInfo
-from wdn_control.simulation import engine
-from wdn_control.simulation.results import DayRun, PumpStats, SimMessage, TankStats, Trace
-
+from wdn_control import epanet
+from wdn_control.formats.inpfile import TARIFF_PATTERN, InpText
+from wdn_control.model.network import NetworkInfo
+from wdn_control.simulation.results import (
+    DayRun,
+    PumpStats,
+    SimMessage,
+    TankStats,
+    Trace,
+)
 
 
 class Simulator:
@@ -44,32 +49,32 @@ class Simulator:
         self._dir = tempfile.mkdtemp(prefix="wdn-sim-")
         path = Path(self._dir) / "model.inp"
         path.write_text(inp.text)
-        self.p = engine.Project(path)
+        self.p = epanet.Project(path)
         p = self.p
         fu = FlowUnits[info.flow_units]
         self._pf = float(to_si(fu, 1.0, HydParam.Pressure))  # INP pressure unit -> m
         self._hf = float(to_si(fu, 1.0, HydParam.Length))  # INP length unit -> m
-        self.n_nodes, self.n_links = p.count(engine.NODECOUNT), p.count(engine.LINKCOUNT)
+        self.n_nodes, self.n_links = p.count(epanet.NODECOUNT), p.count(epanet.LINKCOUNT)
         self.pump_ids = tuple(x.id for x in info.pumps)
         self.pump_idx = np.array([p.link_index(x) - 1 for x in self.pump_ids], dtype=int)
         self.tank_ids = tuple(t.id for t in info.tanks)
         self.tank_idx = np.array([p.node_index(t) - 1 for t in self.tank_ids], dtype=int)
-        self.tank_elev = np.array([p.node_value(i + 1, engine.ELEVATION) for i in self.tank_idx])
-        self.tank_min = np.array([p.node_value(i + 1, engine.MINLEVEL) for i in self.tank_idx]) * self._hf
-        self.tank_max = np.array([p.node_value(i + 1, engine.MAXLEVEL) for i in self.tank_idx]) * self._hf
+        self.tank_elev = np.array([p.node_value(i + 1, epanet.ELEVATION) for i in self.tank_idx])
+        self.tank_min = np.array([p.node_value(i + 1, epanet.MINLEVEL) for i in self.tank_idx]) * self._hf
+        self.tank_max = np.array([p.node_value(i + 1, epanet.MAXLEVEL) for i in self.tank_idx]) * self._hf
         self.junctions = info.demand_junctions
         self.junc_idx = np.array([p.node_index(j) - 1 for j in self.junctions], dtype=int)
         self._jcols = np.arange(len(self.junc_idx))
         self.sensor_ids = tuple(sensors)
         self.sensor_idx = np.array([p.node_index(s) - 1 for s in self.sensor_ids], dtype=int)
-        self.rule_index = {p.rule_id(k): k for k in range(1, p.count(engine.RULECOUNT) + 1)}
+        self.rule_index = {p.rule_id(k): k for k in range(1, p.count(epanet.RULECOUNT) + 1)}
         self._slot_rules = np.array([self.rule_index[s.rule_id] for s in self.slots], dtype=int)
-        self.duration = p.time_param(engine.DURATION)
-        self.pstep = p.time_param(engine.PATTERNSTEP)
-        self.pstart = p.time_param(engine.PATTERNSTART)
+        self.duration = p.time_param(epanet.DURATION)
+        self.pstep = p.time_param(epanet.PATTERNSTEP)
+        self.pstart = p.time_param(epanet.PATTERNSTART)
         self.prices = p.pattern_values(p.pattern_index(TARIFF_PATTERN))
         self.demand_charge = _demand_charge(inp.text)
-        self.patterns = {p.pattern_id(k): k for k in range(1, p.count(engine.PATCOUNT) + 1)}
+        self.patterns = {p.pattern_id(k): k for k in range(1, p.count(epanet.PATCOUNT) + 1)}
         self._original = {pid: p.pattern_values(k) for pid, k in self.patterns.items()}
         self._current_patterns: frozenset[str] = frozenset()
         self._need_head = abs(_specific_gravity(inp.text) - 1.0) > 1e-12
@@ -118,7 +123,7 @@ class Simulator:
         """
         t0 = time.perf_counter()
         p = self.p
-        lib, h = engine._LIB, p._h
+        lib, h = epanet._LIB, p._h
         t_c, dt_c = ctypes.c_long(), ctypes.c_long()
         times: list[int] = []
         steps_s: list[int] = []
@@ -127,7 +132,7 @@ class Simulator:
         by_t, by_dt = ctypes.byref(t_c), ctypes.byref(dt_c)
         get_n, get_l, run_h, next_h = (lib.EN_getnodevalues, lib.EN_getlinkvalues,
                                        lib.EN_runH, lib.EN_nextH)
-        PRESSURE, ENERGY, HEAD = engine.PRESSURE, engine.ENERGY, engine.HEAD
+        PRESSURE, ENERGY, HEAD = epanet.PRESSURE, epanet.ENERGY, epanet.HEAD
         try:
             p.init_hydraulics()
             k = 0
@@ -140,7 +145,7 @@ class Simulator:
                 t = t_c.value
                 if code:
                     p._check(code)
-                    warnings.append(SimMessage(t, code, engine.WARNINGS.get(code, engine.error_text(code))))
+                    warnings.append(SimMessage(t, code, epanet.WARNINGS.get(code, epanet.error_text(code))))
                 if k == self._cap:
                     self._grow()
                     rp, re_ = self._P.ctypes.data, self._E.ctypes.data
@@ -153,13 +158,13 @@ class Simulator:
                 code = next_h(h, by_dt)
                 if code:
                     p._check(code)
-                    warnings.append(SimMessage(t, code, engine.WARNINGS.get(code, engine.error_text(code))))
+                    warnings.append(SimMessage(t, code, epanet.WARNINGS.get(code, epanet.error_text(code))))
                 times.append(t)
                 steps_s.append(dt_c.value)
                 k += 1
                 if dt_c.value <= 0:
                     break
-        except engine.EpanetError as exc:
+        except epanet.EpanetError as exc:
             err = SimMessage(int(t), exc.code, str(exc))
             self._reset_hydraulics()
             return self._failed(err, tuple(warnings), time.perf_counter() - t0)
@@ -234,10 +239,10 @@ class Simulator:
 
     def _reset_hydraulics(self) -> None:
         try:
-            engine._LIB.EN_closeH(self.p._h)
+            epanet._LIB.EN_closeH(self.p._h)
             self.p._hyd_open = False
             self.p.open_hydraulics()
-        except engine.EpanetError:  # pragma: no cover - the next run reports it
+        except epanet.EpanetError:  # pragma: no cover - the next run reports it
             pass
 
     def _failed(self, err: SimMessage, warnings: tuple[SimMessage, ...], wall: float) -> DayRun:
@@ -256,16 +261,4 @@ def _demand_charge(text: str) -> float:
     m = re.search(r"^\s*DEMAND\s+CHARGE\s+([-+0-9.eE]+)", text, flags=re.I | re.M)
     return float(m.group(1)) if m else 0.0
 
-
-def raw_hydraulics(sim: Simulator) -> int:
-    """The floor: run the day's hydraulics with no reads at all. Returns the step count."""
-    p = sim.p
-    p.init_hydraulics()
-    n = 0
-    while True:
-        p.run_hydraulics()
-        dt, _ = p.next_hydraulics()
-        n += 1
-        if dt <= 0:
-            return n
 

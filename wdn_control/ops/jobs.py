@@ -3,35 +3,20 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from wdn_control.inpfile import InpText
-from wdn_control.serialize import result_dict
+from wdn_control.fileio import write_atomic
+from wdn_control.formats.inpfile import InpText
+from wdn_control.formats.thresholds_csv import read_thresholds_csv
+from wdn_control.model.site import Site
+from wdn_control.records.serialize import result_dict
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
-from wdn_control.site import Site
-from wdn_control.thresholds_io import read_thresholds_csv
-
-
-def write_atomic(path: str | Path, text: str) -> Path:
-    """Write a text file so that a reader never sees half of it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-        f.write(text)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
-    os.replace(tmp, path)
-    return path
 
 
 def site_profiles(site: Site):
@@ -60,8 +45,8 @@ def site_scenarios(site: Site, before: str | None = None):
         ``report`` is None when the site has no demand history.
     """
     from wdn_control.errors import InputError
+    from wdn_control.model.demand import REFERENCE
     from wdn_control.scenarios.select import build_scenarios
-    from wdn_control.simulation.evaluator import REFERENCE
 
     d = site.cfg.demand
     if d is None:
@@ -166,7 +151,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
     from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
     from wdn_control.optimize.optimizer import make_optimizer
     from wdn_control.optimize.space import SearchSpace
-    from wdn_control.runfile import LOG, RUN_JSON, build_run
+    from wdn_control.records.run import LOG, RUN_JSON, build_run
 
     o = site.cfg.optimizer
     o = replace(o, budget=o.budget if budget is None else budget,
@@ -188,7 +173,7 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                                  local=LocalSearch(o.local_anchors, o.local_points))))
         n_init = len(opt.initial)
         deadline = time.monotonic() + deadline_s if deadline_s else None
-        from wdn_control.execution import make_executor
+        from wdn_control.ops.execution import make_executor
 
         x = site.cfg.execution
         executor = make_executor(x.executor, ev, x.n_workers(), x.scheduler)

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import wntr
 
-from wdn_control.config import PumpControl, SiteConfig
+from wdn_control import epanet
 from wdn_control.errors import ConfigError, NetworkError
-from wdn_control.simulation import engine
+from wdn_control.model.config import PumpControl, SiteConfig
 
 US_UNITS = {"CFS", "GPM", "MGD", "IMGD", "AFD"}
 
@@ -87,19 +87,19 @@ def _epanet_check(path: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="wdn-check-") as tmp:
         rpt = Path(tmp) / "check.rpt"
         try:
-            proj = engine.Project(path, report=rpt)
-        except engine.EpanetError as exc:
+            proj = epanet.Project(path, report=rpt)
+        except epanet.EpanetError as exc:
             text = rpt.read_text(errors="replace") if rpt.exists() else ""
             raise NetworkError(_describe_epanet_errors(path, text, exc)) from None
         try:
-            if proj.count(engine.NODECOUNT) == 0:
+            if proj.count(epanet.NODECOUNT) == 0:
                 raise NetworkError(f"{path}: no network found (no junctions, tanks or "
                                    "reservoirs): is this an EPANET INP file?")
         finally:
             proj.close()
 
 
-def _describe_epanet_errors(path: Path, report: str, exc: engine.EpanetError) -> str:
+def _describe_epanet_errors(path: Path, report: str, exc: epanet.EpanetError) -> str:
     lines = path.read_text(errors="replace").splitlines()
     msgs = []
     blocks = re.findall(r"(Error \d+:[^\n]*)\n((?:[ \t]+\S[^\n]*\n?)?)", report)
@@ -216,7 +216,7 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
                     raise ConfigError(cfg.path, f"demand.columns[{i}].patterns",
                                       f"unknown pattern {pid!r} in {info.path.name}; patterns "
                                       f"are: {', '.join(sorted(info.patterns))}")
-    from wdn_control.tariff import DAY_S
+    from wdn_control.model.tariff import DAY_S
 
     start = (info.start_clock_s - info.pattern_start_s) % DAY_S  # clock time of pattern period 0
     if not cfg.tariff.representable(info.pattern_step_s, start):

@@ -7,7 +7,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from wdn_control.serialize import hhmm
+from wdn_control.records.serialize import hhmm
 from wdn_control.simulation.results import EvaluationResult
 
 
@@ -59,8 +59,14 @@ class OptimizeProgress:
     """A rich progress bar: evaluations done, best seen, share feasible, ETA."""
 
     def __init__(self, con: Console, total: int, currency: str) -> None:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self.currency = currency
         self.best = float("inf")

@@ -2,7 +2,7 @@
 
 Every mistake raises :class:`~wdn_control.errors.ConfigError` naming the file, the key
 and what was expected. Ids of pumps and nodes are checked against the network by
-:func:`wdn_control.network.check_config`, which needs the INP loaded.
+:func:`wdn_control.model.network.check_config`, which needs the INP loaded.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.errors import ConfigError
-from wdn_control.tariff import DAY_S, PriceBlock, Tariff
+from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 MODES = ("discrete", "relaxed")
@@ -71,7 +71,7 @@ class PumpControl:
     """One controlled pump: its sensor, its periods and its threshold grids.
 
     ``sensor`` is None in the file when the default (the pump's discharge node) is
-    wanted; :func:`wdn_control.network.check_config` fills it in.
+    wanted; :func:`wdn_control.model.network.check_config` fills it in.
     """
 
     pump: str
@@ -84,7 +84,7 @@ class PumpControl:
 
 @dataclass(frozen=True)
 class Feasibility:
-    """What "safe" means at this site (DESIGN §2, c3)."""
+    """What "safe" means at this site (docs/design.md §2, c3)."""
 
     service_pressure_m: float = 20.0
     calibrate: bool = True  # floors relative to the current control (feasibility.py)
@@ -146,7 +146,7 @@ class DemandSettings:
 
 @dataclass(frozen=True)
 class ExecutionSettings:
-    """Where evaluations run (``wdn_control.execution``)."""
+    """Where evaluations run (``wdn_control.ops.execution``)."""
 
     executor: str = "processes"  # "serial" | "processes" | "dask"
     workers: int = 0  # 0: one per CPU core
@@ -488,12 +488,6 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
     sched = r.get("schedule", str, d.schedule, what='a crontab line such as "0 2 * * *"')
     if len(sched.split()) != 5:
         raise r.fail("schedule", f'expected a crontab line with 5 fields ("0 2 * * *"), got {sched!r}')
-    try:
-        from apscheduler.triggers.cron import CronTrigger
-
-        CronTrigger.from_crontab(sched)
-    except ValueError as exc:
-        raise r.fail("schedule", f"not a valid crontab line: {exc}") from None
     tz = _timezone(r, d.timezone)
     return NightlySettings(
         store=store, outbox=path("outbox", "runs/outbox"), workdir=path("workdir", "runs/work"),

@@ -40,8 +40,8 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 @app.command()
 def info(network: Path = typer.Argument(..., help="An EPANET INP file.")) -> None:
     """Show pumps, tanks, the current control and suggested sensors and threshold grids."""
-    from wdn_control.network import describe, load_model
-    from wdn_control.sensors import suggest
+    from wdn_control.model.network import describe, load_model
+    from wdn_control.model.sensors import suggest
 
     try:
         wn = load_model(network)
@@ -99,8 +99,8 @@ def evaluate(
                                               help="Write the evaluated configuration as a standalone INP."),
 ) -> None:
     """Evaluate the current control (or given thresholds): cost, feasibility, margins."""
-    from wdn_control.pipeline import evaluate_job
-    from wdn_control.site import load_site
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.jobs import evaluate_job
 
     try:
         site = load_site(config)
@@ -111,7 +111,7 @@ def evaluate(
         if as_json:
             sys.stdout.write(json.dumps(outcome.as_dict(ev), indent=2) + "\n")
         else:
-            from wdn_control.render import render_evaluation
+            from wdn_control.cli.render import render_evaluation
 
             render_evaluation(out, site, outcome)
     finally:
@@ -131,9 +131,9 @@ def optimize(
     resume: bool = typer.Option(False, "--resume", help="Continue the run whose log is in --out."),
 ) -> None:
     """Learn thresholds with random-forest SMBO; write run.json, the log and the exports."""
-    from wdn_control.pipeline import optimize_job
-    from wdn_control.render import OptimizeProgress
-    from wdn_control.site import load_site
+    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.jobs import optimize_job
 
     try:
         if acquisition is not None and acquisition not in ("ei", "aei", "lcb", "random"):
@@ -148,7 +148,7 @@ def optimize(
                                    mode=mode, seed=seed, resume=resume, on_eval=prog.update)
     except WdnError as exc:
         _fail(exc)
-    from wdn_control.render import render_run
+    from wdn_control.cli.render import render_run
 
     render_run(out, outcome)
 
@@ -173,9 +173,9 @@ def export(
 @app.command()
 def scenarios(config: Path = typer.Option(..., "--config", help="The site TOML file.")) -> None:
     """Show the demand scenarios drawn from the site's history, and the cleaning report."""
-    from wdn_control.pipeline import site_scenarios
-    from wdn_control.render import render_scenarios
-    from wdn_control.site import load_site
+    from wdn_control.cli.render import render_scenarios
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.jobs import site_scenarios
 
     try:
         site = load_site(config)
@@ -211,9 +211,9 @@ def nightly(
     fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
 ) -> None:
     """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
-    from wdn_control.nightly import run_night
-    from wdn_control.render import OptimizeProgress
-    from wdn_control.site import load_site
+    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.nightly import run_night
 
     if not once:
         err.print("[bold red]error:[/] use --once to run one night now, or 'wdn-control serve' to schedule it")
@@ -245,8 +245,8 @@ def serve(
                                           help="Run every N seconds instead of the cron schedule (commissioning, tests)."),
 ) -> None:
     """Run the nightly job on its schedule (APScheduler) until SIGTERM or SIGINT."""
-    from wdn_control.service import serve as run_service
-    from wdn_control.site import load_site
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.service import serve as run_service
 
     try:
         site = load_site(config)
@@ -258,10 +258,10 @@ def serve(
 @app.command()
 def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly]).")) -> None:
     """History of nightly runs: date, baseline, best, saving, gate verdict, deployed?"""
-    from wdn_control.nightly import settings
-    from wdn_control.render import render_runs
-    from wdn_control.site import load_site
-    from wdn_control.store import Store
+    from wdn_control.cli.render import render_runs
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.nightly import settings
+    from wdn_control.ops.store import Store
 
     try:
         site = load_site(config)
@@ -278,8 +278,8 @@ def deploy(
     run_id: int = typer.Option(..., "--run", help="The run id (see 'wdn-control runs')."),
 ) -> None:
     """Operator approval: deploy a run that passed the safety gate (manual-approval sites)."""
-    from wdn_control.nightly import approve
-    from wdn_control.site import load_site
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.nightly import approve
 
     try:
         pub = approve(load_site(config), run_id)
@@ -291,8 +291,8 @@ def deploy(
 @app.command()
 def rollback(config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly]).")) -> None:
     """Go back to the previous deployment; latest repointed."""
-    from wdn_control.nightly import rollback as do_rollback
-    from wdn_control.site import load_site
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.nightly import rollback as do_rollback
 
     try:
         pub, rid = do_rollback(load_site(config))

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from wdn_control.config import SiteConfig, load_config
-from wdn_control.network import NetworkInfo, check_config, describe, load_model
+from wdn_control.model.config import SiteConfig, load_config
+from wdn_control.model.network import NetworkInfo, check_config, describe, load_model
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,14 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 from wdn_control.errors import ConfigError, InputError
-from wdn_control.pipeline import optimize_job, write_atomic
-from wdn_control.problem import ThresholdSpace
-from wdn_control.runfile import LOG, RUN_JSON
-from wdn_control.site import Site
-from wdn_control.store import Store, night_lock
+from wdn_control.fileio import write_atomic
+from wdn_control.model.problem import ThresholdSpace
+from wdn_control.model.site import Site
+from wdn_control.ops.jobs import optimize_job
+from wdn_control.ops.store import Store, night_lock
+from wdn_control.records.run import LOG, RUN_JSON
 
-log = logging.getLogger("wdn_control.nightly")
+log = logging.getLogger("wdn_control.ops.nightly")
 EXPORTS = ("rules.txt", "rules.inp", "scada.csv")
 
 
@@ -64,6 +65,12 @@ def settings(site: Site):
     if n is None:
         raise ConfigError(site.cfg.path, "nightly", "missing table: the nightly job needs "
                           "[nightly] (store, outbox, schedule, budget, ...)")
+    try:
+        from apscheduler.triggers.cron import CronTrigger
+
+        CronTrigger.from_crontab(n.schedule)
+    except ValueError as exc:
+        raise ConfigError(site.cfg.path, "nightly.schedule", f"not a valid crontab line: {exc}") from None
     return n
 
 

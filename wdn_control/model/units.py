@@ -1,6 +1,6 @@
 """Pressure units at the edges (SCADA CSV, user input). Metres of water head inside.
 
-psi uses WNTR's own factor (DESIGN §5: a hand-typed factor drifts); bar is 10^5 Pa over
+psi uses WNTR's own factor (docs/design.md §5: a hand-typed factor drifts); bar is 10^5 Pa over
 the weight of 1 m of water (rho = 1000 kg/m3, g = 9.80665 m/s2), as EPANET assumes.
 """
 

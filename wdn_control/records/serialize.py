@@ -1,4 +1,4 @@
-"""Results as plain JSON-ready data, in the shapes of ``run.json`` (DESIGN §6)."""
+"""Results as plain JSON-ready data, in the shapes of ``run.json`` (docs/design.md §6)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from wdn_control.problem import ThresholdSpace
+from wdn_control.model.problem import ThresholdSpace
 from wdn_control.simulation.results import EvaluationResult, ScenarioResult, Violation
 
 

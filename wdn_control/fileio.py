@@ -1,7 +1,10 @@
-"""Reading user CSV files as text (pandas), with errors that name the file."""
+"""File helpers at the bottom of the house: atomic text writes, and user CSV files read as
+text (pandas) with errors that name the file."""
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -20,3 +23,16 @@ def read_csv_text(path: str | Path, what: str = "file") -> pd.DataFrame:
         raise InputError(f"{path}: is a folder, expected a CSV {what}") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not a readable CSV file: {exc}") from None
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write a text file so that a reader never sees half of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+        f.write(text)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
+    os.replace(tmp, path)
+    return path

@@ -24,9 +24,9 @@ from functools import lru_cache
 
 from wntr.epanet.util import FlowUnits, HydParam, from_si
 
-from wdn_control.config import Period
-from wdn_control.problem import ThresholdSet, ThresholdSpace
-from wdn_control.tariff import DAY_S
+from wdn_control.model.config import Period
+from wdn_control.model.problem import ThresholdSet, ThresholdSpace
+from wdn_control.model.tariff import DAY_S
 
 MAX_ID = 31  # EPANET's MAXID
 

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import wntr
 
-from wdn_control.config import SiteConfig
-from wdn_control.network import NetworkInfo, control_actions
-from wdn_control.problem import ThresholdSet, ThresholdSpace
-from wdn_control.rules import RuleSlot, rules_block
-from wdn_control.tariff import DAY_S
+from wdn_control.formats.rules import RuleSlot, rules_block
+from wdn_control.model.config import SiteConfig
+from wdn_control.model.network import NetworkInfo, control_actions
+from wdn_control.model.problem import ThresholdSet, ThresholdSpace
+from wdn_control.model.tariff import DAY_S
 
 TARIFF_PATTERN = "WDN_TARIFF"
 

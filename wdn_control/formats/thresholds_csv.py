@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from wdn_control.csvio import read_csv_text
 from wdn_control.errors import InputError
-from wdn_control.problem import ThresholdSpace
-from wdn_control.units import FACTORS_M, to_metres
+from wdn_control.fileio import read_csv_text
+from wdn_control.model.problem import ThresholdSpace
+from wdn_control.model.units import FACTORS_M, to_metres
 
 
 def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:

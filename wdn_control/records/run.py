@@ -1,4 +1,4 @@
-"""``run.json``: the machine-readable record of a run (DESIGN §6), and reading it back."""
+"""``run.json``: the machine-readable record of a run (docs/design.md §6), and reading it back."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 
 from wdn_control import __version__
 from wdn_control.errors import InputError
-from wdn_control.problem import ThresholdSpace
-from wdn_control.serialize import result_dict
+from wdn_control.model.problem import ThresholdSpace
+from wdn_control.records.serialize import result_dict
 from wdn_control.simulation.results import EvaluationResult, Trace
 
 RUN_JSON = "run.json"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.network import NetworkInfo
+from wdn_control.model.network import NetworkInfo
 
 
 @dataclass(frozen=True)

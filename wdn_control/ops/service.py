@@ -19,10 +19,10 @@ from apscheduler.triggers.cron import CronTrigger
 from apscheduler.triggers.interval import IntervalTrigger
 
 from wdn_control.errors import WdnError
-from wdn_control.nightly import run_night, settings
-from wdn_control.site import Site
+from wdn_control.model.site import Site
+from wdn_control.ops.nightly import run_night, settings
 
-log = logging.getLogger("wdn_control.service")
+log = logging.getLogger("wdn_control.ops.service")
 
 
 def setup_logging(logfile: Path) -> None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wdn_control.config import Grid, Period, PumpControl
+from wdn_control.model.config import Grid, Period, PumpControl
 
 ON, OFF = "on_below", "off_above"
 # Smallest gap kept between a pair in relaxed mode: below EPANET's 0.001 premise

@@ -24,11 +24,17 @@ from typing import Any
 
 import numpy as np
 
-from wdn_control.simulation.evaluator import DemandScenario, Evaluator
-from wdn_control.simulation.results import (DayRun, EvaluationResult, ScenarioResult, SimMessage,
-                                            Violation)
+from wdn_control.model.demand import DemandScenario
+from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.results import (
+    DayRun,
+    EvaluationResult,
+    ScenarioResult,
+    SimMessage,
+    Violation,
+)
 
-log = logging.getLogger("wdn_control.execution")
+log = logging.getLogger("wdn_control.ops.execution")
 
 
 @dataclass(frozen=True)
@@ -81,7 +87,7 @@ def _evaluator(job: Job) -> Evaluator:
     key = job.key
     ev = cache.get(key)
     if ev is None:
-        from wdn_control.site import load_site
+        from wdn_control.model.site import load_site
 
         site = load_site(job.config)
         ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective)

@@ -1,0 +1,1 @@
+"""Operations: one function per job, where evaluations run, the store, the nightly job."""

@@ -1,0 +1,1 @@
+"""The run record: what a run found, typed, and its ``run.json`` form."""
