@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from wdn_control.model.site import load_site
+from wdn_control.ops.execution import SerialExecutor
+from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
@@ -73,7 +75,7 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     else:
         opt = SMBO(space, acq, design, init, focus=FocusSearch(),
                    local=LocalSearch(points=LOCAL_POINTS))
-    out = run_loop(ev, opt, N_INIT + BUDGET, log)
+    out = run_loop(opt, SerialExecutor(ev), JsonlJournal(log, ev.space.names), N_INIT + BUDGET)
     return [r.trial for r in out.records]
 
 

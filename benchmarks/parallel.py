@@ -25,6 +25,7 @@ import numpy as np
 from wdn_control.model.site import load_site
 from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
 from wdn_control.ops.jobs import site_profiles, site_scenarios
+from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
@@ -91,7 +92,7 @@ def whole_run(k: int, budget: int, tmp: Path) -> list[dict]:
             try:
                 ex.evaluate_batch([space.lhs(1, np.random.default_rng(1))[0]] * ex.workers)  # warm up
                 t0 = time.perf_counter()
-                out = run_loop(ev, opt, 10 + budget, log, executor=ex, batch=q)
+                out = run_loop(opt, ex, JsonlJournal(log, ev.space.names), 10 + budget, batch_size=q)
                 wall = time.perf_counter() - t0
             finally:
                 ex.close()
@@ -113,7 +114,8 @@ def batching(seeds: int, budget: int, tmp: Path) -> list[dict]:
             for seed in range(seeds):
                 space = SearchSpace(ev.space, True)
                 opt = make_optimizer(space, "ei", seed, 10)
-                out = run_loop(ev, opt, 10 + budget, tmp / f"q{q}-{seed}.jsonl", batch=q)
+                out = run_loop(opt, SerialExecutor(ev), JsonlJournal(tmp / f"q{q}-{seed}.jsonl", ev.space.names), 10 + budget,
+                               batch_size=q)
                 b = best_record(out.records)
                 finals.append(b.trial.cost if b else float("nan"))
             rows.append({"what": "best seen after 10 + 200, demo, 7 scenarios", "q": q,

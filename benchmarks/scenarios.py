@@ -24,7 +24,9 @@ import numpy as np
 
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.site import load_site
+from wdn_control.ops.execution import SerialExecutor
 from wdn_control.ops.jobs import site_profiles
+from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_record, run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
@@ -61,7 +63,7 @@ def optimum(site, scenarios, budget: int, seed: int, log: Path) -> np.ndarray | 
         space = SearchSpace(ev.space, True)
         opt = make_optimizer(space, "ei", seed, 10)
         log.unlink(missing_ok=True)
-        out = run_loop(ev, opt, 10 + budget, log)
+        out = run_loop(opt, SerialExecutor(ev), JsonlJournal(log, ev.space.names), 10 + budget)
         rec = best_record(out.records)
         return None if rec is None else np.array(rec.trial.x)
 

@@ -14,11 +14,20 @@ from conftest import NET6
 
 from wdn_control.model.demand import REFERENCE
 from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
-from wdn_control.optimize.loop import read_log, run_loop
+from wdn_control.optimize.journal import JsonlJournal
+from wdn_control.optimize.loop import run_loop
 from wdn_control.optimize.optimizer import make_optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
 
+
+def worker_pid(_: int = 0) -> int:
+    return os.getpid()
+
+
+def pids(px: ProcessExecutor) -> list[int]:
+    """The process ids of a pool's workers (each answers a few of many small tasks)."""
+    return sorted(set(px.pool.map(worker_pid, range(4 * px.workers))))
 
 def points(space, n, seed=0):
     rng = np.random.default_rng(seed)
@@ -75,10 +84,10 @@ def test_killed_process_worker_is_retried(net6_site):
         serial = SerialExecutor(ev).evaluate_batch(xs)
     px = ProcessExecutor(job, 2)
     try:
-        victim = px.pids()[0]
+        victim = pids(px)[0]
         threading.Timer(1.0, os.kill, (victim, signal.SIGKILL)).start()
         got = px.evaluate_batch(xs)
-        assert victim not in px.pids()
+        assert victim not in pids(px)
     finally:
         px.close()
     assert len(got) == 6
@@ -100,12 +109,12 @@ def test_dask_worker_killed_mid_run_loses_and_doubles_nothing(demo_job, tmp_path
 
     try:
         threading.Timer(4.0, kill_one).start()
-        out = run_loop(ev, opt, 40, tmp_path / "log.jsonl", executor=dx, batch=2)
+        out = run_loop(opt, dx, JsonlJournal(tmp_path / "log.jsonl", ev.space.names), 40, batch_size=2)
         time.sleep(0.5)
         assert killed and killed[0] not in dx.client.run(os.getpid).values()
     finally:
         dx.close()
-    recs = read_log(tmp_path / "log.jsonl", ev.space.names)
+    recs = JsonlJournal(tmp_path / "log.jsonl", ev.space.names).replay()
     assert [r.index for r in recs] == list(range(40)) and len(out.records) == 40
     assert out.stopped == "budget"
     # nothing lost: every evaluation has its simulated result (a worker loss would say so)

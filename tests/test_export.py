@@ -23,7 +23,8 @@ from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import Grid, Period
 from wdn_control.model.site import Site
 from wdn_control.model.units import to_metres
-from wdn_control.ops.jobs import optimize_job
+from wdn_control.ops.jobs import optimize_folder, plan_of
+from wdn_control.records.run import RunRecord
 from wdn_control.simulation.evaluator import Evaluator
 
 
@@ -61,7 +62,7 @@ def check_run_folder(site, out):
 @pytest.fixture(scope="module")
 def demo_out(demo_site, tmp_path_factory):
     out = tmp_path_factory.mktemp("exp") / "run"
-    optimize_job(demo_site, out, budget=15, seed=2)
+    optimize_folder(demo_site, out, plan_of(demo_site, budget=15, seed=2))
     return out
 
 
@@ -82,7 +83,7 @@ def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
         pytest.fail("no feasible Net6 point in 40 draws")
     out = tmp_path / "run6"
     one_day = Site(replace(net6_site.cfg, demand=None), net6_site.info)  # the INP's own day
-    optimize_job(one_day, out, budget=0, warm=[x], seed=1)
+    optimize_folder(one_day, out, replace(plan_of(one_day, budget=0, seed=1), warm=(x,)))
     check_run_folder(one_day, out)
 
 
@@ -115,7 +116,7 @@ def test_scada_csv_round_trip(demo_site, demo_out, unit, tmp_path):
     run = json.loads((demo_out / "run.json").read_text())
     from wdn_control.export.scada import scada_csv
     p = tmp_path / f"scada_{unit}.csv"
-    p.write_text(scada_csv(run, unit), encoding="utf-8")
+    p.write_text(scada_csv(RunRecord.from_json(run), unit), encoding="utf-8")
     df = pd.read_csv(p)
     assert list(df.columns) == COLUMNS
     assert (df["unit"] == unit).all() and (df["quantity"] == "pressure").all()

@@ -69,8 +69,8 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert out2.gate.passed and latest(tmp_path) == out2.folder
     run2 = json.loads((out2.folder / "run.json").read_text())
     assert run2["baseline"]["label"].startswith("deployed rules (run 1)")
-    log2 = next((tmp_path / "work").glob("*-run2")) / "evaluations.jsonl"
-    first_x = json.loads(log2.read_text().splitlines()[0])["x"]
+    with Store(tmp_path / "store.sqlite") as st:  # the night's journal
+        first_x = st.evaluations(out2.run_id)[0]["x"]
     deployed = {f"{t['pump']}/{t['period']}/{k}": t[f"{k}_m"] for t in run1["best"]["thresholds"]
                 for k in ("on_below", "off_above")}
     assert first_x == pytest.approx(deployed)  # the deployed thresholds were evaluated first

@@ -10,7 +10,8 @@ import subprocess
 
 import pytest
 
-from wdn_control.ops.jobs import optimize_job
+from wdn_control.ops.jobs import optimize_folder, plan_of
+from wdn_control.records.run import RunRecord
 from wdn_control.report.html import _fmt
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -32,7 +33,7 @@ def dump_dom(path, tmp_path) -> str:
 @pytest.fixture(scope="module")
 def demo_report(demo_site, tmp_path_factory):
     out = tmp_path_factory.mktemp("rep") / "run"
-    optimize_job(demo_site, out, budget=12, seed=4)
+    optimize_folder(demo_site, out, plan_of(demo_site, budget=12, seed=4))
     return out, json.loads((out / "run.json").read_text())
 
 
@@ -97,10 +98,10 @@ def test_baseline_and_method_named_as_run(demo_report):
     from wdn_control.report.html import render_report
 
     _, run = demo_report
-    page = render_report(run)
+    page = render_report(RunRecord.from_json(run))
     assert "Current control" in page and "RF-SMBO, ei" in page
     nightly = {**run, "acquisition": "random",
                "baseline": {**run["baseline"], "label": "deployed rules (run 3)"}}
-    page = render_report(nightly)
+    page = render_report(RunRecord.from_json(nightly))
     assert "Deployed rules (run 3)" in page and "Current control" not in page
     assert "random search, discrete" in page and "RF-SMBO" not in page

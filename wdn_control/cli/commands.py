@@ -1,33 +1,54 @@
-"""Command line: parse, call the pipeline, render. No logic lives here."""
+"""Command line: parse, call a library function, render. No logic lives here.
+
+Every command runs inside :func:`_guarded`, the one error handler: a
+:class:`~wdn_control.errors.WdnError` is printed as plain text (nothing from a file or an
+id is read as markup) with exit code 2, an interrupt exits 130.
+"""
 
 from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
 from wdn_control import __version__
 from wdn_control.errors import WdnError
+from wdn_control.model.config import ACQUISITIONS, MODES, PRESSURE_UNITS
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Learn pump ON/OFF pressure thresholds on a network's EPANET model.")
-out = Console()
-err = Console(stderr=True)
+out = Console(markup=False, highlight=False)
+err = Console(stderr=True, markup=False, highlight=False)
 
 
-def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
-    raise typer.Exit(2)
+@contextmanager
+def _guarded(interrupted: str = "interrupted") -> Iterator[None]:
+    """The one error handler of every command."""
+    try:
+        yield
+    except WdnError as exc:
+        err.print(f"error: {exc}", markup=False, soft_wrap=True)
+        raise typer.Exit(2)
+    except KeyboardInterrupt:
+        err.print(interrupted, markup=False)
+        raise typer.Exit(130)
+
+
+def _choice(option: str, value: str | None, choices: tuple[str, ...]) -> str | None:
+    if value is not None and value not in choices:
+        raise WdnError(f"{option}: expected {', '.join(choices[:-1])} or {choices[-1]}, got {value!r}")
+    return value
 
 
 def _print_version(value: bool) -> None:
     if value:
-        out.print(__version__)
+        out.print(__version__, markup=False)
         raise typer.Exit(0)
 
 
@@ -40,53 +61,15 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 @app.command()
 def info(network: Path = typer.Argument(..., help="An EPANET INP file.")) -> None:
     """Show pumps, tanks, the current control and suggested sensors and threshold grids."""
+    from wdn_control.cli.render import render_info
     from wdn_control.model.network import describe, load_model
     from wdn_control.model.sensors import suggest
 
-    try:
+    with _guarded():
         wn = load_model(network)
         inf = describe(wn, network)
         sugg = suggest(wn, inf)
-    except WdnError as exc:
-        _fail(exc)
-    out.print(f"[bold]{network}[/]: {len(inf.junctions)} junctions, {len(inf.pumps)} pumps, "
-              f"{len(inf.tanks)} tanks; units {inf.flow_units} (pressure in {inf.pressure_unit}); "
-              f"duration {inf.duration_s / 3600:g} h, hydraulic step {inf.hydraulic_step_s} s")
-    t = Table(title="Pumps")
-    for c in ("pump", "suction", "discharge", "initial status", "controlled by"):
-        t.add_column(c)
-    for p in inf.pumps:
-        by = [c.name for c in inf.controls if p.id in _targets(c)]
-        t.add_row(p.id, p.suction, p.discharge, p.initial_status, ", ".join(by) or "-")
-    out.print(t)
-    t = Table(title="Tanks (m)")
-    for c in ("tank", "elevation", "initial level", "min level", "max level"):
-        t.add_column(c, justify="right" if c != "tank" else "left")
-    for k in inf.tanks:
-        t.add_row(k.id, f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}", f"{k.min_level_m:.2f}",
-                  f"{k.max_level_m:.2f}")
-    out.print(t)
-    t = Table(title="Current control")
-    t.add_column("name")
-    t.add_column("kind")
-    t.add_column("text")
-    for c in inf.controls[:60]:
-        t.add_row(c.name, c.kind, c.text)
-    if len(inf.controls) > 60:
-        t.add_row("...", "", f"{len(inf.controls) - 60} more")
-    out.print(t)
-    t = Table(title="Candidate sensors under the current control (m)")
-    for c in ("pump", "sensor", "why", "pressure range", "lower grid", "upper grid", "note"):
-        t.add_column(c)
-    for s in sugg:
-        t.add_row(s.pump, s.sensor, s.why, f"{s.p_min_m:.2f}-{s.p_max_m:.2f}",
-                  f"{s.lower[0]:g}-{s.lower[1]:g} step {s.lower[2]:g}",
-                  f"{s.upper[0]:g}-{s.upper[1]:g} step {s.upper[2]:g}", s.note)
-    out.print(t)
-
-
-def _targets(c: object) -> tuple[str, ...]:
-    return getattr(c, "targets", ())
+    render_info(out, network, inf, sugg)
 
 
 @app.command()
@@ -99,23 +82,17 @@ def evaluate(
                                               help="Write the evaluated configuration as a standalone INP."),
 ) -> None:
     """Evaluate the current control (or given thresholds): cost, feasibility, margins."""
+    from wdn_control.cli.render import render_evaluation
     from wdn_control.model.site import load_site
     from wdn_control.ops.jobs import evaluate_job
 
-    try:
+    with _guarded():
         site = load_site(config)
-        outcome, ev = evaluate_job(site, thresholds, export_inp)
-    except WdnError as exc:
-        _fail(exc)
-    try:
-        if as_json:
-            sys.stdout.write(json.dumps(outcome.as_dict(ev), indent=2) + "\n")
-        else:
-            from wdn_control.cli.render import render_evaluation
-
-            render_evaluation(out, site, outcome)
-    finally:
-        ev.close()
+        outcome = evaluate_job(site, thresholds, export_inp)
+    if as_json:
+        sys.stdout.write(json.dumps(outcome.as_json, indent=2) + "\n")
+    else:
+        render_evaluation(out, site, outcome)
 
 
 @app.command()
@@ -131,26 +108,21 @@ def optimize(
     resume: bool = typer.Option(False, "--resume", help="Continue the run whose log is in --out."),
 ) -> None:
     """Learn thresholds with random-forest SMBO; write run.json, the log and the exports."""
-    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.cli.render import OptimizeProgress, render_run
     from wdn_control.model.site import load_site
-    from wdn_control.ops.jobs import optimize_job
+    from wdn_control.ops.jobs import optimize_folder, plan_of
 
-    try:
-        if acquisition is not None and acquisition not in ("ei", "aei", "lcb", "random"):
-            raise WdnError(f"--acquisition: expected ei, aei, lcb or random, got {acquisition!r}")
-        if mode is not None and mode not in ("discrete", "relaxed"):
-            raise WdnError(f"--mode: expected discrete or relaxed, got {mode!r}")
+    with _guarded():
+        _choice("--acquisition", acquisition, ACQUISITIONS)
+        _choice("--mode", mode, MODES)
         site = load_site(config)
-        o = site.cfg.optimizer
-        total = o.initial_design + (o.budget if budget is None else budget)
-        with OptimizeProgress(out, total, site.cfg.currency) as prog:
-            outcome = optimize_job(site, out_dir, budget=budget, acquisition=acquisition,
-                                   mode=mode, seed=seed, resume=resume, on_eval=prog.update)
-    except WdnError as exc:
-        _fail(exc)
-    from wdn_control.cli.render import render_run
-
-    render_run(out, outcome)
+        plan = plan_of(site, budget=budget, acquisition=acquisition, mode=mode, seed=seed)
+        with OptimizeProgress(out, plan.optimizer.initial_design + plan.optimizer.budget,
+                              site.cfg.currency) as prog:
+            outcome = optimize_folder(site, out_dir, plan, resume=resume, on_eval=prog.update)
+    render_run(out, out_dir, outcome)
+    if outcome.stopped == "interrupted":  # what was evaluated is kept; --resume goes on
+        raise typer.Exit(130)
 
 
 @app.command()
@@ -163,11 +135,9 @@ def export(
     """Export a run's thresholds as EPANET [RULES], a standalone INP, or a SCADA CSV."""
     from wdn_control.export import export_from_run
 
-    try:
+    with _guarded():
         path = export_from_run(run_dir, fmt, out_path, unit)
-    except WdnError as exc:
-        _fail(exc)
-    out.print(f"wrote {path}")
+    out.print(f"wrote {path}", markup=False)
 
 
 @app.command()
@@ -177,11 +147,9 @@ def scenarios(config: Path = typer.Option(..., "--config", help="The site TOML f
     from wdn_control.model.site import load_site
     from wdn_control.ops.jobs import site_scenarios
 
-    try:
+    with _guarded():
         site = load_site(config)
         sc, report, objective = site_scenarios(site)
-    except WdnError as exc:
-        _fail(exc)
     render_scenarios(out, site, sc, report, objective)
 
 
@@ -194,13 +162,10 @@ def report(
     """Write the self-contained HTML cost-saving report of a run (opens offline)."""
     from wdn_control.report import write_report
 
-    try:
-        if unit not in ("m", "bar", "psi"):
-            raise WdnError(f"--unit: expected m, bar or psi, got {unit!r}")
+    with _guarded():
+        _choice("--unit", unit, PRESSURE_UNITS)
         path = write_report(run_dir, out_path, unit)
-    except WdnError as exc:
-        _fail(exc)
-    out.print(f"wrote {path}")
+    out.print(f"wrote {path}", markup=False)
 
 
 @app.command()
@@ -211,31 +176,18 @@ def nightly(
     fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
 ) -> None:
     """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
-    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.cli.render import OptimizeProgress, render_night
     from wdn_control.model.site import load_site
-    from wdn_control.ops.nightly import run_night
+    from wdn_control.ops.nightly import evaluations_total, run_night
 
-    if not once:
-        err.print("[bold red]error:[/] use --once to run one night now, or 'wdn-control serve' to schedule it")
-        raise typer.Exit(2)
-    try:
+    with _guarded("interrupted: the evaluations so far are stored; run again to resume"):
+        if not once:
+            raise WdnError("use --once to run one night now, or 'wdn-control serve' to schedule it")
         site = load_site(config)
-        n = site.cfg.nightly
-        # warm starts (deployed rules + best earlier ones), initial design, budget
-        total = (1 + n.warm_best + site.cfg.optimizer.initial_design + n.budget) if n else 0
-        with OptimizeProgress(out, total, site.cfg.currency) as prog:
+        with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
                                 on_eval=prog.update)
-    except KeyboardInterrupt:
-        err.print("interrupted: the evaluations so far are stored; run again to resume")
-        raise typer.Exit(130)
-    except WdnError as exc:
-        _fail(exc)
-    mark = "[green]" if outcome.gate.passed else "[yellow]"
-    out.print(f"{mark}{outcome.gate.reason}[/]")
-    out.print(f"run {outcome.run_id}: published {outcome.folder}"
-              + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))
-    out.print(f"report: {outcome.report}")
+    render_night(out, outcome)
 
 
 @app.command()
@@ -248,11 +200,8 @@ def serve(
     from wdn_control.model.site import load_site
     from wdn_control.ops.service import serve as run_service
 
-    try:
-        site = load_site(config)
-        run_service(site, every)
-    except WdnError as exc:
-        _fail(exc)
+    with _guarded():
+        run_service(load_site(config), every)
 
 
 @app.command()
@@ -260,15 +209,11 @@ def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (
     """History of nightly runs: date, baseline, best, saving, gate verdict, deployed?"""
     from wdn_control.cli.render import render_runs
     from wdn_control.model.site import load_site
-    from wdn_control.ops.nightly import settings
-    from wdn_control.ops.store import Store
+    from wdn_control.ops.nightly import history
 
-    try:
+    with _guarded():
         site = load_site(config)
-        with Store(settings(site).store) as st:
-            rows, deps = st.runs(site.cfg.name), st.deployments(site.cfg.name)
-    except WdnError as exc:
-        _fail(exc)
+        rows, deps = history(site)
     render_runs(out, site, rows, deps)
 
 
@@ -281,11 +226,9 @@ def deploy(
     from wdn_control.model.site import load_site
     from wdn_control.ops.nightly import approve
 
-    try:
+    with _guarded():
         pub = approve(load_site(config), run_id)
-    except WdnError as exc:
-        _fail(exc)
-    out.print(f"deployed run {run_id}: latest -> {pub}")
+    out.print(f"deployed run {run_id}: latest -> {pub}", markup=False)
 
 
 @app.command()
@@ -294,11 +237,9 @@ def rollback(config: Path = typer.Option(..., "--config", help="The site TOML fi
     from wdn_control.model.site import load_site
     from wdn_control.ops.nightly import rollback as do_rollback
 
-    try:
+    with _guarded():
         pub, rid = do_rollback(load_site(config))
-    except WdnError as exc:
-        _fail(exc)
-    out.print(f"rolled back to run {rid}: latest -> {pub}")
+    out.print(f"rolled back to run {rid}: latest -> {pub}", markup=False)
 
 
 def main() -> None:

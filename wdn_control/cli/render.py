@@ -1,21 +1,37 @@
-"""Rich terminal rendering of results (presentation only)."""
+"""Rich terminal rendering of results (presentation only).
+
+The consoles are built with ``markup=False``: an id or a message from a file is printed as
+it is, never read as a style tag. Styles are given as :class:`rich.text.Text` spans.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
+from wdn_control.model.demand import DemandScenario
+from wdn_control.model.network import NetworkInfo
+from wdn_control.model.sensors import SensorSuggestion
+from wdn_control.model.site import Site
+from wdn_control.ops.jobs import EvaluateOutcome, OptimizeOutcome
+from wdn_control.ops.nightly import NightOutcome
+from wdn_control.ops.store import Deployment, RunRow
+from wdn_control.optimize.journal import Record
 from wdn_control.records.serialize import hhmm
+from wdn_control.scenarios.history import CleaningReport
 from wdn_control.simulation.results import EvaluationResult
 
 
 def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
     """Per-scenario summary: cost, energy, pumps, tanks, verdict with reasons."""
-    verdict = "[green]feasible[/]" if res.feasible else "[red]infeasible[/]"
-    con.print(f"[bold]{res.label}[/]: {res.cost:.2f} {currency}/day ({res.objective} over "
-              f"{len(res.per_scenario)} scenario(s)), {res.energy_kwh:.1f} kWh/day, {verdict}")
+    verdict = Text("feasible", "green") if res.feasible else Text("infeasible", "red")
+    con.print(Text.assemble((res.label, "bold"), f": {res.cost:.2f} {currency}/day ({res.objective} over "
+                            f"{len(res.per_scenario)} scenario(s)), {res.energy_kwh:.1f} kWh/day, ", verdict))
     for s in res.per_scenario:
         r = s.run
         if not r.completed:
@@ -39,10 +55,10 @@ def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
                   f"{r.min_pressure_node}, {hhmm(r.min_pressure_time_s)}; demand charge "
                   f"{r.demand_cost:.2f} {currency}; {r.n_steps} hydraulic steps")
         for v in s.violations:
-            con.print(f"  [red]x[/] {v.check}: {v.message}")
+            con.print(Text.assemble("  ", ("x", "red"), f" {v.check}: {v.message}"))
 
 
-def render_evaluation(con: Console, site: Any, outcome: Any) -> None:
+def render_evaluation(con: Console, site: Site, outcome: EvaluateOutcome) -> None:
     """The ``evaluate`` command's output."""
     cur = site.cfg.currency
     render_result(con, outcome.result, cur)
@@ -72,8 +88,9 @@ class OptimizeProgress:
         self.best = float("inf")
         self.n = self.feasible = 0
         self.progress = Progress(
-            TextColumn("[bold]optimising[/]"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("best {task.fields[best]}"), TextColumn("feasible {task.fields[share]}"),
+            TextColumn("optimising", style="bold", markup=False), BarColumn(), MofNCompleteColumn(),
+            TextColumn("best {task.fields[best]}", markup=False),
+            TextColumn("feasible {task.fields[share]}", markup=False),
             TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=con)
         self.task = self.progress.add_task("opt", total=total, best="-", share="-")
 
@@ -84,7 +101,7 @@ class OptimizeProgress:
     def __exit__(self, *exc: object) -> None:
         self.progress.stop()
 
-    def update(self, rec: Any, res: Any) -> None:
+    def update(self, rec: Record, res: EvaluationResult | None) -> None:
         t = rec.trial
         self.n += 1
         if t.feasible:
@@ -95,27 +112,73 @@ class OptimizeProgress:
                              share=f"{100 * self.feasible / self.n:.0f}%")
 
 
-def render_run(con: Console, outcome: Any) -> None:
+def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     """Summary after ``optimize``."""
     run = outcome.run
-    cur = run["currency"]
-    con.print(f"run folder: {outcome.folder}  ({run['evaluations']} evaluations, "
-              f"{run['feasible_evaluations']} feasible; stopped: {outcome.stopped}"
+    cur = run.currency
+    con.print(f"run folder: {folder}  ({run.evaluations} evaluations, "
+              f"{run.feasible_evaluations} feasible; stopped: {outcome.stopped}"
               + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
-    con.print(f"current control: {run['baseline']['cost']:.2f} {cur}/day")
-    con.print(f"report: {outcome.folder / 'report.html'}")
-    if run["best"] is None:
-        con.print("[red]no feasible thresholds found[/]: nothing exported")
+    con.print(f"current control: {run.baseline.cost:.2f} {cur}/day")
+    con.print(f"report: {folder / 'report.html'}")
+    if run.best is None or run.savings is None:
+        con.print(Text.assemble(("no feasible thresholds found", "red"), ": nothing exported"))
         return
-    sv = run["savings"]
-    con.print(f"optimised: {run['best']['cost']:.2f} {cur}/day; saving {sv['per_day']:.2f} "
-              f"{cur}/day ({sv['percent']:.1f} %), {sv['per_year']:.0f} {cur}/year")
+    sv = run.savings
+    con.print(f"optimised: {run.best.cost:.2f} {cur}/day; saving {sv.per_day:.2f} "
+              f"{cur}/day ({sv.percent:.1f} %), {sv.per_year:.0f} {cur}/year")
     t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)
     for c in ("pump", "period", "sensor", "window", "ON below", "OFF above"):
         t.add_column(c)
-    for th in run["best"]["thresholds"]:
-        t.add_row(th["pump"], th["period"], th["sensor"], f"{th['start']}-{th['end']}",
-                  f"{th['on_below_m']:.2f}", f"{th['off_above_m']:.2f}")
+    for th in run.best.thresholds:
+        t.add_row(th.pump, th.period, th.sensor, f"{th.start}-{th.end}",
+                  f"{th.on_below_m:.2f}", f"{th.off_above_m:.2f}")
+    con.print(t)
+
+
+def render_night(con: Console, outcome: NightOutcome) -> None:
+    """The nightly job's verdict and where it published."""
+    con.print(Text(outcome.gate.reason, "green" if outcome.gate.passed else "yellow"))
+    con.print(f"run {outcome.run_id}: published {outcome.folder}"
+              + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))
+    con.print(f"report: {outcome.report}")
+
+
+def render_info(con: Console, network: Path, inf: NetworkInfo, sugg: list[SensorSuggestion]) -> None:
+    """``wdn-control info``: pumps, tanks, the current control, candidate sensors."""
+    con.print(Text.assemble((str(network), "bold"), f": {len(inf.junctions)} junctions, {len(inf.pumps)} pumps, "
+              f"{len(inf.tanks)} tanks; units {inf.flow_units} (pressure in {inf.pressure_unit}); "
+              f"duration {inf.duration_s / 3600:g} h, hydraulic step {inf.hydraulic_step_s} s"))
+    t = Table(title="Pumps")
+    for c in ("pump", "suction", "discharge", "initial status", "controlled by"):
+        t.add_column(c)
+    for p in inf.pumps:
+        by = [c.name for c in inf.controls if p.id in c.targets]
+        t.add_row(p.id, p.suction, p.discharge, p.initial_status, ", ".join(by) or "-")
+    con.print(t)
+    t = Table(title="Tanks (m)")
+    for c in ("tank", "elevation", "initial level", "min level", "max level"):
+        t.add_column(c, justify="right" if c != "tank" else "left")
+    for k in inf.tanks:
+        t.add_row(k.id, f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}", f"{k.min_level_m:.2f}",
+                  f"{k.max_level_m:.2f}")
+    con.print(t)
+    t = Table(title="Current control")
+    t.add_column("name")
+    t.add_column("kind")
+    t.add_column("text")
+    for c in inf.controls[:60]:
+        t.add_row(c.name, c.kind, c.text)
+    if len(inf.controls) > 60:
+        t.add_row("...", "", f"{len(inf.controls) - 60} more")
+    con.print(t)
+    t = Table(title="Candidate sensors under the current control (m)")
+    for c in ("pump", "sensor", "why", "pressure range", "lower grid", "upper grid", "note"):
+        t.add_column(c)
+    for s in sugg:
+        t.add_row(s.pump, s.sensor, s.why, f"{s.p_min_m:.2f}-{s.p_max_m:.2f}",
+                  f"{s.lower[0]:g}-{s.lower[1]:g} step {s.lower[2]:g}",
+                  f"{s.upper[0]:g}-{s.upper[1]:g} step {s.upper[2]:g}", s.note)
     con.print(t)
 
 
@@ -133,7 +196,8 @@ def sparkline(values: Any) -> str:
     return "".join(_BARS[i] for i in k)
 
 
-def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objective: str) -> None:
+def render_scenarios(con: Console, site: Site, scenarios: Sequence[DemandScenario],
+                     report: CleaningReport | None, objective: str) -> None:
     """The ``scenarios`` command's output."""
     if report is None:
         con.print("this site has no [demand] history: the INP's own demand day is the only scenario")
@@ -147,10 +211,10 @@ def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objec
     con.print(t)
     con.print(f"weights sum to {sum(s.weight for s in scenarios):.6f}")
     r = report
-    con.print(f"[bold]cleaning report[/] for {r.file}: {r.rows} rows; {r.duplicates} duplicated "
+    con.print(Text.assemble(("cleaning report", "bold"), f" for {r.file}: {r.rows} rows; {r.duplicates} duplicated "
               f"timestamps dropped; {r.missing} empty, {r.negative} negative and {r.spikes} "
               f"spike values removed; {r.interpolated_steps} steps interpolated; "
-              f"{len(r.kept)} days kept, {len(r.dropped)} dropped")
+              f"{len(r.kept)} days kept, {len(r.dropped)} dropped"))
     t = Table(title="Days dropped or noted")
     t.add_column("day")
     t.add_column("kept")
@@ -161,7 +225,7 @@ def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objec
     con.print(t)
 
 
-def render_runs(con: Console, site: Any, rows: Any, deps: Any) -> None:
+def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence[Deployment]) -> None:
     """``wdn-control runs``."""
     cur = site.cfg.currency
     current = deps[-1].run_id if deps else None

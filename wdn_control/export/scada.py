@@ -2,38 +2,39 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import pandas as pd
 
 from wdn_control.model.units import from_metres
+from wdn_control.records.run import RunRecord
 
 COLUMNS = ["site", "pump_id", "sensor_id", "quantity", "unit", "period", "start", "end",
            "switch_on_below", "switch_off_above", "valid_from", "run_id",
            "expected_cost_per_day", "currency"]
 
 
-def scada_frame(run: dict[str, Any], unit: str) -> pd.DataFrame:
-    """The thresholds of ``run["best"]`` in ``unit`` (m, bar or psi)."""
-    best = run["best"]
+def scada_frame(run: RunRecord, unit: str) -> pd.DataFrame:
+    """The thresholds of ``run.best`` in ``unit`` (m, bar or psi)."""
+    best = run.best
+    assert best is not None, "a run without feasible thresholds has no SCADA export"
     rows = []
-    for t in best["thresholds"]:
+    for t in best.thresholds:
         rows.append({
-            "site": run.get("site", ""), "pump_id": t["pump"], "sensor_id": t["sensor"],
-            "quantity": "pressure", "unit": unit, "period": t["period"],
-            "start": t["start"], "end": t["end"],
-            "switch_on_below": round(from_metres(t["on_below_m"], unit), 4),
-            "switch_off_above": round(from_metres(t["off_above_m"], unit), 4),
-            "valid_from": run["created_at"][:10], "run_id": run_id(run),
-            "expected_cost_per_day": round(best["cost"], 2), "currency": run["currency"]})
+            "site": run.site, "pump_id": t.pump, "sensor_id": t.sensor,
+            "quantity": "pressure", "unit": unit, "period": t.period,
+            "start": t.start, "end": t.end,
+            "switch_on_below": round(from_metres(t.on_below_m, unit), 4),
+            "switch_off_above": round(from_metres(t.off_above_m, unit), 4),
+            "valid_from": run.created_at[:10], "run_id": run_tag(run),
+            "expected_cost_per_day": round(best.cost, 2), "currency": run.currency})
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
-def run_id(run: dict[str, Any]) -> str:
-    """A run's id: site, creation time and config hash."""
-    stamp = run["created_at"].replace("-", "").replace(":", "")
-    return f"{run.get('site', 'site')}-{stamp}-{run['config_hash'][:8]}"
+def run_tag(run: RunRecord) -> str:
+    """A run's tag in SCADA files: site, creation time and config hash (the nightly
+    store's integer run id is a different thing)."""
+    stamp = run.created_at.replace("-", "").replace(":", "")
+    return f"{run.site or 'site'}-{stamp}-{run.config_hash[:8]}"
 
 
-def scada_csv(run: dict[str, Any], unit: str) -> str:
+def scada_csv(run: RunRecord, unit: str) -> str:
     return scada_frame(run, unit).to_csv(index=False, lineterminator="\n")

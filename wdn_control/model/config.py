@@ -158,7 +158,8 @@ class ExecutionSettings:
 
         return self.workers or max(1, os.cpu_count() or 1)
 
-    def q(self) -> int:
+    def batch_size(self) -> int:
+        """Proposals per iteration: ``batch``, or one per worker (one when serial)."""
         return 1 if self.executor == "serial" and not self.batch else (self.batch or self.n_workers())
 
 

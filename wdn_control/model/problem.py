@@ -7,6 +7,7 @@ and ``x[j + tau]`` its OFF-above threshold, pairs ordered pump by pump, period b
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,14 +78,29 @@ class ThresholdSpace:
                            for p in pumps for per in p.periods)
         tau = len(self.pairs)
         self.tau = tau
+        name = self.coordinate_name
         self.coordinates = tuple(
-            [Coordinate(f"{q.pump}/{q.period.name}/{ON}", q.pump, q.period.name, ON, q.lower)
+            [Coordinate(name(q.pump, q.period.name, ON), q.pump, q.period.name, ON, q.lower)
              for q in self.pairs]
-            + [Coordinate(f"{q.pump}/{q.period.name}/{OFF}", q.pump, q.period.name, OFF, q.upper)
+            + [Coordinate(name(q.pump, q.period.name, OFF), q.pump, q.period.name, OFF, q.upper)
                for q in self.pairs])
         self.lower_bounds = np.array([c.grid.min_m for c in self.coordinates])
         self.upper_bounds = np.array([c.grid.max_m for c in self.coordinates])
         self.levels = tuple(c.grid.values() for c in self.coordinates)
+
+    @staticmethod
+    def coordinate_name(pump: str, period: str, kind: str) -> str:
+        """The one naming rule of a coordinate: ``pump/period/on_below`` (or ``off_above``)."""
+        return f"{pump}/{period}/{kind}"
+
+    def vector_of(self, named: Mapping[str, float]) -> np.ndarray | None:
+        """The decision vector (m) of thresholds given by coordinate name, or None when
+        they do not fit this space (a coordinate missing, or c2 violated)."""
+        try:
+            x = np.array([float(named[n]) for n in self.names])
+        except KeyError:
+            return None
+        return x if self.satisfies_c2(x) else None
 
     @property
     def dim(self) -> int:

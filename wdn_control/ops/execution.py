@@ -114,10 +114,6 @@ def _watch_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def worker_pid(_: int = 0) -> int:
-    return os.getpid()
-
-
 def split(job: Job, xs: list[np.ndarray], workers: int) -> list[tuple[int, Job]]:
     """Tasks for a batch: each candidate's scenarios dealt round-robin into chunks when
     there are fewer candidates than workers, so that the scenarios of one candidate run
@@ -191,9 +187,6 @@ class ProcessExecutor:
                     i, part = tasks[k]
                     done[k] = failed_result(xs[i], part, f"lost twice: {why}")
         return _collect(xs, tasks, done, self.job.objective)
-
-    def pids(self) -> list[int]:
-        return sorted(set(self.pool.map(worker_pid, range(4 * self.workers))))
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

@@ -1,19 +1,51 @@
-"""One function per job. The CLI calls these and renders what they return."""
+"""One function per job. The CLI calls these and renders what they return.
+
+``optimize_job`` learns thresholds and returns the run's record, writing nothing but its
+journal; ``write_run_folder`` (``ops.publish``) writes every file of a run once.
+"""
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from wdn_control.errors import InputError
+from wdn_control.export.files import rules_inp_text
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
+from wdn_control.model.config import OptimizerSettings
+from wdn_control.model.demand import REFERENCE
 from wdn_control.model.site import Site
-from wdn_control.records.serialize import result_dict
+from wdn_control.ops.execution import make_executor
+from wdn_control.optimize.journal import Journal, JsonlJournal
+from wdn_control.optimize.loop import (
+    Progress,
+    StopSignal,
+    best_record,
+    best_seen,
+    run_loop,
+)
+from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
+from wdn_control.optimize.optimizer import Optimizer, make_optimizer
+from wdn_control.optimize.space import SearchSpace
+from wdn_control.records.run import (
+    LOG,
+    RunRecord,
+    ScenarioRecord,
+    now_utc,
+    result_json,
+    result_record,
+    savings,
+    software,
+)
+from wdn_control.scenarios.history import read_history
+from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
@@ -25,15 +57,12 @@ def site_profiles(site: Site):
     Returns
     -------
     profiles : DailyProfiles
-    mapping : list of ColumnMap
+    mapping : tuple of DemandColumn
     """
-    from wdn_control.scenarios.history import read_history
-    from wdn_control.scenarios.select import ColumnMap
-
     d = site.cfg.demand
     prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
                         site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
-    return prof, [ColumnMap(c.column, c.patterns) for c in d.columns]
+    return prof, d.columns
 
 
 def site_scenarios(site: Site, before: str | None = None):
@@ -44,10 +73,6 @@ def site_scenarios(site: Site, before: str | None = None):
     scenarios, report, objective
         ``report`` is None when the site has no demand history.
     """
-    from wdn_control.errors import InputError
-    from wdn_control.model.demand import REFERENCE
-    from wdn_control.scenarios.select import build_scenarios
-
     d = site.cfg.demand
     if d is None:
         return (REFERENCE,), None, "mean"
@@ -75,138 +100,154 @@ def inp_cost(site: Site, inp: InpText) -> float:
 
 @dataclass(frozen=True)
 class EvaluateOutcome:
-    """What ``evaluate`` found."""
+    """What ``evaluate`` found: the result, today's control, and the exported INP if asked."""
 
     result: EvaluationResult
     baseline: EvaluationResult
     exported_inp: Path | None
     exported_inp_cost: float
-
-    def as_dict(self, ev: Evaluator) -> dict[str, Any]:
-        d = result_dict(self.result, ev.space)
-        d["exported_inp_cost"] = round(self.exported_inp_cost, 6)
-        if self.result.x is not None:
-            d["baseline_cost"] = round(self.baseline.cost, 6)
-        return d
+    as_json: dict[str, Any]
 
 
 def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
-                 export_inp: str | Path | None = None) -> tuple[EvaluateOutcome, Evaluator]:
-    """Evaluate the current control, or thresholds from a CSV, and optionally export the INP.
+                 export_inp: str | Path | None = None) -> EvaluateOutcome:
+    """Evaluate the current control, or thresholds from a CSV, and optionally export the INP."""
+    with make_evaluator(site) as ev:
+        x: np.ndarray | None = None
+        if thresholds_csv is not None:
+            x = read_thresholds_csv(thresholds_csv, ev.space)
+        base = ev.baseline()
+        res = base if x is None else ev.evaluate(x, label="given thresholds")
+        text = ev.inp_text(x)
+        out = write_atomic(export_inp, text.text) if export_inp is not None else None
+        cost = inp_cost(site, text)
+        d = result_json(result_record(res, ev.space))
+        d.pop("trace", None)
+        d["exported_inp_cost"] = round(cost, 6)
+        if x is not None:
+            d["baseline_cost"] = round(base.cost, 6)
+        return EvaluateOutcome(res, base, out, cost, d)
 
-    Returns
-    -------
-    outcome, evaluator
-        the caller closes the evaluator.
+
+@dataclass(frozen=True)
+class RunPlan:
+    """What a run is asked to do, beyond the site's config.
+
+    Parameters
+    ----------
+    optimizer : the optimizer settings (the config's, with any command-line overrides).
+    warm : points that join the initial design (warm start), m.
+    baseline_x, baseline_label : thresholds to compare against instead of the INP's current
+        control (the nightly job's deployed rules).
+    before : use demand days before this date only (ISO; the nightly job).
+    deadline_s : stop after this many seconds with the best so far.
     """
-    ev = make_evaluator(site)
-    x: np.ndarray | None = None
-    if thresholds_csv is not None:
-        x = read_thresholds_csv(thresholds_csv, ev.space)
-    base = ev.baseline()
-    res = base if x is None else ev.evaluate(x, label="given thresholds")
-    text = ev.inp_text(x)
-    out = write_atomic(export_inp, text.text) if export_inp is not None else None
-    return EvaluateOutcome(res, base, out, inp_cost(site, text)), ev
+
+    optimizer: OptimizerSettings
+    warm: tuple[np.ndarray, ...] = ()
+    baseline_x: np.ndarray | None = None
+    baseline_label: str = "current control"
+    before: str | None = None
+    deadline_s: float | None = None
+
+
+def plan_of(site: Site, *, budget: int | None = None, acquisition: str | None = None,
+            mode: str | None = None, seed: int | None = None) -> RunPlan:
+    """The site's own plan, with command-line overrides of its optimizer settings."""
+    o = site.cfg.optimizer
+    return RunPlan(replace(o, budget=o.budget if budget is None else budget,
+                           acquisition=o.acquisition if acquisition is None else acquisition,
+                           mode=o.mode if mode is None else mode,
+                           seed=o.seed if seed is None else seed))
 
 
 @dataclass(frozen=True)
 class OptimizeOutcome:
-    """What ``optimize`` did: the run folder, its run.json content, how it stopped."""
+    """What ``optimize`` did: the run's record, how it stopped, what it resumed."""
 
-    folder: Path
-    run: dict[str, Any]
+    run: RunRecord
     stopped: str
     resumed: int
 
 
-def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
-                 acquisition: str | None = None, mode: str | None = None,
-                 seed: int | None = None, resume: bool = False,
-                 on_eval: Any = None, deadline_s: float | None = None,
-                 warm: list[np.ndarray] | None = None, baseline_x: np.ndarray | None = None,
-                 baseline_label: str = "deployed rules", before: str | None = None,
-                 stop: Any = None, report: bool = True) -> OptimizeOutcome:
-    """Learn thresholds for a site; write run.json, the evaluation log and the exports.
+def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:
+    knobs: dict[str, Any] = {}
+    if o.acquisition != "random":
+        knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
+                     focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
+                     local=LocalSearch(o.local_anchors, o.local_points))
+    return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm), **knobs)
+
+
+def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
+                 on_eval: Progress | None = None, stop: StopSignal | None = None) -> OptimizeOutcome:
+    """Learn thresholds for a site; return the run's record (nothing written but the journal).
 
     Parameters
     ----------
     site : the site.
-    out_dir : the run folder (created).
-    budget, acquisition, mode, seed : override the site config's optimizer settings.
-    resume : continue the run whose log is in ``out_dir``.
+    journal : where evaluations are kept as they complete; what it holds is resumed.
+    plan : the optimizer settings, warm start, baseline and deadline of this run.
     on_eval : progress callback ``(record, result_or_None)``.
-    deadline_s : stop after this many seconds with the best so far.
-    warm : points that join the initial design (warm start).
-    baseline_x, baseline_label : thresholds to compare against instead of the INP's current
-        control (the nightly job's deployed rules).
-    before : use demand days before this date only (ISO).
-    stop : an event that, once set, stops the loop after the evaluation in flight.
-    report : write report.html.
+    stop : once set, the loop stops after the batch in flight.
     """
-    import time
-    from dataclasses import replace
-
-    from wdn_control.optimize.loop import best_record, best_seen, run_loop
-    from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-    from wdn_control.optimize.optimizer import make_optimizer
-    from wdn_control.optimize.space import SearchSpace
-    from wdn_control.records.run import LOG, RUN_JSON, build_run
-
-    o = site.cfg.optimizer
-    o = replace(o, budget=o.budget if budget is None else budget,
-                acquisition=o.acquisition if acquisition is None else acquisition,
-                mode=o.mode if mode is None else mode, seed=o.seed if seed is None else seed)
-    folder = Path(out_dir)
-    folder.mkdir(parents=True, exist_ok=True)
-    with make_evaluator(site, before) as ev:
+    o = plan.optimizer
+    with make_evaluator(site, plan.before) as ev:
         # the current control calibrates the limits; its trace is needed only when it is
         # also the baseline of the run
-        base = ev.baseline(trace=baseline_x is None)
-        if baseline_x is not None:
-            base = ev.evaluate(np.asarray(baseline_x, float), trace=True, label=baseline_label)
+        base = ev.baseline(trace=plan.baseline_x is None)
+        if plan.baseline_x is not None:
+            base = ev.evaluate(np.asarray(plan.baseline_x, float), trace=True, label=plan.baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
-        opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
-                             **({} if o.acquisition == "random" else dict(
-                                 n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
-                                 focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
-                                 local=LocalSearch(o.local_anchors, o.local_points))))
+        opt = _optimizer(space, o, plan.warm)
         n_init = len(opt.initial)
-        deadline = time.monotonic() + deadline_s if deadline_s else None
-        from wdn_control.ops.execution import make_executor
-
-        x = site.cfg.execution
-        executor = make_executor(x.executor, ev, x.n_workers(), x.scheduler)
+        deadline = time.monotonic() + plan.deadline_s if plan.deadline_s else None
+        ex = site.cfg.execution
+        executor = make_executor(ex.executor, ev, ex.n_workers(), ex.scheduler)
         try:
-            loop = run_loop(ev, opt, n_init + o.budget, folder / LOG, on_eval, deadline, resume,
-                            stop, executor, x.q())
+            loop = run_loop(opt, executor, journal, n_init + o.budget, on_eval=on_eval,
+                            deadline=deadline, stop=stop, batch_size=ex.batch_size())
         finally:
             executor.close()
         rec = best_record(loop.records)
-        best = exported = None
+        best = None
         if rec is not None:
-            best = ev.evaluate(np.array(rec.trial.x), trace=True, label="optimised")
-            exported = inp_cost(site, ev.inp_text(np.array(rec.trial.x)))
-        run = build_run(
-            network=site.info.path.name, config_hash=site.cfg.config_hash, mode=o.mode,
-            acquisition=o.acquisition, seed=o.seed, currency=site.cfg.currency,
-            scenarios=[{"name": s.name, "weight": s.weight,
-                        "patterns": {k: list(v) for k, v in s.patterns.items()}}
-                       for s in ev.scenarios],
-            objective=ev.objective,
-            best_seen=best_seen(loop.records), baseline=base, best=best,
-            exported_inp_cost=exported, space=ev.space,
-            extra={"site": site.cfg.name, "config_path": str(site.cfg.path),
-                   "flow_units": site.info.flow_units, "initial_design": n_init, "budget": o.budget,
-                   "stopped": loop.stopped, "resumed_evaluations": loop.resumed,
-                   "feasible_evaluations": sum(r.trial.feasible for r in loop.records),
-                   "execution": {"executor": x.executor, "workers": executor.workers, "batch": x.q()},
-                   "coordinates": list(ev.space.names)})
-        write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
-        if best is not None:
-            from wdn_control.export import write_exports
-            write_exports(site, ev, run, folder)
-    if report:
-        from wdn_control.report import write_report
-        write_report(folder, unit=site.cfg.export.scada_pressure_unit)
-    return OptimizeOutcome(folder, run, loop.stopped, loop.resumed)
+            x = np.array(rec.trial.x)
+            res = ev.evaluate(x, trace=True, label="optimised")
+            exported = inp_cost(site, rules_inp_text(site, ev.space, x, ev.scenarios[0].patterns))
+            best = result_record(res, ev.space, exported_inp_cost=exported)
+        run = RunRecord(
+            network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
+            software=software(), mode=o.mode, acquisition=o.acquisition, seed=o.seed,
+            currency=site.cfg.currency,
+            scenarios=tuple(ScenarioRecord(s.name, s.weight, {k: tuple(v) for k, v in s.patterns.items()})
+                            for s in ev.scenarios),
+            objective=ev.objective, best_seen=tuple(best_seen(loop.records)),
+            baseline=result_record(base, ev.space), best=best,
+            savings=savings(base.cost, best.cost if best is not None else None),
+            site=site.cfg.name, config_path=str(site.cfg.path), flow_units=site.info.flow_units,
+            initial_design=n_init, budget=o.budget, stopped=loop.stopped,
+            resumed_evaluations=loop.resumed,
+            feasible_evaluations=sum(r.trial.feasible for r in loop.records),
+            execution={"executor": ex.executor, "workers": executor.workers,
+                       "batch": ex.batch_size()},
+            coordinates=ev.space.names)
+    return OptimizeOutcome(run, loop.stopped, loop.resumed)
+
+
+def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: bool = False,
+                    on_eval: Progress | None = None, stop: StopSignal | None = None) -> OptimizeOutcome:
+    """``wdn-control optimize``: a run journalled in ``out_dir/evaluations.jsonl``, then its
+    folder written (run.json, the exports when something feasible was found, report.html)."""
+    from wdn_control.model.problem import ThresholdSpace
+    from wdn_control.ops.publish import write_run_folder
+
+    folder = Path(out_dir)
+    journal = JsonlJournal(folder / LOG, ThresholdSpace(site.cfg.pumps).names)
+    if not resume and not journal.is_empty():
+        raise InputError(f"{journal.path}: an evaluation log is already there; use --resume to "
+                         "continue that run or choose another output folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    out = optimize_job(site, journal, plan, on_eval=on_eval, stop=stop)
+    write_run_folder(site, out.run, folder, exports=out.run.best is not None)
+    return out

@@ -12,11 +12,8 @@ them); apply the safety gate; publish into ``<outbox>/<night>/`` and repoint
 
 from __future__ import annotations
 
-import json
 import logging
-import os
-import shutil
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -25,23 +22,23 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 from wdn_control.errors import ConfigError, InputError
-from wdn_control.fileio import write_atomic
+from wdn_control.model.config import NightlySettings
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
-from wdn_control.ops.jobs import optimize_job
-from wdn_control.ops.store import Store, night_lock
-from wdn_control.records.run import LOG, RUN_JSON
+from wdn_control.ops.gate import gate
+from wdn_control.ops.jobs import optimize_job, plan_of
+from wdn_control.ops.publish import REPORT, publish_night, repoint_latest
+from wdn_control.ops.store import Deployment, RunRow, Store, StoreJournal, night_lock
+from wdn_control.optimize.loop import Progress, StopSignal
+from wdn_control.records.run import (
+    GateRecord,
+    RunRecord,
+    ThresholdRecord,
+    named_thresholds,
+    read_run,
+)
 
 log = logging.getLogger("wdn_control.ops.nightly")
-EXPORTS = ("rules.txt", "rules.inp", "scada.csv")
-
-
-@dataclass(frozen=True)
-class Gate:
-    """The safety gate's verdict."""
-
-    passed: bool
-    reason: str
 
 
 @dataclass(frozen=True)
@@ -50,17 +47,18 @@ class NightOutcome:
 
     run_id: int
     folder: Path  # the published folder
-    gate: Gate
+    gate: GateRecord
     deployed: bool
     resumed: int
     stopped: str
 
     @property
     def report(self) -> Path:
-        return self.folder / "report.html"
+        return self.folder / REPORT
 
 
-def settings(site: Site):
+def settings(site: Site) -> NightlySettings:
+    """The site's ``[nightly]`` table, its schedule checked."""
     n = site.cfg.nightly
     if n is None:
         raise ConfigError(site.cfg.path, "nightly", "missing table: the nightly job needs "
@@ -74,66 +72,19 @@ def settings(site: Site):
     return n
 
 
-def x_of(space: ThresholdSpace, thresholds: list[dict[str, Any]] | dict[str, float]) -> np.ndarray | None:
-    """A decision vector from stored thresholds, or None if they no longer fit the space."""
-    if isinstance(thresholds, dict):
-        by = thresholds
-    else:
-        by = {}
-        for t in thresholds:
-            by[f"{t['pump']}/{t['period']}/on_below"] = t["on_below_m"]
-            by[f"{t['pump']}/{t['period']}/off_above"] = t["off_above_m"]
-    try:
-        x = np.array([float(by[n]) for n in space.names])
-    except KeyError:
-        return None
-    return x if space.satisfies_c2(x) else None
-
-
-def gate(run: dict[str, Any], margin: float) -> Gate:
-    """Feasible on every scenario, and cheaper than the baseline by at least ``margin``."""
-    base, best, cur = run["baseline"], run.get("best"), run["currency"]
-    if best is None:
-        return Gate(False, "kept the deployed rules: no candidate was feasible on every scenario")
-    if not best["feasible"]:  # pragma: no cover - best is chosen among feasible ones
-        return Gate(False, "kept the deployed rules: the best candidate is not feasible")
-    if not base["feasible"]:
-        return Gate(True, f"published: the baseline ({base['label']}) is unsafe on tonight's "
-                          f"scenarios and the new rules are safe on all {len(best['per_scenario'])}; "
-                          f"{best['cost']:.2f} {cur}/day")
-    need = base["cost"] * (1.0 - margin)
-    if best["cost"] <= need:
-        return Gate(True, f"published: {best['cost']:.2f} {cur}/day against {base['cost']:.2f} for "
-                          f"the {base['label']} (saving {base['cost'] - best['cost']:.2f} {cur}/day, "
-                          f"{100 * (base['cost'] - best['cost']) / base['cost']:.1f} %), safe on all "
-                          f"{len(best['per_scenario'])} scenarios")
-    return Gate(False, f"kept the deployed rules: the best candidate costs {best['cost']:.2f} {cur}/day, "
-                       f"not below the {base['label']} ({base['cost']:.2f}) by the required "
-                       f"{100 * margin:.1f} %")
+def evaluations_total(site: Site) -> int:
+    """How many evaluations a night makes at most: its warm starts (the deployed rules and
+    up to ``warm_best`` earlier ones), the initial design and the budget."""
+    n = settings(site)
+    return 1 + n.warm_best + site.cfg.optimizer.initial_design + n.budget
 
 
 def _night(tz: str) -> str:
     return datetime.now(ZoneInfo(tz)).strftime("%Y-%m-%d")
 
 
-def _publish_dir(outbox: Path, night: str) -> Path:
-    d, k = outbox / night, 2
-    while d.exists():
-        d, k = outbox / f"{night}-{k}", k + 1
-    return d
-
-
-def repoint_latest(outbox: Path, target: Path) -> None:
-    """``<outbox>/latest`` -> ``target``, atomically (a reader never sees it missing)."""
-    tmp = outbox / f".latest.{os.getpid()}"
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
-    os.symlink(os.path.relpath(target, outbox), tmp)
-    os.replace(tmp, outbox / "latest")
-
-
-def run_night(site: Site, resume: bool | None = None, stop: Any = None,
-              on_eval: Any = None, today: str | None = None) -> NightOutcome:
+def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
+              on_eval: Progress | None = None, today: str | None = None) -> NightOutcome:
     """The whole night's job, now.
 
     Parameters
@@ -141,7 +92,7 @@ def run_night(site: Site, resume: bool | None = None, stop: Any = None,
     site : the site (needs ``[nightly]``).
     resume : True: resume the killed run (error if none); False: start afresh; None
         (default): resume a killed run of the same config if there is one.
-    stop : an event that stops the optimisation after the evaluation in flight.
+    stop : an event that stops the optimisation after the batch in flight.
     on_eval : progress callback.
     today : the night's date (ISO); default: today in the site's time zone.
     """
@@ -153,72 +104,70 @@ def run_night(site: Site, resume: bool | None = None, stop: Any = None,
         if resume and pending is None:
             raise InputError(f"{n.store}: no interrupted nightly run of site {site.cfg.name!r} to resume")
         if pending is not None and resume is not False:
-            run_id, folder = pending.id, Path(pending.folder)
-            night = pending.night
-            rows = store.evaluations(run_id)
-            folder.mkdir(parents=True, exist_ok=True)
-            write_atomic(folder / LOG, "".join(json.dumps(r) + "\n" for r in rows))
-            log.info("resuming run %s of %s from %d stored evaluations", run_id, night, len(rows))
-            do_resume = True
+            run_id, night = pending.id, pending.night
+            log.info("resuming run %s of %s from %d stored evaluations", run_id, night,
+                     len(store.evaluations(run_id)))
+            resumed_run = True
         else:
             if pending is not None:
                 store.finish_run(pending.id, "abandoned")
             run_id = store.start_run(site.cfg.name, night, site.cfg.config_hash,
                                      lambda i: str(n.workdir / f"{night}-run{i}"))
-            folder = Path(store.run(run_id).folder)
-            do_resume = False
+            resumed_run = False
         # the deployment in force when this night started (a resumed night keeps its own)
+        started = store.run(run_id).started_at
         deps = [d for d in store.deployments(site.cfg.name)
-                if not do_resume or d.deployed_at <= store.run(run_id).started_at]
+                if not resumed_run or d.deployed_at <= started]
         deployed = deps[-1] if deps else None
-        base_x = x_of(space, deployed.thresholds) if deployed else None
+        base_x = space.vector_of(_named(deployed.thresholds)) if deployed else None
         warm = [base_x] if base_x is not None else []
-        for ev in store.best_evaluations(site.cfg.name, n.warm_best, run_id):
-            w = x_of(space, ev)
+        for named in store.best_evaluations(site.cfg.name, n.warm_best, run_id):
+            w = space.vector_of(named)
             if w is not None and not any(np.allclose(w, v) for v in warm):
                 warm.append(w)
-        names = space.names
-
-        def record(rec: Any, res: Any) -> None:
-            if res is not None:  # a new evaluation, not one told again on resume
-                store.add_evaluation(run_id, rec.index, names, rec.trial)
-            if on_eval:
-                on_eval(rec, res)
-
-        out = optimize_job(site, folder, budget=n.budget, resume=do_resume, on_eval=record,
-                           deadline_s=60.0 * n.deadline_minutes, warm=warm, baseline_x=base_x,
-                           baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
-                                           else "current control"),
-                           before=night, stop=stop, report=False)
-        run = out.run
+        plan = replace(plan_of(site, budget=n.budget), warm=tuple(warm), baseline_x=base_x,
+                       baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
+                                       else "current control"),
+                       before=night, deadline_s=60.0 * n.deadline_minutes)
+        out = optimize_job(site, StoreJournal(store, run_id, space.names), plan,
+                           on_eval=on_eval, stop=stop)
         if out.stopped == "interrupted":
             store.finish_run(run_id, "running")  # resumable: stays pending
             raise KeyboardInterrupt
-        g = gate(run, n.gate_margin)
+        g = gate(out.run, n.gate_margin, run_id)
         deploy = g.passed and not n.manual_approval
         if g.passed and n.manual_approval:
-            g = Gate(True, g.reason.replace("published", "awaiting operator approval "
-                                            "(wdn-control deploy --run %d)" % run_id, 1))
-        run["gate"] = {"passed": g.passed, "reason": g.reason, "run_id": run_id}
-        write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
-        pub = _publish_dir(n.outbox, night)
-        pub.mkdir(parents=True)
-        shutil.copy2(folder / RUN_JSON, pub / RUN_JSON)
-        if g.passed:
-            for f in EXPORTS:
-                shutil.copy2(folder / f, pub / f)
-        from wdn_control.report import write_report
-
-        write_report(pub, unit=site.cfg.export.scada_pressure_unit, gate=run["gate"])
+            g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
+                                                   f"(wdn-control deploy --run {run_id})", 1))
+        run = out.run.with_gate(g)
+        pub = publish_night(site, run, n.outbox, night)
         if deploy:
-            store.deploy(site.cfg.name, run_id, "gate", str(pub), run["best"]["thresholds"])
+            store.deploy(site.cfg.name, run_id, "gate", str(pub), _listed(run))
             repoint_latest(n.outbox, pub)
-        store.finish_run(run_id, "done", baseline_label=run["baseline"]["label"],
-                         baseline_cost=run["baseline"]["cost"],
-                         best_cost=(run["best"] or {}).get("cost"), gate_passed=int(g.passed),
+        store.finish_run(run_id, "done", baseline_label=run.baseline.label,
+                         baseline_cost=run.baseline.cost,
+                         best_cost=run.best.cost if run.best else None, gate_passed=int(g.passed),
                          gate_reason=g.reason, published=str(pub))
         log.info("night %s run %s: %s", night, run_id, g.reason)
         return NightOutcome(run_id, pub, g, deploy, out.resumed, out.stopped)
+
+
+def _listed(run: RunRecord) -> list[dict[str, Any]]:
+    """The best thresholds as the store's deployments keep them."""
+    assert run.best is not None
+    return [asdict(t) for t in run.best.thresholds]
+
+
+def _named(thresholds: list[dict[str, Any]]) -> dict[str, float]:
+    """A deployment's thresholds by coordinate name."""
+    return named_thresholds(ThresholdRecord(**t) for t in thresholds)
+
+
+def history(site: Site) -> tuple[list[RunRow], list[Deployment]]:
+    """``wdn-control runs``: the site's nightly runs and deployments."""
+    n = settings(site)
+    with Store(n.store) as st:
+        return st.runs(site.cfg.name), st.deployments(site.cfg.name)
 
 
 def approve(site: Site, run_id: int) -> Path:
@@ -232,8 +181,7 @@ def approve(site: Site, run_id: int) -> Path:
             raise InputError(f"run {run_id} did not pass the safety gate ({row.gate_reason or row.status}): "
                              "it cannot be deployed")
         pub = Path(row.published)
-        run = json.loads((pub / RUN_JSON).read_text())
-        store.deploy(site.cfg.name, run_id, "approved", str(pub), run["best"]["thresholds"])
+        store.deploy(site.cfg.name, run_id, "approved", str(pub), _listed(read_run(pub)))
         repoint_latest(n.outbox, pub)
         return pub
 

@@ -9,16 +9,17 @@ from __future__ import annotations
 
 import fcntl
 import json
-import math
 import os
 import sqlite3
 import time
+from collections.abc import Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from wdn_control.errors import WdnError
+from wdn_control.optimize.journal import Record, record_dict, record_of
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -170,16 +171,17 @@ class Store:
         return RunRow(*r) if r else None
 
     # -- evaluations ------------------------------------------------------------------------
-    def add_evaluation(self, run_id: int, i: int, names: tuple[str, ...], trial: Any) -> None:
+    def add_evaluations(self, run_id: int, records: Sequence[Mapping[str, Any]]) -> None:
+        """A batch of evaluation records (:func:`~wdn_control.optimize.journal.record_dict`
+        shape), committed as one transaction."""
         with self._tx() as db:
-            db.execute("INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", (
-                run_id, i, trial.phase, json.dumps(dict(zip(names, trial.x))),
-                None if math.isnan(trial.cost) else trial.cost, int(trial.feasible),
-                json.dumps(list(trial.reasons)), trial.wall_s,
-                trial.acquisition if trial.acquisition is not None and math.isfinite(trial.acquisition) else None,
-                now()))
+            db.executemany("INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(
+                run_id, d["i"], d["phase"], json.dumps(d["x"]), d["cost"], int(d["feasible"]),
+                json.dumps(list(d["reasons"])), d["wall_s"], d["acquisition"], now())
+                for d in records])
 
     def evaluations(self, run_id: int) -> list[dict[str, Any]]:
+        """The run's evaluation records, in index order."""
         rows = self.db.execute("SELECT i, phase, x, cost, feasible, reasons, wall_s, acquisition "
                                "FROM evaluations WHERE run_id = ? ORDER BY i", (run_id,))
         return [{"i": i, "phase": ph, "x": json.loads(x), "cost": c, "feasible": bool(f),
@@ -206,6 +208,30 @@ class Store:
         rows = self.db.execute("SELECT id, site, run_id, deployed_at, kind, folder, thresholds "
                                "FROM deployments WHERE site = ? ORDER BY id", (site,))
         return [Deployment(i, s, r, d, k, f, json.loads(t)) for i, s, r, d, k, f, t in rows]
+
+
+class StoreJournal:
+    """A nightly run's journal in the store: the loop replays and appends its evaluations here.
+
+    Parameters
+    ----------
+    store : the open store.
+    run_id : the run whose evaluations these are.
+    names : the coordinate names of the run's space.
+    """
+
+    def __init__(self, store: Store, run_id: int, names: Sequence[str]) -> None:
+        self.store, self.run_id, self.names = store, run_id, tuple(names)
+
+    def replay(self) -> list[Record]:
+        try:
+            return [record_of(d, self.names) for d in self.store.evaluations(self.run_id)]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StoreError(f"{self.store.path}: run {self.run_id}: an evaluation does not fit "
+                             f"the site's pumps and periods ({exc}); start afresh with --fresh") from None
+
+    def append(self, records: Sequence[Record]) -> None:
+        self.store.add_evaluations(self.run_id, [record_dict(r, self.names) for r in records])
 
 
 @contextmanager

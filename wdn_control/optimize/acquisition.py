@@ -10,6 +10,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Protocol
+
 import numpy as np
 from scipy.stats import norm
 
@@ -46,3 +49,67 @@ def lower_confidence_bound(mu: np.ndarray, sigma: np.ndarray, beta: float) -> np
 def effective_best(mu_design: np.ndarray, sigma_design: np.ndarray) -> float:
     """AEI's reference: the lowest ``mu + sigma`` over the evaluated (feasible) points."""
     return float(np.min(np.asarray(mu_design) + np.asarray(sigma_design)))
+
+
+# -- acquisitions as objects: the SMBO loop holds one and never compares names ------------
+@dataclass(frozen=True)
+class ExpectedImprovement:
+    """EI against the best feasible cost seen."""
+
+    name: str = "ei"
+
+    def reference(self, mu_design: np.ndarray, sigma_design: np.ndarray, y_design: np.ndarray) -> float:
+        return float(np.min(y_design))
+
+    def __call__(self, mu: np.ndarray, sigma: np.ndarray, ref: float) -> np.ndarray:
+        return expected_improvement(mu, sigma, ref)
+
+
+@dataclass(frozen=True)
+class AugmentedExpectedImprovement:
+    """AEI against mlrMBO's effective best, with nugget noise ``noise`` (currency/day)."""
+
+    noise: float = 1e-6
+    name: str = "aei"
+
+    def reference(self, mu_design: np.ndarray, sigma_design: np.ndarray, y_design: np.ndarray) -> float:
+        return effective_best(mu_design, sigma_design)
+
+    def __call__(self, mu: np.ndarray, sigma: np.ndarray, ref: float) -> np.ndarray:
+        return augmented_expected_improvement(mu, sigma, ref, self.noise)
+
+
+@dataclass(frozen=True)
+class LowerConfidenceBound:
+    """LCB ``mu - beta sigma`` (returned negated); no reference is needed."""
+
+    beta: float = 2.0
+    name: str = "lcb"
+
+    def reference(self, mu_design: np.ndarray, sigma_design: np.ndarray, y_design: np.ndarray) -> float:
+        return float(np.min(y_design))
+
+    def __call__(self, mu: np.ndarray, sigma: np.ndarray, ref: float) -> np.ndarray:
+        return lower_confidence_bound(mu, sigma, self.beta)
+
+
+class Acquisition(Protocol):
+    """An acquisition: a reference value from the design, then values to maximise."""
+
+    name: str
+
+    def reference(self, mu_design: np.ndarray, sigma_design: np.ndarray, y_design: np.ndarray) -> float: ...
+
+    def __call__(self, mu: np.ndarray, sigma: np.ndarray, ref: float) -> np.ndarray: ...
+
+
+def acquisition_named(name: str, discrete: bool, lcb_beta: float | None = None,
+                      aei_noise: float = 1e-6) -> Acquisition:
+    """``ei``, ``aei`` or ``lcb``; LCB's beta defaults to mlrMBO's rule (2 on a grid, 1 relaxed)."""
+    if name == "ei":
+        return ExpectedImprovement()
+    if name == "aei":
+        return AugmentedExpectedImprovement(aei_noise)
+    if name == "lcb":
+        return LowerConfidenceBound(lcb_beta if lcb_beta is not None else (2.0 if discrete else 1.0))
+    raise ValueError(f"unknown acquisition {name!r}; expected ei, aei or lcb")

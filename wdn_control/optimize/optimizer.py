@@ -11,16 +11,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from wdn_control.optimize.acquisition import (
-    augmented_expected_improvement,
-    effective_best,
-    expected_improvement,
-    lower_confidence_bound,
-)
+from wdn_control.optimize.acquisition import Acquisition, acquisition_named
 from wdn_control.optimize.feasible_region import FeasibleRegion
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.space import SearchSpace
@@ -63,10 +59,23 @@ class _History:
         return X, y, f
 
 
-class RandomSearch:
-    """Uniform valid points: the honest baseline, behind the same interface."""
+class Optimizer(Protocol):
+    """The ask/tell interface every optimizer of a run offers."""
 
-    name = "random"
+    name: str
+    initial: list[np.ndarray]
+
+    def ask(self) -> Proposal: ...
+
+    def ask_batch(self, q: int) -> list[Proposal]: ...
+
+    def tell(self, trial: Trial) -> None: ...
+
+
+class _AskTell:
+    """History, per-proposal generators and the constant liar shared by the optimizers."""
+
+    name = "?"
 
     def __init__(self, space: SearchSpace, seed: int, initial: list[np.ndarray] | None = None) -> None:
         self.space, self.seed = space, seed
@@ -76,11 +85,8 @@ class RandomSearch:
     def _rng(self) -> np.random.Generator:
         return np.random.default_rng([self.seed, len(self.history.trials)])
 
-    def ask(self) -> Proposal:
-        n = len(self.history.trials)
-        if n < len(self.initial):
-            return Proposal(self.initial[n], "initial")
-        return Proposal(self.space.uniform(1, self._rng())[0], "random")
+    def ask(self) -> Proposal:  # pragma: no cover - each optimizer has its own
+        raise NotImplementedError
 
     def tell(self, trial: Trial) -> None:
         self.history.trials.append(trial)
@@ -106,13 +112,26 @@ class RandomSearch:
         return props
 
 
-class SMBO(RandomSearch):
+class RandomSearch(_AskTell):
+    """Uniform valid points: the honest baseline, behind the same interface."""
+
+    name = "random"
+
+    def ask(self) -> Proposal:
+        n = len(self.history.trials)
+        if n < len(self.initial):
+            return Proposal(self.initial[n], "initial")
+        return Proposal(self.space.uniform(1, self._rng())[0], "random")
+
+
+class SMBO(_AskTell):
     """Random-forest SMBO with a learned feasible region (paper §2-§4.2).
 
     Parameters
     ----------
     space : the search space (discrete grid or relaxed box).
-    acquisition : ``ei``, ``aei`` or ``lcb``.
+    acquisition : an :class:`~wdn_control.optimize.acquisition.Acquisition`, or its name
+        (``ei``, ``aei``, ``lcb``; ``lcb_beta`` and ``aei_noise`` then apply).
     seed : the run's seed.
     initial : the initial design (LHS, plus warm-start points).
     n_trees, lcb_beta, aei_noise, focus, local : the method's knobs. ``local``: candidates
@@ -120,19 +139,17 @@ class SMBO(RandomSearch):
         that the classifier predicts feasible; off by default (the paper's method).
     """
 
-    def __init__(self, space: SearchSpace, acquisition: str, seed: int,
+    def __init__(self, space: SearchSpace, acquisition: str | Acquisition, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
                  local: LocalSearch = LocalSearch(points=0)) -> None:
         super().__init__(space, seed, initial)
-        if acquisition not in ("ei", "aei", "lcb"):
-            raise ValueError(f"unknown acquisition {acquisition!r}")
-        self.name = acquisition
-        self.acq = acquisition
+        if isinstance(acquisition, str):
+            acquisition = acquisition_named(acquisition, bool(space.coord_discrete.any()),
+                                            lcb_beta, aei_noise)
+        self.acquisition = acquisition
+        self.name = acquisition.name
         self.n_trees = n_trees
-        # mlrMBO: beta 1 for all-numeric spaces, 2 otherwise
-        self.beta = lcb_beta if lcb_beta is not None else (1.0 if not space.coord_discrete.any() else 2.0)
-        self.noise = aei_noise
         self.focus = focus
         self.local = local
         self.region = FeasibleRegion(space.space.lower_bounds, space.space.upper_bounds)
@@ -160,13 +177,7 @@ class SMBO(RandomSearch):
 
         def f(C: np.ndarray) -> np.ndarray:
             mu, sd = model.predict(C)
-            if self.acq == "ei":
-                a = expected_improvement(mu, sd, ref)
-            elif self.acq == "aei":
-                a = augmented_expected_improvement(mu, sd, ref, self.noise)
-            else:
-                a = lower_confidence_bound(mu, sd, self.beta)
-            return seen.first_new(C, a, self.region.score)
+            return seen.first_new(C, self.acquisition(mu, sd, ref), self.region.score)
 
         x, v = self.focus.maximize(f, self.space, rng)
         if not np.isfinite(v):
@@ -188,10 +199,8 @@ class SMBO(RandomSearch):
         return Proposal(x, "smbo", v, note)
 
     def _reference(self, model: ForestSurrogate, Xf: np.ndarray, yf: np.ndarray) -> float:
-        if self.acq == "aei":
-            mu, sd = model.predict(Xf)
-            return effective_best(mu, sd)
-        return float(yf.min())
+        mu, sd = model.predict(Xf)
+        return self.acquisition.reference(mu, sd, yf)
 
     def _novelty(self, C: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Distance (in the unit box) to the nearest evaluated point."""
@@ -245,7 +254,7 @@ def initial_design(space: SearchSpace, n: int, seed: int,
 
 
 def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: int,
-                   warm: list[np.ndarray] | None = None, **knobs) -> RandomSearch:
+                   warm: list[np.ndarray] | None = None, **knobs) -> Optimizer:
     """The optimizer of a run: SMBO for ``ei|aei|lcb``, random search for ``random``."""
     init = initial_design(space, n_initial, seed, warm)
     if acquisition == "random":

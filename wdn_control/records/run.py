@@ -1,9 +1,19 @@
-"""``run.json``: the machine-readable record of a run (docs/design.md §6), and reading it back."""
+"""The run record: what a run found, typed, and ``run.json``, its file form (docs/design.md §6).
+
+:class:`RunRecord` is the contract between the optimizer's job, the safety gate, the
+exports and the report: they read its fields, never a JSON dict. A day's detail
+(violations, pumps, tanks, warnings: ``ResultRecord.per_scenario``) and the reference
+day's traces stay JSON-shaped mappings, written by :mod:`wdn_control.records.serialize`
+and read only by the report. Keys that this version does not know are kept in
+``extra`` and written back, so a newer file survives a round trip.
+"""
 
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +22,7 @@ import numpy as np
 from wdn_control import __version__
 from wdn_control.errors import InputError
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.records.serialize import result_dict
+from wdn_control.records.serialize import hhmm, result_dict
 from wdn_control.simulation.results import EvaluationResult, Trace
 
 RUN_JSON = "run.json"
@@ -21,6 +31,210 @@ REQUIRED = ("network", "config_hash", "created_at", "mode", "acquisition", "seed
             "scenarios", "evaluations", "best_seen", "baseline", "best", "savings")
 
 
+@dataclass(frozen=True)
+class ThresholdRecord:
+    """One pump's thresholds in one period (m at its sensor)."""
+
+    pump: str
+    period: str
+    sensor: str
+    start: str  # HH:MM
+    end: str
+    on_below_m: float
+    off_above_m: float
+
+
+def named_thresholds(thresholds: Iterable[ThresholdRecord]) -> dict[str, float]:
+    """Thresholds by coordinate name (``pump/period/on_below``), m: what
+    :meth:`ThresholdSpace.vector_of` reads."""
+    out: dict[str, float] = {}
+    for t in thresholds:
+        out[ThresholdSpace.coordinate_name(t.pump, t.period, "on_below")] = t.on_below_m
+        out[ThresholdSpace.coordinate_name(t.pump, t.period, "off_above")] = t.off_above_m
+    return out
+
+
+@dataclass(frozen=True)
+class ResultRecord:
+    """``baseline`` or ``best``: cost (currency/day), verdict, and the days' detail."""
+
+    label: str
+    cost: float | None
+    feasible: bool
+    energy_kwh: float | None
+    objective: str
+    per_scenario: tuple[Mapping[str, Any], ...]
+    thresholds: tuple[ThresholdRecord, ...] = ()
+    exported_inp_cost: float | None = None
+    trace: Mapping[str, Any] | None = None
+
+    def named_thresholds(self) -> dict[str, float]:
+        """Thresholds by coordinate name (``pump/period/on_below``), m."""
+        return named_thresholds(self.thresholds)
+
+
+@dataclass(frozen=True)
+class Savings:
+    """Saving of the best against the baseline: currency per day, per 365-day year, %."""
+
+    per_day: float
+    per_year: float
+    percent: float | None
+
+
+@dataclass(frozen=True)
+class GateRecord:
+    """The nightly safety gate's verdict on a run."""
+
+    passed: bool
+    reason: str
+    run_id: int | None = None
+
+
+@dataclass(frozen=True)
+class ScenarioRecord:
+    """A demand day of the run: name, weight, multipliers per mapped pattern."""
+
+    name: str
+    weight: float
+    patterns: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A whole run, as ``run.json`` holds it."""
+
+    network: str
+    config_hash: str
+    created_at: str
+    software: str
+    mode: str
+    acquisition: str
+    seed: int
+    currency: str
+    scenarios: tuple[ScenarioRecord, ...]
+    objective: str
+    best_seen: tuple[float | None, ...]
+    baseline: ResultRecord
+    best: ResultRecord | None
+    savings: Savings | None
+    site: str = ""
+    config_path: str = ""
+    flow_units: str = ""
+    initial_design: int = 0
+    budget: int = 0
+    stopped: str = "budget"
+    resumed_evaluations: int = 0
+    feasible_evaluations: int = 0
+    execution: Mapping[str, Any] = field(default_factory=dict)
+    coordinates: tuple[str, ...] = ()
+    gate: GateRecord | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def evaluations(self) -> int:
+        return len(self.best_seen)
+
+    def with_gate(self, gate: GateRecord) -> "RunRecord":
+        return replace(self, gate=gate)
+
+    # -- JSON -------------------------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        """The content of ``run.json``."""
+        d: dict[str, Any] = {
+            "network": self.network, "config_hash": self.config_hash,
+            "created_at": self.created_at, "software": self.software, "mode": self.mode,
+            "acquisition": self.acquisition, "seed": self.seed, "currency": self.currency,
+            "scenarios": [{"name": s.name, "weight": s.weight,
+                           "patterns": {k: list(v) for k, v in s.patterns.items()}}
+                          for s in self.scenarios],
+            "objective": self.objective, "evaluations": self.evaluations,
+            "best_seen": list(self.best_seen),
+            "baseline": result_json(self.baseline), "best": result_json(self.best),
+            "savings": asdict(self.savings) if self.savings is not None else None,
+            "site": self.site, "config_path": self.config_path, "flow_units": self.flow_units,
+            "initial_design": self.initial_design, "budget": self.budget,
+            "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
+            "feasible_evaluations": self.feasible_evaluations,
+            "execution": dict(self.execution), "coordinates": list(self.coordinates),
+        }
+        if self.gate is not None:
+            d["gate"] = asdict(self.gate)
+        d.update({k: v for k, v in self.extra.items() if k not in d})
+        return d
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=1) + "\n"
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any], source: str = "run.json") -> "RunRecord":
+        """Read ``run.json``'s content back.
+
+        Raises
+        ------
+        InputError
+            naming ``source`` and the key, when a required key is missing or malformed.
+        """
+        missing = [k for k in REQUIRED if k not in d]
+        if missing:
+            raise InputError(f"{source}: missing key(s) {', '.join(missing)}")
+        try:
+            known = {f.name for f in fields(cls)} | {"evaluations"}
+            g = d.get("gate")
+            return cls(
+                network=str(d["network"]), config_hash=str(d["config_hash"]),
+                created_at=str(d["created_at"]), software=str(d.get("software", "")),
+                mode=str(d["mode"]), acquisition=str(d["acquisition"]), seed=int(d["seed"]),
+                currency=str(d["currency"]),
+                scenarios=tuple(ScenarioRecord(str(s["name"]), float(s.get("weight", 1.0)),
+                                               {k: tuple(v) for k, v in (s.get("patterns") or {}).items()})
+                                for s in d["scenarios"]),
+                objective=str(d.get("objective", "mean")),
+                best_seen=tuple(d["best_seen"]),
+                baseline=_result_of(d["baseline"]), best=_result_of(d["best"]),
+                savings=Savings(**d["savings"]) if d["savings"] is not None else None,
+                site=str(d.get("site", "")), config_path=str(d.get("config_path", "")),
+                flow_units=str(d.get("flow_units", "")),
+                initial_design=int(d.get("initial_design", 0)), budget=int(d.get("budget", 0)),
+                stopped=str(d.get("stopped", "budget")),
+                resumed_evaluations=int(d.get("resumed_evaluations", 0)),
+                feasible_evaluations=int(d.get("feasible_evaluations", 0)),
+                execution=dict(d.get("execution") or {}),
+                coordinates=tuple(d.get("coordinates") or ()),
+                gate=GateRecord(bool(g["passed"]), str(g["reason"]), g.get("run_id")) if g else None,
+                extra={k: v for k, v in d.items() if k not in known},
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{source}: malformed run record ({type(exc).__name__}: {exc})") from None
+
+
+def result_json(r: ResultRecord | None) -> dict[str, Any] | None:
+    if r is None:
+        return None
+    d: dict[str, Any] = {"label": r.label, "cost": r.cost, "feasible": r.feasible,
+                         "energy_kwh": r.energy_kwh, "objective": r.objective,
+                         "per_scenario": [dict(s) for s in r.per_scenario]}
+    if r.thresholds:
+        d["thresholds"] = [asdict(t) for t in r.thresholds]
+    if r.exported_inp_cost is not None or r.thresholds:
+        d["exported_inp_cost"] = r.exported_inp_cost
+    d["trace"] = dict(r.trace) if r.trace is not None else None
+    return d
+
+
+def _result_of(d: Mapping[str, Any] | None) -> ResultRecord | None:
+    if d is None:
+        return None
+    return ResultRecord(
+        label=str(d.get("label", "current control")), cost=d.get("cost"),
+        feasible=bool(d["feasible"]), energy_kwh=d.get("energy_kwh"),
+        objective=str(d.get("objective", "mean")),
+        per_scenario=tuple(d.get("per_scenario") or ()),
+        thresholds=tuple(ThresholdRecord(**t) for t in d.get("thresholds") or ()),
+        exported_inp_cost=d.get("exported_inp_cost"), trace=d.get("trace"))
+
+
+# -- building a record from results ---------------------------------------------------------
 def trace_dict(tr: Trace | None) -> dict[str, Any] | None:
     """A day's time series for the report (s, 0/1, m)."""
     if tr is None:
@@ -36,43 +250,44 @@ def trace_dict(tr: Trace | None) -> dict[str, Any] | None:
     }
 
 
-def savings(baseline: float, best: float | None) -> dict[str, float] | None:
+def savings(baseline: float, best: float | None) -> Savings | None:
     """Saving of ``best`` against ``baseline`` (currency per day, per year of 365 days, %)."""
     if best is None or not np.isfinite(baseline):
         return None
     d = baseline - best
-    return {"per_day": round(d, 4), "per_year": round(d * 365.0, 2),
-            "percent": round(100.0 * d / baseline, 3) if baseline else None}
+    return Savings(round(d, 4), round(d * 365.0, 2),
+                   round(100.0 * d / baseline, 3) if baseline else None)
 
 
-def build_run(*, network: str, config_hash: str, mode: str, acquisition: str, seed: int,
-              currency: str, scenarios: list[dict[str, Any]], objective: str,
-              best_seen: list[float | None],
-              baseline: EvaluationResult, best: EvaluationResult | None,
-              exported_inp_cost: float | None, space: ThresholdSpace,
-              extra: dict[str, Any]) -> dict[str, Any]:
-    """Assemble run.json's content."""
-    base = result_dict(baseline, space)
-    base["trace"] = trace_dict(baseline.per_scenario[0].run.trace)
-    b = None
-    if best is not None:
-        b = result_dict(best, space)
-        b["exported_inp_cost"] = exported_inp_cost
-        b["trace"] = trace_dict(best.per_scenario[0].run.trace)
-    return {
-        "network": network, "config_hash": config_hash,
-        "created_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "software": f"wdn-control {__version__}", "mode": mode, "acquisition": acquisition,
-        "seed": seed, "currency": currency, "scenarios": scenarios, "objective": objective,
-        "evaluations": len(best_seen), "best_seen": best_seen,
-        "baseline": base, "best": b,
-        "savings": savings(baseline.cost, best.cost if best is not None else None),
-        **extra,
-    }
+def thresholds_of(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) -> tuple[ThresholdRecord, ...]:
+    """The thresholds of decision vector ``x`` (m)."""
+    return tuple(ThresholdRecord(t.pump, t.period.name, t.sensor, hhmm(t.period.start_s),
+                                 hhmm(t.period.end_s), round(t.on_below_m, 6), round(t.off_above_m, 6))
+                 for t in space.to_set(np.asarray(x, dtype=float)).thresholds)
 
 
-def read_run(folder: str | Path) -> dict[str, Any]:
-    """run.json of a run folder, checked.
+def result_record(res: EvaluationResult, space: ThresholdSpace,
+                  exported_inp_cost: float | None = None) -> ResultRecord:
+    """A result as the record keeps it (with the reference day's trace when it was taken)."""
+    d = result_dict(res)
+    return ResultRecord(
+        label=d["label"], cost=d["cost"], feasible=d["feasible"], energy_kwh=d["energy_kwh"],
+        objective=d["objective"], per_scenario=tuple(d["per_scenario"]),
+        thresholds=thresholds_of(space, res.x) if res.x is not None else (),
+        exported_inp_cost=exported_inp_cost,
+        trace=trace_dict(res.per_scenario[0].run.trace))
+
+
+def now_utc() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def software() -> str:
+    return f"wdn-control {__version__}"
+
+
+def read_run(folder: str | Path) -> RunRecord:
+    """The run record of a run folder.
 
     Raises
     ------
@@ -91,7 +306,4 @@ def read_run(folder: str | Path) -> dict[str, Any]:
         raise InputError(f"{p}: not valid JSON ({exc})") from None
     if not isinstance(d, dict):
         raise InputError(f"{p}: expected a JSON object")
-    missing = [k for k in REQUIRED if k not in d]
-    if missing:
-        raise InputError(f"{p}: missing key(s) {', '.join(missing)}")
-    return d
+    return RunRecord.from_json(d, str(p))

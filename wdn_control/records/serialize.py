@@ -5,9 +5,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
-from wdn_control.model.problem import ThresholdSpace
 from wdn_control.simulation.results import EvaluationResult, ScenarioResult, Violation
 
 
@@ -50,24 +47,13 @@ def scenario_dict(s: ScenarioResult) -> dict[str, Any]:
     }
 
 
-def thresholds_list(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) -> list[dict[str, Any]]:
-    """The thresholds of ``x`` as run.json's ``thresholds`` entries."""
-    out = []
-    for t in space.to_set(np.asarray(x, dtype=float)).thresholds:
-        out.append({"pump": t.pump, "period": t.period.name, "sensor": t.sensor,
-                    "start": hhmm(t.period.start_s), "end": hhmm(t.period.end_s),
-                    "on_below_m": _num(t.on_below_m), "off_above_m": _num(t.off_above_m)})
-    return out
 
-
-def result_dict(res: EvaluationResult, space: ThresholdSpace | None = None) -> dict[str, Any]:
-    """``baseline`` / ``best`` entry of run.json."""
+def result_dict(res: EvaluationResult) -> dict[str, Any]:
+    """``baseline`` / ``best`` entry of run.json, without thresholds and trace."""
     d: dict[str, Any] = {
         "label": res.label, "cost": _num(res.cost), "feasible": res.feasible,
         "energy_kwh": _num(res.energy_kwh) if res.completed else None,
         "objective": res.objective,
         "per_scenario": [scenario_dict(s) for s in res.per_scenario],
     }
-    if res.x is not None and space is not None:
-        d["thresholds"] = thresholds_list(space, res.x)
     return d

@@ -1,7 +1,7 @@
 """The manager's report: one self-contained HTML file (plotly.js inlined, opens offline).
 
-Every number and curve comes from ``run.json`` and the run's evaluation log; nothing is
-recomputed differently here. Headline figures carry element ids (``cost-current``,
+Every number and curve comes from the run's record (``run.json``); nothing is recomputed
+here. Headline figures carry element ids (``cost-current``,
 ``cost-optimised``, ``saving-day``, ``saving-year``, ``saving-percent``) so that a test
 can read them back from the rendered page.
 """
@@ -16,6 +16,14 @@ import plotly.graph_objects as go
 import plotly.io as pio
 
 from wdn_control.export.scada import scada_frame
+from wdn_control.fileio import write_atomic
+from wdn_control.records.run import (
+    GateRecord,
+    ResultRecord,
+    RunRecord,
+    ThresholdRecord,
+    read_run,
+)
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0;color:#1d2733;background:#f5f7fa}
@@ -67,24 +75,24 @@ def _layout(fig: go.Figure, title: str, ytitle: str, height: int = 320) -> go.Fi
     return fig
 
 
-def fig_best_seen(runs: list[dict[str, Any]], currency: str) -> go.Figure:
+def fig_best_seen(runs: list[RunRecord], currency: str) -> go.Figure:
     fig = go.Figure()
     for run in runs:
-        ys = run["best_seen"]
+        ys = list(run.best_seen)
         fig.add_trace(go.Scatter(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
-                                 name=f"{run['acquisition']} ({run['mode']})"))
-    base = runs[0]["baseline"]
-    fig.add_hline(y=base["cost"], line_dash="dash", line_color="#555",
-                  annotation_text=base.get("label", "current control"))
-    fig.add_vline(x=runs[0].get("initial_design", 10), line_dash="dot", line_color="#999")
+                                 name=f"{run.acquisition} ({run.mode})"))
+    base = runs[0].baseline
+    fig.add_hline(y=base.cost, line_dash="dash", line_color="#555", annotation_text=base.label)
+    fig.add_vline(x=runs[0].initial_design, line_dash="dot", line_color="#999")
     _layout(fig, "Best cost found against simulations run", f"{currency} per day")
     fig.update_layout(xaxis_title="evaluations")
     return fig
 
 
-def fig_pumps(run: dict[str, Any]) -> go.Figure:
-    bt, ot = run["baseline"]["trace"], run["best"]["trace"]
-    pumps = list(dict.fromkeys(t["pump"] for t in run["best"]["thresholds"]))
+def fig_pumps(run: RunRecord) -> go.Figure:
+    assert run.best is not None
+    bt, ot = run.baseline.trace, run.best.trace
+    pumps = list(dict.fromkeys(t.pump for t in run.best.thresholds))
     fig = go.Figure()
     for k, p in enumerate(pumps):
         off = 2.5 * (len(pumps) - 1 - k)
@@ -98,37 +106,39 @@ def fig_pumps(run: dict[str, Any]) -> go.Figure:
                    height=160 + 70 * len(pumps))
 
 
-def fig_sensors(run: dict[str, Any]) -> list[go.Figure]:
-    bt, ot = run["baseline"]["trace"], run["best"]["trace"]
+def fig_sensors(run: RunRecord) -> list[go.Figure]:
+    assert run.best is not None
+    bt, ot = run.baseline.trace, run.best.trace
     figs = []
-    by_sensor: dict[str, list[dict]] = {}
-    for t in run["best"]["thresholds"]:
-        by_sensor.setdefault(t["sensor"], []).append(t)
+    by_sensor: dict[str, list[ThresholdRecord]] = {}
+    for t in run.best.thresholds:
+        by_sensor.setdefault(t.sensor, []).append(t)
     for s, ths in by_sensor.items():
         fig = go.Figure()
         for tr, name, dash in ((bt, "current control", "dot"), (ot, "optimised", "solid")):
             fig.add_trace(go.Scatter(x=[t / 3600 for t in tr["times_s"]], y=tr["sensors_m"][s],
                                      mode="lines", name=f"pressure, {name}", line=dict(dash=dash)))
         for t in ths:
-            for key, color in (("on_below_m", "#157a3c"), ("off_above_m", "#b42318")):
-                xs, ys = _window_line(t, t[key])
+            for v, color, what in ((t.on_below_m, "#157a3c", "ON below"), (t.off_above_m, "#b42318", "OFF above")):
+                xs, ys = _window_line(t, v)
                 fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=color, dash="dash"),
-                                         name=f"{t['pump']} {t['period']} {'ON below' if key == 'on_below_m' else 'OFF above'}"))
+                                         name=f"{t.pump} {t.period} {what}"))
         figs.append(_layout(fig, f"Pressure at sensor {s} with its switching thresholds", "m of head"))
     return figs
 
 
-def _window_line(t: dict[str, Any], v: float) -> tuple[list[float | None], list[float | None]]:
+def _window_line(t: ThresholdRecord, v: float) -> tuple[list[float | None], list[float | None]]:
     h = lambda s: int(s[:2]) + int(s[3:]) / 60  # noqa: E731
-    a, b = h(t["start"]), h(t["end"])
+    a, b = h(t.start), h(t.end)
     if a < b:
         return [a, b], [v, v]
     return [a, 24, None, 0, b], [v, v, None, v, v]  # across midnight
 
 
-def fig_tanks(run: dict[str, Any]) -> go.Figure:
-    bt, ot = run["baseline"]["trace"], run["best"]["trace"]
-    tanks = run["best"]["per_scenario"][0]["tanks"]
+def fig_tanks(run: RunRecord) -> go.Figure:
+    assert run.best is not None
+    bt, ot = run.baseline.trace, run.best.trace
+    tanks = run.best.per_scenario[0]["tanks"]
     fig = go.Figure()
     palette = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]
     for i, t in enumerate(tanks[:12]):
@@ -151,43 +161,45 @@ def _table(headers: list[str], rows: list[list[Any]], tid: str = "") -> str:
     return f'<table{f" id={tid!r}" if tid else ""}><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
 
 
-def render_report(run: dict[str, Any], compare: list[dict[str, Any]] | None = None,
-                  unit: str = "m", gate: dict[str, Any] | None = None) -> str:
+def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
+                  unit: str = "m", gate: GateRecord | None = None) -> str:
     """The report page as one HTML string.
 
     Parameters
     ----------
-    run : the content of run.json.
+    run : the run's record.
     compare : further runs (other acquisitions) whose best-seen curves join the first figure.
     unit : pressure unit of the thresholds table (as exported to SCADA).
-    gate : optional safety-gate verdict ``{"passed": bool, "reason": str}`` (nightly runs).
+    gate : the safety gate's verdict (nightly runs); default: the record's own.
     """
-    cur = run["currency"]
-    base, best = run["baseline"], run.get("best")
-    parts = [f"<h1>Pump control: {html.escape(run.get('site', run['network']))}</h1>",
-             f"<p class='sub'>{html.escape(run['network'])} · run of {html.escape(run['created_at'])} · "
-             f"{len(run['scenarios'])} demand scenario(s), objective {html.escape(run.get('objective', 'mean'))}</p>"]
+    gate = gate or run.gate
+    cur = run.currency
+    base, best = run.baseline, run.best
+    parts = [f"<h1>Pump control: {html.escape(run.site or run.network)}</h1>",
+             f"<p class='sub'>{html.escape(run.network)} · run of {html.escape(run.created_at)} · "
+             f"{len(run.scenarios)} demand scenario(s), objective {html.escape(run.objective)}</p>"]
     if gate is not None:
-        cls = "ok" if gate["passed"] else "no"
-        parts.append(f"<div class='verdict {cls}' id='gate'>{html.escape(gate['reason'])}</div>")
+        cls = "ok" if gate.passed else "no"
+        parts.append(f"<div class='verdict {cls}' id='gate'>{html.escape(gate.reason)}</div>")
     figs: list[go.Figure] = []
     if best is None:
         parts.append("<div class='verdict no'>No feasible thresholds were found: keep the current control.</div>")
     else:
-        sv = run["savings"]
-        label = html.escape(base.get("label", "current control"))  # the nightly: deployed rules
-        cards = [(label[:1].upper() + label[1:], f"<span id='cost-current'>{_fmt(base['cost'])}</span> {cur}/day", ""),
-                 ("Optimised", f"<span id='cost-optimised'>{_fmt(best['cost'])}</span> {cur}/day", "good"),
-                 ("Saving per day", f"<span id='saving-day'>{_fmt(sv['per_day'])}</span> {cur}", "good"),
-                 ("Saving per year", f"<span id='saving-year'>{_fmt(sv['per_year'], 0)}</span> {cur}", "good"),
-                 ("Saving", f"<span id='saving-percent'>{_fmt(sv['percent'], 1)}</span> %", "good"),
-                 ("Energy per day", f"{_fmt(base.get('energy_kwh'), 0)} → <span id='kwh-optimised'>"
-                                    f"{_fmt(best.get('energy_kwh'), 0)}</span> kWh", "")]
+        sv = run.savings
+        assert sv is not None
+        label = html.escape(base.label)  # the nightly: deployed rules
+        cards = [(label[:1].upper() + label[1:], f"<span id='cost-current'>{_fmt(base.cost)}</span> {cur}/day", ""),
+                 ("Optimised", f"<span id='cost-optimised'>{_fmt(best.cost)}</span> {cur}/day", "good"),
+                 ("Saving per day", f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", "good"),
+                 ("Saving per year", f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", "good"),
+                 ("Saving", f"<span id='saving-percent'>{_fmt(sv.percent, 1)}</span> %", "good"),
+                 ("Energy per day", f"{_fmt(base.energy_kwh, 0)} → <span id='kwh-optimised'>"
+                                    f"{_fmt(best.energy_kwh, 0)}</span> kWh", "")]
         parts.append("<div class='cards'>" + "".join(
             f"<div class='card'><div class='k'>{k}</div><div class='v {c}'>{v}</div></div>" for k, v, c in cards)
             + "</div>")
         rows = []
-        for b, o in zip(base["per_scenario"], best["per_scenario"]):
+        for b, o in zip(base.per_scenario, best.per_scenario):
             rows.append([b["name"], _fmt(b["weight"], 3), _fmt(b["cost"]), _fmt(o["cost"]),
                          _fmt(b["cost"] - o["cost"]), "yes" if o["feasible"] else "NO"])
         parts.append("<h2>Cost per demand scenario</h2>" + _table(
@@ -205,22 +217,22 @@ def render_report(run: dict[str, Any], compare: list[dict[str, Any]] | None = No
             config={"displaylogo": False, "responsive": True}) + "</div>")
     parts.append(_provenance(run))
     parts.append("<pre id='js-errors' style='color:#b42318'></pre>")
-    title = html.escape(f"wdn-control report: {run.get('site', run['network'])}")
+    title = html.escape(f"wdn-control report: {run.site or run.network}")
     return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{title}</title>"
             f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<style>{CSS}</style>{GUARD}</head><body><main>{''.join(parts)}</main>{DONE}</body></html>")
 
 
-def _safety(base: dict[str, Any], best: dict[str, Any]) -> str:
+def _safety(base: ResultRecord, best: ResultRecord) -> str:
     rows = []
-    for b, o in zip(base["per_scenario"], best["per_scenario"]):
+    for b, o in zip(base.per_scenario, best.per_scenario):
         mp_b, mp_o = b.get("min_pressure") or {}, o.get("min_pressure") or {}
         rows.append([b["name"], f"{_fmt(mp_b.get('value_m'))} m at {mp_b.get('node', '-')}",
                      f"{_fmt(mp_o.get('value_m'))} m at {mp_o.get('node', '-')} ({mp_o.get('time', '-')})",
                      "; ".join(v["message"] for v in o["violations"]) or "none"])
     out = ["<h2>Safety margins</h2>", _table(["scenario", "lowest service pressure, current",
                                               "lowest service pressure, optimised", "violations"], rows, "safety")]
-    ref_b, ref_o = base["per_scenario"][0], best["per_scenario"][0]
+    ref_b, ref_o = base.per_scenario[0], best.per_scenario[0]
     trows = [[t["tank"], _fmt(t["start_m"]), _fmt(bt["end_m"]), _fmt(t["end_m"]), _fmt(t["end_m"] - t["start_m"]),
               _fmt(t["min_m"]), _fmt(t["min_limit_m"])] for t, bt in zip(ref_o["tanks"], ref_b["tanks"])]
     out.append(f"<p><small>Tanks on the reference day ({html.escape(ref_o['name'])}), m:</small></p>"
@@ -233,28 +245,24 @@ def _safety(base: dict[str, Any], best: dict[str, Any]) -> str:
     return "".join(out)
 
 
-def _provenance(run: dict[str, Any]) -> str:
-    sc = ", ".join(f"{s['name']} ({s['weight']:.3f})" for s in run["scenarios"])
-    rows = [["network", run["network"]], ["config hash", run["config_hash"]],
+def _provenance(run: RunRecord) -> str:
+    sc = ", ".join(f"{s.name} ({s.weight:.3f})" for s in run.scenarios)
+    rows = [["network", run.network], ["config hash", run.config_hash],
             ["scenarios (weight)", sc],
-            ["method", ("random search" if run["acquisition"] == "random"
-                        else f"RF-SMBO, {run['acquisition']}") + f", {run['mode']}"],
-            ["evaluations", f"{run['evaluations']} ({run.get('initial_design', '?')} initial + budget {run.get('budget', '?')}; "
-                            f"{run.get('feasible_evaluations', '?')} feasible)"],
-            ["seed", run["seed"]], ["created", run["created_at"]], ["software", run.get("software", "")],
-            ["cost of the exported INP (reference day)", _fmt((run.get("best") or {}).get("exported_inp_cost"))]]
+            ["method", ("random search" if run.acquisition == "random"
+                        else f"RF-SMBO, {run.acquisition}") + f", {run.mode}"],
+            ["evaluations", f"{run.evaluations} ({run.initial_design} initial + budget {run.budget}; "
+                            f"{run.feasible_evaluations} feasible)"],
+            ["seed", run.seed], ["created", run.created_at], ["software", run.software],
+            ["cost of the exported INP (reference day)", _fmt(run.best.exported_inp_cost if run.best else None)]]
     return "<h2>Provenance</h2>" + _table(["", ""], rows, "provenance")
 
 
-def write_report(run_dir: str | Path, out: str | Path | None = None,
-                 unit: str = "m", gate: dict[str, Any] | None = None) -> Path:
+def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str = "m") -> Path:
     """Write ``report.html`` of a run folder (or to ``out``)."""
-    from wdn_control.fileio import write_atomic
-    from wdn_control.records.run import read_run
-
     run = read_run(run_dir)
     target = Path(out) if out else Path(run_dir) / "report.html"
-    return write_atomic(target, render_report(run, unit=unit, gate=gate or run.get("gate")))
+    return write_atomic(target, render_report(run, unit=unit))
 
 
 __all__ = ["render_report", "write_report"]

@@ -1,0 +1,36 @@
+"""The nightly safety gate: may tonight's rules replace the deployed ones?"""
+
+from __future__ import annotations
+
+from wdn_control.records.run import GateRecord, RunRecord
+
+
+def gate(run: RunRecord, margin: float, run_id: int | None = None) -> GateRecord:
+    """Feasible on every scenario, and cheaper than the baseline by at least ``margin``.
+
+    Parameters
+    ----------
+    run : the night's run record.
+    margin : fraction of the baseline cost the new rules must save (0.02 = 2 %).
+    run_id : the store's id of the run, kept in the verdict.
+    """
+    base, best, cur = run.baseline, run.best, run.currency
+    if best is None:
+        return GateRecord(False, "kept the deployed rules: no candidate was feasible on every "
+                                 "scenario", run_id)
+    if not best.feasible:  # pragma: no cover - best is chosen among feasible ones
+        return GateRecord(False, "kept the deployed rules: the best candidate is not feasible", run_id)
+    n = len(best.per_scenario)
+    if not base.feasible:
+        return GateRecord(True, f"published: the baseline ({base.label}) is unsafe on tonight's "
+                                f"scenarios and the new rules are safe on all {n}; "
+                                f"{best.cost:.2f} {cur}/day", run_id)
+    need = base.cost * (1.0 - margin)
+    if best.cost <= need:
+        return GateRecord(True, f"published: {best.cost:.2f} {cur}/day against {base.cost:.2f} for "
+                                f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day, "
+                                f"{100 * (base.cost - best.cost) / base.cost:.1f} %), safe on all "
+                                f"{n} scenarios", run_id)
+    return GateRecord(False, f"kept the deployed rules: the best candidate costs {best.cost:.2f} "
+                             f"{cur}/day, not below the {base.label} ({base.cost:.2f}) by the "
+                             f"required {100 * margin:.1f} %", run_id)
