@@ -13,9 +13,10 @@ import pytest
 from conftest import DEMO
 
 from wdn_control.errors import InputError
+from wdn_control.model.config import DemandColumn
 from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import read_history
-from wdn_control.scenarios.select import ColumnMap, build_scenarios
+from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import aggregate
 
@@ -129,7 +130,7 @@ def test_sample_history_report(demo_site):
 def test_weights_and_mapping(demo_site, select, n):
     d = demo_site.cfg.demand
     pr = read_history(d.history, d.timestamp, ["residential_gpm"], d.timezone, 3600)
-    m = [ColumnMap("residential_gpm", ("1",))]
+    m = [DemandColumn("residential_gpm", ("1",))]
     sc = build_scenarios(pr, m, demo_site.info.patterns, select, 28, n)
     assert len(sc) == n and sum(s.weight for s in sc) == pytest.approx(1.0)
     assert len({s.name for s in sc}) == n
@@ -146,7 +147,7 @@ def test_weights_and_mapping(demo_site, select, n):
 def three(demo_site):
     d = demo_site.cfg.demand
     pr = read_history(d.history, d.timestamp, ["residential_gpm"], d.timezone, 3600)
-    return build_scenarios(pr, [ColumnMap("residential_gpm", ("1",))], demo_site.info.patterns,
+    return build_scenarios(pr, [DemandColumn("residential_gpm", ("1",))], demo_site.info.patterns,
                            "representative", 28, 3)
 
 

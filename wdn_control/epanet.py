@@ -166,46 +166,13 @@ class Project:
         self._check(_LIB.EN_getlinkindex(self._h, link_id.encode(), ctypes.byref(self._i)))
         return self._i.value
 
-    def node_id(self, index: int) -> str:
-        buf = ctypes.create_string_buffer(64)
-        self._check(_LIB.EN_getnodeid(self._h, index, buf))
-        return buf.value.decode()
-
-    def link_id(self, index: int) -> str:
-        buf = ctypes.create_string_buffer(64)
-        self._check(_LIB.EN_getlinkid(self._h, index, buf))
-        return buf.value.decode()
-
-    def node_type(self, index: int) -> int:
-        self._check(_LIB.EN_getnodetype(self._h, index, ctypes.byref(self._i)))
-        return self._i.value
-
     def node_value(self, index: int, prop: int) -> float:
         self._check(_LIB.EN_getnodevalue(self._h, index, prop, ctypes.byref(self._d)))
         return self._d.value
 
-    def link_value(self, index: int, prop: int) -> float:
-        self._check(_LIB.EN_getlinkvalue(self._h, index, prop, ctypes.byref(self._d)))
-        return self._d.value
-
-    def node_values(self, prop: int, out: np.ndarray) -> np.ndarray:
-        """Fill ``out`` (float64, one per node, 0-based) with a node property."""
-        assert out.dtype == np.float64 and out.flags.c_contiguous and out.size >= self.count(NODECOUNT)
-        self._check(_LIB.EN_getnodevalues(self._h, prop, out.ctypes.data))
-        return out
-
-    def link_values(self, prop: int, out: np.ndarray) -> np.ndarray:
-        """Fill ``out`` (float64, one per link, 0-based) with a link property."""
-        assert out.dtype == np.float64 and out.flags.c_contiguous and out.size >= self.count(LINKCOUNT)
-        self._check(_LIB.EN_getlinkvalues(self._h, prop, out.ctypes.data))
-        return out
-
     def time_param(self, what: int) -> int:
         self._check(_LIB.EN_gettimeparam(self._h, what, ctypes.byref(self._l)))
         return int(self._l.value)
-
-    def set_time_param(self, what: int, value: int) -> None:
-        self._check(_LIB.EN_settimeparam(self._h, what, int(value)))
 
     def pattern_index(self, pattern_id: str) -> int:
         self._check(_LIB.EN_getpatternindex(self._h, pattern_id.encode(), ctypes.byref(self._i)))

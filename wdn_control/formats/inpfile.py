@@ -59,8 +59,7 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     if patterns:
         for pid, mult in patterns.items():
             wn.get_pattern(pid).multipliers = list(mult)
-    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
-    prices = cfg.tariff.pattern(info.pattern_step_s, start)
+    prices = cfg.tariff.pattern(info.pattern_step_s, info.pattern_zero_clock_s)
     if TARIFF_PATTERN in wn.pattern_name_list:
         wn.remove_pattern(TARIFF_PATTERN)
     wn.add_pattern(TARIFF_PATTERN, list(prices))

@@ -16,6 +16,7 @@ import wntr
 from wdn_control import epanet
 from wdn_control.errors import ConfigError, NetworkError
 from wdn_control.model.config import PumpControl, SiteConfig
+from wdn_control.model.tariff import DAY_S
 
 US_UNITS = {"CFS", "GPM", "MGD", "IMGD", "AFD"}
 
@@ -70,6 +71,11 @@ class NetworkInfo:
     patterns: dict[str, float]  # pattern id -> mean multiplier
     demand_junctions: tuple[str, ...]
     controls: tuple[ControlInfo, ...]
+
+    @property
+    def pattern_zero_clock_s(self) -> int:
+        """Clock time (s after midnight) of pattern period 0: where a price pattern starts."""
+        return (self.start_clock_s - self.pattern_start_s) % DAY_S
 
     @property
     def pressure_unit(self) -> str:
@@ -216,10 +222,7 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
                     raise ConfigError(cfg.path, f"demand.columns[{i}].patterns",
                                       f"unknown pattern {pid!r} in {info.path.name}; patterns "
                                       f"are: {', '.join(sorted(info.patterns))}")
-    from wdn_control.model.tariff import DAY_S
-
-    start = (info.start_clock_s - info.pattern_start_s) % DAY_S  # clock time of pattern period 0
-    if not cfg.tariff.representable(info.pattern_step_s, start):
+    if not cfg.tariff.representable(info.pattern_step_s, info.pattern_zero_clock_s):
         raise ConfigError(cfg.path, "tariff",
                           f"price changes must fall on the network's pattern step "
                           f"({info.pattern_step_s} s) to be written as an EPANET price pattern")

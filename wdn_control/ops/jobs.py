@@ -21,8 +21,10 @@ from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import OptimizerSettings
 from wdn_control.model.demand import REFERENCE
+from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
 from wdn_control.ops.execution import make_executor
+from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal
 from wdn_control.optimize.loop import (
     Progress,
@@ -239,8 +241,6 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
                     on_eval: Progress | None = None, stop: StopSignal | None = None) -> OptimizeOutcome:
     """``wdn-control optimize``: a run journalled in ``out_dir/evaluations.jsonl``, then its
     folder written (run.json, the exports when something feasible was found, report.html)."""
-    from wdn_control.model.problem import ThresholdSpace
-    from wdn_control.ops.publish import write_run_folder
 
     folder = Path(out_dir)
     journal = JsonlJournal(folder / LOG, ThresholdSpace(site.cfg.pumps).names)

@@ -17,24 +17,16 @@ day closest to its centre, weighted by the cluster's share of days. Weights sum 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from sklearn.cluster import KMeans
 
+from wdn_control.model.config import DemandColumn
 from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import DailyProfiles
 
 
-@dataclass(frozen=True)
-class ColumnMap:
-    """A historian flow column and the demand patterns it drives."""
-
-    column: str
-    patterns: tuple[str, ...]
-
-
-def day_patterns(profiles: DailyProfiles, k: int, mapping: Sequence[ColumnMap],
+def day_patterns(profiles: DailyProfiles, k: int, mapping: Sequence[DemandColumn],
                  inp_means: Mapping[str, float], window: slice) -> dict[str, tuple[float, ...]]:
     """Multipliers of day ``k`` for every mapped pattern."""
     out = {}
@@ -46,7 +38,7 @@ def day_patterns(profiles: DailyProfiles, k: int, mapping: Sequence[ColumnMap],
     return out
 
 
-def build_scenarios(profiles: DailyProfiles, mapping: Sequence[ColumnMap],
+def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
                     inp_means: Mapping[str, float], select: str, window_days: int,
                     n: int, seed: int = 0) -> tuple[DemandScenario, ...]:
     """The scenario set, heaviest (representative) or most recent (recent) first.
