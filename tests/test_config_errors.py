@@ -13,32 +13,32 @@ from wdn_control.errors import ConfigError, NetworkError
 from wdn_control.model.site import load_site
 
 BAD = [
-    ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "site.network", "INP file not found"),
-    ("unknown_pump", (('id = "335"', 'id = "999"'),), "pumps[1].id", "unknown pump '999'"),
-    ("unknown_sensor", (('sensor = "40"', 'sensor = "4000"'),), "pumps[1].sensor", "unknown junction '4000'"),
+    ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "[site] network", "INP file not found"),
+    ("unknown_pump", (('id = "335"', 'id = "999"'),), "[[pumps]][2] id", "unknown pump '999'"),
+    ("unknown_sensor", (('sensor = "40"', 'sensor = "4000"'),), "[[pumps]][2] sensor", "unknown junction '4000'"),
     ("empty_grid", (("lower = { min = 2.0, max = 6.0", "lower = { min = 7.0, max = 6.0"),),
-     "pumps[1].lower.max", "empty grid"),
+     "[[pumps]][2] lower.max", "empty grid"),
     ("lower_above_upper", (("lower = { min = 2.0, max = 6.0", "lower = { min = 9.0, max = 12.0"),),
-     "pumps[1].lower", "entirely at or above the upper grid"),
+     "[[pumps]][2] lower", "entirely at or above the upper grid"),
     ("bad_time", (('start = "19:00", end = "23:00"', 'start = "19:00", end = "25:00"'),),
-     "tariff.blocks[2].end", 'clock time "HH:MM"'),
-    ("unknown_key", (("seed = 1", "seed = 1\nsede = 2"),), "optimizer.sede", "unknown key"),
-    ("bad_type", (("budget = 200", 'budget = "lots"'),), "optimizer.budget", "expected an integer"),
-    ("bad_acq", (('acquisition = "ei"', 'acquisition = "ucb"'),), "optimizer.acquisition", "one of ei, aei, lcb"),
-    ("bad_local", (("seed = 1", "seed = 1\nlocal_points = -5"),), "optimizer.local_points",
+     "[tariff] blocks[3].end", 'clock time "HH:MM"'),
+    ("unknown_key", (("seed = 1", "seed = 1\nsede = 2"),), "[optimizer] sede", "unknown key"),
+    ("bad_type", (("budget = 200", 'budget = "lots"'),), "[optimizer] budget", "expected an integer"),
+    ("bad_acq", (('acquisition = "ei"', 'acquisition = "ucb"'),), "[optimizer] acquisition", "one of ei, aei, lcb"),
+    ("bad_local", (("seed = 1", "seed = 1\nlocal_points = -5"),), "[optimizer] local_points",
      "expected an integer >= 0"),
-    ("bad_step", (("step = 0.1 }\n\n# Pump 335", "step = 0.3 }\n\n# Pump 335"),), "pumps[0].upper.step",
+    ("bad_step", (("step = 0.1 }\n\n# Pump 335", "step = 0.3 }\n\n# Pump 335"),), "[[pumps]][1] upper.step",
      "divides max - min"),
-    ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "tariff.blocks",
+    ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "[tariff] blocks",
      "without gaps"),
-    ("bypass", (('bypass = ["330"]', 'bypass = ["331x"]'),), "pumps[1].bypass", "unknown link"),
-    ("demand_pattern", (('patterns = ["1"]', 'patterns = ["99"]'),), "demand.columns[0].patterns",
+    ("bypass", (('bypass = ["330"]', 'bypass = ["331x"]'),), "[[pumps]][2] bypass", "unknown link"),
+    ("demand_pattern", (('patterns = ["1"]', 'patterns = ["99"]'),), "[demand] columns[1].patterns",
      "unknown pattern '99'"),
-    ("demand_tz", (('timezone = "Europe/Rome"', 'timezone = "Mars/Olympus"'),), "demand.timezone",
+    ("demand_tz", (('timezone = "Europe/Rome"', 'timezone = "Mars/Olympus"'),), "[demand] timezone",
      "unknown time zone"),
-    ("demand_objective", (('objective = "mean"', 'objective = "cvar:1.5"'),), "demand.objective",
+    ("demand_objective", (('objective = "mean"', 'objective = "cvar:1.5"'),), "[demand] objective",
      "cvar:ALPHA"),
-    ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "demand.history", "history file not found"),
+    ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "[demand] history", "history file not found"),
 ]
 
 
@@ -49,7 +49,7 @@ def test_config_mistakes(tmp_path, name, edits, key, expect):
     with pytest.raises(ConfigError) as ei:
         load_site(p)
     msg = str(ei.value)
-    assert str(p) in msg and f"[{key}]" in msg and expect in msg, msg
+    assert str(p) in msg and f"{key}:" in msg and expect in msg, msg
 
 
 def test_missing_config_file(tmp_path):
@@ -100,7 +100,7 @@ def test_cli_config_error_exit_2_no_traceback(tmp_path):
     r = _cli("evaluate", "--config", str(p))
     assert r.returncode == 2
     assert "Traceback" not in r.stderr + r.stdout
-    assert "pumps[1].id" in r.stderr and "unknown pump" in r.stderr
+    assert "[[pumps]][2] id" in r.stderr and "unknown pump" in r.stderr
 
 
 def test_cli_bad_inp_exit_2_no_traceback(tmp_path):

@@ -251,7 +251,7 @@ def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
         time.sleep(0.2)
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=120)
-    assert p.returncode == 0, stderr
+    assert p.returncode == 130, stderr  # interrupted: the shell's convention for SIGINT
     assert "Traceback" not in stderr
     run = json.loads((out / "run.json").read_text())
     n = len(log.read_text().splitlines())

@@ -21,7 +21,7 @@ err = Console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}", highlight=False, markup=True, soft_wrap=True)
+    err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -151,6 +151,8 @@ def optimize(
     from wdn_control.cli.render import render_run
 
     render_run(out, outcome)
+    if outcome.stopped == "interrupted":
+        raise typer.Exit(130)
 
 
 @app.command()

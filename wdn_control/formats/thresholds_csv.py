@@ -1,11 +1,14 @@
 """Read thresholds that a user or an operator hands in as CSV.
 
 Two shapes are accepted: ``pump, period, on_below_m, off_above_m`` (metres), or the
-SCADA export itself (``pump_id, period, switch_on_below, switch_off_above, unit``).
+SCADA export itself (``pump_id, period, switch_on_below, switch_off_above, unit``). The
+separator is detected (``,``, ``;``, tab), decimal commas are accepted; a pump and period
+given twice with different values is refused.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +17,17 @@ from wdn_control.errors import InputError
 from wdn_control.fileio import read_csv_text
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.units import FACTORS_M, to_metres
+
+
+def _number(text: str) -> float:
+    """A number as written, with a decimal comma accepted (``12,5`` from a ``;`` file)."""
+    t = str(text).strip()
+    if re.fullmatch(r"[-+]?\d+,\d+", t):
+        t = t.replace(",", ".")
+    v = float(t)
+    if not np.isfinite(v):
+        raise ValueError(t)
+    return v
 
 
 def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
@@ -25,7 +39,7 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
         naming the file, the row (1 = first data row) and the column.
     """
     path = Path(path)
-    df = read_csv_text(path, "thresholds file")
+    df = read_csv_text(path, "thresholds file", sep=None)
     cols = {c.strip().lower(): c for c in df.columns}
     pump_c = cols.get("pump") or cols.get("pump_id")
     period_c = cols.get("period")
@@ -40,6 +54,7 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
                          "pump, period, on_below_m, off_above_m (or the SCADA export's columns)")
     x = np.full(space.dim, np.nan)
     index = {(q.pump, q.period.name): j for j, q in enumerate(space.pairs)}
+    seen: dict[tuple[str, str], int] = {}
     for row, rec in enumerate(df.to_dict("records"), start=1):
         key = (rec[pump_c].strip(), rec[period_c].strip())
         if key not in index:
@@ -51,12 +66,21 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
             raise InputError(f"{path}: row {row}, column {unit_c}: unknown unit {unit!r}; "
                              f"expected one of {', '.join(FACTORS_M)}")
         j = index[key]
-        for col, k in ((on_c, j), (off_c, j + space.tau)):
+        pair = []
+        for col in (on_c, off_c):
             try:
-                x[k] = to_metres(float(rec[col]), unit)
+                pair.append(to_metres(_number(rec[col]), unit))
             except ValueError:
                 raise InputError(f"{path}: row {row}, column {col}: expected a number, "
                                  f"got {rec[col]!r}") from None
+        if key in seen:  # a repeated row is harmless only when it says the same
+            if not np.allclose(pair, [x[j], x[j + space.tau]], rtol=0, atol=1e-9):
+                raise InputError(f"{path}: rows {seen[key]} and {row}: two different "
+                                 f"thresholds for {key[0]}/{key[1]}; expected one row per "
+                                 "controlled pump and period")
+            continue
+        seen[key] = row
+        x[j], x[j + space.tau] = pair
         if not x[j] < x[j + space.tau]:
             raise InputError(f"{path}: row {row}: {on_c} ({rec[on_c]}) must be below "
                              f"{off_c} ({rec[off_c]})")

@@ -7,6 +7,7 @@ and what was expected. Ids of pumps and nodes are checked against the network by
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import re
 import tomllib
@@ -142,6 +143,12 @@ class DemandSettings:
     objective: str = "mean"  # | "worst" | "cvar:ALPHA"
     max_gap_hours: float = 2.0
     spike_factor: float = 4.0
+    delimiter: str | None = None  # None: detected from the header line
+    decimal: str | None = None  # None: detected from the values ("." or ",")
+    thousands: str | None = None  # None: detected ("1.234,5" or "1,234.5")
+    date_format: str | None = None  # strftime; None: ISO 8601 (or dayfirst)
+    dayfirst: bool = False
+    na_values: tuple[str, ...] = ()  # missing-value tokens beyond the built-in ones
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,7 @@ class _Reader:
     def check_keys(self, allowed: set[str]) -> None:
         for k in self.table:
             if k not in allowed:
-                raise self.fail(k, f"unknown key; expected one of: {', '.join(sorted(allowed))}")
+                raise self.fail(k, f"unknown key `{k}`; {did_you_mean(k, allowed)}")
 
     def get(self, k: str, kind: type | tuple[type, ...], default: Any = ..., *,
             what: str = "") -> Any:
@@ -279,6 +286,17 @@ class _Reader:
         if not isinstance(v, dict):
             raise self.fail(k, f"expected a table, got {v!r}")
         return _Reader(self.path, v, self.key(k))
+
+
+def did_you_mean(name: str, valid: set[str], fmt: Any = None) -> str:
+    """``did you mean `budget`?`` (difflib's nearest valid name), or the valid names."""
+    fmt = fmt or (lambda v: f"`{v}`")
+    near = difflib.get_close_matches(name, sorted(valid), n=1, cutoff=0.6)
+    if not near:
+        near = [v for v in sorted(valid) if v.lower() == name.lower()]
+    if near:
+        return f"did you mean {fmt(near[0])}?"
+    return "expected one of: " + ", ".join(fmt(v) for v in sorted(valid))
 
 
 def _kind_name(kind: type | tuple[type, ...]) -> str:
@@ -438,7 +456,8 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
         return None
     d = DemandSettings(Path("."), ())
     r.check_keys({"history", "columns", "timestamp", "timezone", "select", "window_days",
-                  "scenarios", "objective", "max_gap_hours", "spike_factor"})
+                  "scenarios", "objective", "max_gap_hours", "spike_factor", "delimiter",
+                  "decimal", "thousands", "date_format", "dayfirst", "na_values"})
     hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
     if not hist.is_file():
         raise r.fail("history", f"history file not found: {hist}")
@@ -464,13 +483,51 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
             alpha = None
         if alpha is None or not 0.0 <= alpha < 1.0:
             raise r.fail("objective", f'expected "mean", "worst" or "cvar:ALPHA" with 0 <= ALPHA < 1, got {obj!r}')
+    fmt = _csv_format(r)
     return DemandSettings(
+        **fmt,
         history=hist, columns=tuple(cols), timestamp=r.get("timestamp", str, d.timestamp),
         timezone=tz, select=r.choice("select", ("representative", "recent"), d.select),
         window_days=r.integer("window_days", d.window_days, lo=1),
         scenarios=r.integer("scenarios", d.scenarios, lo=1), objective=obj,
         max_gap_hours=r.number("max_gap_hours", d.max_gap_hours, lo=0.0),
         spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True))
+
+
+DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab", "|": "vertical bar"}
+
+
+def _csv_format(r: _Reader) -> dict[str, Any]:
+    """How the history CSV is written: separator, decimal mark, thousands, dates, missing."""
+    delim = r.get("delimiter", str, None, what='a separator: ",", ";", "\\t" or "|"')
+    if delim is not None and delim not in DELIMITERS:
+        raise r.fail("delimiter", f'expected one of ",", ";", "\\t" (tab) or "|", got {delim!r}')
+    dec = r.get("decimal", str, None, what='"." or ","')
+    if dec is not None and dec not in (".", ","):
+        raise r.fail("decimal", f'expected "." or ",", got {dec!r}')
+    if dec is not None and dec == delim:
+        raise r.fail("decimal", f"the decimal mark {dec!r} is also the separator; expected "
+                                "different characters")
+    th = r.get("thousands", str, None, what='a thousands separator: ".", ",", " ", "\'" or ""')
+    if th is not None and th not in (".", ",", " ", "'", ""):
+        raise r.fail("thousands", f"expected \".\", \",\", \" \", \"'\" or \"\" (none), got {th!r}")
+    if th and th in (dec, delim):
+        raise r.fail("thousands", f"the thousands separator {th!r} is also the "
+                                  f"{'decimal mark' if th == dec else 'separator'}; expected "
+                                  "different characters")
+    date_format = r.get("date_format", str, None, what='a strftime format such as "%d/%m/%Y %H:%M"')
+    if date_format is not None and "%" not in date_format:
+        raise r.fail("date_format", f'expected a strftime format such as "%d/%m/%Y %H:%M", '
+                                    f"got {date_format!r}")
+    dayfirst = r.get("dayfirst", bool, False)
+    if date_format is not None and dayfirst:
+        raise r.fail("dayfirst", "give date_format or dayfirst = true, not both "
+                                 "(date_format already says where the day is)")
+    na = r.get("na_values", list, [], what="a list of strings")
+    if not all(isinstance(v, str) for v in na):
+        raise r.fail("na_values", f"expected a list of strings (tokens that mean 'no value'), got {na!r}")
+    return dict(delimiter=delim, decimal=dec, thousands=th, date_format=date_format,
+                dayfirst=dayfirst, na_values=tuple(na))
 
 
 def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
@@ -511,6 +568,19 @@ def _execution(r: _Reader) -> ExecutionSettings:
                              batch=r.integer("batch", d.batch, lo=0))
 
 
+def _check_sections(path: Path, data: dict[str, Any]) -> None:
+    """Top-level tables: an unknown one is named, with the nearest valid name."""
+    def shown(k: str, v: Any = None) -> str:
+        if k == "pumps" or (isinstance(v, list) and v and all(isinstance(x, dict) for x in v)):
+            return f"[[{k}]]"
+        return f"[{k}]" if (v is None or isinstance(v, dict)) else f"`{k}`"
+    for k, v in data.items():
+        if k not in SECTIONS:
+            what = "table" if shown(k, v).startswith("[") else "top-level key"
+            raise ConfigError(path, "-", f"unknown {what} {shown(k, v)}; "
+                                         f"{did_you_mean(k, SECTIONS, shown)}")
+
+
 SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly",
             "execution"}
 
@@ -539,7 +609,10 @@ def load_config(path: str | Path) -> SiteConfig:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, "-", f"not valid TOML: {exc}") from None
     root = _Reader(path, data, "")
-    root.check_keys(SECTIONS)
+    _check_sections(path, data)
+    if "site" not in data:
+        raise ConfigError(path, "site", "missing table; expected [site] with name and network "
+                                        "(the INP file, relative to this file)")
     site = root.sub("site", required=True)
     site.check_keys({"name", "network", "currency"})
     name = site.get("name", str)
@@ -561,6 +634,13 @@ def load_config(path: str | Path) -> SiteConfig:
     ids = [p.pump for p in pumps]
     if len(set(ids)) != len(ids):
         raise root.fail("pumps", f"each pump may be listed once, got {ids}")
+    for i, p in enumerate(pumps):
+        for b in p.bypass:  # its rules would open and close the same link
+            if b in ids:
+                raise root.fail(f"pumps[{i}].bypass",
+                                f"{b!r} is {'the pump itself' if b == p.pump else 'a controlled pump'}; "
+                                "expected the links (pipes, valves) that the pump's rules switch "
+                                "the other way, such as a bypass pipe")
     opt = _optimizer(root.sub("optimizer"))
     ex = root.sub("export")
     ex.check_keys({"scada_pressure_unit"})

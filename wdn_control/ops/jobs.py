@@ -27,12 +27,11 @@ def site_profiles(site: Site):
     profiles : DailyProfiles
     mapping : list of ColumnMap
     """
-    from wdn_control.scenarios.history import read_history
+    from wdn_control.scenarios.history import read_site_history
     from wdn_control.scenarios.select import ColumnMap
 
     d = site.cfg.demand
-    prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
-                        site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
+    prof = read_site_history(d, site.info.pattern_step_s)
     return prof, [ColumnMap(c.column, c.patterns) for c in d.columns]
 
 
@@ -57,7 +56,8 @@ def site_scenarios(site: Site, before: str | None = None):
     if not prof.dates:
         raise InputError(f"{d.history}: no day survived cleaning; see the report of "
                          "'wdn-control scenarios'")
-    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios)
+    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios,
+                         config=site.cfg.path)
     return sc, prof.report, d.objective
 
 
@@ -158,6 +158,10 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                 acquisition=o.acquisition if acquisition is None else acquisition,
                 mode=o.mode if mode is None else mode, seed=o.seed if seed is None else seed)
     folder = Path(out_dir)
+    if resume:
+        from wdn_control.records.resume import check_resume
+        check_resume(folder, config_hash=site.cfg.config_hash, seed=o.seed, mode=o.mode,
+                     acquisition=o.acquisition)
     folder.mkdir(parents=True, exist_ok=True)
     with make_evaluator(site, before) as ev:
         # the current control calibrates the limits; its trace is needed only when it is

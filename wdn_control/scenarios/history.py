@@ -2,10 +2,13 @@
 
 Steps, in order (each counted in the cleaning report):
 
-1. read the CSV; the timestamp column is parsed as given: with a UTC offset it is
-   converted to the site's time zone, without one it is local time in the site's zone
-   (the repeated hour of a fall-back day is told apart by order, the missing hour of a
-   spring-forward day cannot occur);
+1. read the CSV: the separator (``,``, ``;``, tab, ``|``), the decimal mark and the
+   thousands separator are detected unless ``[demand]`` sets them; missing-value tokens
+   (:data:`NA_TOKENS` and ``na_values``) are empty values; the timestamp column is ISO
+   8601 unless ``date_format`` (strftime) or ``dayfirst`` says otherwise; with a UTC
+   offset it is converted to the site's time zone, without one it is local time in the
+   site's zone (the repeated hour of a fall-back day is told apart by order, the missing
+   hour of a spring-forward day cannot occur);
 2. duplicated timestamps: the first value is kept;
 3. NaN, negative values and spikes (above ``spike_factor`` x the column's median over
    the whole file) are removed;
@@ -18,6 +21,8 @@ Steps, in order (each counted in the cleaning report):
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,7 +30,11 @@ import numpy as np
 import pandas as pd
 
 from wdn_control.errors import InputError
-from wdn_control.fileio import read_csv_text
+from wdn_control.fileio import detect_delimiter, read_csv_text
+from wdn_control.model.config import DELIMITERS, DemandSettings
+
+# tokens a historian writes for "no value" (compared case-insensitively, after stripping)
+NA_TOKENS = ("", "n/a", "#n/a", "na", "-", "--", "null", "nan", "none")
 
 
 @dataclass(frozen=True)
@@ -49,6 +58,7 @@ class CleaningReport:
     spikes: int
     interpolated_steps: int
     days: tuple[DayNote, ...]
+    format: str = ""  # how the file was read: separator, decimal mark, dates
 
     @property
     def kept(self) -> tuple[str, ...]:
@@ -74,9 +84,28 @@ class DailyProfiles:
                              self.report)
 
 
+@dataclass(frozen=True)
+class CsvFormat:
+    """How a historian CSV is written (None: detected)."""
+
+    delimiter: str | None = None
+    decimal: str | None = None
+    thousands: str | None = None
+    date_format: str | None = None
+    dayfirst: bool = False
+    na_values: tuple[str, ...] = ()
+
+
+def read_site_history(d: DemandSettings, step_s: int) -> "DailyProfiles":
+    """The site's history as its ``[demand]`` table describes it."""
+    fmt = CsvFormat(d.delimiter, d.decimal, d.thousands, d.date_format, d.dayfirst, d.na_values)
+    return read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
+                        step_s, d.max_gap_hours, d.spike_factor, fmt=fmt)
+
+
 def read_history(path: str | Path, timestamp: str, columns: list[str], timezone: str,
                  step_s: int, max_gap_hours: float = 2.0,
-                 spike_factor: float = 4.0) -> DailyProfiles:
+                 spike_factor: float = 4.0, fmt: CsvFormat | None = None) -> DailyProfiles:
     """Read and clean a historian export.
 
     Parameters
@@ -88,31 +117,36 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
     step_s : the network's pattern step, s (a divisor of 24 h).
     max_gap_hours : longest gap that is interpolated.
     spike_factor : a value above this multiple of the column's median is a spike.
+    fmt : separator, decimal mark, thousands, date format, missing-value tokens.
 
     Raises
     ------
     InputError
-        naming the file, the row (1 = first data row) and the column.
+        naming the file, the row (1 = first data row), the column and the ``[demand]``
+        key that fixes it.
     """
     path = Path(path)
-    raw = read_csv_text(path, "history file")
+    fmt = fmt or CsvFormat()
+    sep = fmt.delimiter or detect_delimiter(path)
+    raw = read_csv_text(path, "history file", sep=sep)
     for c in [timestamp, *columns]:
         if c not in raw.columns:
-            raise InputError(f"{path}: missing column {c!r}; the file has: {', '.join(raw.columns)}")
-    ts = _timestamps(path, raw[timestamp], timezone)
+            raise InputError(_missing_column(path, c, raw.columns, sep, fmt.delimiter is not None))
+    na = {t.lower() for t in NA_TOKENS} | {t.strip().lower() for t in fmt.na_values}
+    texts = {c: raw[c].str.strip() for c in columns}
+    dec, th = _number_format(path, texts, na, fmt, sep)
+    ts = _timestamps(path, raw[timestamp], timezone, fmt)
     data = pd.DataFrame(index=ts)
     n_missing = n_neg = 0
     for c in columns:
-        text = raw[c].str.strip()
-        v = pd.to_numeric(text.replace("", np.nan), errors="coerce")
-        bad = v.isna() & (text != "") & ~text.str.lower().isin(["nan", "na", "null"])
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0]) + 1
-            raise InputError(f"{path}: row {row}, column {c!r}: expected a number, got "
-                             f"{raw[c].iloc[row - 1]!r}")
+        v = _numbers(path, c, texts[c], na, dec, th)
         data[c] = v.to_numpy()
         n_missing += int(v.isna().sum())
         n_neg += int((v < 0).sum())
+    described = (f"separator {DELIMITERS.get(sep, repr(sep))} ({sep!r}), decimal mark {dec!r}"
+                 + (f", thousands {th!r}" if th else "")
+                 + (f", dates {fmt.date_format}" if fmt.date_format
+                    else ", dates day first" if fmt.dayfirst else ", dates ISO 8601"))
     dup = data.index.duplicated(keep="first")
     data = data[~dup].sort_index()
     data = data.where(data >= 0)
@@ -154,7 +188,7 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
         for c in columns:
             vals[c].append(block[c].to_numpy())
     report = CleaningReport(str(path), len(raw), int(dup.sum()), n_missing, n_neg, spikes,
-                            interpolated, tuple(notes))
+                            interpolated, tuple(notes), described)
     values = {c: np.array(v).reshape(len(keep_dates), per_day) for c, v in vals.items()}
     return DailyProfiles(tuple(keep_dates), step_s, values, report)
 
@@ -187,29 +221,119 @@ def _longest_run(mask: np.ndarray) -> int:
     return best
 
 
-def _timestamps(path: Path, col: pd.Series, timezone: str) -> pd.DatetimeIndex:
+def _missing_column(path: Path, col: str, have: Sequence[str], sep: str, sep_set: bool) -> str:
+    msg = f"{path}: missing column {col!r}; the file has: {', '.join(map(repr, have))}"
+    if len(have) == 1:
+        other = [s for s in DELIMITERS if s != sep and s in have[0]]
+        if other:
+            return (msg + f"; its header looks separated by {other[0]!r}: set "
+                    f"[demand] delimiter = {other[0]!r}" + ("" if sep_set else " (not detected)"))
+    return msg + "; set [demand] timestamp or the columns' column to the file's names"
+
+
+_DEC_COMMA = re.compile(r"^[-+]?\d+,\d+$")
+_DEC_DOT = re.compile(r"^[-+]?\d*\.\d+$")
+_GROUPED = {(".", ","): re.compile(r"^[-+]?\d{1,3}(?:,\d{3})+(?:\.\d*)?$"),
+            (",", "."): re.compile(r"^[-+]?\d{1,3}(?:\.\d{3})+(?:,\d*)?$")}
+
+
+def _number_format(path: Path, texts: dict[str, pd.Series], na: set[str], fmt: CsvFormat,
+                   sep: str) -> tuple[str, str]:
+    """The decimal mark and thousands separator: as set, or from the values.
+
+    A value with both marks (``1.234,5``) says which is which; otherwise a comma with
+    digits on both sides and no dot anywhere is a decimal comma (a ``;`` export).
+    """
+    vals = pd.concat(list(texts.values()))
+    vals = vals[~vals.str.lower().isin(na)]
+    dec = fmt.decimal
+    if dec is None:
+        both = vals[vals.str.contains(".", regex=False) & vals.str.contains(",", regex=False)]
+        if len(both):
+            v = both.iloc[0]
+            dec = "," if v.rfind(",") > v.rfind(".") else "."
+        elif sep != "," and vals.str.match(_DEC_COMMA).any() and not vals.str.contains(".", regex=False).any():
+            dec = ","
+        else:
+            dec = "."
+    th = fmt.thousands
+    if th is None:
+        other = "," if dec == "." else "."
+        th = other if vals.str.match(_GROUPED[(dec, other)]).any() and sep != other else ""
+    return dec, th
+
+
+def _numbers(path: Path, col: str, text: pd.Series, na: set[str], dec: str, th: str) -> pd.Series:
+    """Flow values: missing tokens -> NaN, thousands removed, decimal mark -> '.'."""
+    missing = text.str.lower().isin(na)
+    t = text.where(~missing, "")
+    if th:
+        t = t.str.replace(th, "", regex=False)
+    if dec != ".":
+        t = t.str.replace(".", "\x00", regex=False).str.replace(dec, ".", regex=False)
+    v = pd.to_numeric(t.replace("", np.nan), errors="coerce")
+    bad = v.isna() & ~missing
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0]) + 1
+        got = text.iloc[row - 1]
+        hint = (f"decimal mark {dec!r}" + (f", thousands {th!r}" if th else "")
+                + "; set [demand] decimal / thousands, or add the token to [demand] na_values")
+        raise InputError(f"{path}: row {row}, column {col!r}: expected a number ({hint}), "
+                         f"got {got!r}")
+    return v
+
+
+_ISO_HELP = ('expected ISO 8601 (2026-03-29 02:00); set [demand] date_format to the file\'s '
+             'format (strftime, e.g. "%d/%m/%Y %H:%M") or dayfirst = true')
+
+
+def _timestamps(path: Path, col: pd.Series, timezone: str,
+                fmt: CsvFormat | None = None) -> pd.DatetimeIndex:
     """Parse a timestamp column; local times without offsets are in ``timezone``."""
+    fmt = fmt or CsvFormat()
     s = col.str.strip()
     has_offset = s.str.contains(r"(?:Z|[+-]\d\d:?\d\d)$", regex=True)
     if has_offset.any() and not has_offset.all():
         row = int(np.flatnonzero(~has_offset.to_numpy())[0]) + 1
         raise InputError(f"{path}: row {row}, column {col.name!r}: some timestamps carry a UTC "
                          "offset and some do not; expected one convention for the whole file")
+    offsets = bool(has_offset.all()) and len(s) > 0
+    if fmt.date_format:
+        form, help_ = fmt.date_format, (f"expected [demand] date_format = {fmt.date_format!r}; "
+                                        "set it to the file's format (strftime)")
+    elif fmt.dayfirst:
+        first = s.iloc[0] if len(s) else ""
+        form = pd.tseries.api.guess_datetime_format(first, dayfirst=True)
+        help_ = ('expected a day-first date such as 29/03/2026 02:00 ([demand] dayfirst = true); '
+                 'set [demand] date_format to the file\'s format (strftime)')
+        if form is None:
+            raise InputError(f"{path}: row 1, column {col.name!r}: cannot read the timestamp "
+                             f"{first!r}; {help_}")
+    else:
+        form, help_ = "ISO8601", _ISO_HELP
     try:
-        if has_offset.all():
-            ts = pd.to_datetime(s, utc=True, format="ISO8601")
-        else:
-            naive = pd.to_datetime(s, format="ISO8601")
-            ts = naive.dt.tz_localize(timezone, ambiguous="infer", nonexistent="NaT")
-    except (ValueError, TypeError) as exc:
-        for i, v in enumerate(s, 1):
-            try:
-                pd.Timestamp(v)
-            except (ValueError, TypeError):
-                raise InputError(f"{path}: row {i}, column {col.name!r}: cannot read the "
-                                 f"timestamp {v!r}; expected ISO 8601 (2026-03-29 02:00)") from None
-        raise InputError(f"{path}: column {col.name!r}: timestamps do not fit time zone "
-                         f"{timezone}: {exc}") from None
+        parsed = pd.to_datetime(s, format=form, errors="coerce", utc=offsets)
+    except (ValueError, TypeError):  # a format pandas cannot use at all
+        raise InputError(f"{path}: column {col.name!r}: cannot read timestamps with the format "
+                         f"{form!r}; {help_}") from None
+    bad = parsed.isna()
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0]) + 1
+        raise InputError(f"{path}: row {row}, column {col.name!r}: cannot read the timestamp "
+                         f"{s.iloc[row - 1]!r}; {help_}")
+    if offsets:
+        return pd.DatetimeIndex(parsed)
+    if parsed.dt.tz is not None:  # a %z format on a file the regex did not flag
+        return pd.DatetimeIndex(parsed.dt.tz_convert("UTC"))
+    try:
+        ts = parsed.dt.tz_localize(timezone, ambiguous="infer", nonexistent="NaT")
+    except (ValueError, TypeError):
+        amb = parsed.dt.tz_localize(timezone, ambiguous="NaT", nonexistent="NaT").isna()
+        row = int(np.flatnonzero(amb.to_numpy())[0]) + 1 if amb.any() else 1
+        raise InputError(f"{path}: row {row}, column {col.name!r}: {s.iloc[row - 1]!r} occurs "
+                         f"twice in time zone {timezone} (clock change) and the order of the "
+                         "rows does not tell which is which; expected the fall-back hour's "
+                         "rows in time order, or timestamps with a UTC offset (+02:00)") from None
     if ts.isna().any():
         row = int(np.flatnonzero(ts.isna().to_numpy())[0]) + 1
         raise InputError(f"{path}: row {row}, column {col.name!r}: {s.iloc[row - 1]!r} does "

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from sklearn.cluster import KMeans
 
+from wdn_control.errors import ConfigError
 from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import DailyProfiles
 
@@ -48,7 +50,8 @@ def day_patterns(profiles: DailyProfiles, k: int, mapping: Sequence[ColumnMap],
 
 def build_scenarios(profiles: DailyProfiles, mapping: Sequence[ColumnMap],
                     inp_means: Mapping[str, float], select: str, window_days: int,
-                    n: int, seed: int = 0) -> tuple[DemandScenario, ...]:
+                    n: int, seed: int = 0,
+                    config: str | Path = "site config") -> tuple[DemandScenario, ...]:
     """The scenario set, heaviest (representative) or most recent (recent) first.
 
     Parameters
@@ -59,6 +62,12 @@ def build_scenarios(profiles: DailyProfiles, mapping: Sequence[ColumnMap],
     select : ``recent`` or ``representative``.
     window_days : how many of the latest kept days to draw from.
     n : scenarios wanted (days for ``recent``, clusters for ``representative``).
+    config : the site config, named when ``n`` asks for more days than there are.
+
+    Raises
+    ------
+    ConfigError
+        ``[demand] scenarios`` above the clean days in the window (never cut silently).
     """
     days = len(profiles.dates)
     if days == 0:
@@ -66,6 +75,12 @@ def build_scenarios(profiles: DailyProfiles, mapping: Sequence[ColumnMap],
     lo = max(0, days - window_days)
     window = slice(lo, days)
     idx = np.arange(lo, days)
+    if n > len(idx):
+        src = profiles.report.file if profiles.report is not None else "the history"
+        raise ConfigError(config, "demand.scenarios",
+                          f"expected at most {len(idx)} (the clean days in the last "
+                          f"window_days = {window_days} days of {src}: {days} clean "
+                          f"day(s) in all), got {n}; lower scenarios or raise window_days")
     if select == "recent":
         pick = idx[-n:][::-1]
         w = np.full(len(pick), 1.0 / len(pick))
