@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wdn_control.formats.rules import clock_text, rules_block
+from wdn_control.formats.rules import clock_text, rule_id, rules_block
 
 
 def test_names(demo_eval):
@@ -43,7 +43,7 @@ def test_clock_text():
 def test_rules_text_night_window(demo_eval):
     sp = demo_eval.space
     text, slots = rules_block(sp, sp.to_set(sp.midpoint()), "LPS")
-    assert "RULE 335_NIGHT_ON\nIF SYSTEM CLOCKTIME >= 11:00 PM\nOR SYSTEM CLOCKTIME < 6:00 AM\n" in text
+    assert f"RULE {rule_id('335', 'night', 'ON')}\nIF SYSTEM CLOCKTIME >= 11:00 PM\nOR SYSTEM CLOCKTIME < 6:00 AM\n" in text
     assert "AND LINK 330 STATUS = OPEN" in text  # the bypass opens when 335 stops
     assert [s.coordinate for s in slots] == list(range(sp.dim))
     assert all(s.premise == 3 for s in slots)

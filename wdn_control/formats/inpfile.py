@@ -10,7 +10,6 @@ the head of ``[RULES]``.
 
 from __future__ import annotations
 
-import re
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -99,7 +98,16 @@ def _energy_report_on(text: str) -> str:
     return head + sep + "\n".join(lines) + "\n" + nxt + tail
 
 
+def comment_text(text: str, limit: int = 60) -> str:
+    """User text made safe for one INP line: no line break or control character (which
+    would start a new line, and so a section), cut to ``limit`` characters."""
+    flat = "".join(ch if ch.isprintable() else " " for ch in str(text))
+    flat = " ".join(flat.split())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
+
+
 def _title(text: str, cfg: SiteConfig, rules: bool) -> str:
     what = "learned threshold rules" if rules else "current control"
-    line = f"wdn-control: site {cfg.name}, {what}, 24 h, tariff in [ENERGY]"
-    return re.sub(r"\[TITLE\]\n", f"[TITLE]\n{line}\n", text, count=1)
+    line = f"wdn-control: site {comment_text(cfg.name)}, {what}, 24 h, tariff in [ENERGY]"
+    head, sep, rest = text.partition("[TITLE]\n")  # plain text: no regex sees user text
+    return head + sep + line + "\n" + rest if sep else text

@@ -2,7 +2,7 @@
 
 Per pump and period two rules carry the paper's hysteresis::
 
-    RULE 335_DAY_ON
+    RULE 335_578394_DAY_ON
     IF SYSTEM CLOCKTIME >= 6:00 AM
     AND SYSTEM CLOCKTIME < 11:00 PM
     AND JUNCTION 40 PRESSURE < 12.8
@@ -49,11 +49,24 @@ def clock_text(s: int) -> str:
     return f"{h12}:{m:02d} {suffix}"
 
 
+HASH_LEN = 6  # hex digits of the stable suffix: 16.7 million values per (pump, period)
+
+
 def rule_id(pump: str, period: str, kind: str) -> str:
-    """A readable rule id within EPANET's 31 characters."""
+    """A rule id within EPANET's 31 characters, unique by construction.
+
+    The readable part (the pump id with characters outside ``[A-Za-z0-9_.-]`` replaced,
+    cut to fit) is followed by a short hash of the exact pump id and period, so pumps
+    ``P<1>`` and ``P(1)``, or two long ids that share their first 20 characters, get
+    different ids: ``P_1__3f9a1c_DAY_ON``. :func:`rules_block` checks for collisions.
+    """
+    import hashlib
+
+    digest = hashlib.sha1(f"{pump}\x00{period}".encode("utf-8")).hexdigest()[:HASH_LEN]
     base = re.sub(r"[^A-Za-z0-9_.-]", "_", pump)
-    tail = f"_{period.upper()}_{kind}"
-    return (base[: MAX_ID - len(tail)] + tail)[:MAX_ID]
+    per = period.upper()[:8]
+    tail = f"_{digest}_{per}_{kind}"
+    return (base[: max(1, MAX_ID - len(tail))] + tail)[:MAX_ID]
 
 
 @lru_cache(maxsize=None)
@@ -122,4 +135,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
             for b in q.bypass:  # a bypass is closed while its pump runs
                 lines.append(f"AND LINK {b} STATUS = {status}")
             lines.append("")
+    ids = [s.rule_id for s in slots]
+    if len(set(ids)) != len(ids):  # EPANET would keep one of two same-named rules
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        raise ValueError(f"rule ids collide: {', '.join(dup)}")
     return "\n".join(lines), tuple(sorted(slots, key=lambda s: s.coordinate))
