@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -13,6 +15,41 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "deployments" / "demo" / "site.toml"
 NET6 = ROOT / "deployments" / "net6" / "site.toml"
 NET3_INP = ROOT / "sample_networks" / "net3" / "Net3.inp"
+
+
+REQUIRE_BROWSER = "WDN_REQUIRE_BROWSER"
+INSTALL_BROWSER = "apt-get install chromium"
+_browser_skips: list[str] = []
+
+
+def find_chromium() -> str | None:
+    """The headless browser: ``WDN_CHROMIUM`` (a name or a path), else chromium on PATH."""
+    wanted = os.environ.get("WDN_CHROMIUM")
+    if wanted:
+        return shutil.which(wanted)
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Chromium for the report tests. Without it they are skipped, saying how to install
+    it, unless ``WDN_REQUIRE_BROWSER=1`` (CI): then a missing browser fails."""
+    exe = find_chromium()
+    if exe is None:
+        why = (f"no Chromium on this machine, so the report is not opened in a browser; "
+               f"install it with `{INSTALL_BROWSER}` (or set WDN_CHROMIUM to its path)")
+        if os.environ.get(REQUIRE_BROWSER) == "1":
+            pytest.fail(f"{REQUIRE_BROWSER}=1 and {why}", pytrace=False)
+        _browser_skips.append(why)
+        pytest.skip(why)
+    return exe
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """Say it at the end, even under -q: the browser tests were skipped, and why."""
+    if _browser_skips:
+        terminalreporter.write_line(f"browser tests skipped ({len(_browser_skips)} test(s) "
+                                    f"needing Chromium): {_browser_skips[0]}", yellow=True)
 
 
 @pytest.fixture(scope="session")

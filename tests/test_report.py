@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 
 import pytest
@@ -13,12 +12,9 @@ import pytest
 from wdn_control.ops.jobs import optimize_job
 from wdn_control.report.html import _fmt
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
-
-def dump_dom(path, tmp_path) -> str:
-    assert CHROMIUM, "Debian's chromium is needed (installed by .ci/run)"
-    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+def dump_dom(chromium, path, tmp_path) -> str:
+    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                         "--no-first-run", "--disable-background-networking",
                         "--disable-component-update", "--disable-sync",
                         f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
@@ -36,9 +32,9 @@ def demo_report(demo_site, tmp_path_factory):
     return out, json.loads((out / "run.json").read_text())
 
 
-def test_report_renders_in_chromium(demo_report, tmp_path):
+def test_report_renders_in_chromium(chromium, demo_report, tmp_path):
     out, run = demo_report
-    dom = dump_dom(out / "report.html", tmp_path)
+    dom = dump_dom(chromium, out / "report.html", tmp_path)
     n_sensors = len({t["sensor"] for t in run["best"]["thresholds"]})
     expected = 3 + n_sensors  # best seen, pump timeline, one per sensor, tanks
     assert f'data-charts="{expected}"' in dom
@@ -68,13 +64,17 @@ def _markup(text: str) -> str:
     return re.sub(r"<script\b[^>]*>.*?</script>", "<script></script>", text, flags=re.S | re.I)
 
 
-def test_report_is_self_contained(demo_report, tmp_path):
+def test_report_is_self_contained(demo_report):
     out, _ = demo_report
     text = (out / "report.html").read_text()
     assert "<script src" not in text.lower() and "<link" not in text.lower()
     assert not re.search(NETWORK_REF, _markup(text), re.I)
     assert "Plotly.newPlot" in text and len(text) > 1_000_000  # plotly.js is inlined
-    dom = dump_dom(out / "report.html", tmp_path)  # and after the scripts ran
+
+
+def test_report_stays_self_contained_in_chromium(chromium, demo_report, tmp_path):
+    out, _ = demo_report
+    dom = dump_dom(chromium, out / "report.html", tmp_path)  # after the scripts ran
     assert not re.search(NETWORK_REF, _markup(dom), re.I)
 
 
