@@ -7,8 +7,8 @@ Steps, in order (each counted in the cleaning report):
    (:data:`NA_TOKENS` and ``na_values``) are empty values; the timestamp column is ISO
    8601 unless ``date_format`` (strftime) or ``dayfirst`` says otherwise; with a UTC
    offset it is converted to the site's time zone, without one it is local time in the
-   site's zone (the repeated hour of a fall-back day is told apart by order, the missing
-   hour of a spring-forward day cannot occur);
+   site's zone (the repeated hour of a fall-back day is told apart by order: first
+   summer time, then winter time; the missing hour of a spring-forward day cannot occur);
 2. duplicated timestamps: the first value is kept;
 3. NaN, negative values and spikes (above ``spike_factor`` x the column's median over
    the whole file) are removed;
@@ -325,15 +325,11 @@ def _timestamps(path: Path, col: pd.Series, timezone: str,
         return pd.DatetimeIndex(parsed)
     if parsed.dt.tz is not None:  # a %z format on a file the regex did not flag
         return pd.DatetimeIndex(parsed.dt.tz_convert("UTC"))
-    try:
-        ts = parsed.dt.tz_localize(timezone, ambiguous="infer", nonexistent="NaT")
-    except (ValueError, TypeError):
-        amb = parsed.dt.tz_localize(timezone, ambiguous="NaT", nonexistent="NaT").isna()
-        row = int(np.flatnonzero(amb.to_numpy())[0]) + 1 if amb.any() else 1
-        raise InputError(f"{path}: row {row}, column {col.name!r}: {s.iloc[row - 1]!r} occurs "
-                         f"twice in time zone {timezone} (clock change) and the order of the "
-                         "rows does not tell which is which; expected the fall-back hour's "
-                         "rows in time order, or timestamps with a UTC offset (+02:00)") from None
+    # a fall-back day's repeated hour: the first time a wall-clock time appears it is
+    # summer time, the second time winter time (what "infer" does for ordered rows, and
+    # also right when the export writes the repeated hour once)
+    first = ~parsed.groupby(parsed).cumcount().gt(0).to_numpy()
+    ts = parsed.dt.tz_localize(timezone, ambiguous=first, nonexistent="NaT")
     if ts.isna().any():
         row = int(np.flatnonzero(ts.isna().to_numpy())[0]) + 1
         raise InputError(f"{path}: row {row}, column {col.name!r}: {s.iloc[row - 1]!r} does "
