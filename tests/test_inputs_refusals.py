@@ -1,0 +1,47 @@
+"""Refuse instead of guessing: resuming a run with another config or seed."""
+
+from __future__ import annotations
+
+import json
+
+from conftest import site_text
+from typer.testing import CliRunner
+
+from wdn_control.cli.commands import app
+
+
+def _serial(folder, *edits):
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / "site.toml"
+    p.write_text(site_text(('executor = "processes"', 'executor = "serial"'), *edits))
+    return p
+
+
+def test_resume_with_another_seed_or_config_is_refused(tmp_path):
+    cfg = _serial(tmp_path)
+    out = tmp_path / "run"
+    cli = CliRunner()
+    r = cli.invoke(app, ["optimize", "--config", str(cfg), "--budget", "0", "--seed", "1", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    log = (out / "evaluations.jsonl").read_text()
+    run = json.loads((out / "run.json").read_text())
+
+    r = cli.invoke(app, ["optimize", "--config", str(cfg), "--budget", "2", "--seed", "2", "--out",
+                         str(out), "--resume"])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert str(out) in r.stderr and "seed 1 in run.json, 2 now" in r.stderr, r.stderr
+
+    changed = _serial(tmp_path / "changed", ("tank_min_margin_m = 0.5", "tank_min_margin_m = 0.6"))
+    r = cli.invoke(app, ["optimize", "--config", str(changed), "--budget", "2", "--seed", "1",
+                         "--out", str(out), "--resume"])
+    assert r.exit_code == 2
+    assert f"config_hash {run['config_hash']!r} in run.json" in r.stderr, r.stderr
+    assert "site config or its network changed" in r.stderr
+    # nothing stored was touched by the refusals
+    assert (out / "evaluations.jsonl").read_text() == log
+    assert json.loads((out / "run.json").read_text())["seed"] == 1
+
+    r = cli.invoke(app, ["optimize", "--config", str(cfg), "--budget", "2", "--seed", "1", "--out",
+                         str(out), "--resume"])
+    assert r.exit_code == 0, r.output
+    assert len((out / "evaluations.jsonl").read_text().splitlines()) == run["evaluations"] + 2
