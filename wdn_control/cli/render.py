@@ -147,7 +147,7 @@ def render_scenarios(con: Console, site: Any, scenarios: Any, report: Any, objec
     con.print(t)
     con.print(f"weights sum to {sum(s.weight for s in scenarios):.6f}")
     r = report
-    con.print(f"[bold]cleaning report[/] for {r.file}: {r.rows} rows; {r.duplicates} duplicated "
+    con.print(f"[bold]cleaning report[/] for {r.file} ({r.format}): {r.rows} rows; {r.duplicates} duplicated "
               f"timestamps dropped; {r.missing} empty, {r.negative} negative and {r.spikes} "
               f"spike values removed; {r.interpolated_steps} steps interpolated; "
               f"{len(r.kept)} days kept, {len(r.dropped)} dropped")
