@@ -109,3 +109,15 @@ def test_cli_bad_inp_exit_2_no_traceback(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr + r.stdout
     assert "undefined node NOPE" in r.stderr and "line 116" in r.stderr
+
+
+@pytest.mark.parametrize("key,shown", [
+    ("optimizer.budget", "[optimizer] budget"), ("pumps[1].sensor", "[[pumps]][2] sensor"),
+    ("pumps[0].periods[1].start", "[[pumps]][1] periods[2].start"), ("pumps", "[[pumps]]"),
+    ("tariff.blocks[0].end", "[tariff] blocks[1].end"), ("demand", "[demand]"), ("-", "")])
+def test_keys_shown_as_in_the_file(key, shown):
+    from wdn_control.errors import format_key
+
+    assert format_key(key) == shown
+    msg = str(ConfigError("site.toml", key, "expected x, got y"))
+    assert msg == (f"site.toml: {shown}: expected x, got y" if shown else "site.toml: expected x, got y")
