@@ -211,7 +211,7 @@ def render_scenarios(con: Console, site: Site, scenarios: Sequence[DemandScenari
     con.print(t)
     con.print(f"weights sum to {sum(s.weight for s in scenarios):.6f}")
     r = report
-    con.print(Text.assemble(("cleaning report", "bold"), f" for {r.file}: {r.rows} rows; {r.duplicates} duplicated "
+    con.print(Text.assemble(("cleaning report", "bold"), f" for {r.file} ({r.format}): {r.rows} rows; {r.duplicates} duplicated "
               f"timestamps dropped; {r.missing} empty, {r.negative} negative and {r.spikes} "
               f"spike values removed; {r.interpolated_steps} steps interpolated; "
               f"{len(r.kept)} days kept, {len(r.dropped)} dropped"))

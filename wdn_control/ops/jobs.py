@@ -36,6 +36,7 @@ from wdn_control.optimize.loop import (
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.optimizer import Optimizer, make_optimizer
 from wdn_control.optimize.space import SearchSpace
+from wdn_control.records.resume import check_resume
 from wdn_control.records.run import (
     LOG,
     RunRecord,
@@ -46,7 +47,7 @@ from wdn_control.records.run import (
     savings,
     software,
 )
-from wdn_control.scenarios.history import read_history
+from wdn_control.scenarios.history import read_site_history
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import EvaluationResult
@@ -62,9 +63,7 @@ def site_profiles(site: Site):
     mapping : tuple of DemandColumn
     """
     d = site.cfg.demand
-    prof = read_history(d.history, d.timestamp, [c.column for c in d.columns], d.timezone,
-                        site.info.pattern_step_s, d.max_gap_hours, d.spike_factor)
-    return prof, d.columns
+    return read_site_history(d, site.info.pattern_step_s), d.columns
 
 
 def site_scenarios(site: Site, before: str | None = None):
@@ -84,7 +83,8 @@ def site_scenarios(site: Site, before: str | None = None):
     if not prof.dates:
         raise InputError(f"{d.history}: no day survived cleaning; see the report of "
                          "'wdn-control scenarios'")
-    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios)
+    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios,
+                         config=site.cfg.path)
     return sc, prof.report, d.objective
 
 
@@ -247,6 +247,10 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
     if not resume and not journal.is_empty():
         raise InputError(f"{journal.path}: an evaluation log is already there; use --resume to "
                          "continue that run or choose another output folder")
+    if resume:  # the log must be this run's: same config, seed and method
+        o = plan.optimizer
+        check_resume(folder, config_hash=site.cfg.config_hash, seed=o.seed, mode=o.mode,
+                     acquisition=o.acquisition)
     folder.mkdir(parents=True, exist_ok=True)
     out = optimize_job(site, journal, plan, on_eval=on_eval, stop=stop)
     write_run_folder(site, out.run, folder, exports=out.run.best is not None)

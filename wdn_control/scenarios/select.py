@@ -17,10 +17,12 @@ day closest to its centre, weighted by the cluster's share of days. Weights sum 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 from sklearn.cluster import KMeans
 
+from wdn_control.errors import ConfigError
 from wdn_control.model.config import DemandColumn
 from wdn_control.model.demand import DemandScenario
 from wdn_control.scenarios.history import DailyProfiles
@@ -40,7 +42,8 @@ def day_patterns(profiles: DailyProfiles, k: int, mapping: Sequence[DemandColumn
 
 def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
                     inp_means: Mapping[str, float], select: str, window_days: int,
-                    n: int, seed: int = 0) -> tuple[DemandScenario, ...]:
+                    n: int, seed: int = 0,
+                    config: str | Path = "site config") -> tuple[DemandScenario, ...]:
     """The scenario set, heaviest (representative) or most recent (recent) first.
 
     Parameters
@@ -51,6 +54,12 @@ def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
     select : ``recent`` or ``representative``.
     window_days : how many of the latest kept days to draw from.
     n : scenarios wanted (days for ``recent``, clusters for ``representative``).
+    config : the site config, named when ``n`` asks for more days than there are.
+
+    Raises
+    ------
+    ConfigError
+        ``[demand] scenarios`` above the clean days in the window (never cut silently).
     """
     days = len(profiles.dates)
     if days == 0:
@@ -58,6 +67,12 @@ def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
     lo = max(0, days - window_days)
     window = slice(lo, days)
     idx = np.arange(lo, days)
+    if n > len(idx):
+        src = profiles.report.file if profiles.report is not None else "the history"
+        raise ConfigError(config, "demand.scenarios",
+                          f"expected at most {len(idx)} (the clean days in the last "
+                          f"window_days = {window_days} days of {src}: {days} clean "
+                          f"day(s) in all), got {n}; lower scenarios or raise window_days")
     if select == "recent":
         pick = idx[-n:][::-1]
         w = np.full(len(pick), 1.0 / len(pick))
