@@ -1,11 +1,14 @@
 """Optimizer overhead per iteration, no simulation: one ``ask()`` after 210 evaluations.
 
-An ``ask`` fits the random forest (feasible points), fits the SVM of the feasible region,
-and maximises the acquisition by focus search (3 restarts x 5 iterations x 1000 points).
+The paper's method: an ``ask`` fits the random forest (feasible points), fits the SVM of
+the feasible region, and maximises the acquisition by focus search (3 restarts x 5
+iterations x 1000 points). The default (constrained) method fits a second forest on the
+margins of all points instead of the SVM, and adds 1000 trust-region candidates. Both are
+timed side by side, alternating, in one run.
 The space is a Net6-like site with 9, 12 and 13 pumps x day/night (36, 48, 52 dimensions);
 costs and verdicts come from a cheap analytic stand-in so that only the optimizer is timed.
 
-    python benchmarks/overhead.py [--reps 5]
+    python benchmarks/overhead.py [--reps 5] [--out docs/bench_overhead.json]
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 
 from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
 from wdn_control.model.problem import ThresholdSpace
+from wdn_control.optimize.constrained import ConstrainedSMBO
 from wdn_control.optimize.optimizer import SMBO, Trial
 from wdn_control.optimize.space import SearchSpace
 
@@ -33,30 +37,36 @@ def space_of(n_pumps: int, discrete: bool) -> SearchSpace:
     return SearchSpace(ThresholdSpace(pumps), discrete)
 
 
-def stand_in(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def stand_in(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cost, verdict (half feasible) and margin (m) of an analytic stand-in."""
     tau = X.shape[1] // 2
     gap = X[:, tau:] - X[:, :tau]
     wide = gap.mean(axis=1)
-    return (X ** 2).sum(axis=1) / 100 + (1 / gap).sum(axis=1), wide > np.median(wide)  # half feasible
+    margin = wide - np.median(wide)
+    return (X ** 2).sum(axis=1) / 100 + (1 / gap).sum(axis=1), margin > 0, margin
 
 
-def bench(n_pumps: int, discrete: bool, acq: str, reps: int) -> dict:
+def bench(n_pumps: int, discrete: bool, acq: str, reps: int) -> list[dict]:
     sp = space_of(n_pumps, discrete)
     rng = np.random.default_rng(0)
     X = sp.uniform(210, rng)
-    y, f = stand_in(X)
-    times = []
+    y, f, m = stand_in(X)
+    times: dict[str, list[float]] = {"paper": [], "constrained": []}
     for r in range(reps):
-        opt = SMBO(sp, acq, seed=r, initial=[])
-        for x, c, ok in zip(X, y, f):
-            opt.tell(Trial(tuple(x), float(c), bool(ok), "initial"))
-        t0 = time.perf_counter()
-        p = opt.ask()
-        times.append(time.perf_counter() - t0)
-        assert sp.valid(p.x)
-    return {"dims": sp.dim, "mode": "discrete" if discrete else "relaxed", "acquisition": acq,
-            "points": 210, "feasible_points": int(f.sum()), "median_s": statistics.median(times),
-            "max_s": max(times), "reps": reps}
+        order = ("paper", "constrained") if r % 2 == 0 else ("constrained", "paper")
+        for method in order:
+            opt = (SMBO(sp, acq, seed=r, initial=[]) if method == "paper"
+                   else ConstrainedSMBO(sp, acq, seed=r, initial=[]))
+            for x, c, ok, mg in zip(X, y, f, m):
+                opt.tell(Trial(tuple(x), float(c), bool(ok), "initial", margin=float(mg)))
+            t0 = time.perf_counter()
+            p = opt.ask()
+            times[method].append(time.perf_counter() - t0)
+            assert sp.valid(p.x)
+    return [{"dims": sp.dim, "mode": "discrete" if discrete else "relaxed", "acquisition": acq,
+             "method": method, "points": 210, "feasible_points": int(f.sum()),
+             "median_s": statistics.median(t), "max_s": max(t), "reps": reps}
+            for method, t in times.items()]
 
 
 def main() -> None:
@@ -68,10 +78,10 @@ def main() -> None:
     for n in (9, 12, 13):
         for discrete in (True, False):
             for acq in ("ei", "aei", "lcb"):
-                rows.append(bench(n, discrete, acq, args.reps))
-                r = rows[-1]
-                print(f"{r['dims']:3d} dims {r['mode']:8s} {acq:3s}: median {r['median_s']:.3f} s, "
-                      f"max {r['max_s']:.3f} s", flush=True)
+                for r in bench(n, discrete, acq, args.reps):
+                    rows.append(r)
+                    print(f"{r['dims']:3d} dims {r['mode']:8s} {acq:3s} {r['method']:11s}: median "
+                          f"{r['median_s']:.3f} s, max {r['max_s']:.3f} s", flush=True)
     args.out.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "machine": platform.platform(),
                                     "command": "python benchmarks/overhead.py", "rows": rows}, indent=2))
 

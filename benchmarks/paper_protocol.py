@@ -31,6 +31,7 @@ import numpy as np
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.execution import SerialExecutor
+from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
@@ -42,10 +43,13 @@ from wdn_control.simulation.evaluator import Evaluator
 ROOT = Path(__file__).resolve().parents[1]
 SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
          "net6": ROOT / "deployments" / "net6" / "site.toml"}
-OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
+OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]  # the paper's
+# the default method: margins learned by a forest (constrained acquisition) + trust region
+NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
+TRUST: TrustRegion | None = TrustRegion()  # the default method's; --no-trust-region: None
 
 
 class _Counter:
@@ -72,6 +76,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     init = initial_design(space, N_INIT, design)
     if acq == "random":
         opt = RandomSearch(space, design, init)
+    elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
+        opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST)
     else:
         opt = SMBO(space, acq, design, init, focus=FocusSearch(),
                    local=LocalSearch(points=LOCAL_POINTS))
@@ -204,7 +210,7 @@ def run(args: argparse.Namespace) -> None:
         for line in out.read_text().splitlines():
             d = json.loads(line)
             done.add((d["method"], d["design"]))
-    methods = args.methods.split(",") if args.methods else OURS + PEERS
+    methods = args.methods.split(",") if args.methods else NEW + OURS + PEERS
     todo = [(m, d) for d in range(args.first_design, args.designs) for m in methods
             if (m, d) not in done]
     print(f"{len(todo)} runs to do on {args.site}", flush=True)
@@ -216,6 +222,20 @@ def run(args: argparse.Namespace) -> None:
             last = r["best_seen"][-1]
             print(f"{m:16s} design {d}: best {last if last is None else round(last, 2)} "
                   f"({r['feasible']} feasible, {r['wall_s']:.0f} s)", flush=True)
+
+
+def within(best_seen: list[float | None], share: float) -> int:
+    """Evaluations until the best seen is within ``share`` of the run's final best."""
+    final = best_seen[-1]
+    if final is None:
+        return len(best_seen)
+    return next(i + 1 for i, v in enumerate(best_seen) if v is not None and v <= final * (1 + share))
+
+
+def stalled(best_seen: list[float | None]) -> bool:
+    """True when the run never improved on its initial design."""
+    start, final = best_seen[N_INIT - 1], best_seen[-1]
+    return final is None or (start is not None and final >= start)
 
 
 def report(args: argparse.Namespace) -> None:
@@ -232,7 +252,7 @@ def report(args: argparse.Namespace) -> None:
     base = rows[0]["baseline"]
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
     table = []
-    for m in OURS + PEERS:
+    for m in NEW + OURS + PEERS:
         if m not in by:
             continue
         runs = by[m]
@@ -250,7 +270,9 @@ def report(args: argparse.Namespace) -> None:
         ax.fill_between(k, mean - sd, mean + sd, alpha=0.15)
         table.append((m, len(runs), np.nanmin(finals), np.nanmedian(finals), np.nanmean(finals),
                       np.nanstd(finals), np.mean([r["feasible"] / r["evaluations"] for r in runs]),
-                      np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET)))
+                      np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET),
+                      np.median([within(r["best_seen"], 0.01) for r in runs]),
+                      sum(stalled(r["best_seen"]) for r in runs)))
     lows = [t[2] for t in table]
     for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
         span = base - min(lows)
@@ -265,11 +287,12 @@ def report(args: argparse.Namespace) -> None:
     fig.tight_layout()
     png = ROOT / "docs" / f"protocol_{args.site}.png"
     fig.savefig(png, dpi=110)
-    lines = [f"| method | designs | best final | median final | mean ± sd final | saving of best vs current ({base:.2f}) | feasible share | optimizer s/eval |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for m, n, b, med, mu, sd, fs, ov in table:
+    lines = [f"| method | designs | best final | median final | mean ± sd final | saving of best vs current ({base:.2f}) | feasible share | optimizer s/eval | evaluations to within 1 % of the run's final (median) | runs ending at their initial design |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for m, n, b, med, mu, sd, fs, ov, w1, st in table:
         lines.append(f"| {m} | {n} | {b:.2f} | {med:.2f} | {mu:.2f} ± {sd:.2f} | "
-                     f"{base - b:.2f} ({100 * (base - b) / base:.1f} %) | {100 * fs:.0f} % | {ov:.3f} |")
+                     f"{base - b:.2f} ({100 * (base - b) / base:.1f} %) | {100 * fs:.0f} % | {ov:.3f} | "
+                     f"{w1:.0f} | {st} |")
     md = ROOT / "docs" / f"protocol_{args.site}.md"
     md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -27,7 +27,7 @@ from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, Serial
 from wdn_control.ops.jobs import site_profiles, site_scenarios
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_record, run_loop
-from wdn_control.optimize.optimizer import make_optimizer
+from wdn_control.optimize.methods import make_optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.evaluator import Evaluator

@@ -16,7 +16,7 @@ from wdn_control.model.demand import REFERENCE
 from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import run_loop
-from wdn_control.optimize.optimizer import make_optimizer
+from wdn_control.optimize.methods import make_optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
 

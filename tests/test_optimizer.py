@@ -21,7 +21,8 @@ from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import Grid, Period, PumpControl
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.optimizer import SMBO, Trial, make_optimizer
+from wdn_control.optimize.methods import make_optimizer
+from wdn_control.optimize.optimizer import SMBO, Trial
 from wdn_control.optimize.space import SearchSpace
 
 DAY = (Period("day", 6 * 3600, 23 * 3600), Period("night", 23 * 3600, 6 * 3600))

@@ -21,6 +21,7 @@ from wdn_control.errors import ConfigError
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
+METHODS = ("constrained", "paper")
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 
@@ -112,6 +113,11 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
+    # "constrained": margins learned by a forest, P(feasible) in the acquisition, a trust
+    # region beside focus search; "paper": forest + SVM region + focus search, as published
+    method: str = "constrained"
+    trust_region: bool = True
+    trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
 
 
 @dataclass(frozen=True)
@@ -436,6 +442,9 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         focus_restarts=r.integer("focus_restarts", d.focus_restarts, lo=1),
         local_points=r.integer("local_points", d.local_points, lo=0),
         local_anchors=r.integer("local_anchors", d.local_anchors, lo=1),
+        method=r.choice("method", METHODS, d.method),
+        trust_region=r.get("trust_region", bool, d.trust_region),
+        trust_failure_tol=r.integer("trust_failure_tol", d.trust_failure_tol, lo=0),
     )
 
 

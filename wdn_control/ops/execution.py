@@ -26,6 +26,7 @@ import numpy as np
 
 from wdn_control.model.demand import DemandScenario
 from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.margins import HARD_M
 from wdn_control.simulation.results import (
     DayRun,
     EvaluationResult,
@@ -73,7 +74,7 @@ def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
     run = DayRun(False, SimMessage(0, 0, reason), (), nan, nan, (), (), nan, "", 0,
                  np.array([]), np.array([]), 0, 0.0, None)
     v = Violation("worker", "execution", 0.0, 0.0, -1.0, "", None, 1, reason)
-    per = tuple(ScenarioResult(s.name, s.weight, run, (v,)) for s in job.scenarios)
+    per = tuple(ScenarioResult(s.name, s.weight, run, (v,), -HARD_M) for s in job.scenarios)
     return EvaluationResult("failed", tuple(float(a) for a in x), per, job.objective, 0.0)
 
 

@@ -34,7 +34,8 @@ from wdn_control.optimize.loop import (
     run_loop,
 )
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.optimizer import Optimizer, make_optimizer
+from wdn_control.optimize.methods import TrustRegion, make_optimizer
+from wdn_control.optimize.optimizer import Optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.records.resume import check_resume
 from wdn_control.records.run import (
@@ -177,8 +178,10 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
     if o.acquisition != "random":
         knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
                      focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
-                     local=LocalSearch(o.local_anchors, o.local_points))
-    return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm), **knobs)
+                     local=LocalSearch(o.local_anchors, o.local_points),
+                     trust=TrustRegion(failure_tol=o.trust_failure_tol) if o.trust_region else None)
+    return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
+                          method=o.method, **knobs)
 
 
 def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,

@@ -32,7 +32,7 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS evaluations (
   run_id INTEGER NOT NULL REFERENCES runs(id), i INTEGER NOT NULL,
   phase TEXT, x TEXT NOT NULL, cost REAL, feasible INTEGER NOT NULL, reasons TEXT,
-  wall_s REAL, acquisition REAL, at TEXT NOT NULL,
+  wall_s REAL, acquisition REAL, at TEXT NOT NULL, margin REAL,
   PRIMARY KEY (run_id, i)
 );
 CREATE TABLE IF NOT EXISTS deployments (
@@ -107,6 +107,9 @@ class Store:
                     raise StoreError(f"{self.path}: an SQLite file, but not a wdn-control store "
                                      f"(tables: {', '.join(sorted(tables)) or 'none'}); left untouched")
             self.db.executescript(SCHEMA)
+            cols = {r[1] for r in self.db.execute("PRAGMA table_info(evaluations)")}
+            if "margin" not in cols:  # a store written before margins were journalled
+                self.db.execute("ALTER TABLE evaluations ADD COLUMN margin REAL")
         except sqlite3.DatabaseError as exc:
             msg = str(exc)
             if "locked" in msg:
@@ -175,18 +178,20 @@ class Store:
         """A batch of evaluation records (:func:`~wdn_control.optimize.journal.record_dict`
         shape), committed as one transaction."""
         with self._tx() as db:
-            db.executemany("INSERT INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(
-                run_id, d["i"], d["phase"], json.dumps(d["x"]), d["cost"], int(d["feasible"]),
-                json.dumps(list(d["reasons"])), d["wall_s"], d["acquisition"], now())
-                for d in records])
+            db.executemany(
+                "INSERT INTO evaluations (run_id, i, phase, x, cost, feasible, reasons, wall_s, "
+                "acquisition, at, margin) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(
+                    run_id, d["i"], d["phase"], json.dumps(d["x"]), d["cost"], int(d["feasible"]),
+                    json.dumps(list(d["reasons"])), d["wall_s"], d["acquisition"], now(),
+                    d.get("margin")) for d in records])
 
     def evaluations(self, run_id: int) -> list[dict[str, Any]]:
         """The run's evaluation records, in index order."""
-        rows = self.db.execute("SELECT i, phase, x, cost, feasible, reasons, wall_s, acquisition "
-                               "FROM evaluations WHERE run_id = ? ORDER BY i", (run_id,))
+        rows = self.db.execute("SELECT i, phase, x, cost, feasible, reasons, wall_s, acquisition, "
+                               "margin FROM evaluations WHERE run_id = ? ORDER BY i", (run_id,))
         return [{"i": i, "phase": ph, "x": json.loads(x), "cost": c, "feasible": bool(f),
-                 "reasons": json.loads(r or "[]"), "wall_s": w, "acquisition": a}
-                for i, ph, x, c, f, r, w, a in rows]
+                 "reasons": json.loads(r or "[]"), "wall_s": w, "acquisition": a, "margin": m}
+                for i, ph, x, c, f, r, w, a, m in rows]
 
     def best_evaluations(self, site: str, k: int, before_run: int) -> list[dict[str, float]]:
         """The ``k`` cheapest feasible evaluations of the site's runs before ``before_run``."""

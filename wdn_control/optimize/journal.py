@@ -47,6 +47,10 @@ def _finite(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+def _nan_if_none(v: float | None) -> float:
+    return float("nan") if v is None else float(v)
+
+
 def record_dict(rec: Record, names: Sequence[str]) -> dict[str, Any]:
     """A record as JSON-ready data: x by coordinate name (m), cost (nan -> None), verdict."""
     t = rec.trial
@@ -54,7 +58,7 @@ def record_dict(rec: Record, names: Sequence[str]) -> dict[str, Any]:
         "i": rec.index, "phase": t.phase, "x": dict(zip(names, t.x)),
         "cost": _finite(t.cost), "feasible": t.feasible, "reasons": list(t.reasons),
         "wall_s": round(t.wall_s, 6), "acquisition": _finite(t.acquisition),
-        "note": rec.note, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "margin": _finite(t.margin), "note": rec.note, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
 
@@ -69,7 +73,7 @@ def record_of(d: Mapping[str, Any], names: Sequence[str]) -> Record:
     x = tuple(float(d["x"][k]) for k in names)
     t = Trial(x, float("nan") if d["cost"] is None else float(d["cost"]), bool(d["feasible"]),
               d["phase"], tuple(d.get("reasons") or ()), float(d.get("wall_s") or 0.0),
-              d.get("acquisition"))
+              d.get("acquisition"), _nan_if_none(d.get("margin")))
     return Record(int(d["i"]), t, d.get("note") or "")
 
 

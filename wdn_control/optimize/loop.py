@@ -50,7 +50,8 @@ class LoopOutcome:
 def trial_of(res: EvaluationResult, phase: str, acquisition: float | None) -> Trial:
     """The optimizer's view of an evaluation."""
     cost = res.cost if res.completed else float("nan")
-    return Trial(tuple(res.x or ()), cost, res.feasible, phase, res.reasons, res.wall_s, acquisition)
+    return Trial(tuple(res.x or ()), cost, res.feasible, phase, res.reasons, res.wall_s, acquisition,
+                 res.margin)
 
 
 def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *,

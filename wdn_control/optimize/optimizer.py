@@ -36,6 +36,7 @@ class Trial:
     reasons: tuple[str, ...] = ()
     wall_s: float = 0.0
     acquisition: float | None = None
+    margin: float = float("nan")  # worst check margin, m (< 0 infeasible; nan unknown)
 
 
 @dataclass(frozen=True)
@@ -251,12 +252,3 @@ def initial_design(space: SearchSpace, n: int, seed: int,
     pts = [space.repair(np.asarray(w, float)) for w in (warm or [])]
     lhs = space.lhs(n, np.random.default_rng([seed, 10**6]))
     return pts + [p for p in lhs]
-
-
-def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: int,
-                   warm: list[np.ndarray] | None = None, **knobs) -> Optimizer:
-    """The optimizer of a run: SMBO for ``ei|aei|lcb``, random search for ``random``."""
-    init = initial_design(space, n_initial, seed, warm)
-    if acquisition == "random":
-        return RandomSearch(space, seed, init)
-    return SMBO(space, acquisition, seed, init, **knobs)

@@ -20,7 +20,8 @@ from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.simulation import feasibility
-from wdn_control.simulation.results import EvaluationResult, ScenarioResult
+from wdn_control.simulation.margins import day_margin
+from wdn_control.simulation.results import DayRun, EvaluationResult, ScenarioResult
 from wdn_control.simulation.simulator import Simulator
 
 
@@ -94,7 +95,7 @@ class Evaluator:
             run = sim.run(trace=trace)
             lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
             self._limits[sc.name] = lim
-            per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim)))
+            per.append(_scenario_result(sc, run, lim))
         res = EvaluationResult("current control", None, tuple(per), self.objective,
                                time.perf_counter() - t0)
         if not trace:
@@ -118,8 +119,7 @@ class Evaluator:
         for sc in self.scenarios:
             sim.set_patterns(sc.patterns)
             run = sim.run(trace=trace)
-            per.append(ScenarioResult(sc.name, sc.weight, run,
-                                      feasibility.check(run, self._limits[sc.name])))
+            per.append(_scenario_result(sc, run, self._limits[sc.name]))
         return EvaluationResult(label, tuple(float(v) for v in x), tuple(per), self.objective,
                                 time.perf_counter() - t0)
 
@@ -132,3 +132,9 @@ class Evaluator:
         ts = x if isinstance(x, ThresholdSet) else self.space.to_set(np.asarray(x, dtype=float))
         return write_inp(self.cfg, self.info, space=self.space, thresholds=ts,
                          patterns=sc.patterns)
+
+
+def _scenario_result(sc: DemandScenario, run: DayRun, lim: feasibility.Limits) -> ScenarioResult:
+    """A day checked against its limits, with its worst margin."""
+    v = feasibility.check(run, lim)
+    return ScenarioResult(sc.name, sc.weight, run, v, day_margin(run, lim, v))

@@ -113,6 +113,7 @@ class ScenarioResult:
     weight: float
     run: DayRun
     violations: tuple[Violation, ...]
+    margin: float = float("nan")  # worst check margin, m (simulation/margins.py)
 
     @property
     def feasible(self) -> bool:
@@ -155,6 +156,11 @@ class EvaluationResult:
         w = np.array([s.weight for s in self.per_scenario])
         e = np.array([s.run.energy_kwh for s in self.per_scenario])
         return float(np.sum(w * e) / np.sum(w))
+
+    @property
+    def margin(self) -> float:
+        """The worst check margin over the scenarios (m; < 0 when infeasible, nan unknown)."""
+        return float(min(s.margin for s in self.per_scenario))
 
     @property
     def reasons(self) -> tuple[str, ...]:

@@ -1,0 +1,130 @@
+"""The default optimizer: constrained acquisition, margin model, trust region, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
+from wdn_control.model.problem import ThresholdSpace
+from wdn_control.optimize.acquisition import expected_improvement
+from wdn_control.optimize.constrained import (ConstrainedSMBO, TrustRegion, box_candidates,
+                                              constrained_value, log_p_feasible, trust_state)
+from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.optimizer import Trial
+from wdn_control.optimize.space import SearchSpace
+
+
+def space_of(n_pumps: int = 1, discrete: bool = False, periods=DEFAULT_PERIODS[:1]) -> SearchSpace:
+    pumps = tuple(PumpControl(f"P{i}", f"S{i}", periods, Grid(0.0, 10.0, 0.5), Grid(0.0, 10.0, 0.5))
+                  for i in range(n_pumps))
+    return SearchSpace(ThresholdSpace(pumps), discrete)
+
+
+def test_constrained_ei_by_hand_prefers_the_likely_feasible_point():
+    """Point A has the larger EI but is probably infeasible; B has less EI and is probably
+    feasible: EI x P ranks B first, as computed by hand."""
+    best = 10.0
+    mu, sd = np.array([7.0, 9.0]), np.array([1.0, 1.0])
+    ei = expected_improvement(mu, sd, best)
+    z = (best - mu) / sd  # by hand: EI = (y* - mu) Phi(z) + sd phi(z)
+    assert ei == pytest.approx((best - mu) * norm.cdf(z) + sd * norm.pdf(z))
+    assert ei[0] > ei[1]
+    mu_m, sd_m = np.array([-1.0, 1.0]), np.array([0.5, 0.5])  # margins, m
+    lp = log_p_feasible(mu_m, sd_m)
+    assert np.exp(lp) == pytest.approx(norm.cdf(mu_m / sd_m))  # P(A) = 0.023, P(B) = 0.977
+    v = constrained_value(ei, lp)
+    assert np.exp(v) == pytest.approx(ei * norm.cdf(mu_m / sd_m))
+    assert v[1] > v[0]
+
+
+def test_2d_ask_stays_on_the_feasible_side_of_a_learned_boundary():
+    """A 2-D pair (on_below, off_above) whose feasible side is off_above >= 6 m: after a
+    dozen evaluations with their margins, the next point is predicted feasible there."""
+    sp = space_of()
+    rng = np.random.default_rng(0)
+    X = sp.uniform(16, rng)
+    opt = ConstrainedSMBO(sp, "ei", 3, [], n_trees=50, focus=FocusSearch(200, 2, 1))
+    for x in X:
+        margin = x[1] - 6.0
+        opt.tell(Trial(tuple(x), float(x[0] + 10 - x[1]), bool(margin >= 0), "initial",
+                       margin=float(margin)))
+    for _ in range(3):
+        p = opt.ask()
+        assert sp.valid(p.x) and p.x[1] >= 5.5, p.x
+        opt.tell(Trial(tuple(p.x), float(p.x[0] + 10 - p.x[1]), bool(p.x[1] >= 6), "smbo",
+                       margin=float(p.x[1] - 6)))
+
+
+def _t(cost: float, feasible: bool = True, x=(1.0, 2.0)) -> Trial:
+    return Trial(tuple(x), cost, feasible, "smbo", margin=1.0 if feasible else -1.0)
+
+
+def test_trust_region_grows_shrinks_and_restarts():
+    tr = TrustRegion(length_init=0.8, length_min=0.1, length_max=1.6, success_tol=2, failure_tol=3)
+    s = trust_state([_t(10.0)], tr, 2)
+    assert s.length == 0.8 and s.best == 10.0 and s.successes == 0  # the first incumbent
+    s = trust_state([_t(10.0), _t(9.0), _t(8.0)], tr, 2)  # two successes: doubled
+    assert s.length == pytest.approx(1.6) and s.successes == 0
+    s = trust_state([_t(10.0), _t(9.0), _t(8.0), _t(7.0), _t(6.0)], tr, 2)
+    assert s.length == pytest.approx(1.6)  # capped at length_max
+    fails = [_t(10.0)] + [_t(11.0)] * 3  # three failures: halved
+    assert trust_state(fails, tr, 2).length == pytest.approx(0.4)
+    s = trust_state([_t(10.0)] + [_t(11.0)] * 9, tr, 2)  # 0.8 -> 0.4 -> 0.2 -> 0.1
+    assert s.length == pytest.approx(0.1) and s.restarts == 0
+    s = trust_state([_t(10.0)] + [_t(11.0, feasible=False)] * 12, tr, 2)  # below min: restart
+    assert s.length == pytest.approx(0.8) and s.restarts == 1
+    lies = [_t(10.0)] + [Trial((1.0, 2.0), 10.0, True, "lie")] * 12
+    assert trust_state(lies, tr, 2).length == 0.8  # a batch's lies are not failures
+    assert trust_state([_t(10.0, feasible=False)], tr, 2).center is None  # no incumbent
+    assert TrustRegion().tolerance(48) == 12 and TrustRegion().tolerance(8) == 4
+
+
+@pytest.mark.parametrize("discrete", [True, False])
+def test_box_candidates_are_valid_and_near_the_incumbent(discrete):
+    sp = space_of(6, discrete, DEFAULT_PERIODS)
+    rng = np.random.default_rng(4)
+    c = sp.uniform(1, rng)[0]
+    C = box_candidates(sp, c, 0.2, 300, 4.0, rng)
+    assert all(sp.valid(x) for x in C)
+    span = sp.space.upper_bounds - sp.space.lower_bounds
+    moved = np.abs(C - c) > 1e-9
+    assert moved.any(axis=1).mean() > 0.8  # a redrawn grid level may be the same one
+    # coordinates stay within the box but where c2's repair had to move a pair apart
+    inside = np.abs(C - c) <= 0.1 * span + 0.5 + 1e-9  # half the box, or one grid level
+    assert inside.mean() > 0.97
+    assert moved.sum(axis=1).mean() < 0.5 * sp.dim  # a few coordinates per candidate
+
+
+@pytest.mark.parametrize("acq", ["ei", "aei", "lcb"])
+def test_same_seed_same_run_and_resume_is_exact(acq):
+    sp = space_of(2, True, DEFAULT_PERIODS)
+
+    def f(x):
+        m = float(x[4] - 5.0)  # feasible when one off-threshold is high enough
+        return float(np.sum((x - 4.0) ** 2)), m >= 0, m
+
+    def run(n, told=()):
+        init = sp.lhs(5, np.random.default_rng([7, 10**6]))
+        opt = ConstrainedSMBO(sp, acq, 7, list(init), n_trees=20, focus=FocusSearch(100, 2, 1),
+                              trust=TrustRegion(points=100))
+        for t in told:
+            opt.tell(t)
+        out = list(told)
+        while len(out) < n:
+            p = opt.ask()
+            c, ok, m = f(p.x)
+            t = Trial(tuple(p.x), c, ok, p.phase, margin=m)
+            opt.tell(t)
+            out.append(t)
+        return out
+
+    a, b = run(14), run(14)
+    assert [t.x for t in a] == [t.x for t in b]
+    resumed = run(14, told=a[:9])
+    assert [t.x for t in resumed] == [t.x for t in a]
+    assert len({t.x for t in a}) == len(a)  # never the same point twice
+    assert all(math.isfinite(t.cost) for t in a)

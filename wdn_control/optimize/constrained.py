@@ -1,0 +1,251 @@
+"""Constraint-aware RF-SMBO: a forest learns the margins, a trust region searches near
+the incumbent.
+
+The paper's method learns feasibility as yes/no (an SVM) and only ever maximises the
+acquisition where the classifier says "feasible"; in 40-50 dimensions that region is thin
+and uniform candidates rarely land in it. Here every evaluation teaches *how far* it was
+from feasible: a random forest is fitted on the worst check margin of all completed
+evaluations (metres, < 0 infeasible; :mod:`wdn_control.simulation.margins`), and
+
+    P(feasible | x) = Phi(mu_m(x) / sigma_m(x))
+
+from the trees' mean and spread. The acquisition is weighted by it (constrained EI,
+Gardner et al. 2014; Gelbart et al. 2014): ``EI(x) P(x)``, ``AEI(x) P(x)``, and for LCB
+the improvement of the bound over the incumbent, ``max(0, y* - (mu - beta sigma)) P(x)``.
+Until a feasible point is known the next point maximises ``P(x)``.
+
+Candidates come from two places and the best constrained value wins: focus search over
+the whole space (the paper's maximiser), and a trust region (TuRBO, Eriksson et al.
+2019) around the best feasible evaluation: a box of side ``length`` x each coordinate's
+range, in which each candidate changes about ``perturb`` coordinates of the incumbent.
+The box doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
+evaluations without one, and restarts at ``length_init`` when it falls below
+``length_min``. Its state is a function of the history alone, so a resumed run proposes
+what the uninterrupted one would have.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import norm
+
+from wdn_control.optimize.acquisition import (
+    Acquisition,
+    LowerConfidenceBound,
+    acquisition_named,
+)
+from wdn_control.optimize.maximizer import FocusSearch
+from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen
+from wdn_control.optimize.space import Region, SearchSpace
+from wdn_control.optimize.surrogate import ForestSurrogate
+
+log = logging.getLogger(__name__)
+
+SIGMA_MIN_M = 1e-3  # trees that agree exactly still leave this much doubt, m
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """Settings of the trust region (TuRBO's defaults where they fit a 200-evaluation run).
+
+    ``failure_tol`` 0 means ``max(4, ceil(dim / 4))``: TuRBO's ``dim`` would leave a
+    48-dimensional box unchanged for a quarter of the budget.
+    """
+
+    length_init: float = 0.8
+    length_min: float = 0.5 ** 7
+    length_max: float = 1.6
+    success_tol: int = 3
+    failure_tol: int = 0
+    perturb: float = 20.0  # coordinates changed per candidate (TuRBO: min(1, 20/d) each)
+    points: int = 1000  # candidates drawn in the box per ask
+    improvement: float = 1e-3  # a relative gain below this is not a success
+
+    def tolerance(self, dim: int) -> int:
+        return self.failure_tol or max(4, math.ceil(dim / 4))
+
+
+@dataclass(frozen=True)
+class TrustState:
+    """Where the box is: its centre (the incumbent), side length, and its counters."""
+
+    center: np.ndarray | None
+    best: float
+    length: float
+    successes: int
+    failures: int
+    restarts: int
+
+
+def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
+    """The trust region after ``trials`` (lies of a batch excluded), folded in order."""
+    center, best = None, math.inf
+    length, succ, fail, restarts = tr.length_init, 0, 0, 0
+    tol = tr.tolerance(dim)
+    for t in trials:
+        if t.phase == "lie":
+            continue
+        if center is None:  # the box starts at the first feasible point
+            if t.feasible:
+                center, best = np.asarray(t.x, float), t.cost
+            continue
+        better = t.feasible and t.cost < best - tr.improvement * abs(best)
+        if t.feasible and t.cost < best:
+            center, best = np.asarray(t.x, float), t.cost
+        if better:
+            succ, fail = succ + 1, 0
+        else:
+            succ, fail = 0, fail + 1
+        if succ >= tr.success_tol:
+            length, succ = min(2.0 * length, tr.length_max), 0
+        elif fail >= tol:
+            length, fail = length / 2.0, 0
+            if length < tr.length_min:
+                length, restarts = tr.length_init, restarts + 1
+    return TrustState(center, best, length, succ, fail, restarts)
+
+
+def box(space: SearchSpace, center: np.ndarray, length: float) -> Region:
+    """The trust region as a region of the search space (grid levels inside where discrete)."""
+    sp = space.space
+    half = 0.5 * length * (sp.upper_bounds - sp.lower_bounds)
+    lo = np.maximum(sp.lower_bounds, center - half)
+    hi = np.minimum(sp.upper_bounds, center + half)
+    levels = []
+    for i, lv in enumerate(sp.levels):
+        if not space.coord_discrete[i]:
+            levels.append(None)
+            continue
+        lv = np.asarray(lv, float)
+        at = int(np.abs(lv - center[i]).argmin())
+        near = np.zeros(lv.size, bool)
+        near[max(0, at - 1):at + 2] = True  # a small box still lets a level move by one
+        levels.append(lv[near | ((lv >= lo[i] - 1e-9) & (lv <= hi[i] + 1e-9))])
+    return Region(lo, hi, tuple(levels))
+
+
+def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int,
+                   perturb: float, rng: np.random.Generator) -> np.ndarray:
+    """``n`` valid points in the box: the incumbent with about ``perturb`` coordinates
+    redrawn (at least one), then repaired onto the grid and c2."""
+    X = space.lhs(n, rng, box(space, center, length))
+    keep = rng.random(X.shape) >= min(1.0, perturb / space.dim)
+    none = keep.all(axis=1)
+    keep[np.flatnonzero(none), rng.integers(space.dim, size=int(none.sum()))] = False
+    X = np.where(keep, center[None, :], X)
+    return np.array([space.repair(x) for x in X])
+
+
+def log_p_feasible(mu_m: np.ndarray, sigma_m: np.ndarray) -> np.ndarray:
+    """log P(margin >= 0) for a margin ~ N(mu_m, sigma_m) (m); the floor on sigma keeps
+    agreeing trees from claiming certainty."""
+    return norm.logcdf(np.asarray(mu_m, float) / np.maximum(np.asarray(sigma_m, float), SIGMA_MIN_M))
+
+
+def constrained_value(a: np.ndarray, log_p: np.ndarray) -> np.ndarray:
+    """``log(a x P)``: the acquisition ``a`` (>= 0) weighted by the probability of
+    feasibility, in logs so that a region far from feasible still ranks."""
+    return np.log(np.maximum(np.asarray(a, float), 1e-300)) + np.asarray(log_p, float)
+
+
+class MarginModel:
+    """A random forest on the worst check margin (m) of every completed evaluation."""
+
+    def __init__(self, n_trees: int, seed: int) -> None:
+        self.forest = ForestSurrogate(n_trees, seed=seed)
+
+    def fit(self, X: np.ndarray, margin: np.ndarray) -> "MarginModel":
+        self.forest.fit(X, margin)
+        return self
+
+    def log_p_feasible(self, C: np.ndarray) -> np.ndarray:
+        """log P(margin >= 0) at each candidate (log: far outside it still ranks)."""
+        return log_p_feasible(*self.forest.predict(C))
+
+
+class ConstrainedSMBO(_AskTell):
+    """RF-SMBO with a learned margin model and a trust region (the default method).
+
+    Parameters
+    ----------
+    space : the search space (discrete grid or relaxed box).
+    acquisition : an acquisition object or its name (``ei``, ``aei``, ``lcb``).
+    seed : the run's seed.
+    initial : the initial design (LHS, plus warm-start points such as today's control).
+    n_trees, lcb_beta, aei_noise, focus : as for :class:`~wdn_control.optimize.optimizer.SMBO`.
+    trust : the trust region's settings; ``None`` searches with focus search alone.
+    """
+
+    def __init__(self, space: SearchSpace, acquisition: str | Acquisition, seed: int,
+                 initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
+                 aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
+                 trust: TrustRegion | None = TrustRegion()) -> None:
+        super().__init__(space, seed, initial)
+        if isinstance(acquisition, str):
+            acquisition = acquisition_named(acquisition, bool(space.coord_discrete.any()),
+                                            lcb_beta, aei_noise)
+        self.acquisition = acquisition
+        self.name = acquisition.name
+        self.n_trees = n_trees
+        self.focus = focus
+        self.trust = trust
+
+    def _margins(self) -> tuple[np.ndarray, np.ndarray]:
+        """Points and margins the margin model learns from (lies and unknowns left out)."""
+        rows = [(t.x, t.margin) for t in self.history.trials
+                if t.phase != "lie" and math.isfinite(t.margin)]
+        if not rows:
+            return np.empty((0, self.space.dim)), np.empty(0)
+        return np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float)
+
+    def ask(self) -> Proposal:
+        n = len(self.history.trials)
+        if n < len(self.initial):
+            return Proposal(self.initial[n], "initial")
+        rng = self._rng()
+        X, y, feas = self.history.arrays()
+        seen = _Seen(X)
+        Xm, m = self._margins()
+        seeds = rng.integers(2**31 - 1, size=2)
+        # until an infeasible point is seen, every point counts as feasible (log P = 0)
+        log_pf = (MarginModel(self.n_trees, int(seeds[0])).fit(Xm, m).log_p_feasible
+                  if len(m) and (m < 0).any() else (lambda C: np.zeros(len(C))))
+        if not feas.any():
+            note = "no feasible evaluation yet: maximising the probability of feasibility"
+            log.info(note)
+            f = lambda C: seen.first_new(C, log_pf(C))  # noqa: E731
+            x, v = self._maximize(f, rng, None)
+            return Proposal(x, "explore", v, note)
+        model = ForestSurrogate(self.n_trees, seed=int(seeds[1])).fit(X[feas], y[feas])
+        mu_f, sd_f = model.predict(X[feas])
+        ref = self.acquisition.reference(mu_f, sd_f, y[feas])
+        best = float(y[feas].min())
+        lcb = isinstance(self.acquisition, LowerConfidenceBound)
+
+        def f(C: np.ndarray) -> np.ndarray:
+            mu, sd = model.predict(C)
+            if lcb:  # the bound's improvement over the incumbent, >= 0 like EI's
+                a = np.maximum(0.0, best - (mu - self.acquisition.beta * sd))
+            else:
+                a = self.acquisition(mu, sd, ref)
+            return seen.first_new(C, constrained_value(a, log_pf(C)))
+
+        state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
+        x, v = self._maximize(f, rng, state)
+        return Proposal(x, "smbo", v, "" if state is None else f"trust region {state.length:.3g}")
+
+    def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
+        """The best of focus search (global) and the trust region's candidates."""
+        x, v = self.focus.maximize(f, self.space, rng)
+        if state is not None and state.center is not None:
+            C = box_candidates(self.space, state.center, state.length, self.trust.points,
+                               self.trust.perturb, rng)
+            a = f(C)
+            i = int(np.argmax(a))
+            if a[i] > v:
+                x, v = C[i].copy(), float(a[i])
+        return x, v

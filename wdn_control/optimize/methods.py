@@ -1,0 +1,41 @@
+"""The optimizer of a run, by name: the default constraint-aware SMBO, the paper's SMBO,
+or random search, all from the same initial design."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
+from wdn_control.optimize.optimizer import SMBO, Optimizer, RandomSearch, initial_design
+from wdn_control.optimize.space import SearchSpace
+
+
+def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: int,
+                   warm: list[np.ndarray] | None = None, method: str = "paper",
+                   **knobs: Any) -> Optimizer:
+    """The optimizer of a run.
+
+    Parameters
+    ----------
+    space, seed : the search space and the run's seed.
+    acquisition : ``ei``, ``aei``, ``lcb``, or ``random`` (random search, any method).
+    n_initial : LHS points of the initial design; ``warm`` points come first.
+    method : ``constrained`` (:class:`ConstrainedSMBO`) or ``paper`` (:class:`SMBO`).
+    knobs : the method's settings (``n_trees``, ``lcb_beta``, ``aei_noise``, ``focus``, and
+        ``local`` for the paper's method or ``trust`` for the constrained one).
+    """
+    init = initial_design(space, n_initial, seed, warm)
+    if acquisition == "random":
+        return RandomSearch(space, seed, init)
+    if method == "constrained":
+        knobs.pop("local", None)
+        return ConstrainedSMBO(space, acquisition, seed, init, **knobs)
+    if method == "paper":
+        knobs.pop("trust", None)
+        return SMBO(space, acquisition, seed, init, **knobs)
+    raise ValueError(f"unknown method {method!r}; expected constrained or paper")
+
+
+__all__ = ["make_optimizer", "TrustRegion"]
