@@ -36,7 +36,6 @@ from scipy.stats import norm
 from wdn_control.optimize.acquisition import (
     Acquisition,
     LowerConfidenceBound,
-    acquisition_named,
 )
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen
@@ -185,13 +184,7 @@ class ConstrainedSMBO(_AskTell):
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
                  trust: TrustRegion | None = TrustRegion()) -> None:
         super().__init__(space, seed, initial)
-        if isinstance(acquisition, str):
-            acquisition = acquisition_named(acquisition, bool(space.coord_discrete.any()),
-                                            lcb_beta, aei_noise)
-        self.acquisition = acquisition
-        self.name = acquisition.name
-        self.n_trees = n_trees
-        self.focus = focus
+        self._model_settings(acquisition, n_trees, lcb_beta, aei_noise, focus)
         self.trust = trust
 
     def _margins(self) -> tuple[np.ndarray, np.ndarray]:

@@ -89,6 +89,18 @@ class _AskTell:
     def ask(self) -> Proposal:  # pragma: no cover - each optimizer has its own
         raise NotImplementedError
 
+    def _model_settings(self, acquisition: "str | Acquisition", n_trees: int,
+                        lcb_beta: float | None, aei_noise: float, focus: FocusSearch) -> None:
+        """The settings every model-based optimizer shares (an acquisition given by name
+        is resolved once, here)."""
+        if isinstance(acquisition, str):
+            acquisition = acquisition_named(acquisition, bool(self.space.coord_discrete.any()),
+                                            lcb_beta, aei_noise)
+        self.acquisition = acquisition
+        self.name = acquisition.name
+        self.n_trees = n_trees
+        self.focus = focus
+
     def tell(self, trial: Trial) -> None:
         self.history.trials.append(trial)
 
@@ -145,13 +157,7 @@ class SMBO(_AskTell):
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
                  local: LocalSearch = LocalSearch(points=0)) -> None:
         super().__init__(space, seed, initial)
-        if isinstance(acquisition, str):
-            acquisition = acquisition_named(acquisition, bool(space.coord_discrete.any()),
-                                            lcb_beta, aei_noise)
-        self.acquisition = acquisition
-        self.name = acquisition.name
-        self.n_trees = n_trees
-        self.focus = focus
+        self._model_settings(acquisition, n_trees, lcb_beta, aei_noise, focus)
         self.local = local
         self.region = FeasibleRegion(space.space.lower_bounds, space.space.upper_bounds)
 
