@@ -128,3 +128,23 @@ def test_same_seed_same_run_and_resume_is_exact(acq):
     assert [t.x for t in resumed] == [t.x for t in a]
     assert len({t.x for t in a}) == len(a)  # never the same point twice
     assert all(math.isfinite(t.cost) for t in a)
+
+
+def test_branch_and_bound_finds_the_full_arg_max():
+    """Asking the margin model only where it can matter gives the arg-max (and value) of
+    EI x P computed everywhere, with evaluated points excluded."""
+    from wdn_control.optimize.constrained import best_constrained
+    from wdn_control.optimize.optimizer import _Seen
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        C = rng.random((700, 3))
+        a = rng.exponential(1.0, 700) * (rng.random(700) < 0.7)
+        w = rng.normal(size=3)
+        log_pf = lambda X: norm.logcdf(3 * (X @ w))  # noqa: E731
+        seen = _Seen(C[rng.choice(700, 25, replace=False)])
+        full = constrained_value(a, log_pf(C))
+        full[[np.round(r, 9).tobytes() in seen.keys for r in C]] = -np.inf
+        got = best_constrained(C, a, log_pf, seen)
+        assert int(np.argmax(got)) == int(np.argmax(full))
+        assert got.max() == pytest.approx(full.max())

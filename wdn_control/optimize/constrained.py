@@ -151,8 +151,35 @@ def constrained_value(a: np.ndarray, log_p: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(np.asarray(a, float), 1e-300)) + np.asarray(log_p, float)
 
 
+def best_constrained(C: np.ndarray, a: np.ndarray, log_pf, seen: _Seen) -> np.ndarray:
+    """:func:`constrained_value` where it can decide the arg-max, ``-inf`` elsewhere.
+
+    Since ``P <= 1``, ``log a`` bounds ``log(a P)`` from above: candidates are visited in
+    decreasing ``a``, a chunk at a time, and the margin forest is asked only until the best
+    new candidate's value beats the next bound. The arg-max (and its value) is that of the
+    full computation; evaluated points are excluded as everywhere else.
+    """
+    la = np.log(np.maximum(np.asarray(a, float), 1e-300))
+    out = np.full(len(C), -np.inf)
+    order = np.argsort(-la, kind="stable")
+    best, start, size = -np.inf, 0, _Seen.CHUNK
+    while start < len(order) and la[order[start]] > best:
+        idx = order[start:start + size]
+        new = np.array([np.round(r, 9).tobytes() not in seen.keys for r in C[idx]])
+        if new.any():
+            idx = idx[new]
+            v = la[idx] + log_pf(C[idx])
+            out[idx] = v
+            best = max(best, float(v.max()))
+        start, size = start + size, 2 * size
+    return out
+
+
 class MarginModel:
-    """A random forest on the worst check margin (m) of every completed evaluation."""
+    """A random forest on the worst check margin (m) of every completed evaluation.
+
+    The optimizer gives it half the cost forest's trees: fitting on every evaluation (not
+    only the feasible ones) is most of what this method adds to an iteration."""
 
     def __init__(self, n_trees: int, seed: int) -> None:
         self.forest = ForestSurrogate(n_trees, seed=seed)
@@ -205,7 +232,7 @@ class ConstrainedSMBO(_AskTell):
         Xm, m = self._margins()
         seeds = rng.integers(2**31 - 1, size=2)
         # until an infeasible point is seen, every point counts as feasible (log P = 0)
-        log_pf = (MarginModel(self.n_trees, int(seeds[0])).fit(Xm, m).log_p_feasible
+        log_pf = (MarginModel(max(10, self.n_trees // 2), int(seeds[0])).fit(Xm, m).log_p_feasible
                   if len(m) and (m < 0).any() else (lambda C: np.zeros(len(C))))
         if not feas.any():
             note = "no feasible evaluation yet: maximising the probability of feasibility"
@@ -225,7 +252,7 @@ class ConstrainedSMBO(_AskTell):
                 a = np.maximum(0.0, best - (mu - self.acquisition.beta * sd))
             else:
                 a = self.acquisition(mu, sd, ref)
-            return seen.first_new(C, constrained_value(a, log_pf(C)))
+            return best_constrained(C, a, log_pf, seen)
 
         state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
         x, v = self._maximize(f, rng, state)
