@@ -21,12 +21,13 @@ FLOORS = {
     "formats": 3,
     "simulation": 4,
     "scenarios": 5, "optimize": 5,
-    "records": 6,
-    "export": 7,
-    "report": 8,
-    "ops": 9,
-    "cli": 10,
-    "__main__": 11,
+    "onboard": 6,
+    "records": 7,
+    "export": 8,
+    "report": 9,
+    "ops": 10,
+    "cli": 11,
+    "__main__": 12,
 }
 # the core never imports the presentation and scheduling libraries
 PRESENTATION = {"typer", "rich", "apscheduler"}

@@ -9,7 +9,6 @@ from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.table import Table
 
 from wdn_control import __version__
 from wdn_control.errors import WdnError
@@ -38,55 +37,65 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 
 
 @app.command()
-def info(network: Path = typer.Argument(..., help="An EPANET INP file.")) -> None:
-    """Show pumps, tanks, the current control and suggested sensors and threshold grids."""
-    from wdn_control.model.network import describe, load_model
-    from wdn_control.model.sensors import suggest
+def info(network: Path = typer.Argument(..., help="An EPANET INP file."),
+         as_json: bool = typer.Option(False, "--json", help="Print it as JSON."),
+         sensors: str = typer.Option("auto", "--sensors", help="auto (a tank allowed) or junction.")) -> None:
+    """Show pumps, tanks, today's control, each pump's sensor and grids, and the diagnosis."""
+    from wdn_control.cli.render import render_info
+    from wdn_control.onboard.init import propose
 
     try:
-        wn = load_model(network)
-        inf = describe(wn, network)
-        sugg = suggest(wn, inf)
+        prop = propose(network, sensors)
     except WdnError as exc:
         _fail(exc)
-    out.print(f"[bold]{network}[/]: {len(inf.junctions)} junctions, {len(inf.pumps)} pumps, "
-              f"{len(inf.tanks)} tanks; units {inf.flow_units} (pressure in {inf.pressure_unit}); "
-              f"duration {inf.duration_s / 3600:g} h, hydraulic step {inf.hydraulic_step_s} s")
-    t = Table(title="Pumps")
-    for c in ("pump", "suction", "discharge", "initial status", "controlled by"):
-        t.add_column(c)
-    for p in inf.pumps:
-        by = [c.name for c in inf.controls if p.id in _targets(c)]
-        t.add_row(p.id, p.suction, p.discharge, p.initial_status, ", ".join(by) or "-")
-    out.print(t)
-    t = Table(title="Tanks (m)")
-    for c in ("tank", "elevation", "initial level", "min level", "max level"):
-        t.add_column(c, justify="right" if c != "tank" else "left")
-    for k in inf.tanks:
-        t.add_row(k.id, f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}", f"{k.min_level_m:.2f}",
-                  f"{k.max_level_m:.2f}")
-    out.print(t)
-    t = Table(title="Current control")
-    t.add_column("name")
-    t.add_column("kind")
-    t.add_column("text")
-    for c in inf.controls[:60]:
-        t.add_row(c.name, c.kind, c.text)
-    if len(inf.controls) > 60:
-        t.add_row("...", "", f"{len(inf.controls) - 60} more")
-    out.print(t)
-    t = Table(title="Candidate sensors under the current control (m)")
-    for c in ("pump", "sensor", "why", "pressure range", "lower grid", "upper grid", "note"):
-        t.add_column(c)
-    for s in sugg:
-        t.add_row(s.pump, s.sensor, s.why, f"{s.p_min_m:.2f}-{s.p_max_m:.2f}",
-                  f"{s.lower[0]:g}-{s.lower[1]:g} step {s.lower[2]:g}",
-                  f"{s.upper[0]:g}-{s.upper[1]:g} step {s.upper[2]:g}", s.note)
-    out.print(t)
+    if as_json:
+        sys.stdout.write(json.dumps(prop.as_dict(), indent=2) + "\n")
+    else:
+        render_info(out, prop)
 
 
-def _targets(c: object) -> tuple[str, ...]:
-    return getattr(c, "targets", ())
+@app.command()
+def init(network: Path = typer.Argument(..., help="An EPANET INP file."),
+         out_path: Path = typer.Option(Path("site.toml"), "--out", help="The site TOML to write."),
+         history: Optional[Path] = typer.Option(None, "--history", help="A demand history CSV."),
+         sensors: str = typer.Option("auto", "--sensors",
+                                     help="auto (the node today's control reads, a tank allowed) or junction.")) -> None:
+    """Write a commented site TOML for a network that evaluate and optimize run as it is."""
+    from wdn_control.cli.render import render_init
+    from wdn_control.onboard.init import init_site
+
+    try:
+        res = init_site(network, out_path, history, sensors)
+    except WdnError as exc:
+        _fail(exc)
+    render_init(out, res)
+
+
+@app.command()
+def check(network: Optional[Path] = typer.Argument(None, help="An EPANET INP file."),
+          config: Optional[Path] = typer.Option(None, "--config", help="A site TOML file.")) -> None:
+    """Diagnose a network (or a site): exit 0 with warnings, 2 when no problem can be posed."""
+    from wdn_control.cli.render import render_diagnosis
+
+    try:
+        if (network is None) == (config is None):
+            raise WdnError("check: give either NETWORK.inp or --config CFG")
+        if config is not None:
+            from wdn_control.model.site import load_site
+            from wdn_control.onboard.check import check_site
+            from wdn_control.ops.jobs import site_scenarios
+
+            site = load_site(config)
+            sc, _, objective = site_scenarios(site)
+            diag = check_site(site, sc, objective)
+        else:
+            from wdn_control.onboard.init import propose
+
+            diag = propose(network).diagnosis
+    except WdnError as exc:
+        _fail(exc)
+    render_diagnosis(out, diag)
+    raise typer.Exit(0 if diag.ok else 2)
 
 
 @app.command()

@@ -178,3 +178,105 @@ def render_runs(con: Console, site: Any, rows: Any, deps: Any) -> None:
                   "-" if r.gate_passed is None else ("passed" if r.gate_passed else "failed"),
                   "current" if r.id == current else ("earlier" if r.id in deployed else "no"))
     con.print(t)
+
+
+# --- onboarding: info, init, check -----------------------------------------------------------
+# Ids and texts from the INP are shown as plain text (rich Text), never read as markup.
+
+def _plain(*parts: Any) -> Any:
+    from rich.text import Text
+
+    return Text(" ".join(str(p) for p in parts))
+
+
+def _cell(v: Any) -> Any:
+    from rich.text import Text
+
+    return Text(str(v))
+
+
+def render_diagnosis(con: Console, diag: Any) -> None:
+    """The findings, fatal first: severity, what, where, when, and what to do."""
+    from rich.text import Text
+
+    if not diag.findings:
+        con.print(Text("diagnosis: nothing found that stands in the way of threshold control",
+                       style="green"))
+        return
+    n_f = len(diag.fatal)
+    con.print(Text(f"diagnosis: {n_f} fatal, {len(diag.findings) - n_f} warning(s)",
+                   style="bold red" if n_f else "bold yellow"))
+    for f in diag.findings:
+        head = Text(f"{f.severity.upper()} ", style="bold red" if f.severity == "fatal" else "yellow")
+        head.append(f"[{f.code}] {f.what}")
+        con.print(head)
+        if f.where:
+            con.print(_plain("  where:", ", ".join(f.where)))
+        if f.when:
+            con.print(_plain("  when: ", f.when))
+        if f.todo:
+            con.print(_plain("  do:   ", f.todo))
+    if n_f:
+        con.print(Text("no meaningful problem can be posed until the fatal findings are fixed",
+                       style="bold red"))
+
+
+def _grid_text(g: Any) -> str:
+    return f"{g.min_m:g}-{g.max_m:g}/{g.step_m:g}"
+
+
+def render_plan(con: Console, prop: Any) -> None:
+    """Per pump: controlled or not, its sensor, today's range, the grids; then why."""
+    t = Table(title="Pumps under threshold control (m)", show_edge=False, expand=False)
+    for c in ("pump", "ctl", "sensor", "today", "lower", "upper"):
+        t.add_column(c, overflow="fold")
+    for p in prop.pumps:
+        rng = f"{p.range_m[0]:.2f}-{p.range_m[1]:.2f}" if p.range_m and abs(p.range_m[0]) < 1e5 else "-"
+        t.add_row(_cell(p.pump), _cell("yes" if p.controlled else "no"),
+                  _cell(f"{p.sensor} ({p.sensor_kind})" if p.sensor else "-"), _cell(rng),
+                  _cell(_grid_text(p.grids.lower) if p.grids else "-"),
+                  _cell(_grid_text(p.grids.upper) if p.grids else "-"))
+    con.print(t)
+    for c in prop.choices:
+        con.print(_plain(f"- {c.subject}: {c.choice}."))
+        con.print(_plain(f"  {c.why}"))
+
+
+def render_info(con: Console, prop: Any) -> None:
+    """``wdn-control info``: readable in 80 columns."""
+    i = prop.info
+    con.print(_plain(f"{i.path.name}: {len(i.junctions)} junctions, {len(i.pumps)} pumps, "
+                     f"{len(i.tanks)} tanks; units {i.flow_units} (pressure {i.pressure_unit}); "
+                     f"duration {i.duration_s / 3600:g} h (runs 24 h), hydraulic step "
+                     f"{i.hydraulic_step_s} s, pattern step {i.pattern_step_s} s"))
+    t = Table(title="Pumps", show_edge=False)
+    for c in ("pump", "suction", "discharge", "status", "controls"):
+        t.add_column(c, overflow="fold")
+    for p in i.pumps:
+        n = sum(p.id in c.targets for c in i.controls)
+        t.add_row(_cell(p.id), _cell(p.suction), _cell(p.discharge), _cell(p.initial_status),
+                  _cell(n))
+    con.print(t)
+    if i.tanks:
+        t = Table(title="Tanks (m)", show_edge=False)
+        for c in ("tank", "elevation", "initial", "min", "max"):
+            t.add_column(c, justify="left" if c == "tank" else "right", overflow="fold")
+        for k in i.tanks:
+            t.add_row(_cell(k.id), f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}",
+                      f"{k.min_level_m:.2f}", f"{k.max_level_m:.2f}")
+        con.print(t)
+    con.print(_plain(f"Today's control ({len(i.controls)} controls and rules):"))
+    for c in i.controls[:40]:
+        con.print(_plain(f"  {c.name}: {c.text}"))
+    if len(i.controls) > 40:
+        con.print(_plain(f"  ... and {len(i.controls) - 40} more (--json lists them all)"))
+    render_plan(con, prop)
+    render_diagnosis(con, prop.diagnosis)
+
+
+def render_init(con: Console, res: Any) -> None:
+    """``wdn-control init``: what was chosen and why, the diagnosis, where the file is."""
+    render_plan(con, res.proposal)
+    render_diagnosis(con, res.proposal.diagnosis)
+    if res.path is not None:
+        con.print(_plain(f"wrote {res.path}"))

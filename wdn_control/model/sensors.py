@@ -1,66 +1,75 @@
-"""Candidate sensors and threshold grids, from what each node sees under today's control."""
+"""Threshold grids for a pump's sensor, from the range it covers (metres).
+
+A grid is what the optimizer may set a threshold to: the sensor's resolution is its
+step. A tank's grid spans its operating range (minimum to maximum level); a junction's
+spans what it sees under today's control, widened so that thresholds can move both ways.
+"""
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import wntr
 
-from wdn_control.model.network import NetworkInfo
+from wdn_control.model.config import Grid
+
+FINE_STEP_M = 0.1  # resolution for a sensor that moves up to COARSE_SPAN_M
+COARSE_STEP_M = 0.5
+COARSE_SPAN_M = 10.0
+MIN_SPAN_M = 0.5  # a sensor that hardly moves still gets a grid this wide
 
 
 @dataclass(frozen=True)
-class SensorSuggestion:
-    """A candidate sensor of a pump with the pressure range it sees and a grid proposal (m)."""
+class GridProposal:
+    """Lower (switch ON below) and upper (switch OFF above) grids, and why."""
 
-    pump: str
-    sensor: str
+    lower: Grid
+    upper: Grid
     why: str
-    p_min_m: float
-    p_max_m: float
-    lower: tuple[float, float, float]
-    upper: tuple[float, float, float]
-    note: str
 
 
-def _grid(lo: float, hi: float, step: float) -> tuple[float, float, float]:
-    lo = np.floor(max(lo, 0.0) / step) * step
-    hi = np.ceil(hi / step) * step
-    return (round(float(lo), 3), round(float(max(hi, lo + step)), 3), step)
+def resolution(span_m: float) -> float:
+    """The grid step for a sensor whose values span ``span_m`` metres."""
+    return COARSE_STEP_M if span_m > COARSE_SPAN_M else FINE_STEP_M
 
 
-def suggest(wn: wntr.network.WaterNetworkModel, info: NetworkInfo) -> list[SensorSuggestion]:
-    """One day under the current control (WNTR's EPANET simulator) -> suggestions per pump.
+def _snap(lo: float, hi: float, step: float) -> Grid:
+    lo = float(np.floor(max(lo, 0.0) / step + 1e-9) * step)
+    hi = float(np.ceil(hi / step - 1e-9) * step)
+    hi = max(hi, lo + step)
+    return Grid(round(lo, 3), round(hi, 3), step)
 
-    Candidates are each pump's discharge node and the junctions next to tanks (their
-    pressure follows the tank level, so a threshold there means "tank low"/"tank high").
+
+def tank_grids(min_level_m: float, max_level_m: float,
+               today: tuple[float, ...] = ()) -> GridProposal:
+    """Both grids over a tank's operating range, its minimum to its maximum level.
+
+    Parameters
+    ----------
+    min_level_m, max_level_m : the tank's levels above its bottom, m.
+    today : thresholds today's control uses on this tank (kept inside the grids).
     """
-    wn.options.time.duration = 86400
-    with tempfile.TemporaryDirectory(prefix="wdn-info-") as tmp:
-        res = wntr.sim.EpanetSimulator(wn).run_sim(file_prefix=str(Path(tmp) / "info"))
-    pres = res.node["pressure"]
-    beside_tank: dict[str, str] = {}
-    for t in info.tanks:
-        for link in wn.get_links_for_node(t.id):
-            lk = wn.get_link(link)
-            other = lk.end_node_name if lk.start_node_name == t.id else lk.start_node_name
-            if other in info.junctions:
-                beside_tank.setdefault(other, t.id)
-    out = []
-    for p in info.pumps:
-        cands = [(p.discharge, "discharge node")] if p.discharge in info.junctions else []
-        cands += [(j, f"beside tank {t}") for j, t in beside_tank.items()]
-        for node, why in cands:
-            s = pres[node]
-            lo, hi = float(s.min()), float(s.max())
-            span = max(hi - lo, 0.5)
-            step = 0.5 if span > 10 else 0.1
-            note = ("swings as the pump switches: thresholds here chatter"
-                    if why == "discharge node" and span > 10 else "")
-            out.append(SensorSuggestion(
-                p.id, node, why, lo, hi, _grid(lo - 0.5 * span, lo + 0.5 * span, step),
-                _grid(lo + 0.3 * span, hi + 0.3 * span, step), note))
-    return out
+    lo, hi = min((min_level_m, *today)), max((max_level_m, *today))
+    step = resolution(hi - lo)
+    g = _snap(lo, hi, step)
+    return GridProposal(g, g, f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to "
+                              f"maximum level), step {step:g} m")
+
+
+def junction_grids(p_min_m: float, p_max_m: float, today: tuple[float, ...] = ()) -> GridProposal:
+    """Grids around the pressure range a junction sees today.
+
+    The lower grid runs from half the span below today's minimum to the middle of the
+    range, the upper grid from the middle to half the span above today's maximum, so
+    thresholds can both tighten and widen today's band. ``today``'s thresholds are kept
+    inside.
+    """
+    lo, hi = float(p_min_m), float(p_max_m)
+    span = max(hi - lo, MIN_SPAN_M)
+    step = resolution(span)
+    mid = 0.5 * (lo + hi)
+    lower = _snap(min([lo - 0.5 * span, *today]), max([mid, *[t for t in today if t < mid]]), step)
+    upper = _snap(min([mid, *[t for t in today if t >= mid]]), max([hi + 0.5 * span, *today]), step)
+    return GridProposal(lower, upper,
+                        f"today's range {lo:.2f}-{hi:.2f} m widened by half its span "
+                        f"({span:.2f} m), step {step:g} m")

@@ -1,0 +1,1 @@
+"""Onboarding a new network: model diagnosis and a first site configuration."""
