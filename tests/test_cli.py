@@ -11,7 +11,7 @@ import pytest
 from conftest import DEMO, NET3_INP
 from epanet_reference import epanet_energy_report
 
-COMMANDS = ["info", "evaluate", "scenarios", "optimize", "export", "report", "nightly", "serve", "runs",
+COMMANDS = ["info", "init", "check", "evaluate", "scenarios", "optimize", "export", "report", "nightly", "serve", "runs",
             "deploy", "rollback"]
 
 
@@ -87,7 +87,8 @@ def test_evaluate_bad_thresholds(tmp_path, body, expect):
 def test_info_shows_tables():
     r = _cli("info", str(NET3_INP))
     assert r.returncode == 0, r.stderr
-    for text in ("Pumps", "Tanks", "Current control", "Candidate sensors", "335", "beside tank"):
+    for text in ("Pumps", "Tanks", "Today's control", "Pumps under threshold control", "335",
+                 "today's control reads tank 1"):
         assert text in r.stdout
 
 

@@ -44,14 +44,19 @@ def tank_grids(min_level_m: float, max_level_m: float,
                today: tuple[float, ...] = ()) -> GridProposal:
     """Both grids over a tank's operating range, its minimum to its maximum level.
 
+    The grid lies inside the range (a level below the minimum or above the maximum is
+    never reached) at a level sensor's resolution, 0.1 m.
+
     Parameters
     ----------
     min_level_m, max_level_m : the tank's levels above its bottom, m.
     today : thresholds today's control uses on this tank (kept inside the grids).
     """
     lo, hi = min((min_level_m, *today)), max((max_level_m, *today))
-    step = resolution(hi - lo)
-    g = _snap(lo, hi, step)
+    step = FINE_STEP_M
+    a = float(np.ceil(lo / step - 1e-9) * step)
+    b = max(float(np.floor(hi / step + 1e-9) * step), a + step)
+    g = Grid(round(a, 3), round(b, 3), step)
     return GridProposal(g, g, f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to "
                               f"maximum level), step {step:g} m")
 

@@ -409,7 +409,9 @@ def _demand(history: Path, out_dir: Path, wn, info: NetworkInfo) -> tuple[list[s
                          f"or 'date', or holding dates); columns: {', '.join(map(str, cols))}")
     flowish = re.compile(r"flow|gpm|lps|l/s|m3|cmh|mgd|demand|consum|^q", re.I)
     numeric = [c for c in cols if c != ts and pd.api.types.is_numeric_dtype(head[c])]
-    flows = [c for c in numeric if flowish.search(str(c))] or (numeric if len(numeric) == 1 else [])
+    other = re.compile(r"press|psi|bar|level|head|temp|chlor|speed|status", re.I)
+    flows = [c for c in numeric if flowish.search(str(c))] or [
+        c for c in numeric if len(numeric) == 1 and not other.search(str(c))]
     skipped = [c for c in numeric if c not in flows]
     used: list[str] = []
     for j in info.demand_junctions:

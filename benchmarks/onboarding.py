@@ -1,0 +1,172 @@
+"""Onboarding benchmark: ``init`` -> ``check`` -> ``evaluate`` -> ``optimize`` on every
+network of WNTR's library and test networks that has pumps and tanks.
+
+For each network: what ``init`` chose (with junction sensors, which every site config
+accepts today, and what it would choose with tank sensors allowed), what ``check``
+reported, today's cost under init's example tariff, the best cost after ``optimize``
+(10 + budget evaluations, serial, seed 1), the saving, the share of feasible
+evaluations and the wall time. One network at a time; results go to a JSON-lines file
+(one line per network, so a stopped run continues) and the Markdown table is written
+from it.
+
+    nice .venv/bin/python benchmarks/onboarding.py                  # all, budget 200
+    nice .venv/bin/python benchmarks/onboarding.py --only Net1 --budget 20
+    .venv/bin/python benchmarks/onboarding.py --table               # table from the log
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import tempfile
+import time
+import warnings
+from dataclasses import replace
+from datetime import datetime, timezone
+from pathlib import Path
+
+import wntr
+
+ROOT = Path(__file__).resolve().parents[1]
+LOG = ROOT / "docs" / "onboarding.jsonl"
+DOC = ROOT / "docs" / "onboarding.md"
+WNTR = Path(wntr.__file__).resolve().parent
+SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" / "networks_for_testing"))
+# networks too slow for 210 evaluations within ~10 minutes here get a smaller budget
+SLOW = {"Net6": 60, "Net6_plus": 60}
+
+
+def candidates() -> list[tuple[str, Path, str]]:
+    """(name, path, why-left-out or "") for every INP shipped with WNTR."""
+    from wdn_control.errors import WdnError
+    from wdn_control.model.network import describe, load_model
+
+    out = []
+    for where, folder in SOURCES:
+        for p in sorted(folder.glob("*.inp")):
+            try:
+                info = describe(load_model(p), p)
+            except WdnError as exc:
+                out.append((p.stem, p, f"{where}: unreadable ({str(exc).splitlines()[-1].strip()[:80]})"))
+                continue
+            why = []
+            if not info.pumps:
+                why.append("no pump")
+            if not info.tanks:
+                why.append("no tank")
+            out.append((p.stem, p, f"{where}: " + " and ".join(why) if why else ""))
+    return out
+
+
+def run_one(name: str, path: Path, budget: int) -> dict:
+    """init, check, evaluate, optimize on one network."""
+    from wdn_control.model.config import ExecutionSettings
+    from wdn_control.model.site import load_site
+    from wdn_control.onboard.check import check_site
+    from wdn_control.onboard.init import init_site, propose
+    from wdn_control.ops.jobs import optimize_job
+
+    t0 = time.perf_counter()
+    row: dict = {"network": name, "budget": budget}
+    auto = propose(path, "auto")
+    row["auto"] = [f"{p.pump}:{p.sensor}({p.sensor_kind})" for p in auto.pumps if p.controlled]
+    with tempfile.TemporaryDirectory(prefix="wdn-onboard-") as tmp:
+        res = init_site(path, Path(tmp) / "site.toml", sensors="junction")
+        prop = res.proposal
+        row["init"] = [f"{p.pump}:{p.sensor}" for p in prop.pumps if p.controlled]
+        row["left_out"] = [p.pump for p in prop.pumps if not p.controlled]
+        row["init_s"] = round(time.perf_counter() - t0, 2)
+        diag = prop.diagnosis
+        row["check"] = {"ok": diag.ok, "fatal": [f.what for f in diag.fatal],
+                        "warnings": sorted({f.code for f in diag.findings if f.severity != "fatal"})}
+        if not diag.ok:
+            row["wall_s"] = round(time.perf_counter() - t0, 1)
+            return row
+        site = load_site(res.path)
+        site = replace(site, cfg=replace(site.cfg, execution=ExecutionSettings("serial")))
+        diag = check_site(site)
+        row["check"]["site_ok"] = diag.ok
+        if not diag.ok:
+            row["check"]["fatal"] = [f.what for f in diag.fatal]
+            row["wall_s"] = round(time.perf_counter() - t0, 1)
+            return row
+        t1 = time.perf_counter()
+        out = optimize_job(site, Path(tmp) / "run", budget=budget, report=False)
+        run = out.run
+        row["today"] = run["baseline"]["cost"]
+        row["today_feasible"] = run["baseline"]["feasible"]
+        row["evaluations"] = run["evaluations"]
+        row["feasible_evaluations"] = run["feasible_evaluations"]
+        row["best"] = run["best"]["cost"] if run["best"] else None
+        row["saving_pct"] = run["savings"]["percent"] if run["best"] else None
+        row["optimize_s"] = round(time.perf_counter() - t1, 1)
+        row["wall_s"] = round(time.perf_counter() - t0, 1)
+    return row
+
+
+def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
+    """The Markdown of docs/onboarding.md."""
+    L = ["| network | init chose (pump:sensor) | with tank sensors | check | today EUR/day | best EUR/day | saving | feasible | evaluations | wall |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        chk = r["check"]
+        if chk.get("fatal"):
+            c = "**fatal**: " + "; ".join(chk["fatal"])
+        else:
+            c = "ok" + (f" (warnings: {', '.join(chk['warnings'])})" if chk["warnings"] else "")
+        c = c.replace("|", "\\|")
+        init = ", ".join(r.get("init", [])) or "-"
+        if r.get("left_out"):
+            init += f" (left out: {', '.join(r['left_out'])})"
+        auto = ", ".join(r.get("auto", [])) or "-"
+        fe = (f"{100 * r['feasible_evaluations'] / r['evaluations']:.0f} %"
+              if r.get("evaluations") else "-")
+        best = f"{r['best']:.2f}" if r.get("best") is not None else ("none feasible" if "today" in r else "-")
+        sav = f"{r['saving_pct']:.1f} %" if r.get("saving_pct") is not None else "-"
+        ev = f"10 + {r['budget']}" if "today" in r else "-"
+        today = f"{r['today']:.2f}" if "today" in r else "-"
+        L.append(f"| {r['network']} | {init} | {auto} | {c} | {today} | {best} | {sav} | {fe} | "
+                 f"{ev} | {r['wall_s']:.0f} s |")
+    L += ["", "Left out:", ""]
+    L += [f"- {n}: {why}" for n, why in left_out]
+    return "\n".join(L) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--budget", type=int, default=200)
+    ap.add_argument("--only", action="append", help="network name(s) (default: all)")
+    ap.add_argument("--table", action="store_true", help="only write the table from the log")
+    ap.add_argument("--log", type=Path, default=LOG)
+    a = ap.parse_args()
+    warnings.filterwarnings("ignore")
+    cands = candidates()
+    left_out = [(n, why) for n, _, why in cands if why]
+    done = {}
+    if a.log.exists():
+        for line in a.log.read_text().splitlines():
+            r = json.loads(line)
+            done[r["network"]] = r
+    if not a.table:
+        for name, path, why in cands:
+            if why or name in done or (a.only and name not in a.only):
+                continue
+            budget = min(a.budget, SLOW.get(name, a.budget))
+            print(f"{name} (budget {budget}) ...", flush=True)
+            row = run_one(name, path, budget)
+            row["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+            row["machine"] = f"{platform.machine()}, {platform.python_version()}"
+            done[name] = row
+            with a.log.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(json.dumps(row), flush=True)
+    order = [n for n, _, why in cands if not why and n in done]
+    text = DOC.read_text() if DOC.exists() else ""
+    head, mark, _ = text.partition("<!-- table -->")
+    DOC.write_text((head + mark if mark else "<!-- table -->") + "\n"
+                   + table([done[n] for n in order], left_out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,204 @@
+"""``init`` -> ``evaluate`` -> ``optimize`` on networks from WNTR's library and test
+networks, and what ``init`` chooses, checked against the INP text and WNTR's own runs.
+
+The end-to-end runs use ``--sensors junction`` (the junction beside the tank a pump's
+control reads), which every site config accepts; ``auto`` picks the tank itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import wntr
+from conftest import NET3_INP, ROOT
+from epanet_reference import epanet_energy_report
+from independent import wntr_day
+
+from wdn_control.errors import InputError
+from wdn_control.model.network import control_actions
+from wdn_control.onboard.init import init_site, propose
+
+NET1 = ROOT / "sample_networks" / "net1" / "Net1.inp"
+CC1 = ROOT / "sample_networks" / "conditional_controls_1" / "conditional_controls_1.inp"
+HISTORY = ROOT / "sample_networks" / "net3" / "history.csv"
+WNTR_TESTS = Path(wntr.__file__).parent / "tests" / "networks_for_testing"
+
+
+def _cli(*args, timeout=300, columns=200):
+    env = {**os.environ, "COLUMNS": str(columns)}
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize("inp", [NET1, NET3_INP, CC1], ids=["Net1", "Net3", "conditional_controls_1"])
+def test_init_evaluate_optimize(inp, tmp_path):
+    cfg = tmp_path / "site" / "site.toml"
+    r = _cli("init", str(inp), "--out", str(cfg), "--sensors", "junction")
+    assert r.returncode == 0, r.stderr
+    assert f"wrote {cfg}" in r.stdout and cfg.is_file()
+    # evaluate runs it without edits; today's control is feasible under init's limits
+    exported = tmp_path / "today.inp"
+    r = _cli("evaluate", "--config", str(cfg), "--json", "--export-inp", str(exported))
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["feasible"] is True, d["per_scenario"][0]["violations"]
+    # the cost under init's example tariff is what EPANET's own energy report says
+    # (its report prints 2 decimals)
+    assert epanet_energy_report(exported).total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3, abs=0.005)
+    out = tmp_path / "run"
+    r = _cli("optimize", "--config", str(cfg), "--budget", "5", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["evaluations"] == 15
+    assert run["baseline"]["feasible"] is True
+    assert run["baseline"]["cost"] == pytest.approx(d["cost"], rel=1e-9)
+    if run["best"] is not None:
+        assert run["best"]["feasible"] is True
+        assert (out / "rules.txt").is_file()
+
+
+def _reads(inp: Path, pump: str) -> set[str]:
+    """Nodes today's controls on ``pump`` read, from WNTR's parse of the INP."""
+    wn = wntr.network.WaterNetworkModel(str(inp))
+    out = set()
+    for _, c in wn.controls():
+        if any(a.target()[0].name == pump for a in control_actions(c)):
+            out |= {o.name for o in c._condition.requires()}
+    return out
+
+
+def test_auto_picks_the_tank_todays_control_reads():
+    p = propose(NET1)
+    (pl,) = p.pumps
+    assert _reads(NET1, "9") == {"2"}  # LINK 9 OPEN IF NODE 2 BELOW 110
+    assert pl.controlled and pl.sensor == "2" and pl.sensor_kind == "tank"
+    # a tank's grids span its operating range: Net1 tank 2 is 100-150 ft above its bottom
+    assert pl.grids.lower.min_m == pytest.approx(100 * 0.3048, abs=0.1)
+    assert pl.grids.upper.max_m == pytest.approx(150 * 0.3048, abs=0.1)
+    assert "today's control reads tank 2" in pl.why
+
+
+def test_junction_sensor_beside_the_tank_and_its_grids_cover_today():
+    p = propose(NET3_INP, "junction")
+    pl = {x.pump: x for x in p.pumps}["335"]
+    wn = wntr.network.WaterNetworkModel(str(NET3_INP))
+    beside = {wn.get_link(k).start_node_name for k in wn.get_links_for_node("1")} | \
+             {wn.get_link(k).end_node_name for k in wn.get_links_for_node("1")}
+    assert _reads(NET3_INP, "335") == {"1"} and pl.sensor in beside and pl.sensor_kind == "junction"
+    assert pl.fills == "1" and pl.bypass == ("330",)  # pipe 330 follows the same tank today
+    with tempfile.TemporaryDirectory() as tmp:
+        wn.options.time.duration = 86400
+        res = wntr.sim.EpanetSimulator(wn).run_sim(file_prefix=str(Path(tmp) / "x"))
+    s = res.node["pressure"][pl.sensor]
+    lo, hi = float(s.min()), float(s.max())
+    assert pl.grids.lower.min_m <= lo and pl.grids.upper.max_m >= hi
+    assert pl.grids.lower.min_m < pl.grids.upper.max_m
+
+
+def test_the_tank_a_pump_fills_is_found_hydraulically():
+    """Net3's pump 10 is switched by the clock: its tank is the one that misses it most."""
+    p = propose(NET3_INP)
+    pl = {x.pump: x for x in p.pumps}["10"]
+    wn = wntr.network.WaterNetworkModel(str(NET3_INP))
+    with tempfile.TemporaryDirectory() as tmp:
+        base = wntr_day(NET3_INP)
+        for name, c in list(wn.controls()):
+            if any(a.target()[0].name == "10" for a in control_actions(c)):
+                wn.remove_control(name)
+        wn.get_link("10").initial_status = wntr.network.LinkStatus.Closed
+        wn.options.time.duration = 86400
+        off = Path(tmp) / "off.inp"
+        wntr.network.write_inpfile(wn, str(off), units="GPM")
+        without = wntr_day(off)
+    diff = {t: float(np.abs(base["levels"][t].values - without["levels"][t].values).max())
+            for t in ("1", "2", "3")}
+    assert pl.sensor == max(diff, key=diff.get) and pl.sensor_kind == "tank"
+    assert "fills tank" in pl.why
+
+
+def test_pumps_without_a_control_are_commented_out(tmp_path):
+    # Net3 without the tank-1 controls of pump 335 and pipe 330: 335 runs all day unswitched
+    text = "".join(ln for ln in NET3_INP.read_text().splitlines(keepends=True)
+                   if not ln.startswith(("Link 335 ", "Link 330 ")))
+    inp = tmp_path / "net.inp"
+    inp.write_text(text)
+    res = init_site(inp, tmp_path / "site.toml", sensors="junction")
+    cfg = tomllib.loads(res.toml)
+    assert [p["id"] for p in cfg["pumps"]] == ["10"]
+    assert '# id = "335"' in res.toml and "Uncomment" in res.toml
+    # uncommented, it is a valid pump table
+    block = res.toml.split('# id = "335"')[1].split("\n\n")[0]
+    plain = "[[pumps]]\nid = \"335\"" + "\n".join(x[2:] for x in block.splitlines())
+    assert tomllib.loads(plain)["pumps"][0]["lower"]["step"] > 0
+
+
+def test_ids_are_escaped_in_the_toml_and_printed_as_text(tmp_path):
+    pid = 'P"\\[bold]9[/bold]'
+    text = NET1.read_text().replace(" 9               \t9               \t10", f" {pid}\t9\t10")
+    text = text.replace("LINK 9 ", f"LINK {pid} ")
+    inp = tmp_path / "n.inp"
+    inp.write_text(text)
+    cfg = tmp_path / "site.toml"
+    r = _cli("init", str(inp), "--out", str(cfg), "--sensors", "junction")
+    assert r.returncode == 0, r.stderr
+    assert tomllib.loads(cfg.read_text())["pumps"][0]["id"] == pid
+    assert pid in r.stdout  # shown as text, not read as rich markup
+    r = _cli("evaluate", "--config", str(cfg), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["feasible"] is True
+
+
+def test_history_gives_a_demand_table(tmp_path):
+    cfg = tmp_path / "site.toml"
+    res = init_site(NET3_INP, cfg, HISTORY, sensors="junction")
+    d = tomllib.loads(cfg.read_text())["demand"]
+    assert d["timestamp"] == "timestamp"
+    assert d["columns"][0]["column"] == "residential_gpm"
+    wn = wntr.network.WaterNetworkModel(str(NET3_INP))
+    used = {x.pattern_name for j in wn.junction_name_list
+            for x in wn.get_node(j).demand_timeseries_list if x.base_value > 0}
+    assert set(d["columns"][0]["patterns"]) == used
+    assert any(c.subject == "[demand]" for c in res.proposal.choices)
+    r = _cli("scenarios", "--config", str(cfg))
+    assert r.returncode == 0, r.stderr
+    assert "weights sum to 1.000000" in r.stdout
+
+
+def test_history_without_a_flow_column_is_a_clear_error(tmp_path):
+    bad = tmp_path / "h.csv"
+    bad.write_text("when,pressure_psi,label\n2026-01-01 00:00,50,a\n")
+    with pytest.raises(InputError, match="no flow column"):
+        init_site(NET3_INP, tmp_path / "site.toml", bad)
+    r = _cli("init", str(NET3_INP), "--out", str(tmp_path / "s.toml"), "--history", str(bad))
+    assert r.returncode == 2 and "no flow column" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_check_exit_codes(tmp_path):
+    r = _cli("check", str(NET3_INP))
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = _cli("check", str(WNTR_TESTS / "Anytown.inp"))  # every pump at zero speed
+    assert r.returncode == 2
+    assert "FATAL" in r.stdout and "zero_speed" in r.stdout and "pipe_diameter" in r.stdout
+    r = _cli("check", "--config", str(ROOT / "deployments" / "demo" / "site.toml"))
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = _cli("check")
+    assert r.returncode == 2 and "either" in r.stderr
+
+
+def test_info_fits_80_columns_and_has_json():
+    r = _cli("info", str(NET3_INP), columns=80)
+    assert r.returncode == 0, r.stderr
+    assert max(len(x) for x in r.stdout.splitlines()) <= 80
+    for text in ("Pumps", "Tanks", "335", "fills tank", "diagnosis"):
+        assert text in r.stdout
+    r = _cli("info", str(NET3_INP), "--json")
+    d = json.loads(r.stdout)
+    assert {p["pump"] for p in d["plan"]} == {"10", "335"}
+    assert d["diagnosis"]["ok"] is True
