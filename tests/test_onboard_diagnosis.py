@@ -159,9 +159,11 @@ def test_tariff_that_the_pattern_step_cannot_carry_is_fatal():
 def test_unbalanced_stop_is_fatal(tmp_path, clean):
     text = _edit(r"^ Trials +\t40", " Trials\t2")
     text = _edit(r"^ Unbalanced +\tContinue 10", " Unbalanced\tStop", text)
-    f = _by(_diagnose(_write(tmp_path, text)), "run_failed")
+    found = _diagnose(_write(tmp_path, text))
+    f = _by(found, "run_failed")
     assert len(f) == 1 and f[0].severity == FATAL and f[0].when
-    assert "run_failed" not in clean
+    assert _by(found, "unbalanced_stop")
+    assert not {"run_failed", "unbalanced_stop"} & clean
 
 
 def test_today_infeasible_names_the_checks():

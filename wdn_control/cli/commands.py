@@ -69,6 +69,7 @@ def init(network: Path = typer.Argument(..., help="An EPANET INP file."),
     except WdnError as exc:
         _fail(exc)
     render_init(out, res)
+    raise typer.Exit(0 if res.proposal.diagnosis.ok else 2)
 
 
 @app.command()

@@ -280,3 +280,6 @@ def render_init(con: Console, res: Any) -> None:
     render_diagnosis(con, res.proposal.diagnosis)
     if res.path is not None:
         con.print(_plain(f"wrote {res.path}"))
+    if not res.proposal.diagnosis.ok:
+        con.print(_plain("the file is written, but evaluate and optimize cannot pose a meaningful "
+                         "problem until the fatal findings are fixed"))

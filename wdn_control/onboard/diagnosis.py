@@ -246,6 +246,18 @@ def no_pumps(info: NetworkInfo, wn: wntr.network.WaterNetworkModel) -> list[Find
     return []
 
 
+def unbalanced_stop(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
+    """``UNBALANCED STOP``: any candidate whose hydraulics do not converge ends its day."""
+    h = wn.options.hydraulic
+    if str(h.unbalanced).upper() != "STOP":
+        return []
+    return [Finding(
+        WARNING, "unbalanced_stop", f"[OPTIONS] UNBALANCED STOP: a day whose hydraulics do not "
+        f"converge within {h.trials} trials stops there, so such candidates are failed days",
+        (), "", "if the model converges normally, UNBALANCED CONTINUE 10 lets EPANET carry on "
+        "(its warning still marks the step)")]
+
+
 # --- checks on today's run ---------------------------------------------------------------------
 
 def run_failed(today: TodayRun) -> list[Finding]:
@@ -344,5 +356,5 @@ def diagnose(wn: wntr.network.WaterNetworkModel, info: NetworkInfo, today: Today
     found = (no_pumps(info, wn) + run_failed(today) + unconnected(wn) + time_steps(info, tariff)
              + zero_speed(wn) + never_run(today, info) + tanks_at_minimum(info) + snapshot(info)
              + short_duration(info) + pressures(today, info) + warnings_today(today)
-             + diameters(wn) + demand_patterns(wn, info))
+             + diameters(wn) + demand_patterns(wn, info) + unbalanced_stop(wn))
     return sorted(found, key=lambda f: f.severity != FATAL)
