@@ -122,24 +122,27 @@ class _Read:
     text: str
 
 
-def _reads(wn: wntr.network.WaterNetworkModel, link: str) -> list[_Read]:
-    """The nodes that today's controls acting on ``link`` read, with their thresholds."""
-    out: dict[str, _Read] = {}
+def control_reads(wn: wntr.network.WaterNetworkModel) -> dict[str, list[_Read]]:
+    """For every link that today's controls act on, the nodes they read and the thresholds
+    they compare them with (one pass over the controls)."""
+    by_link: dict[str, dict[str, _Read]] = {}
+    tanks, junctions = set(wn.tank_name_list), set(wn.junction_name_list)
     for _, ctl in wn.controls():
-        if not any(a.target()[0].name == link for a in control_actions(ctl)):
-            continue
         cond = getattr(ctl, "_condition", None)  # never truth-tested: WNTR evaluates it
         if cond is None:
             continue
-        for obj in cond.requires():
-            name = getattr(obj, "name", None)
-            if name in wn.tank_name_list or name in wn.junction_name_list:
-                kind = "tank" if name in wn.tank_name_list else "junction"
-                vals = _thresholds(cond, name)
-                prev = out.get(name)
-                out[name] = _Read(name, kind, (prev.values if prev else ()) + vals,
-                                  prev.text if prev else str(ctl))
-    return list(out.values())
+        nodes = [o.name for o in cond.requires() if getattr(o, "name", None) in tanks | junctions]
+        if not nodes:
+            continue
+        text = str(ctl)
+        for link in {a.target()[0].name for a in control_actions(ctl)}:
+            seen = by_link.setdefault(link, {})
+            for name in nodes:
+                prev = seen.get(name)
+                seen[name] = _Read(name, "tank" if name in tanks else "junction",
+                                   (prev.values if prev else ()) + _thresholds(cond, name),
+                                   prev.text if prev else text)
+    return {k: list(v.values()) for k, v in by_link.items()}
 
 
 def _thresholds(cond: object, node: str) -> tuple[float, ...]:
@@ -155,16 +158,10 @@ def _thresholds(cond: object, node: str) -> tuple[float, ...]:
     return tuple(found)
 
 
-def _bypass(wn: wntr.network.WaterNetworkModel, pump: str, node: str) -> tuple[str, ...]:
-    """Links (not pumps) switched by controls on the same node as the pump: they follow it."""
-    out = []
-    for lk in wn.link_name_list:
-        if lk == pump or lk in wn.pump_name_list:
-            continue
-        reads = _reads(wn, lk)
-        if reads and all(r.node == node for r in reads):
-            out.append(lk)
-    return tuple(out)
+def _bypass(reads: dict[str, list[_Read]], pumps: set[str], pump: str, node: str) -> tuple[str, ...]:
+    """Links (not pumps) switched only by controls on the pump's node: they follow it."""
+    return tuple(lk for lk, rs in reads.items()
+                 if lk != pump and lk not in pumps and rs and all(r.node == node for r in rs))
 
 
 def _beside(wn: wntr.network.WaterNetworkModel, tank: str, today: TodayRun) -> str | None:
@@ -206,12 +203,12 @@ def _range(today: TodayRun, node: str) -> tuple[float, float]:
 
 
 def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bool,
-               sensors: str, zero: bool) -> PumpPlan:
+               sensors: str, zero: bool, index: dict[str, list[_Read]]) -> PumpPlan:
     if zero:
         return PumpPlan(pump, False, None, "", "its speed is zero at every step: no rule can "
                         "start it (see the diagnosis)", None)
     tanks = {t.id: t for t in info.tanks}
-    reads = _reads(wn, pump)
+    reads = index.get(pump, [])
     tank_reads = [r for r in reads if r.kind == "tank"]
     junction_reads = [r for r in reads if r.kind == "junction"]
     read = (tank_reads or junction_reads or [None])[0]
@@ -219,7 +216,7 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
     if read is not None:
         why = f"today's control reads {read.kind} {read.node} ({read.text})"
         node, kind, values = read.node, read.kind, read.values
-        bypass = _bypass(wn, pump, node)
+        bypass = _bypass(index, set(wn.pump_name_list), pump, node)
         if kind == "tank":
             fills = node
     else:
@@ -327,7 +324,8 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
         if switched:
             choices.append(Choice("pumps", ", ".join(sorted(switched)), "no control switches any "
                                   "pump today: the pumps that run today are offered for control"))
-    plans = [_plan_pump(wn, info, p.id, today, p.id in switched, sensors, p.id in zero)
+    index = control_reads(wn)
+    plans = [_plan_pump(wn, info, p.id, today, p.id in switched, sensors, p.id in zero, index)
              for p in info.pumps]
     for pl in plans:
         state = "controlled" if pl.controlled else "left as today (commented out)"
