@@ -256,6 +256,34 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
     return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng)
 
 
+def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[_Read]], today: TodayRun) -> list[PumpPlan]:
+    """One pump per station learns thresholds: among pumps whose controls today read the same
+    node, the one that runs most today (the lead); the others keep today's control.
+
+    Pumps of a station switched by one threshold pair start and stop together, which
+    neither matches how a station runs nor keeps EPANET balanced on large networks.
+    """
+    hours = {p.pump: p.hours_on for p in today.run.pumps} if today.ok else {}
+    groups: dict[str, list[int]] = {}
+    for k, pl in enumerate(plans):
+        reads = index.get(pl.pump, [])
+        if pl.controlled and reads:
+            groups.setdefault(reads[0].node, []).append(k)
+    out = list(plans)
+    for node, ks in groups.items():
+        if len(ks) < 2:
+            continue
+        lead = max(ks, key=lambda k: (hours.get(plans[k].pump, 0.0), -k))
+        for k in ks:
+            if k != lead:
+                out[k] = replace(plans[k], controlled=False, why=(
+                    f"{plans[k].why}; pump {plans[lead].pump} reads the same node and runs "
+                    f"more today ({hours.get(plans[lead].pump, 0.0):.1f} h against "
+                    f"{hours.get(plans[k].pump, 0.0):.1f} h): it leads the station and this "
+                    "one keeps today's control"))
+    return out
+
+
 def _tariff(info: NetworkInfo) -> Tariff:
     """An example two-level tariff on block edges the pattern step can represent."""
     start = (info.start_clock_s - info.pattern_start_s) % DAY_S
@@ -327,10 +355,11 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     index = control_reads(wn)
     plans = [_plan_pump(wn, info, p.id, today, p.id in switched, sensors, p.id in zero, index)
              for p in info.pumps]
+    plans = _lead_pumps(plans, index, today)
     for pl in plans:
         state = "controlled" if pl.controlled else "left as today (commented out)"
         reason = pl.why
-        if not pl.controlled and pl.grids is not None:
+        if not pl.controlled and pl.grids is not None and pl.pump not in switched:
             reason = "today's controls do not switch it; " + pl.why
         choices.append(Choice(f"pump {pl.pump}", f"{state}; sensor {pl.sensor or '-'}"
                               + (f" ({pl.sensor_kind})" if pl.sensor else ""), reason))
@@ -505,8 +534,8 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None) -> tuple
         if pl.controlled:
             L += head + block + [""]
         else:
-            L += head + [_c("Not switched by today's control: it keeps today's control. "
-                            "Uncomment to put it under threshold control.")]
+            L += head + [_c("It keeps today's control. Uncomment to put it under threshold "
+                            "control.")]
             if pl.grids is not None:
                 L += ["# " + x for x in block]
             L.append("")
