@@ -202,3 +202,21 @@ def test_info_fits_80_columns_and_has_json():
     d = json.loads(r.stdout)
     assert {p["pump"] for p in d["plan"]} == {"10", "335"}
     assert d["diagnosis"]["ok"] is True
+
+
+def test_one_lead_pump_per_station(tmp_path):
+    """Two pumps switched by the same tank: the one that runs more today learns thresholds."""
+    text = "".join(ln for ln in NET3_INP.read_text().splitlines(keepends=True)
+                   if not ln.startswith("Link 10 "))
+    text = text.replace("Link 335 OPEN IF Node 1 BELOW 17.1",
+                        "Link 335 OPEN IF Node 1 BELOW 17.1\nLink 10 OPEN IF Node 1 BELOW 16.1\n"
+                        "Link 10 CLOSED IF Node 1 ABOVE 18.1")
+    inp = tmp_path / "net.inp"
+    inp.write_text(text)
+    p = propose(inp, "junction")
+    status = wntr_day(inp)["status"]  # WNTR's run: hours ON of each pump (hourly steps)
+    lead = max(("10", "335"), key=lambda k: ((status[k] > 0).sum(), k == "10"))
+    plans = {x.pump: x for x in p.pumps}
+    assert plans[lead].controlled
+    other = ({"10", "335"} - {lead}).pop()
+    assert not plans[other].controlled and "leads the station" in plans[other].why
