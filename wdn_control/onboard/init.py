@@ -378,10 +378,11 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))
         findings = sorted(findings + found, key=lambda f: f.severity != "fatal")
-    if not any(p.controlled for p in plans):
+    if not any(p.controlled for p in plans) and not any(f.code == "no_pumps" for f in findings):
         findings.insert(0, Finding("fatal", "no_controllable_pump",
-                                   "no pump can be put under threshold control", (), "",
-                                   "see the findings above"))
+                                   "no pump can be put under threshold control (none that "
+                                   "runs or is switched today has a usable sensor)", (), "",
+                                   "see the findings below"))
     return Proposal(info, tuple(plans), tariff, feas, tuple(choices), Diagnosis(tuple(findings)),
                     today.run.energy_cost if today.ok else float("nan"))
 
