@@ -190,6 +190,15 @@ def test_check_exit_codes(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     r = _cli("check")
     assert r.returncode == 2 and "either" in r.stderr
+    # a site whose own limits today's control fails (plain 200 m floor): exit 2, per scenario
+    from conftest import site_text
+
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(site_text(("service_pressure_m = 20.0", "service_pressure_m = 200.0"),
+                             ("calibrate = true", "calibrate = false")))
+    r = _cli("check", "--config", str(cfg))
+    assert r.returncode == 2
+    assert r.stdout.count("today_infeasible") == 7 and "on scenario" in r.stdout
 
 
 def test_info_fits_80_columns_and_has_json():
