@@ -48,7 +48,9 @@ def candidates() -> list[tuple[str, Path, str]]:
             try:
                 info = describe(load_model(p), p)
             except WdnError as exc:
-                out.append((p.stem, p, f"{where}: unreadable ({str(exc).splitlines()[-1].strip()[:80]})"))
+                msg = str(exc).replace(str(p), p.name).splitlines()
+                out.append((p.stem, p, f"{where}: EPANET or WNTR cannot read it ("
+                            + " ".join(x.strip() for x in msg)[:160] + ")"))
                 continue
             why = []
             if not info.pumps:

@@ -78,3 +78,26 @@ def junction_grids(p_min_m: float, p_max_m: float, today: tuple[float, ...] = ()
     return GridProposal(lower, upper,
                         f"today's range {lo:.2f}-{hi:.2f} m widened by half its span "
                         f"({span:.2f} m), step {step:g} m")
+
+
+def beside_tank_grids(min_level_m: float, max_level_m: float, offset_m: float,
+                      today_range_m: tuple[float, float],
+                      today: tuple[float, ...] = ()) -> GridProposal:
+    """Grids for a junction beside a tank: the tank's operating range seen at the junction.
+
+    Parameters
+    ----------
+    min_level_m, max_level_m : the tank's levels above its bottom, m.
+    offset_m : the junction's pressure less the tank's level under today's control (median), m.
+    today_range_m : the junction's pressure range today (kept inside the grids), m.
+    today : today's thresholds on the tank's level (shifted by the offset, kept inside).
+    """
+    shifted = tuple(v + offset_m for v in today)
+    lo = min(min_level_m + offset_m, today_range_m[0], *shifted)
+    hi = max(max_level_m + offset_m, today_range_m[1], *shifted)
+    g = tank_grids(max(lo, 0.0), hi)
+    return GridProposal(g.lower, g.upper,
+                        f"the tank's operating range {min_level_m:.2f}-{max_level_m:.2f} m seen at "
+                        f"the junction (pressure = level {offset_m:+.2f} m today), and today's "
+                        f"range {today_range_m[0]:.2f}-{today_range_m[1]:.2f} m, step "
+                        f"{g.lower.step_m:g} m")

@@ -27,7 +27,7 @@ import wntr
 from wdn_control.errors import InputError
 from wdn_control.model.config import DEFAULT_PERIODS, Feasibility, Grid
 from wdn_control.model.network import NetworkInfo, control_actions, describe, load_model
-from wdn_control.model.sensors import GridProposal, junction_grids, tank_grids
+from wdn_control.model.sensors import GridProposal, beside_tank_grids, junction_grids, tank_grids
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 from wdn_control.onboard.diagnosis import Diagnosis, Finding, diagnose, metres, today_infeasible
 from wdn_control.onboard.today import TodayRun, probe_config, run_today, run_without
@@ -164,14 +164,20 @@ def _bypass(reads: dict[str, list[_Read]], pumps: set[str], pump: str, node: str
                  if lk != pump and lk not in pumps and rs and all(r.node == node for r in rs))
 
 
-def _beside(wn: wntr.network.WaterNetworkModel, tank: str, today: TodayRun) -> str | None:
-    """The junction next to ``tank`` whose pressure tracks its level best today."""
+def _beside_all(wn: wntr.network.WaterNetworkModel, tank: str) -> list[str]:
+    """The junctions one link away from ``tank``."""
     cands = []
     for lk in wn.get_links_for_node(tank):
         link = wn.get_link(lk)
         other = link.end_node_name if link.start_node_name == tank else link.start_node_name
         if other in wn.junction_name_list:
             cands.append(other)
+    return cands
+
+
+def _beside(wn: wntr.network.WaterNetworkModel, tank: str, today: TodayRun) -> str | None:
+    """The junction next to ``tank`` whose pressure tracks its level best today."""
+    cands = _beside_all(wn, tank)
     if not cands:
         return None
     if not today.ok:
@@ -236,7 +242,6 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         if j is not None:
             why += f"; the junction beside tank {node} whose pressure tracks its level best"
             fills, node, kind = node, j, "junction"
-            values = ()
     if kind == "tank":
         t = tanks[node]
         grids = tank_grids(t.min_level_m, t.max_level_m, values)
@@ -252,7 +257,13 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
             return PumpPlan(pump, False, node, kind, why + f"; but it sees negative pressure today "
                             f"(down to {metres(rng[0])}): no threshold there means anything until "
                             "the model is fixed", None, bypass, fills, rng)
-        grids = junction_grids(*rng, today=values)
+        if fills is not None and node != fills and node in _beside_all(wn, fills):
+            t = tanks[fills]
+            off = float(np.median(today.series(node) - today.series(fills)))
+            grids = beside_tank_grids(t.min_level_m, t.max_level_m, off, rng,
+                                      values if read is not None and read.node == fills else ())
+        else:
+            grids = junction_grids(*rng, today=values if read is not None else ())
     return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng)
 
 
