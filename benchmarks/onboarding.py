@@ -37,6 +37,16 @@ SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" 
 SLOW = {"Net6": 60, "Net6_plus": 60}
 
 
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def candidates() -> list[tuple[str, Path, str]]:
     """(name, path, why-left-out or "") for every INP shipped with WNTR."""
     from wdn_control.errors import WdnError
@@ -130,6 +140,11 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
         today = f"{r['today']:.2f}" if "today" in r else "-"
         L.append(f"| {r['network']} | {init} | {auto} | {c} | {today} | {best} | {sav} | {fe} | "
                  f"{ev} | {r['wall_s']:.0f} s |")
+    dates = sorted(r["date"] for r in rows if "date" in r)
+    machines = sorted({r["machine"] for r in rows if "machine" in r})
+    if dates:
+        L += ["", f"Run {dates[0]} to {dates[-1]} on {'; '.join(machines)} (2 cores shared with "
+              "other work, `nice`), WNTR 1.5.0, EPANET 2.3 (owa-epanet)."]
     L += ["", "Left out:", ""]
     L += [f"- {n}: {why}" for n, why in left_out]
     return "\n".join(L) + "\n"
@@ -158,7 +173,7 @@ def main() -> None:
             print(f"{name} (budget {budget}) ...", flush=True)
             row = run_one(name, path, budget)
             row["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-            row["machine"] = f"{platform.machine()}, {platform.python_version()}"
+            row["machine"] = f"{platform.machine()} {_cpu()}, Python {platform.python_version()}"
             done[name] = row
             with a.log.open("a") as f:
                 f.write(json.dumps(row) + "\n")

@@ -278,8 +278,8 @@ def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[_Read]], today: Tod
     groups: dict[str, list[int]] = {}
     for k, pl in enumerate(plans):
         reads = index.get(pl.pump, [])
-        if pl.controlled and reads:
-            groups.setdefault(reads[0].node, []).append(k)
+        if pl.controlled and reads:  # the node its sensor stands for: the tank, or itself
+            groups.setdefault(pl.fills or str(pl.sensor), []).append(k)
     out = list(plans)
     for node, ks in groups.items():
         if len(ks) < 2:
