@@ -87,7 +87,7 @@ def test_evaluate_bad_thresholds(tmp_path, body, expect):
 def test_info_shows_tables():
     r = _cli("info", str(NET3_INP))
     assert r.returncode == 0, r.stderr
-    for text in ("Pumps", "Tanks", "Today's control", "Pumps under threshold control", "335",
+    for text in ("Pumps", "Tanks", "Today's control", "Sensors and grids", "335",
                  "today's control reads tank 1"):
         assert text in r.stdout
 

@@ -227,7 +227,7 @@ def _grid_text(g: Any) -> str:
 
 def render_plan(con: Console, prop: Any) -> None:
     """Per pump: controlled or not, its sensor, today's range, the grids; then why."""
-    t = Table(title="Pumps under threshold control (m)", show_edge=False, expand=False)
+    t = Table(title="Sensors and grids (m)", show_edge=False, expand=False)
     for c in ("pump", "ctl", "sensor", "today", "lower", "upper"):
         t.add_column(c, overflow="fold")
     for p in prop.pumps:
