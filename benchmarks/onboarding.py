@@ -104,7 +104,14 @@ def run_one(name: str, path: Path, budget: int) -> dict:
             row["wall_s"] = round(time.perf_counter() - t0, 1)
             return row
         t1 = time.perf_counter()
-        out = optimize_job(site, Path(tmp) / "run", budget=budget, report=False)
+        warm = None
+        if res.today_csv is not None:  # today's control, translated, joins the initial design
+            from wdn_control.formats.thresholds_csv import read_thresholds_csv
+            from wdn_control.model.problem import ThresholdSpace
+
+            warm = [read_thresholds_csv(res.today_csv, ThresholdSpace(site.cfg.pumps))]
+        row["warm_today"] = warm is not None
+        out = optimize_job(site, Path(tmp) / "run", budget=budget, report=False, warm=warm)
         run = out.run
         row["today"] = run["baseline"]["cost"]
         row["today_feasible"] = run["baseline"]["feasible"]
@@ -136,7 +143,7 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
               if r.get("evaluations") else "-")
         best = f"{r['best']:.2f}" if r.get("best") is not None else ("none feasible" if "today" in r else "-")
         sav = f"{r['saving_pct']:.1f} %" if r.get("saving_pct") is not None else "-"
-        ev = f"10 + {r['budget']}" if "today" in r else "-"
+        ev = (f"{11 if r.get('warm_today') else 10} + {r['budget']}") if "today" in r else "-"
         today = f"{r['today']:.2f}" if "today" in r else "-"
         L.append(f"| {r['network']} | {init} | {auto} | {c} | {today} | {best} | {sav} | {fe} | "
                  f"{ev} | {r['wall_s']:.0f} s |")

@@ -84,6 +84,19 @@ def test_auto_picks_the_tank_todays_control_reads():
     assert pl.grids.lower.min_m == pytest.approx(100 * 0.3048, abs=0.1)
     assert pl.grids.upper.max_m == pytest.approx(150 * 0.3048, abs=0.1)
     assert "today's control reads tank 2" in pl.why
+    # today's thresholds on it, as the INP writes them: BELOW 110 ft, ABOVE 140 ft
+    assert pl.today_m == pytest.approx((110 * 0.3048, 140 * 0.3048), abs=1e-4)
+
+
+def test_todays_control_as_a_thresholds_csv(tmp_path):
+    cfg = tmp_path / "site.toml"
+    res = init_site(NET1, cfg, sensors="junction")
+    assert res.today_csv == tmp_path / "site_today.csv"
+    r = _cli("evaluate", "--config", str(cfg), "--thresholds", str(res.today_csv), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["label"] == "given thresholds"
+    # Net3's pump 10 runs by the clock: no thresholds today, so no CSV
+    assert init_site(NET3_INP, tmp_path / "n3.toml", sensors="junction").today_csv is None
 
 
 def test_junction_sensor_beside_the_tank_and_its_grids_cover_today():

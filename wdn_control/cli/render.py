@@ -280,6 +280,9 @@ def render_init(con: Console, res: Any) -> None:
     render_diagnosis(con, res.proposal.diagnosis)
     if res.path is not None:
         con.print(_plain(f"wrote {res.path}"))
+    if res.today_csv is not None:
+        con.print(_plain(f"wrote {res.today_csv} (today's control as thresholds: "
+                         "evaluate --thresholds runs it)"))
     if not res.proposal.diagnosis.ok:
         con.print(_plain("the file is written, but evaluate and optimize cannot pose a meaningful "
                          "problem until the fatal findings are fixed"))

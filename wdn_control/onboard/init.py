@@ -14,6 +14,7 @@ today's control, and checked: today's control must pass the limits written.
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ import numpy as np
 import wntr
 
 from wdn_control.errors import InputError
-from wdn_control.model.config import Feasibility
+from wdn_control.model.config import DEFAULT_PERIODS, Feasibility
 from wdn_control.model.network import NetworkInfo, describe, load_model
 from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
@@ -115,6 +116,7 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         if j is not None:
             why += f"; the junction beside tank {node} whose pressure tracks its level best"
             fills, node, kind = node, j, "junction"
+    pair = _pair(values) if read is not None else None
     if kind == "tank":
         t = tanks[node]
         grids = tank_grids(t.min_level_m, t.max_level_m, values)
@@ -133,11 +135,20 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         if fills is not None and node != fills and node in _beside_all(wn, fills):
             t = tanks[fills]
             off = float(np.median(today.series(node) - today.series(fills)))
+            on_tank = read is not None and read.node == fills
             grids = beside_tank_grids(t.min_level_m, t.max_level_m, off, rng,
-                                      values if read is not None and read.node == fills else ())
+                                      values if on_tank else ())
+            pair = (pair[0] + off, pair[1] + off) if pair and on_tank else None
         else:
             grids = junction_grids(*rng, today=values if read is not None else ())
-    return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng)
+    return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair)
+
+
+def _pair(values: tuple[float, ...]) -> tuple[float, float] | None:
+    """Today's two thresholds on a sensor as (ON below, OFF above): the pump starts at the
+    lower one and stops at the upper one (it fills what it reads)."""
+    v = sorted(set(round(x, 6) for x in values))
+    return (v[0], v[-1]) if len(v) >= 2 else None
 
 
 def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[Read]], today: TodayRun) -> list[PumpPlan]:
@@ -287,7 +298,25 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     hist = Path(history) if history is not None else None
     if hist is not None and not hist.is_file():
         raise InputError(f"{hist}: history file not found")
-    text, ch = render_toml(prop, target, hist)
+    csv_path = target.with_name(f"{target.stem}_today.csv")
+    ctl = [p for p in prop.pumps if p.controlled]
+    has_today = bool(ctl) and all(p.today_m for p in ctl)
+    text, ch = render_toml(prop, target, hist, csv_path.name if has_today else None)
+    if has_today:
+        ch.append(Choice("today's control as thresholds", csv_path.name,
+                         "every controlled pump is switched today by two thresholds on its "
+                         "sensor: 'evaluate --thresholds' runs them as learned rules would"))
     prop = replace(prop, choices=prop.choices + tuple(ch))
     path = write_atomic(target, text) if out is not None else None
-    return InitResult(path, text, prop)
+    today = None
+    if out is not None and has_today:
+        rows = ["pump,period,on_below_m,off_above_m"]
+        rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.4f},{p.today_m[1]:.4f}"
+                 for p in ctl for per in DEFAULT_PERIODS]
+        today = write_atomic(csv_path, "\n".join(rows) + "\n")
+    return InitResult(path, text, prop, today)
+
+
+def _csv(text: str) -> str:
+    """A CSV field, quoted when it holds a comma, a quote or a line break."""
+    return '"' + text.replace('"', '""') + '"' if re.search(r'[",\r\n]', text) else text

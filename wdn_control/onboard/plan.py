@@ -37,6 +37,7 @@ class PumpPlan:
     bypass: tuple[str, ...] = ()
     fills: str | None = None  # the tank the pump fills, when found
     range_m: tuple[float, float] | None = None  # what the sensor covers today
+    today_m: tuple[float, float] | None = None  # today's ON-below / OFF-above at the sensor
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ class Proposal:
             "plan": [{"pump": p.pump, "controlled": p.controlled, "sensor": p.sensor,
                       "sensor_kind": p.sensor_kind, "fills": p.fills, "why": p.why,
                       "range_m": list(p.range_m) if p.range_m else None, "bypass": list(p.bypass),
+                      "today_m": list(p.today_m) if p.today_m else None,
                       "lower": grid_dict(p.grids.lower) if p.grids else None,
                       "upper": grid_dict(p.grids.upper) if p.grids else None,
                       "grids_why": p.grids.why if p.grids else ""} for p in self.pumps],
@@ -84,6 +86,7 @@ class InitResult:
     path: Path | None
     toml: str
     proposal: Proposal
+    today_csv: Path | None = None  # today's control as a thresholds CSV, when it is one
 
 
 def grid_dict(g: Grid) -> dict[str, float]:

@@ -109,7 +109,8 @@ def _demand(history: Path, out_dir: Path, wn, info: NetworkInfo) -> tuple[list[s
     return lines, ch
 
 
-def render_toml(prop: Proposal, out: Path, history: Path | None = None) -> tuple[str, list[Choice]]:
+def render_toml(prop: Proposal, out: Path, history: Path | None = None,
+                today_csv: str | None = None) -> tuple[str, list[Choice]]:
     """The commented site TOML of a proposal, to be written at ``out``."""
     info = prop.info
     out_dir = out.parent
@@ -151,6 +152,10 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None) -> tuple
             block.append(f"lower = {_grid_toml(pl.grids.lower)}")
             block.append(f"upper = {_grid_toml(pl.grids.upper)}")
         head = [_c(f"Pump {pl.pump}: {pl.why}.")]
+        if pl.today_m is not None:
+            head.append(_c(f"Today's control on this sensor: ON below {pl.today_m[0]:.2f} m, OFF "
+                           f"above {pl.today_m[1]:.2f} m"
+                           + (f" (all pumps as thresholds: {today_csv})." if today_csv else ".")))
         if pl.range_m is not None:
             head.append(_c(f"Its sensor covers {metres(pl.range_m[0])} to {metres(pl.range_m[1])} today; "
                            f"grids: {pl.grids.why if pl.grids else '-'}."))
