@@ -346,8 +346,23 @@ def today_infeasible(violations: Sequence[Violation], scenario: str = "") -> lis
         + (f" (and {len(violations) - 3} more)" if len(violations) > 3 else ""),
         tuple(dict.fromkeys(v.subject for v in violations))[:SHOWN],
         ", ".join(dict.fromkeys(hhmm(v.time_s) for v in violations if v.time_s is not None)),
-        "no candidate can be compared with today's control: fix the model (a tank starting at "
-        "its minimum: raise its initial level) or relax [feasibility]")]
+        "no candidate can be compared with today's control: " + "; ".join(_remedies(violations)))]
+
+
+def _remedies(violations: Sequence[Violation]) -> list[str]:
+    """What to do, per kind of check that today's control fails."""
+    kinds = {v.check for v in violations}
+    out = []
+    if "epanet_warning" in kinds or "simulation" in kinds:
+        out.append("today's control itself raises the EPANET warning (or error): fix the model "
+                   "where it is not physical (pump curves, demand) or judge candidates by the "
+                   "warnings today's control does not raise")
+    if "tank_min_level" in kinds:
+        out.append("a tank touches its minimum today: raise its initial level in [TANKS] (or lower "
+                   "its minimum level), or set [feasibility] tank_min_margin_m = 0")
+    if kinds & {"min_pressure", "tank_end_level", "pump_starts"}:
+        out.append("relax the [feasibility] key named above, or keep calibrate = true")
+    return out or ["relax [feasibility]"]
 
 
 def diagnose(wn: wntr.network.WaterNetworkModel, info: NetworkInfo, today: TodayRun,
