@@ -187,9 +187,11 @@ def main() -> None:
             print(json.dumps(row), flush=True)
     order = [n for n, _, why in cands if not why and n in done]
     text = DOC.read_text() if DOC.exists() else ""
-    head, mark, _ = text.partition("<!-- table -->")
+    head, mark, rest = text.partition("<!-- table -->")
+    _, end, tail = rest.partition("<!-- end table -->")
     DOC.write_text((head + mark if mark else "<!-- table -->") + "\n"
-                   + table([done[n] for n in order], left_out))
+                   + table([done[n] for n in order], left_out) + "\n<!-- end table -->"
+                   + (tail if end else "\n"))
 
 
 if __name__ == "__main__":

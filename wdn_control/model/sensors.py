@@ -54,8 +54,8 @@ def tank_grids(min_level_m: float, max_level_m: float,
     """
     lo, hi = min((min_level_m, *today)), max((max_level_m, *today))
     step = FINE_STEP_M
-    a = float(np.ceil(lo / step - 1e-9) * step)
-    b = max(float(np.floor(hi / step + 1e-9) * step), a + step)
+    a = float(np.ceil(lo / step - 1e-6) * step)  # within a micro-step: on the level
+    b = max(float(np.floor(hi / step + 1e-6) * step), a + step)
     g = Grid(round(a, 3), round(b, 3), step)
     return GridProposal(g, g, f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to "
                               f"maximum level), step {step:g} m")

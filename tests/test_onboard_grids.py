@@ -1,0 +1,34 @@
+"""Grids init proposes, against hand-computed values (metres)."""
+
+from __future__ import annotations
+
+import pytest
+
+from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
+
+
+def test_junction_grid_widens_today_by_half_its_span():
+    g = junction_grids(4.0, 6.0)  # span 2 m: step 0.1, middle 5 m
+    assert (g.lower.min_m, g.lower.max_m, g.lower.step_m) == (3.0, 5.0, 0.1)
+    assert (g.upper.min_m, g.upper.max_m) == (5.0, 7.0)
+    big = junction_grids(20.0, 40.0)  # span 20 m > 10 m: step 0.5
+    assert big.lower.step_m == 0.5 and (big.lower.min_m, big.upper.max_m) == (10.0, 50.0)
+    # today's thresholds stay inside, and nothing goes below 0 m
+    t = junction_grids(1.0, 2.0, today=(0.2, 2.9))
+    assert t.lower.min_m == 0.2 and t.upper.max_m == pytest.approx(2.9)
+    assert junction_grids(0.1, 0.2).lower.min_m == 0.0
+
+
+def test_tank_grid_is_its_operating_range_inside():
+    g = tank_grids(0.03, 9.78)  # Net3 tank 1 (m)
+    assert (g.lower.min_m, g.lower.max_m, g.lower.step_m) == (0.1, 9.7, 0.1)
+    assert g.upper == g.lower
+
+
+def test_junction_beside_a_tank_sees_the_tank_range_shifted():
+    # Net1: tank 2 holds 30.48-45.72 m; junction 12 reads 45.72 m more
+    g = beside_tank_grids(30.48, 45.72, 45.72, (79.29, 88.35), today=(33.528, 42.672))
+    assert (g.lower.min_m, g.lower.max_m) == (76.2, pytest.approx(91.4))
+    # a junction swinging beyond the shifted range keeps today's range inside
+    w = beside_tank_grids(3.0, 5.0, 50.0, (51.0, 60.0))
+    assert (w.lower.min_m, w.upper.max_m) == (51.0, 60.0)
