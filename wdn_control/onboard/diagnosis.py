@@ -83,6 +83,18 @@ def _ids(ids: Sequence[str]) -> tuple[str, ...]:
 
 # --- checks on the model ----------------------------------------------------------------------
 
+def _speeds(wn: wntr.network.WaterNetworkModel, pid: str) -> np.ndarray:
+    """A pump's speed at each step of its speed pattern (base speed times multipliers)."""
+    pump = wn.get_link(pid)
+    pat = wn.get_pattern(pump.speed_pattern_name) if pump.speed_pattern_name else None
+    return np.asarray(pat.multipliers if pat is not None else [1.0], float) * pump.base_speed
+
+
+def zero_speed_pumps(wn: wntr.network.WaterNetworkModel) -> set[str]:
+    """Pumps whose speed is zero at every step: no rule can ever start them."""
+    return {p for p in wn.pump_name_list if (_speeds(wn, p) <= 0.0).all()}
+
+
 def zero_speed(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
     """Pumps whose speed (base speed times speed pattern) is zero: no rule can start them."""
     out = []
@@ -90,8 +102,7 @@ def zero_speed(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
     for pid in wn.pump_name_list:
         pump = wn.get_link(pid)
         pat = wn.get_pattern(pump.speed_pattern_name) if pump.speed_pattern_name else None
-        mult = np.asarray(pat.multipliers if pat is not None else [1.0], float) * pump.base_speed
-        zero = mult <= 0.0
+        zero = _speeds(wn, pid) <= 0.0
         if zero.all():
             where = f"speed pattern {pump.speed_pattern_name}" if pat is not None else "base speed"
             out.append(Finding(
@@ -234,8 +245,7 @@ def no_pumps(info: NetworkInfo, wn: wntr.network.WaterNetworkModel) -> list[Find
     if not info.pumps:
         return [Finding(FATAL, "no_pumps", "the network has no pump: there is nothing to control",
                         (), "", "threshold control needs pumps")]
-    runnable = [f for f in zero_speed(wn) if "every step" in f.what]
-    if len(runnable) == len(info.pumps):
+    if len(zero_speed_pumps(wn)) == len(info.pumps):
         return [Finding(FATAL, "no_pumps", "no pump can run (every speed is zero): there is "
                         "nothing to control", tuple(p.id for p in info.pumps), "",
                         "give the pumps a non-zero speed")]

@@ -27,7 +27,8 @@ from wdn_control.model.network import NetworkInfo, describe, load_model
 from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 from wdn_control.onboard.controls import Read, bypass_links, control_reads
-from wdn_control.onboard.diagnosis import Diagnosis, Finding, diagnose, metres, today_infeasible
+from wdn_control.onboard.diagnosis import (Diagnosis, Finding, diagnose, metres, today_infeasible,
+                                           zero_speed_pumps)
 from wdn_control.onboard.plan import Choice, InitResult, PumpPlan, Proposal, grid_text
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.today import TodayRun, run_today, run_without
@@ -238,7 +239,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     info = describe(wn, network)
     today = run_today(info)
     findings = diagnose(wn, info, today)
-    zero = {f.where[0] for f in findings if f.code == "zero_speed" and "every step" in f.what}
+    zero = zero_speed_pumps(wn)
     switched = {p.id for p in info.pumps if any(p.id in c.targets for c in info.controls)}
     runs = {p.pump for p in today.run.pumps if p.hours_on > 0} if today.ok else set()
     choices: list[Choice] = []
