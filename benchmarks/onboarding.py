@@ -60,7 +60,7 @@ def candidates() -> list[tuple[str, Path, str]]:
             except WdnError as exc:
                 msg = str(exc).replace(str(p), p.name).splitlines()
                 out.append((p.stem, p, f"{where}: EPANET or WNTR cannot read it ("
-                            + " ".join(x.strip() for x in msg)[:160] + ")"))
+                            + " ".join(" ".join(msg).split())[:140] + ")"))
                 continue
             why = []
             if not info.pumps:
@@ -124,6 +124,13 @@ def run_one(name: str, path: Path, budget: int) -> dict:
     return row
 
 
+def _few(items: list[str], n: int = 4) -> str:
+    """A list for a table cell: the first few, then how many more (the log has them all)."""
+    if not items:
+        return "-"
+    return ", ".join(items[:n]) + (f", ... ({len(items)} in all)" if len(items) > n else "")
+
+
 def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
     """The Markdown of docs/onboarding.md."""
     L = ["| network | init chose (pump:sensor) | with tank sensors | check | today EUR/day | best EUR/day | saving | feasible | evaluations | wall |",
@@ -135,10 +142,10 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
         else:
             c = "ok" + (f" (warnings: {', '.join(chk['warnings'])})" if chk["warnings"] else "")
         c = c.replace("|", "\\|")
-        init = ", ".join(r.get("init", [])) or "-"
+        init = _few(r.get("init", []))
         if r.get("left_out"):
-            init += f" (left out: {', '.join(r['left_out'])})"
-        auto = ", ".join(r.get("auto", [])) or "-"
+            init += f" (left out: {_few(r['left_out'])})"
+        auto = _few(r.get("auto", []))
         fe = (f"{100 * r['feasible_evaluations'] / r['evaluations']:.0f} %"
               if r.get("evaluations") else "-")
         best = f"{r['best']:.2f}" if r.get("best") is not None else ("none feasible" if "today" in r else "-")
