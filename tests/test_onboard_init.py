@@ -184,6 +184,15 @@ def test_history_gives_a_demand_table(tmp_path):
     assert "weights sum to 1.000000" in r.stdout
 
 
+def test_init_never_replaces_an_existing_config(tmp_path):
+    cfg = tmp_path / "site.toml"
+    cfg.write_text("# the operator's edits\n")
+    r = _cli("init", str(NET1), "--out", str(cfg))
+    assert r.returncode == 2 and "exists" in r.stderr
+    assert cfg.read_text() == "# the operator's edits\n"
+    assert init_site(NET1, cfg, force=True).path == cfg and "[[pumps]]" in cfg.read_text()
+
+
 def test_history_without_a_flow_column_is_a_clear_error(tmp_path):
     bad = tmp_path / "h.csv"
     bad.write_text("when,pressure_psi,label\n2026-01-01 00:00,50,a\n")

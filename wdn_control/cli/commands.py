@@ -59,13 +59,14 @@ def init(network: Path = typer.Argument(..., help="An EPANET INP file."),
          out_path: Path = typer.Option(Path("site.toml"), "--out", help="The site TOML to write."),
          history: Optional[Path] = typer.Option(None, "--history", help="A demand history CSV."),
          sensors: str = typer.Option("auto", "--sensors",
-                                     help="auto (the node today's control reads, a tank allowed) or junction.")) -> None:
+                                     help="auto (the node today's control reads, a tank allowed) or junction."),
+         force: bool = typer.Option(False, "--force", help="Replace an existing --out file.")) -> None:
     """Write a commented site TOML for a network that evaluate and optimize run as it is."""
     from wdn_control.cli.render import render_init
     from wdn_control.onboard.init import init_site
 
     try:
-        res = init_site(network, out_path, history, sensors)
+        res = init_site(network, out_path, history, sensors, force)
     except WdnError as exc:
         _fail(exc)
     render_init(out, res)

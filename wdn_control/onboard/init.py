@@ -284,8 +284,10 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
 
 
 def init_site(network: str | Path, out: str | Path | None = None, history: str | Path | None = None,
-              sensors: str = "auto") -> InitResult:
+              sensors: str = "auto", force: bool = False) -> InitResult:
     """Propose a site for ``network`` and write its TOML (``out`` None: text only).
+
+    An existing ``out`` (an operator's edited config) is never replaced unless ``force``.
 
     Raises
     ------
@@ -294,6 +296,9 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     """
     from wdn_control.fileio import write_atomic
 
+    if out is not None and Path(out).exists() and not force:
+        raise InputError(f"{out}: the file exists; init does not replace a site config "
+                         "(use --force, or another --out)")
     prop = propose(network, sensors)
     target = Path(out) if out is not None else Path(network).with_name("site.toml")
     hist = Path(history) if history is not None else None
