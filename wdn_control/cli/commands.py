@@ -59,17 +59,49 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 
 
 @app.command()
-def info(network: Path = typer.Argument(..., help="An EPANET INP file.")) -> None:
-    """Show pumps, tanks, the current control and suggested sensors and threshold grids."""
+def info(network: Path = typer.Argument(..., help="An EPANET INP file."),
+         as_json: bool = typer.Option(False, "--json", help="Print it as JSON."),
+         sensors: str = typer.Option("auto", "--sensors", help="auto (a tank allowed) or junction.")) -> None:
+    """Show pumps, tanks, today's control, each pump's sensor and grids, and the diagnosis."""
     from wdn_control.cli.render import render_info
-    from wdn_control.model.network import describe, load_model
-    from wdn_control.model.sensors import suggest
+    from wdn_control.onboard.init import propose
 
     with _guarded():
-        wn = load_model(network)
-        inf = describe(wn, network)
-        sugg = suggest(wn, inf)
-    render_info(out, network, inf, sugg)
+        prop = propose(network, sensors)
+    if as_json:
+        sys.stdout.write(json.dumps(prop.as_dict(), indent=2) + "\n")
+    else:
+        render_info(out, prop)
+
+
+@app.command()
+def init(network: Path = typer.Argument(..., help="An EPANET INP file."),
+         out_path: Path = typer.Option(Path("site.toml"), "--out", help="The site TOML to write."),
+         history: Optional[Path] = typer.Option(None, "--history", help="A demand history CSV."),
+         sensors: str = typer.Option("auto", "--sensors",
+                                     help="auto (the node today's control reads, a tank allowed) or junction."),
+         force: bool = typer.Option(False, "--force", help="Replace an existing --out file.")) -> None:
+    """Write a commented site TOML for a network that evaluate and optimize run as it is."""
+    from wdn_control.cli.render import render_init
+    from wdn_control.onboard.init import init_site
+
+    with _guarded():
+        res = init_site(network, out_path, history, sensors, force)
+    render_init(out, res)
+    raise typer.Exit(0 if res.proposal.diagnosis.ok else 2)
+
+
+@app.command()
+def check(network: Optional[Path] = typer.Argument(None, help="An EPANET INP file."),
+          config: Optional[Path] = typer.Option(None, "--config", help="A site TOML file.")) -> None:
+    """Diagnose a network (or a site): exit 0 with warnings, 2 when no problem can be posed."""
+    from wdn_control.cli.render import render_diagnosis
+    from wdn_control.ops.jobs import check_job
+
+    with _guarded():
+        diag = check_job(network, config)
+    render_diagnosis(out, diag)
+    raise typer.Exit(0 if diag.ok else 2)
 
 
 @app.command()

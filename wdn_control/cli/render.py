@@ -15,8 +15,6 @@ from rich.table import Table
 from rich.text import Text
 
 from wdn_control.model.demand import DemandScenario
-from wdn_control.model.network import NetworkInfo
-from wdn_control.model.sensors import SensorSuggestion
 from wdn_control.model.site import Site
 from wdn_control.ops.jobs import EvaluateOutcome, OptimizeOutcome
 from wdn_control.ops.nightly import NightOutcome
@@ -144,43 +142,6 @@ def render_night(con: Console, outcome: NightOutcome) -> None:
     con.print(f"report: {outcome.report}")
 
 
-def render_info(con: Console, network: Path, inf: NetworkInfo, sugg: list[SensorSuggestion]) -> None:
-    """``wdn-control info``: pumps, tanks, the current control, candidate sensors."""
-    con.print(Text.assemble((str(network), "bold"), f": {len(inf.junctions)} junctions, {len(inf.pumps)} pumps, "
-              f"{len(inf.tanks)} tanks; units {inf.flow_units} (pressure in {inf.pressure_unit}); "
-              f"duration {inf.duration_s / 3600:g} h, hydraulic step {inf.hydraulic_step_s} s"))
-    t = Table(title="Pumps")
-    for c in ("pump", "suction", "discharge", "initial status", "controlled by"):
-        t.add_column(c)
-    for p in inf.pumps:
-        by = [c.name for c in inf.controls if p.id in c.targets]
-        t.add_row(p.id, p.suction, p.discharge, p.initial_status, ", ".join(by) or "-")
-    con.print(t)
-    t = Table(title="Tanks (m)")
-    for c in ("tank", "elevation", "initial level", "min level", "max level"):
-        t.add_column(c, justify="right" if c != "tank" else "left")
-    for k in inf.tanks:
-        t.add_row(k.id, f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}", f"{k.min_level_m:.2f}",
-                  f"{k.max_level_m:.2f}")
-    con.print(t)
-    t = Table(title="Current control")
-    t.add_column("name")
-    t.add_column("kind")
-    t.add_column("text")
-    for c in inf.controls[:60]:
-        t.add_row(c.name, c.kind, c.text)
-    if len(inf.controls) > 60:
-        t.add_row("...", "", f"{len(inf.controls) - 60} more")
-    con.print(t)
-    t = Table(title="Candidate sensors under the current control (m)")
-    for c in ("pump", "sensor", "why", "pressure range", "lower grid", "upper grid", "note"):
-        t.add_column(c)
-    for s in sugg:
-        t.add_row(s.pump, s.sensor, s.why, f"{s.p_min_m:.2f}-{s.p_max_m:.2f}",
-                  f"{s.lower[0]:g}-{s.lower[1]:g} step {s.lower[2]:g}",
-                  f"{s.upper[0]:g}-{s.upper[1]:g} step {s.upper[2]:g}", s.note)
-    con.print(t)
-
 
 _BARS = "▁▂▃▄▅▆▇█"
 
@@ -242,3 +203,111 @@ def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence
                   "-" if r.gate_passed is None else ("passed" if r.gate_passed else "failed"),
                   "current" if r.id == current else ("earlier" if r.id in deployed else "no"))
     con.print(t)
+
+
+# --- onboarding: info, init, check -----------------------------------------------------------
+# Ids and texts from the INP are shown as plain text (rich Text), never read as markup.
+
+def _plain(*parts: Any) -> Any:
+    from rich.text import Text
+
+    return Text(" ".join(str(p) for p in parts))
+
+
+def _cell(v: Any) -> Any:
+    from rich.text import Text
+
+    return Text(str(v))
+
+
+def render_diagnosis(con: Console, diag: Any) -> None:
+    """The findings, fatal first: severity, what, where, when, and what to do."""
+    from rich.text import Text
+
+    if not diag.findings:
+        con.print(Text("diagnosis: nothing found that stands in the way of threshold control",
+                       style="green"))
+        return
+    n_f = len(diag.fatal)
+    con.print(Text(f"diagnosis: {n_f} fatal, {len(diag.findings) - n_f} warning(s)",
+                   style="bold red" if n_f else "bold yellow"))
+    for f in diag.findings:
+        head = Text(f"{f.severity.upper()} ", style="bold red" if f.severity == "fatal" else "yellow")
+        head.append(f"[{f.code}] {f.what}")
+        con.print(head)
+        if f.where:
+            con.print(_plain("  where:", ", ".join(f.where)))
+        if f.when:
+            con.print(_plain("  when: ", f.when))
+        if f.todo:
+            con.print(_plain("  do:   ", f.todo))
+    if n_f:
+        con.print(Text("no meaningful problem can be posed until the fatal findings are fixed",
+                       style="bold red"))
+
+
+def _grid_text(g: Any) -> str:
+    return f"{g.min_m:g}-{g.max_m:g}/{g.step_m:g}"
+
+
+def render_plan(con: Console, prop: Any) -> None:
+    """Per pump: controlled or not, its sensor, today's range, the grids; then why."""
+    t = Table(title="Sensors and grids (m)", show_edge=False, expand=False)
+    for c in ("pump", "ctl", "sensor", "today", "lower", "upper"):
+        t.add_column(c, overflow="fold")
+    for p in prop.pumps:
+        rng = f"{p.range_m[0]:.2f}-{p.range_m[1]:.2f}" if p.range_m and abs(p.range_m[0]) < 1e5 else "-"
+        t.add_row(_cell(p.pump), _cell("yes" if p.controlled else "no"),
+                  _cell(f"{p.sensor} ({p.sensor_kind})" if p.sensor else "-"), _cell(rng),
+                  _cell(_grid_text(p.grids.lower) if p.grids else "-"),
+                  _cell(_grid_text(p.grids.upper) if p.grids else "-"))
+    con.print(t)
+    for c in prop.choices:
+        con.print(_plain(f"- {c.subject}: {c.choice}."))
+        con.print(_plain(f"  {c.why}"))
+
+
+def render_info(con: Console, prop: Any) -> None:
+    """``wdn-control info``: readable in 80 columns."""
+    i = prop.info
+    con.print(_plain(f"{i.path.name}: {len(i.junctions)} junctions, {len(i.pumps)} pumps, "
+                     f"{len(i.tanks)} tanks; units {i.flow_units} (pressure {i.pressure_unit}); "
+                     f"duration {i.duration_s / 3600:g} h (runs 24 h), hydraulic step "
+                     f"{i.hydraulic_step_s} s, pattern step {i.pattern_step_s} s"))
+    t = Table(title="Pumps", show_edge=False)
+    for c in ("pump", "suction", "discharge", "status", "controls"):
+        t.add_column(c, overflow="fold")
+    for p in i.pumps:
+        n = sum(p.id in c.targets for c in i.controls)
+        t.add_row(_cell(p.id), _cell(p.suction), _cell(p.discharge), _cell(p.initial_status),
+                  _cell(n))
+    con.print(t)
+    if i.tanks:
+        t = Table(title="Tanks (m)", show_edge=False)
+        for c in ("tank", "elevation", "initial", "min", "max"):
+            t.add_column(c, justify="left" if c == "tank" else "right", overflow="fold")
+        for k in i.tanks:
+            t.add_row(_cell(k.id), f"{k.elevation_m:.2f}", f"{k.init_level_m:.2f}",
+                      f"{k.min_level_m:.2f}", f"{k.max_level_m:.2f}")
+        con.print(t)
+    con.print(_plain(f"Today's control ({len(i.controls)} controls and rules):"))
+    for c in i.controls[:40]:
+        con.print(_plain(f"  {c.name}: {c.text}"))
+    if len(i.controls) > 40:
+        con.print(_plain(f"  ... and {len(i.controls) - 40} more (--json lists them all)"))
+    render_plan(con, prop)
+    render_diagnosis(con, prop.diagnosis)
+
+
+def render_init(con: Console, res: Any) -> None:
+    """``wdn-control init``: what was chosen and why, the diagnosis, where the file is."""
+    render_plan(con, res.proposal)
+    render_diagnosis(con, res.proposal.diagnosis)
+    if res.path is not None:
+        con.print(_plain(f"wrote {res.path}"))
+    if res.today_csv is not None:
+        con.print(_plain(f"wrote {res.today_csv} (today's control as thresholds: "
+                         "evaluate --thresholds runs it)"))
+    if not res.proposal.diagnosis.ok:
+        con.print(_plain("the file is written, but evaluate and optimize cannot pose a meaningful "
+                         "problem until the fatal findings are fixed"))

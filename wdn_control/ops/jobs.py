@@ -22,7 +22,10 @@ from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import OptimizerSettings
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.model.site import Site
+from wdn_control.model.site import Site, load_site
+from wdn_control.onboard.check import check_site
+from wdn_control.onboard.diagnosis import Diagnosis
+from wdn_control.onboard.init import propose
 from wdn_control.ops.execution import make_executor
 from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal
@@ -87,6 +90,17 @@ def site_scenarios(site: Site, before: str | None = None):
     sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios,
                          config=site.cfg.path)
     return sc, prof.report, d.objective
+
+
+def check_job(network: str | Path | None = None, config: str | Path | None = None) -> Diagnosis:
+    """``wdn-control check``: the diagnosis of a network, or of a site on its scenarios."""
+    if (network is None) == (config is None):
+        raise InputError("check: give either NETWORK.inp or --config CFG")
+    if config is None:
+        return propose(network).diagnosis
+    site = load_site(config)
+    sc, _, objective = site_scenarios(site)
+    return check_site(site, sc, objective)
 
 
 def make_evaluator(site: Site, before: str | None = None) -> Evaluator:

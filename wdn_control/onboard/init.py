@@ -1,0 +1,334 @@
+"""``init``: a first site configuration for a network, and why each choice was made.
+
+For every pump that today's controls switch the site gets a ``[[pumps]]`` table (pumps
+without a control are written commented out; of the pumps whose controls read the same
+node, the one that runs most leads and the others keep today's control): its sensor is
+the node today's control reads, where there is one (a tank is allowed); otherwise the
+tank the pump fills, found hydraulically (the tank whose level moves most when the pump
+is kept off all day), or the junction beside that tank (``sensors = "junction"``). Grids
+come from the range the sensor covers (a tank: its minimum to maximum level; a junction
+beside a tank: that range seen at the junction; any other junction: what it sees today),
+at the resolution of :mod:`wdn_control.model.sensors`. Feasibility is calibrated on
+today's control, and checked: today's control must pass the limits written.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import wntr
+
+from wdn_control.errors import InputError
+from wdn_control.model.config import DEFAULT_PERIODS, Feasibility
+from wdn_control.model.network import NetworkInfo, describe, load_model
+from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
+from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
+from wdn_control.onboard.controls import Read, bypass_links, control_reads
+from wdn_control.onboard.diagnosis import (
+    Diagnosis,
+    Finding,
+    diagnose,
+    metres,
+    today_infeasible,
+    zero_speed_pumps,
+)
+from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text
+from wdn_control.onboard.site_toml import render_toml
+from wdn_control.onboard.today import TodayRun, run_today, run_without
+from wdn_control.simulation import feasibility
+
+SENSOR_MODES = ("auto", "junction")
+RESPONSE_M = 0.05  # a tank whose level moves less than this does not depend on the pump
+SERVICE_PRESSURE_M = 20.0
+
+
+def _beside_all(wn: wntr.network.WaterNetworkModel, tank: str) -> list[str]:
+    """The junctions one link away from ``tank``."""
+    cands = []
+    for lk in wn.get_links_for_node(tank):
+        link = wn.get_link(lk)
+        other = link.end_node_name if link.start_node_name == tank else link.start_node_name
+        if other in wn.junction_name_list:
+            cands.append(other)
+    return cands
+
+
+def _beside(wn: wntr.network.WaterNetworkModel, tank: str, today: TodayRun) -> str | None:
+    """The junction next to ``tank`` whose pressure tracks its level best today."""
+    cands = _beside_all(wn, tank)
+    if not cands:
+        return None
+    if not today.ok:
+        return sorted(cands)[0]
+    lvl = today.series(tank)
+    return min(sorted(set(cands)), key=lambda j: float(np.std(today.series(j) - lvl)))
+
+
+def _fills(info: NetworkInfo, pump: str, today: TodayRun) -> tuple[str | None, str]:
+    """The tank whose level responds most when ``pump`` is kept off all day."""
+    if not info.tanks or not today.ok:
+        return None, ""
+    off = run_without(info, pump)
+    if not off.ok:
+        return None, f"the day without it does not run ({off.run.error.text if off.run.error else '?'})"
+    resp = {t.id: float(np.max(np.abs(today.hourly(t.id) - off.hourly(t.id)))) for t in info.tanks}
+    best = max(resp, key=lambda k: resp[k])
+    if resp[best] < RESPONSE_M:
+        return None, f"no tank level moves more than {RESPONSE_M:g} m when it is kept off"
+    return best, (f"kept off all day, tank {best}'s level differs by up to {resp[best]:.2f} m "
+                  "from today's (the most of any tank)")
+
+
+# --- the proposal ---------------------------------------------------------------------------------
+
+def _range(today: TodayRun, node: str) -> tuple[float, float]:
+    s = today.series(node)
+    return float(s.min()), float(s.max())
+
+
+def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bool,
+               sensors: str, zero: bool, index: dict[str, list[Read]]) -> PumpPlan:
+    if zero:
+        return PumpPlan(pump, False, None, "", "its speed is zero at every step: no rule can "
+                        "start it (see the diagnosis)", None)
+    tanks = {t.id: t for t in info.tanks}
+    reads = index.get(pump, [])
+    tank_reads = [r for r in reads if r.kind == "tank"]
+    junction_reads = [r for r in reads if r.kind == "junction"]
+    read = (tank_reads or junction_reads or [None])[0]
+    fills = None
+    if read is not None:
+        why = f"today's control reads {read.kind} {read.node} ({read.text})"
+        node, kind, values = read.node, read.kind, read.values
+        bypass = bypass_links(index, set(wn.pump_name_list), pump, node)
+        if kind == "tank":
+            fills = node
+    else:
+        fills, how = _fills(info, pump, today)
+        bypass = ()
+        values = ()
+        if fills is None:
+            node = info.pump(pump).discharge
+            kind = "junction"
+            why = (f"no control reads a node and no tank was found ({how}): its discharge node "
+                   "(a threshold there may chatter)")
+        else:
+            node, kind = fills, "tank"
+            why = f"no control reads a node; it fills tank {fills}: {how}"
+    if kind == "tank" and sensors == "junction":
+        j = _beside(wn, node, today)
+        if j is not None:
+            why += f"; the junction beside tank {node} whose pressure tracks its level best"
+            fills, node, kind = node, j, "junction"
+    pair = _pair(values) if read is not None else None
+    if kind == "tank":
+        t = tanks[node]
+        grids = tank_grids(t.min_level_m, t.max_level_m, values)
+        rng = (t.min_level_m, t.max_level_m)
+        if today.ok:
+            rng = _range(today, node)
+    else:
+        if not today.ok:
+            return PumpPlan(pump, False, node, kind, why + "; today's run failed, so no range is "
+                            "known for its grids", None, bypass, fills)
+        rng = _range(today, node)
+        if rng[0] < 0.0:
+            return PumpPlan(pump, False, node, kind, why + f"; but it sees negative pressure today "
+                            f"(down to {metres(rng[0])}): no threshold there means anything until "
+                            "the model is fixed", None, bypass, fills, rng)
+        if fills is not None and node != fills and node in _beside_all(wn, fills):
+            t = tanks[fills]
+            off = float(np.median(today.series(node) - today.series(fills)))
+            on_tank = read is not None and read.node == fills
+            grids = beside_tank_grids(t.min_level_m, t.max_level_m, off, rng,
+                                      values if on_tank else ())
+            pair = (pair[0] + off, pair[1] + off) if pair and on_tank else None
+        else:
+            grids = junction_grids(*rng, today=values if read is not None else ())
+    return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair)
+
+
+def _pair(values: tuple[float, ...]) -> tuple[float, float] | None:
+    """Today's two thresholds on a sensor as (ON below, OFF above): the pump starts at the
+    lower one and stops at the upper one (it fills what it reads)."""
+    v = sorted(set(round(x, 6) for x in values))
+    return (v[0], v[-1]) if len(v) >= 2 else None
+
+
+def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[Read]], today: TodayRun) -> list[PumpPlan]:
+    """One pump per station learns thresholds: among pumps whose controls today read the same
+    node, the one that runs most today (the lead); the others keep today's control.
+
+    Pumps of a station switched by one threshold pair start and stop together, which
+    neither matches how a station runs nor keeps EPANET balanced on large networks.
+    """
+    hours = {p.pump: p.hours_on for p in today.run.pumps} if today.ok else {}
+    groups: dict[str, list[int]] = {}
+    for k, pl in enumerate(plans):
+        reads = index.get(pl.pump, [])
+        if pl.controlled and reads:  # the node its sensor stands for: the tank, or itself
+            groups.setdefault(pl.fills or str(pl.sensor), []).append(k)
+    out = list(plans)
+    for node, ks in groups.items():
+        if len(ks) < 2:
+            continue
+        lead = max(ks, key=lambda k: (hours.get(plans[k].pump, 0.0), -k))
+        for k in ks:
+            if k != lead:
+                out[k] = replace(plans[k], controlled=False, why=(
+                    f"{plans[k].why}; pump {plans[lead].pump} reads the same node and runs "
+                    f"more today ({hours.get(plans[lead].pump, 0.0):.1f} h against "
+                    f"{hours.get(plans[k].pump, 0.0):.1f} h): it leads the station and this "
+                    "one keeps today's control"))
+    return out
+
+
+def _tariff(info: NetworkInfo) -> Tariff:
+    """An example two-level tariff on block edges the pattern step can represent."""
+    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
+    for a, b in ((7, 23), (6, 22), (8, 20), (6, 18), (0, 12)):
+        t = Tariff((PriceBlock(0, a * 3600, 0.10), PriceBlock(a * 3600, b * 3600, 0.20),
+                    PriceBlock(b * 3600, DAY_S, 0.10))) if a else Tariff(
+            (PriceBlock(0, b * 3600, 0.10), PriceBlock(b * 3600, DAY_S, 0.20)))
+        if t.representable(info.pattern_step_s, start):
+            return t
+    return Tariff((PriceBlock(0, DAY_S, 0.15),))
+
+
+def _feasibility(info: NetworkInfo, today: TodayRun, plans: list[PumpPlan]) -> tuple[Feasibility, list[Choice]]:
+    """Limits set against today's run, with the reasons."""
+    ch = []
+    if not today.ok:
+        return Feasibility(), [Choice("feasibility", "defaults", "today's control does not run 24 h")]
+    tanks = today.run.tanks
+    room = [t.min_m - t.min_limit_m for t in tanks]
+    margin = 0.0
+    if room and min(room) > 1.0:
+        margin = min(0.5, round(0.5 * min(room), 1))
+        ch.append(Choice("tank_min_margin_m", f"{margin:g}", f"every tank stays at least "
+                         f"{min(room):.2f} m above its minimum today; half of it, at most 0.5 m"))
+    else:
+        ch.append(Choice("tank_min_margin_m", "0", "a tank comes within 1 m of its minimum today"
+                         + (f" ({tanks[int(np.argmin(room))].tank})" if room else "")))
+    spans = [t.max_limit_m - t.min_limit_m for t in tanks if t.max_limit_m > t.min_limit_m]
+    tol = round(min(0.3, 0.05 * min(spans)), 2) if spans else 0.1
+    tol = max(tol, 0.05)
+    ch.append(Choice("tank_end_tolerance_m", f"{tol:g}", "5 % of the smallest tank's range, at "
+                     "most 0.3 m; a tank that ends lower today is held to today's end level"))
+    on = [p for p in today.run.pumps if any(q.controlled and q.pump == p.pump for q in plans)]
+    most = max((p.starts for p in on), default=0)
+    starts = max(6, 2 * most)
+    ch.append(Choice("max_starts_per_day", str(starts), f"twice the most starts of a controlled "
+                     f"pump today ({most}), at least 6: keeps rules from chattering"))
+    ch.append(Choice("service_pressure_m", f"{SERVICE_PRESSURE_M:g}", "a common service standard "
+                     "(EDIT to yours); calibrated, a junction below it today keeps today's minimum"))
+    return Feasibility(service_pressure_m=SERVICE_PRESSURE_M, calibrate=True,
+                       tank_end_tolerance_m=tol, tank_min_margin_m=margin,
+                       max_starts_per_day=starts), ch
+
+
+def propose(network: str | Path, sensors: str = "auto") -> Proposal:
+    """Look at a network and today's control; decide what its site config should be.
+
+    Parameters
+    ----------
+    network : the INP file.
+    sensors : ``auto`` (the node today's control reads, a tank allowed; otherwise the tank
+        the pump fills) or ``junction`` (a tank is replaced by the junction beside it).
+    """
+    if sensors not in SENSOR_MODES:
+        raise InputError(f"--sensors: expected one of {', '.join(SENSOR_MODES)}, got {sensors!r}")
+    wn = load_model(network)
+    info = describe(wn, network)
+    today = run_today(info)
+    findings = diagnose(wn, info, today)
+    zero = zero_speed_pumps(wn)
+    switched = {p.id for p in info.pumps if any(p.id in c.targets for c in info.controls)}
+    runs = {p.pump for p in today.run.pumps if p.hours_on > 0} if today.ok else set()
+    choices: list[Choice] = []
+    if not switched - zero:
+        switched = runs - zero
+        if switched:
+            choices.append(Choice("pumps", ", ".join(sorted(switched)), "no control switches any "
+                                  "pump today: the pumps that run today are offered for control"))
+    index = control_reads(wn)
+    plans = [_plan_pump(wn, info, p.id, today, p.id in switched, sensors, p.id in zero, index)
+             for p in info.pumps]
+    plans = _lead_pumps(plans, index, today)
+    for pl in plans:
+        state = "controlled" if pl.controlled else "left as today (commented out)"
+        reason = pl.why
+        if not pl.controlled and pl.grids is not None and pl.pump not in switched:
+            reason = "today's controls do not switch it; " + pl.why
+        choices.append(Choice(f"pump {pl.pump}", f"{state}; sensor {pl.sensor or '-'}"
+                              + (f" ({pl.sensor_kind})" if pl.sensor else ""), reason))
+        if pl.grids is not None:
+            choices.append(Choice(f"pump {pl.pump} grids",
+                                  f"lower {grid_text(pl.grids.lower)}, upper {grid_text(pl.grids.upper)}",
+                                  pl.grids.why))
+    tariff = _tariff(info)
+    choices.append(Choice("tariff", "an example two-level tariff", "EDIT: put your own prices; "
+                          "block edges lie on the network's pattern step"))
+    choices.append(Choice("periods", "day 06:00-23:00, night 23:00-06:00",
+                          "the usual day and night tariff windows"))
+    feas, fch = _feasibility(info, today, plans)
+    choices += fch
+    if today.ok:
+        limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
+        found = today_infeasible(feasibility.check(today.run, limits))
+        findings = sorted(findings + found, key=lambda f: f.severity != "fatal")
+    if not any(p.controlled for p in plans) and not any(f.code == "no_pumps" for f in findings):
+        findings.insert(0, Finding("fatal", "no_controllable_pump",
+                                   "no pump can be put under threshold control (none that "
+                                   "runs or is switched today has a usable sensor)", (), "",
+                                   "see the findings below"))
+    return Proposal(info, tuple(plans), tariff, feas, tuple(choices), Diagnosis(tuple(findings)),
+                    today.run.energy_cost if today.ok else float("nan"))
+
+
+def init_site(network: str | Path, out: str | Path | None = None, history: str | Path | None = None,
+              sensors: str = "auto", force: bool = False) -> InitResult:
+    """Propose a site for ``network`` and write its TOML (``out`` None: text only).
+
+    An existing ``out`` (an operator's edited config) is never replaced unless ``force``.
+
+    Raises
+    ------
+    NetworkError, InputError
+        the INP or the history cannot be read.
+    """
+    from wdn_control.fileio import write_atomic
+
+    if out is not None and Path(out).exists() and not force:
+        raise InputError(f"{out}: the file exists; init does not replace a site config "
+                         "(use --force, or another --out)")
+    prop = propose(network, sensors)
+    target = Path(out) if out is not None else Path(network).with_name("site.toml")
+    hist = Path(history) if history is not None else None
+    if hist is not None and not hist.is_file():
+        raise InputError(f"{hist}: history file not found")
+    csv_path = target.with_name(f"{target.stem}_today.csv")
+    ctl = [p for p in prop.pumps if p.controlled]
+    has_today = bool(ctl) and all(p.today_m for p in ctl)
+    text, ch = render_toml(prop, target, hist, csv_path.name if has_today else None)
+    if has_today:
+        ch.append(Choice("today's control as thresholds", csv_path.name,
+                         "every controlled pump is switched today by two thresholds on its "
+                         "sensor: 'evaluate --thresholds' runs them as learned rules would"))
+    prop = replace(prop, choices=prop.choices + tuple(ch))
+    path = write_atomic(target, text) if out is not None else None
+    today = None
+    if out is not None and has_today:
+        rows = ["pump,period,on_below_m,off_above_m"]
+        rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.4f},{p.today_m[1]:.4f}"
+                 for p in ctl for per in DEFAULT_PERIODS]
+        today = write_atomic(csv_path, "\n".join(rows) + "\n")
+    return InitResult(path, text, prop, today)
+
+
+def _csv(text: str) -> str:
+    """A CSV field, quoted when it holds a comma, a quote or a line break."""
+    return '"' + text.replace('"', '""') + '"' if re.search(r'[",\r\n]', text) else text
