@@ -33,10 +33,14 @@ def wntr_feasible(cand: dict, base: dict, s: Feasibility) -> bool:
         return False
     for t, lv in cand["levels"].items():
         lo, _ = cand["limits"][t]
-        if lv.min() < lo + s.tank_min_margin_m + 1e-3:
-            return False
         b = base["levels"][t]
-        need = min(b.iloc[0] - s.tank_end_tolerance_m, b.iloc[-1])
+        floor = lo + s.tank_margin_m(t)
+        if b.min() < floor + 1e-3:  # today's control reaches it: held to today's lowest
+            if lv.min() < b.min() - 1e-3:
+                return False
+        elif lv.min() < floor + 1e-3:
+            return False
+        need = min(b.iloc[0], b.iloc[-1]) - s.tank_tolerance_m(t)
         if lv.iloc[-1] < need - 1e-3:
             return False
     if s.max_starts_per_day is not None:

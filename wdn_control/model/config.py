@@ -71,7 +71,8 @@ class PumpControl:
     """One controlled pump: its sensor, its periods and its threshold grids.
 
     ``sensor`` is None in the file when the default (the pump's discharge node) is
-    wanted; :func:`wdn_control.model.network.check_config` fills it in.
+    wanted; :func:`wdn_control.model.network.check_config` fills it in. A sensor is a
+    junction (thresholds on its pressure head) or a tank (thresholds on its level).
     """
 
     pump: str
@@ -80,6 +81,18 @@ class PumpControl:
     lower: Grid
     upper: Grid
     bypass: tuple[str, ...] = ()  # links closed while the pump runs, opened when it stops
+    # set by check_config: the sensor is a tank, whose "pressure" is its level (m above
+    # its bottom; rules read TANK id LEVEL)
+    sensor_is_tank: bool = False
+
+
+@dataclass(frozen=True)
+class TankLimits:
+    """One tank's own limits (``[feasibility.tanks.ID]``), metres; None: the site's."""
+
+    tank: str
+    min_margin_m: float | None = None
+    end_tolerance_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -92,6 +105,21 @@ class Feasibility:
     tank_end_tolerance_m: float = 0.1
     tank_min_margin_m: float = 0.0
     max_starts_per_day: int | None = None
+    # an EPANET warning today's control raises on the same day within this many minutes
+    # (same code) does not count against a candidate
+    warning_window_minutes: float = 60.0
+    tanks: tuple[TankLimits, ...] = ()
+
+    def tank_margin_m(self, tank: str) -> float:
+        """Margin above a tank's minimum level (m)."""
+        t = next((x for x in self.tanks if x.tank == tank), None)
+        return self.tank_min_margin_m if t is None or t.min_margin_m is None else t.min_margin_m
+
+    def tank_tolerance_m(self, tank: str) -> float:
+        """How far below its start (or today's end) a tank may end the day (m)."""
+        t = next((x for x in self.tanks if x.tank == tank), None)
+        return (self.tank_end_tolerance_m if t is None or t.end_tolerance_m is None
+                else t.end_tolerance_m)
 
 
 @dataclass(frozen=True)
@@ -389,7 +417,17 @@ def _check_periods(r: _Reader, periods: list[Period]) -> None:
 
 def _feasibility(r: _Reader) -> Feasibility:
     r.check_keys({"service_pressure_m", "calibrate", "pressure_allowance_m",
-                  "tank_end_tolerance_m", "tank_min_margin_m", "max_starts_per_day"})
+                  "tank_end_tolerance_m", "tank_min_margin_m", "max_starts_per_day",
+                  "warning_window_minutes", "tanks"})
+    tr = r.sub("tanks")
+    tanks = []
+    for tid in tr.table:
+        t = tr.sub(tid)
+        if not t.table:
+            raise tr.fail(tid, "expected a table {min_margin_m, end_tolerance_m}")
+        t.check_keys({"min_margin_m", "end_tolerance_m"})
+        tanks.append(TankLimits(tid, t.number("min_margin_m", None, lo=0.0),
+                                t.number("end_tolerance_m", None, lo=0.0)))
     return Feasibility(
         service_pressure_m=r.number("service_pressure_m", 20.0, lo=0.0),
         calibrate=r.get("calibrate", bool, True),
@@ -397,6 +435,8 @@ def _feasibility(r: _Reader) -> Feasibility:
         tank_end_tolerance_m=r.number("tank_end_tolerance_m", 0.1, lo=0.0),
         tank_min_margin_m=r.number("tank_min_margin_m", 0.0, lo=0.0),
         max_starts_per_day=r.integer("max_starts_per_day", None, lo=1),
+        warning_window_minutes=r.number("warning_window_minutes", 60.0, lo=0.0),
+        tanks=tuple(tanks),
     )
 
 

@@ -192,6 +192,7 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
     from dataclasses import replace
 
     nodes = set(info.junctions)
+    tanks = {t.id: t for t in info.tanks}
     pump_ids = {p.id for p in info.pumps}
     out: list[PumpControl] = []
     for i, pc in enumerate(cfg.pumps):
@@ -200,15 +201,28 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
                               f"unknown pump {pc.pump!r} in {info.path.name}; pumps are: "
                               f"{', '.join(sorted(pump_ids)) or 'none'}")
         sensor = pc.sensor or info.pump(pc.pump).discharge
-        if sensor not in nodes:
+        if sensor not in nodes and sensor not in tanks:
             raise ConfigError(cfg.path, f"pumps[{i}].sensor",
-                              f"unknown junction {sensor!r} in {info.path.name}; a sensor must "
-                              "be a junction of the network")
+                              f"unknown junction or tank {sensor!r} in {info.path.name}; a "
+                              "sensor must be a junction (its pressure) or a tank (its level)")
+        if sensor in tanks:
+            top = tanks[sensor].max_level_m
+            for k, g in (("lower", pc.lower), ("upper", pc.upper)):
+                if g.min_m > top + 1e-9:
+                    raise ConfigError(cfg.path, f"pumps[{i}].{k}",
+                                      f"grid starts at {g.min_m:g} m, above the top level of "
+                                      f"tank {sensor} ({top:.3f} m): thresholds on a tank are "
+                                      "its level, metres above its bottom")
         for b in pc.bypass:
             if b not in info.links:
                 raise ConfigError(cfg.path, f"pumps[{i}].bypass",
                                   f"unknown link {b!r} in {info.path.name}")
-        out.append(replace(pc, sensor=sensor))
+        out.append(replace(pc, sensor=sensor, sensor_is_tank=sensor in tanks))
+    for t in cfg.feasibility.tanks:
+        if t.tank not in tanks:
+            raise ConfigError(cfg.path, f"feasibility.tanks.{t.tank}",
+                              f"unknown tank {t.tank!r} in {info.path.name}; tanks are: "
+                              f"{', '.join(sorted(tanks)) or 'none'}")
     if cfg.demand is not None:
         for i, c in enumerate(cfg.demand.columns):
             for pid in c.patterns:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.simulation.results import EvaluationResult, ScenarioResult, Violation
+from wdn_control.simulation.results import EvaluationResult, Limits, ScenarioResult, Violation
 
 
 def hhmm(s: int) -> str:
@@ -26,6 +26,23 @@ def violation_dict(v: Violation) -> dict[str, Any]:
             "limit": _num(v.limit), "margin": _num(v.margin), "unit": v.unit,
             "time": hhmm(v.time_s) if v.time_s is not None else None, "count": v.count,
             "message": v.message}
+
+
+def limits_dict(lim: Limits) -> dict[str, Any]:
+    """The limits a scenario was checked against: floors summarised, tanks in full (m)."""
+    f = lim.pressure_floor_m
+    k = int(np.argmin(f)) if f.size else None
+    svc = lim.settings.service_pressure_m
+    return {
+        "calibrated": lim.calibrated, "service_pressure_m": _num(svc),
+        "junctions_below_service": int(np.sum(f < svc - 1e-9)),
+        "lowest_floor": ({"value_m": _num(f[k]), "node": lim.junctions[k]} if k is not None else None),
+        "tanks": [{"tank": t, "min_floor_m": _num(v), "held_to_today": t in lim.tank_min_held,
+                   "end_floor_m": _num(lim.tank_end_floor_m.get(t))}
+                  for t, v in lim.tank_min_floor_m.items()],
+        "tolerated_warnings": [{"time": hhmm(w.time_s), "code": w.code} for w in lim.tolerated],
+        "warning_window_minutes": _num(lim.window_s / 60.0),
+    }
 
 
 def scenario_dict(s: ScenarioResult) -> dict[str, Any]:
@@ -47,6 +64,7 @@ def scenario_dict(s: ScenarioResult) -> dict[str, Any]:
         "warnings": [{"time": hhmm(w.time_s), "code": w.code, "text": w.text} for w in r.warnings],
         "error": ({"time": hhmm(r.error.time_s), "code": r.error.code, "text": r.error.text}
                   if r.error else None),
+        "limits": limits_dict(s.limits) if s.limits is not None else None,
     }
 
 

@@ -94,7 +94,7 @@ class Evaluator:
             run = sim.run(trace=trace)
             lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
             self._limits[sc.name] = lim
-            per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim)))
+            per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim), lim))
         res = EvaluationResult("current control", None, tuple(per), self.objective,
                                time.perf_counter() - t0)
         if not trace:
@@ -118,8 +118,8 @@ class Evaluator:
         for sc in self.scenarios:
             sim.set_patterns(sc.patterns)
             run = sim.run(trace=trace)
-            per.append(ScenarioResult(sc.name, sc.weight, run,
-                                      feasibility.check(run, self._limits[sc.name])))
+            lim = self._limits[sc.name]
+            per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim), lim))
         return EvaluationResult(label, tuple(float(v) for v in x), tuple(per), self.objective,
                                 time.perf_counter() - t0)
 

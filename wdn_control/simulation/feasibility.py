@@ -1,56 +1,71 @@
 """Hydraulic feasibility (paper c3): every check named, with its margin.
 
-Feasible means: EPANET ran without error or warning; every junction with demand kept
+Feasible means: EPANET ran without error or new warning; every junction with demand kept
 at least its pressure floor at every hydraulic step; every tank stayed above its
 minimum level (plus a margin) and ended the day no lower than it started, less a
 tolerance; and, when the site sets it, no pump started more often than allowed.
 
 With ``calibrate = true`` (the default) the limits are set against the current control
-on the same demand day (docs/design.md §5), so that today's control is feasible and nobody is
-worse off than today: a junction at or above the service pressure today must stay at
-or above it; a junction below it today must stay at or above today's minimum less
-``pressure_allowance_m``; a tank must end no lower than ``start - tolerance`` or, if
-today's control ends it lower still, than today's end level. With ``calibrate =
-false`` the floor is the service pressure everywhere and the tank rule is plain.
+on the same demand day (docs/design.md §5), scenario by scenario, so that today's
+control is feasible on every day by construction and nobody is worse off than today:
+
+- a junction at or above the service pressure today must stay at or above it; a
+  junction below it today must stay at or above today's minimum less
+  ``pressure_allowance_m``;
+- a tank must stay above its minimum level plus its margin; a tank that today's control
+  takes to (or starts at) that level on this day is held to today's lowest level;
+- a tank must end no lower than ``min(start, today's end) - tolerance``;
+- an EPANET warning that today's control raises on this day (same code, within
+  ``warning_window_minutes``) is not held against a candidate; any other is.
+
+Margins and tolerances may be set per tank (``[feasibility.tanks.ID]``). With
+``calibrate = false`` the floor is the service pressure everywhere, every warning
+counts, and the tank rules are plain.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from wdn_control.model.config import Feasibility
-from wdn_control.simulation.results import DayRun, Violation
+from wdn_control.simulation.results import DayRun, Limits, Violation
 
 EPS_M = 1e-6  # numerical slack, metres
+AT_LEVEL_M = 1e-3  # EPANET holds an empty tank at exactly its minimum: "at" means within 1 mm
 
-
-@dataclass(frozen=True)
-class Limits:
-    """The limits one scenario is checked against (metres)."""
-
-    junctions: tuple[str, ...]
-    pressure_floor_m: np.ndarray = field(repr=False)
-    settings: Feasibility = field(default_factory=Feasibility)
-    tank_end_floor_m: dict[str, float] = field(default_factory=dict)  # calibrated ends
+__all__ = ["Limits", "calibrate", "check", "service_limits"]
 
 
 def service_limits(junctions: tuple[str, ...], settings: Feasibility) -> Limits:
-    """The service pressure at every demand junction."""
+    """The service pressure at every demand junction, plain tank rules, every warning."""
     return Limits(junctions, np.full(len(junctions), settings.service_pressure_m), settings)
 
 
 def calibrate(baseline: DayRun, junctions: tuple[str, ...], settings: Feasibility) -> Limits:
-    """Limits from the current control's run on the same scenario."""
+    """Limits from the current control's run on the same scenario.
+
+    Parameters
+    ----------
+    baseline : today's control on this demand day.
+    junctions : the demand junctions, in the order of ``baseline.junction_min_m``.
+    settings : the site's ``[feasibility]``.
+    """
     if not settings.calibrate or not baseline.completed:
         return service_limits(junctions, settings)
     svc = settings.service_pressure_m
     base = baseline.junction_min_m
     floor = np.where(base >= svc, svc, base - settings.pressure_allowance_m)
-    ends = {t.tank: min(t.start_m - settings.tank_end_tolerance_m, t.end_m)
-            for t in baseline.tanks}
-    return Limits(junctions, floor, settings, ends)
+    ends, mins, held = {}, {}, set()
+    for t in baseline.tanks:
+        ends[t.tank] = min(t.start_m, t.end_m) - settings.tank_tolerance_m(t.tank)
+        plain = t.min_limit_m + settings.tank_margin_m(t.tank)
+        if t.min_m < plain + AT_LEVEL_M:
+            mins[t.tank] = t.min_m
+            held.add(t.tank)
+        else:
+            mins[t.tank] = plain
+    return Limits(junctions, floor, settings, ends, mins, frozenset(held), baseline.warnings,
+                  60.0 * settings.warning_window_minutes, True)
 
 
 def _hhmm(t: int | None) -> str:
@@ -71,14 +86,17 @@ def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
                              f"simulation failed at {_hhmm(e.time_s if e else None)}: "
                              f"{e.text if e else 'unknown error'}"))
         return tuple(out)
-    if run.warnings:
-        w = run.warnings[0]
-        codes = sorted({m.code for m in run.warnings})
+    new = [w for w in run.warnings
+           if not any(b.code == w.code and abs(b.time_s - w.time_s) <= limits.window_s
+                      for b in limits.tolerated)]
+    if new:
+        w = new[0]
+        codes = sorted({m.code for m in new})
+        told = " that today's control does not raise then" if limits.tolerated else ""
         out.append(Violation("epanet_warning", f"warning {w.code}", float(w.code), 0.0, -1.0, "",
-                             w.time_s, len(run.warnings),
-                             f"EPANET warning {w.code} at {_hhmm(w.time_s)}: {w.text}"
-                             + (f" ({len(run.warnings)} warnings, codes {codes})"
-                                if len(run.warnings) > 1 else "")))
+                             w.time_s, len(new),
+                             f"EPANET warning {w.code} at {_hhmm(w.time_s)}{told}: {w.text}"
+                             + (f" ({len(new)} warnings, codes {codes})" if len(new) > 1 else "")))
     margin = run.junction_min_m - limits.pressure_floor_m
     bad = np.flatnonzero(margin < -EPS_M)
     if bad.size:
@@ -92,19 +110,26 @@ def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
             f"{limits.pressure_floor_m[k]:.2f} m (margin {margin[k]:.2f} m; "
             f"{bad.size} junction{'s' if bad.size > 1 else ''} below floor)"))
     for t in run.tanks:
-        floor = t.min_limit_m + s.tank_min_margin_m
-        if t.min_m < floor + 1e-3:  # EPANET holds an empty tank at exactly its minimum
+        floor = limits.tank_min_floor_m.get(t.tank, t.min_limit_m + s.tank_margin_m(t.tank))
+        if t.tank in limits.tank_min_held:  # today's control reaches it: may touch, not pass
+            if t.min_m < floor - AT_LEVEL_M:
+                out.append(Violation(
+                    "tank_min_level", t.tank, t.min_m, floor, t.min_m - floor, "m", None, 1,
+                    f"tank {t.tank} fell to {t.min_m:.2f} m, below {floor:.2f} m, the lowest "
+                    f"level today's control reaches on this day (margin {t.min_m - floor:.2f} m)"))
+        elif t.min_m < floor + AT_LEVEL_M:
             out.append(Violation(
                 "tank_min_level", t.tank, t.min_m, floor, t.min_m - floor, "m", None, 1,
                 f"tank {t.tank} fell to {t.min_m:.2f} m, at or below its lowest allowed "
                 f"level {floor:.2f} m (margin {t.min_m - floor:.2f} m)"))
-        need = limits.tank_end_floor_m.get(t.tank, t.start_m - s.tank_end_tolerance_m)
+        tol = s.tank_tolerance_m(t.tank)
+        need = limits.tank_end_floor_m.get(t.tank, t.start_m - tol)
         if t.end_m < need - EPS_M:
             out.append(Violation(
                 "tank_end_level", t.tank, t.end_m, need, t.end_m - need, "m", 86400, 1,
                 f"tank {t.tank} ended the day at {t.end_m:.2f} m, below {need:.2f} m (start "
-                f"{t.start_m:.2f} m less the tolerance {s.tank_end_tolerance_m:.2f} m, or "
-                f"today's end level if lower; margin {t.end_m - need:.2f} m)"))
+                f"{t.start_m:.2f} m, or today's end level if lower, less the tolerance "
+                f"{tol:.2f} m; margin {t.end_m - need:.2f} m)"))
     if s.max_starts_per_day is not None:
         for p in run.pumps:
             if p.starts > s.max_starts_per_day:

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wdn_control.model.config import Feasibility
+
 
 @dataclass(frozen=True)
 class SimMessage:
@@ -75,6 +77,10 @@ class DayRun:
     n_steps: int
     wall_s: float
     trace: Trace | None = field(default=None, repr=False)
+    # the state at 00:00, after the INP's simple controls acted (EPANET applies those
+    # before the first solution, rules only after it): pump ON per pump, sensor values (m)
+    pumps_on_start: tuple[bool, ...] = ()
+    sensors_start_m: tuple[float, ...] = ()
 
     @property
     def cost(self) -> float:
@@ -106,13 +112,38 @@ class Violation:
 
 
 @dataclass(frozen=True)
+class Limits:
+    """The limits one scenario is checked against (metres).
+
+    ``pressure_floor_m[k]`` is the floor of ``junctions[k]``. Tanks not named in the
+    dictionaries keep the plain rules (minimum level plus margin; start less tolerance).
+    A tank in ``tank_min_held`` touched its floor under today's control on this day: it
+    is held to today's lowest level, which it may reach but not go below.
+    ``tolerated`` are the EPANET warnings today's control raised on this day; a
+    candidate's warning of the same code within ``window_s`` of one of them is not held
+    against it.
+    """
+
+    junctions: tuple[str, ...]
+    pressure_floor_m: np.ndarray = field(repr=False)
+    settings: Feasibility = field(default_factory=Feasibility)
+    tank_end_floor_m: dict[str, float] = field(default_factory=dict)
+    tank_min_floor_m: dict[str, float] = field(default_factory=dict)
+    tank_min_held: frozenset[str] = frozenset()
+    tolerated: tuple[SimMessage, ...] = ()
+    window_s: float = 0.0
+    calibrated: bool = False
+
+
+@dataclass(frozen=True)
 class ScenarioResult:
-    """One candidate on one demand scenario."""
+    """One candidate on one demand scenario, and the limits it was checked against."""
 
     scenario: str
     weight: float
     run: DayRun
     violations: tuple[Violation, ...]
+    limits: Limits | None = field(default=None, repr=False)
 
     @property
     def feasible(self) -> bool:
