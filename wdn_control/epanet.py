@@ -35,6 +35,7 @@ ELEVATION, PRESSURE, HEAD, DEMAND, BASEDEMAND = (
     _tk.ELEVATION, _tk.PRESSURE, _tk.HEAD, _tk.DEMAND, _tk.BASEDEMAND)
 MINLEVEL, MAXLEVEL, TANKLEVEL = _tk.MINLEVEL, _tk.MAXLEVEL, _tk.TANKLEVEL
 FLOW, STATUS, ENERGY, PUMP_STATE = _tk.FLOW, _tk.STATUS, _tk.ENERGY, _tk.PUMP_STATE
+INITSTATUS = _tk.INITSTATUS
 DURATION, HYDSTEP, PATTERNSTEP, PATTERNSTART = (
     _tk.DURATION, _tk.HYDSTEP, _tk.PATTERNSTEP, _tk.PATTERNSTART)
 RULESTEP, REPORTSTEP, STARTTIME = _tk.RULESTEP, _tk.REPORTSTEP, _tk.STARTTIME
@@ -70,6 +71,7 @@ def _load() -> ctypes.CDLL:
         "EN_getlinktype": [p, i, pi],
         "EN_getnodevalue": [p, i, i, pd],
         "EN_getlinkvalue": [p, i, i, pd],
+        "EN_setlinkvalue": [p, i, i, d],
         "EN_getnodevalues": [p, i, p],  # an address: callers pass numpy buffers' .ctypes.data
         "EN_getlinkvalues": [p, i, p],
         "EN_gettimeparam": [p, i, pl],
@@ -187,6 +189,9 @@ class Project:
     def link_value(self, index: int, prop: int) -> float:
         self._check(_LIB.EN_getlinkvalue(self._h, index, prop, ctypes.byref(self._d)))
         return self._d.value
+
+    def set_link_value(self, index: int, prop: int, value: float) -> None:
+        self._check(_LIB.EN_setlinkvalue(self._h, index, prop, float(value)))
 
     def node_values(self, prop: int, out: np.ndarray) -> np.ndarray:
         """Fill ``out`` (float64, one per node, 0-based) with a node property."""

@@ -108,6 +108,10 @@ def render_run(con: Console, outcome: Any) -> None:
         con.print("[red]no feasible thresholds found[/]: nothing exported")
         return
     sv = run["savings"]
+    if run.get("improved") is False:
+        con.print(f"[yellow]not improved[/]: the best safe candidate costs {run['best']['cost']:.2f} "
+                  f"{cur}/day, not less than the current control; keep it: no rules exported")
+        return
     con.print(f"optimised: {run['best']['cost']:.2f} {cur}/day; saving {sv['per_day']:.2f} "
               f"{cur}/day ({sv['percent']:.1f} %), {sv['per_year']:.0f} {cur}/year")
     t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)

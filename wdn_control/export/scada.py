@@ -14,16 +14,19 @@ COLUMNS = ["site", "pump_id", "sensor_id", "quantity", "unit", "period", "start"
 
 
 def scada_frame(run: dict[str, Any], unit: str) -> pd.DataFrame:
-    """The thresholds of ``run["best"]`` in ``unit`` (m, bar or psi)."""
+    """The thresholds of ``run["best"]``: pressures in ``unit`` (m, bar or psi), tank
+    levels (``quantity = level``) in metres above the tank's bottom."""
     best = run["best"]
     rows = []
     for t in best["thresholds"]:
+        quantity = t.get("quantity", "pressure")
+        u = "m" if quantity == "level" else unit  # a tank level is metres above its bottom
         rows.append({
             "site": run.get("site", ""), "pump_id": t["pump"], "sensor_id": t["sensor"],
-            "quantity": "pressure", "unit": unit, "period": t["period"],
+            "quantity": quantity, "unit": u, "period": t["period"],
             "start": t["start"], "end": t["end"],
-            "switch_on_below": round(from_metres(t["on_below_m"], unit), 4),
-            "switch_off_above": round(from_metres(t["off_above_m"], unit), 4),
+            "switch_on_below": round(from_metres(t["on_below_m"], u), 4),
+            "switch_off_above": round(from_metres(t["off_above_m"], u), 4),
             "valid_from": run["created_at"][:10], "run_id": run_id(run),
             "expected_cost_per_day": round(best["cost"], 2), "currency": run["currency"]})
     return pd.DataFrame(rows, columns=COLUMNS)

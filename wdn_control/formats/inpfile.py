@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import wntr
+from wntr.network.base import LinkStatus
 
 from wdn_control.formats.rules import RuleSlot, rules_block
 from wdn_control.model.config import SiteConfig
@@ -25,6 +26,10 @@ from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
 
 TARIFF_PATTERN = "WDN_TARIFF"
+# Rules are checked every RULE_STEP_S seconds between hydraulic steps (EPANET's default
+# is a tenth of the hydraulic step): a PLC reads its sensor continuously, and a tank-level
+# rule then switches when a level control would (EPANET times those exactly).
+RULE_STEP_S = 1
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,8 @@ def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) 
 
 def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
               space: ThresholdSpace | None = None, thresholds: ThresholdSet | None = None,
-              patterns: Mapping[str, Sequence[float]] | None = None) -> InpText:
+              patterns: Mapping[str, Sequence[float]] | None = None,
+              initial_status: Mapping[str, bool] | None = None) -> InpText:
     """The INP text of one day under the current control or under ``thresholds``.
 
     Parameters
@@ -53,6 +59,9 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     info : the network description.
     space, thresholds : give both for threshold control; neither for the current control.
     patterns : demand pattern id -> multipliers to use instead of the INP's (a scenario).
+    initial_status : link id -> open at 00:00 (the learned rules' start,
+        :meth:`~wdn_control.model.problem.ThresholdSpace.start_status`); an opened pump
+        runs at speed 1 unless the INP sets another.
     """
     wn = wntr.network.WaterNetworkModel(str(info.path))
     wn.options.time.duration = DAY_S
@@ -68,10 +77,16 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     wn.options.energy.global_pattern = TARIFF_PATTERN
     wn.options.energy.demand_charge = cfg.tariff.demand_charge
     wn.options.report.status = "NO"  # a status log of every switch is not needed
+    wn.options.time.rule_timestep = RULE_STEP_S
     for p in wn.pump_name_list:
         pump = wn.get_link(p)
         pump.energy_price = None
         pump.energy_pattern = None
+    for lid, on in (initial_status or {}).items():
+        link = wn.get_link(lid)
+        link.initial_status = LinkStatus.Open if on else LinkStatus.Closed
+        if on and link.link_type == "Pump" and not link.initial_setting:
+            link.initial_setting = 1.0
     slots: tuple[RuleSlot, ...] = ()
     block = ""
     if space is not None:

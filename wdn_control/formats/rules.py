@@ -9,6 +9,8 @@ Per pump and period two rules carry the paper's hysteresis::
     AND PUMP 335 STATUS = CLOSED
     THEN PUMP 335 STATUS = OPEN
 
+With a tank as sensor the premise is ``TANK T1 LEVEL < 2.1`` (feet in US-unit files).
+
 A window across midnight is written ``IF CLOCKTIME >= 11 PM OR CLOCKTIME < 6 AM AND ...``:
 EPANET folds premises left to right, so the OR rescues only the first premise and the
 AND premises that follow apply to the window as a whole (proved by a test). Either way
@@ -61,6 +63,11 @@ def _per_metre(flow_units: str) -> float:
     return float(from_si(FlowUnits[flow_units], 1.0, HydParam.Pressure))
 
 
+@lru_cache(maxsize=None)
+def _length_per_metre(flow_units: str) -> float:
+    return float(from_si(FlowUnits[flow_units], 1.0, HydParam.Length))
+
+
 def pressure_to_inp(value_m: float, flow_units: str) -> float:
     """Metres of head -> the INP's pressure unit (psi for US units), rounded as written.
 
@@ -68,6 +75,20 @@ def pressure_to_inp(value_m: float, flow_units: str) -> float:
     and the evaluator hold the very same numbers.
     """
     return float(f"{value_m * _per_metre(flow_units):.6g}")
+
+
+def level_to_inp(value_m: float, flow_units: str) -> float:
+    """A tank level in metres -> the INP's length unit (feet for US units), as written.
+
+    EPANET compares ``TANK id LEVEL`` premises with head less elevation in length units
+    (in US-unit files a tank's pressure is psi while its level is feet).
+    """
+    return float(f"{value_m * _length_per_metre(flow_units):.6g}")
+
+
+def threshold_to_inp(value_m: float, flow_units: str, tank: bool) -> float:
+    """A threshold in metres -> the value its rule premise holds (level or pressure)."""
+    return level_to_inp(value_m, flow_units) if tank else pressure_to_inp(value_m, flow_units)
 
 
 def _window(period: Period) -> list[str]:
@@ -97,8 +118,9 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
     text, slots
         ``text`` has no ``[RULES]`` header; ``slots[i]`` locates coordinate ``i``.
     """
-    unit = "psi" if flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD") else "m"
-    lines: list[str] = ["; wdn-control threshold rules: pressure values in " + unit]
+    us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
+    lines: list[str] = ["; wdn-control threshold rules: pressure values in "
+                        + ("psi, tank levels in ft" if us else "m, tank levels in m")]
     slots: list[RuleSlot] = []
     tau = space.tau
     for j, q in enumerate(space.pairs):
@@ -110,8 +132,9 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
             rid = rule_id(q.pump, q.period.name, kind)
             prem = list(window)
             joiner = "AND" if prem else "IF"
-            prem.append(f"{joiner} JUNCTION {q.sensor} PRESSURE {op} "
-                        f"{pressure_to_inp(value, flow_units):.6g}")
+            what = f"TANK {q.sensor} LEVEL" if q.sensor_is_tank else f"JUNCTION {q.sensor} PRESSURE"
+            prem.append(f"{joiner} {what} {op} "
+                        f"{threshold_to_inp(value, flow_units, q.sensor_is_tank):.6g}")
             slots.append(RuleSlot(coord, rid, len(prem)))
             prem.append(f"AND PUMP {q.pump} STATUS = {status}")
             if not prem[0].startswith("IF"):

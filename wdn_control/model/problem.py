@@ -2,7 +2,8 @@
 
 The vector has ``2 tau`` coordinates: ``x[j]`` is the ON-below threshold of pair ``j``
 and ``x[j + tau]`` its OFF-above threshold, pairs ordered pump by pump, period by period
-(as in the site config). Every value is metres of pressure head at the pump's sensor.
+(as in the site config). Every value is metres at the pump's sensor: pressure head at a
+junction, level above the bottom at a tank.
 """
 
 from __future__ import annotations
@@ -39,6 +40,12 @@ class Threshold:
     sensor: str
     on_below_m: float
     off_above_m: float
+    sensor_is_tank: bool = False  # thresholds on the tank's level, not a pressure
+
+    @property
+    def quantity(self) -> str:
+        """What the sensor measures: ``level`` (a tank) or ``pressure`` (a junction)."""
+        return "level" if self.sensor_is_tank else "pressure"
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,7 @@ class _Pair:
     lower: Grid
     upper: Grid
     bypass: tuple[str, ...] = ()
+    sensor_is_tank: bool = False
 
 
 class ThresholdSpace:
@@ -73,7 +81,8 @@ class ThresholdSpace:
     """
 
     def __init__(self, pumps: tuple[PumpControl, ...]) -> None:
-        self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass)
+        self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass,
+                                 p.sensor_is_tank)
                            for p in pumps for per in p.periods)
         tau = len(self.pairs)
         self.tau = tau
@@ -85,6 +94,8 @@ class ThresholdSpace:
         self.lower_bounds = np.array([c.grid.min_m for c in self.coordinates])
         self.upper_bounds = np.array([c.grid.max_m for c in self.coordinates])
         self.levels = tuple(c.grid.values() for c in self.coordinates)
+        # per coordinate: its sensor is a tank (value is a level, written in length units)
+        self.coord_is_tank = tuple(q.sensor_is_tank for q in self.pairs) * 2
 
     @property
     def dim(self) -> int:
@@ -112,7 +123,8 @@ class ThresholdSpace:
         if x.shape != (self.dim,):
             raise ValueError(f"expected a vector of {self.dim} thresholds, got shape {x.shape}")
         return ThresholdSet(tuple(
-            Threshold(q.pump, q.period, q.sensor, float(x[j]), float(x[j + self.tau]))
+            Threshold(q.pump, q.period, q.sensor, float(x[j]), float(x[j + self.tau]),
+                      q.sensor_is_tank)
             for j, q in enumerate(self.pairs)))
 
     def to_vector(self, ts: ThresholdSet) -> np.ndarray:
@@ -122,6 +134,39 @@ class ThresholdSpace:
             t = ts.get(q.pump, q.period.name)
             x[j], x[j + self.tau] = t.on_below_m, t.off_above_m
         return x
+
+    def start_status(self, x: np.ndarray, sensor_start_m: dict[str, float],
+                     today_on: dict[str, bool], clock_s: int = 0) -> dict[str, bool]:
+        """Each controlled pump's status at the start of the day (True: ON), and its bypass's.
+
+        EPANET evaluates rules only after the first hydraulic step, so the learned rules
+        decide the status at 00:00 here, as they would with the sensor's value then: ON
+        below the lower threshold of the period in force, OFF above the upper one, and in
+        between (the hysteresis band) today's status at that moment. A bypass starts in
+        the state its pump's rules give it (closed while the pump runs).
+
+        Parameters
+        ----------
+        x : the thresholds (m).
+        sensor_start_m : each sensor's value at the start under today's control (m).
+        today_on : each controlled pump's status at the start under today's control.
+        clock_s : clock time of the start of the simulation (s after midnight).
+        """
+        x = np.asarray(x, dtype=float)
+        out: dict[str, bool] = {}
+        for j, q in enumerate(self.pairs):
+            if q.pump in out or not q.period.contains(clock_s):
+                continue
+            v = sensor_start_m.get(q.sensor)
+            on = today_on.get(q.pump, False)
+            if v is not None and v < x[j]:
+                on = True
+            elif v is not None and v > x[j + self.tau]:
+                on = False
+            out[q.pump] = on
+            for b in q.bypass:
+                out[b] = not on
+        return out
 
     def midpoint(self) -> np.ndarray:
         """A valid point in the middle of the box (on the grid), used for templates."""

@@ -166,6 +166,12 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
         if baseline_x is not None:
             base = ev.evaluate(np.asarray(baseline_x, float), trace=True, label=baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
+        from wdn_control.model.today import today_point
+
+        warm = list(warm or [])
+        today = today_point(ev.space, site.info.path)  # today's control, where thresholds
+        if today is not None and not any(np.allclose(today, w) for w in warm):
+            warm.append(today)
         opt = make_optimizer(space, o.acquisition, o.seed, o.initial_design, warm,
                              **({} if o.acquisition == "random" else dict(
                                  n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
@@ -202,8 +208,13 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                    "feasible_evaluations": sum(r.trial.feasible for r in loop.records),
                    "execution": {"executor": x.executor, "workers": executor.workers, "batch": x.q()},
                    "coordinates": list(ev.space.names)})
+        from wdn_control.ops.nightly import gate
+
+        # never worse than today: rules are exported only when they pass the nightly
+        # gate's own test (with no margin) against the baseline on the same scenarios
+        run["improved"] = best is not None and gate(run, 0.0).passed
         write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
-        if best is not None:
+        if run["improved"]:
             from wdn_control.export import write_exports
             write_exports(site, ev, run, folder)
     if report:

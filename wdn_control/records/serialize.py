@@ -73,6 +73,7 @@ def thresholds_list(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) ->
     out = []
     for t in space.to_set(np.asarray(x, dtype=float)).thresholds:
         out.append({"pump": t.pump, "period": t.period.name, "sensor": t.sensor,
+                    "quantity": t.quantity,
                     "start": hhmm(t.period.start_s), "end": hhmm(t.period.end_s),
                     "on_below_m": _num(t.on_below_m), "off_above_m": _num(t.off_above_m)})
     return out

@@ -106,15 +106,18 @@ def fig_sensors(run: dict[str, Any]) -> list[go.Figure]:
         by_sensor.setdefault(t["sensor"], []).append(t)
     for s, ths in by_sensor.items():
         fig = go.Figure()
+        what = "level" if ths[0].get("quantity") == "level" else "pressure"
         for tr, name, dash in ((bt, "current control", "dot"), (ot, "optimised", "solid")):
             fig.add_trace(go.Scatter(x=[t / 3600 for t in tr["times_s"]], y=tr["sensors_m"][s],
-                                     mode="lines", name=f"pressure, {name}", line=dict(dash=dash)))
+                                     mode="lines", name=f"{what}, {name}", line=dict(dash=dash)))
         for t in ths:
             for key, color in (("on_below_m", "#157a3c"), ("off_above_m", "#b42318")):
                 xs, ys = _window_line(t, t[key])
                 fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=color, dash="dash"),
                                          name=f"{t['pump']} {t['period']} {'ON below' if key == 'on_below_m' else 'OFF above'}"))
-        figs.append(_layout(fig, f"Pressure at sensor {s} with its switching thresholds", "m of head"))
+        figs.append(_layout(fig, f"Level of tank {s} with its switching thresholds" if what == "level"
+                            else f"Pressure at sensor {s} with its switching thresholds",
+                            "m above tank bottom" if what == "level" else "m of head"))
     return figs
 
 
@@ -174,6 +177,12 @@ def render_report(run: dict[str, Any], compare: list[dict[str, Any]] | None = No
     if best is None:
         parts.append("<div class='verdict no'>No feasible thresholds were found: keep the current control.</div>")
     else:
+        if run.get("improved") is False and gate is None:
+            parts.append(f"<div class='verdict no' id='not-improved'>Not improved: the best candidate "
+                         f"safe on every scenario costs {_fmt(best['cost'])} {cur}/day, not less than "
+                         f"the {html.escape(base.get('label', 'current control'))} "
+                         f"({_fmt(base['cost'])} {cur}/day). Keep it; no rules were exported. "
+                         f"Below: that candidate against it.</div>")
         sv = run["savings"]
         label = html.escape(base.get("label", "current control"))  # the nightly: deployed rules
         cards = [(label[:1].upper() + label[1:], f"<span id='cost-current'>{_fmt(base['cost'])}</span> {cur}/day", ""),
@@ -220,6 +229,25 @@ def _safety(base: dict[str, Any], best: dict[str, Any]) -> str:
                      "; ".join(v["message"] for v in o["violations"]) or "none"])
     out = ["<h2>Safety margins</h2>", _table(["scenario", "lowest service pressure, current",
                                               "lowest service pressure, optimised", "violations"], rows, "safety")]
+    lrows = []
+    for o in best["per_scenario"]:
+        lim = o.get("limits")
+        if not lim:
+            continue
+        low = lim.get("lowest_floor") or {}
+        held = [t["tank"] for t in lim["tanks"] if t["held_to_today"]]
+        lrows.append([o["name"], "per day, against the current control" if lim["calibrated"] else "plain",
+                      f"{_fmt(lim['service_pressure_m'])} m ({lim['junctions_below_service']} junctions "
+                      f"below it today keep today's minimum less the allowance)",
+                      f"{_fmt(low.get('value_m'))} m at {low.get('node', '-')}",
+                      ", ".join(held) or "none",
+                      "; ".join(f"{w['code']} at {w['time']}" for w in lim["tolerated_warnings"]) or "none"])
+    if lrows:
+        out.append("<p><small>Limits that applied on each day (set against the current control on "
+                   "that day):</small></p>" + _table(
+                       ["scenario", "limits", "pressure floor", "lowest floor", "tanks held to today's lowest level",
+                        f"EPANET warnings the current control raises (tolerated within "
+                        f"{_fmt(lim['warning_window_minutes'], 0)} min)"], lrows, "limits"))
     ref_b, ref_o = base["per_scenario"][0], best["per_scenario"][0]
     trows = [[t["tank"], _fmt(t["start_m"]), _fmt(bt["end_m"]), _fmt(t["end_m"]), _fmt(t["end_m"] - t["start_m"]),
               _fmt(t["min_m"]), _fmt(t["min_limit_m"])] for t, bt in zip(ref_o["tanks"], ref_b["tanks"])]

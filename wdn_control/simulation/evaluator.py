@@ -4,6 +4,8 @@ Two EPANET projects are opened once per process and re-run for every evaluation:
 site under its current control (the baseline, which also calibrates the pressure
 floors) and the site under threshold rules, whose premise values are changed in memory.
 Scenarios change the demand patterns in memory too; nothing is re-opened per scenario.
+The controlled pumps' status at 00:00 is set from the thresholds before every run
+(:meth:`ThresholdSpace.start_status`), in memory and in exported INPs alike.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from wdn_control.formats.inpfile import InpText, write_inp
-from wdn_control.formats.rules import pressure_to_inp
+from wdn_control.formats.rules import threshold_to_inp
 from wdn_control.model.config import SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import NetworkInfo
@@ -48,6 +50,8 @@ class Evaluator:
         self._rules: Simulator | None = None
         self._base: Simulator | None = None
         self._limits: dict[str, feasibility.Limits] = {}
+        # per scenario, today's state at 00:00: sensor values (m) and pump statuses
+        self._start: dict[str, tuple[dict[str, float], dict[str, bool]]] = {}
         self._baseline: EvaluationResult | None = None
 
     # -- engines (opened on first use, once) -----------------------------------------------
@@ -94,12 +98,26 @@ class Evaluator:
             run = sim.run(trace=trace)
             lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
             self._limits[sc.name] = lim
+            self._start[sc.name] = self._today_start(run)
             per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim), lim))
         res = EvaluationResult("current control", None, tuple(per), self.objective,
                                time.perf_counter() - t0)
         if not trace:
             self._baseline = res
         return res
+
+    def _today_start(self, run) -> tuple[dict[str, float], dict[str, bool]]:
+        """Today's control at 00:00 on one day: sensor values and pump statuses."""
+        if run.completed and run.pumps_on_start:
+            return (dict(zip(self.sensors, run.sensors_start_m)),
+                    {p.id: on for p, on in zip(self.info.pumps, run.pumps_on_start)})
+        return {}, {p.id: p.initial_status.lower() == "open" for p in self.info.pumps}
+
+    def start_status(self, x: np.ndarray, scenario: DemandScenario) -> dict[str, bool]:
+        """The controlled pumps' (and bypasses') status at 00:00 under thresholds ``x``."""
+        if scenario.name not in self._start:
+            self.baseline()
+        return self.space.start_status(x, *self._start[scenario.name], self.info.start_clock_s)
 
     def evaluate(self, x: np.ndarray | ThresholdSet, trace: bool = False,
                  label: str = "candidate") -> EvaluationResult:
@@ -113,10 +131,13 @@ class Evaluator:
             self.baseline()
         t0 = time.perf_counter()
         sim = self._rules_sim()
-        sim.set_premises([pressure_to_inp(v, self.info.flow_units) for v in x])
+        fu = self.info.flow_units
+        sim.set_premises([threshold_to_inp(v, fu, tank)
+                          for v, tank in zip(x, self.space.coord_is_tank)])
         per = []
         for sc in self.scenarios:
             sim.set_patterns(sc.patterns)
+            sim.set_initial_status(self.start_status(x, sc))
             run = sim.run(trace=trace)
             lim = self._limits[sc.name]
             per.append(ScenarioResult(sc.name, sc.weight, run, feasibility.check(run, lim), lim))
@@ -129,6 +150,6 @@ class Evaluator:
         sc = scenario or self.scenarios[0]
         if x is None:
             return write_inp(self.cfg, self.info, patterns=sc.patterns)
-        ts = x if isinstance(x, ThresholdSet) else self.space.to_set(np.asarray(x, dtype=float))
-        return write_inp(self.cfg, self.info, space=self.space, thresholds=ts,
-                         patterns=sc.patterns)
+        v = self.space.to_vector(x) if isinstance(x, ThresholdSet) else np.asarray(x, dtype=float)
+        return write_inp(self.cfg, self.info, space=self.space, thresholds=self.space.to_set(v),
+                         patterns=sc.patterns, initial_status=self.start_status(v, sc))

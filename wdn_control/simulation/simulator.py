@@ -67,6 +67,10 @@ class Simulator:
         self._jcols = np.arange(len(self.junc_idx))
         self.sensor_ids = tuple(sensors)
         self.sensor_idx = np.array([p.node_index(s) - 1 for s in self.sensor_ids], dtype=int)
+        # a tank sensor reads its level: column of the tank in the level matrix, or -1
+        self._sensor_tank = np.array([self.tank_ids.index(s) if s in self.tank_ids else -1
+                                      for s in self.sensor_ids], dtype=int)
+        self._link_index: dict[str, int] = {}
         self.rule_index = {p.rule_id(k): k for k in range(1, p.count(epanet.RULECOUNT) + 1)}
         self._slot_rules = np.array([self.rule_index[s.rule_id] for s in self.slots], dtype=int)
         self.duration = p.time_param(epanet.DURATION)
@@ -77,7 +81,9 @@ class Simulator:
         self.patterns = {p.pattern_id(k): k for k in range(1, p.count(epanet.PATCOUNT) + 1)}
         self._original = {pid: p.pattern_values(k) for pid, k in self.patterns.items()}
         self._current_patterns: frozenset[str] = frozenset()
-        self._need_head = abs(_specific_gravity(inp.text) - 1.0) > 1e-12
+        # tank levels are head - elevation (in US-unit files a tank's EN_PRESSURE is psi,
+        # its level feet: the psi -> m factor would be off by 0.03 %), so heads are read
+        self._need_head = True
         self._rows(256)
         p.open_hydraulics()
 
@@ -96,6 +102,15 @@ class Simulator:
         """Threshold values in the INP's pressure unit, one per rule slot."""
         for k, slot, v in zip(self._slot_rules, self.slots, values_inp_units):
             self.p.set_premise_value(int(k), slot.premise, float(v))
+
+    def set_initial_status(self, status: Mapping[str, bool]) -> None:
+        """Links' status at 00:00 (True: open), in memory; EPANET resets to it every run
+        (``EN_INITSTATUS`` also sets a pump's speed setting: 1 when opened, 0 when closed)."""
+        for lid, on in status.items():
+            k = self._link_index.get(lid)
+            if k is None:
+                k = self._link_index[lid] = self.p.link_index(lid)
+            self.p.set_link_value(k, epanet.INITSTATUS, 1.0 if on else 0.0)
 
     def set_patterns(self, patterns: Mapping[str, Sequence[float]] | None) -> None:
         """Demand multipliers for a scenario; patterns not named return to the INP's."""
@@ -191,10 +206,11 @@ class Simulator:
         kw = self._E[:n][:, self.pump_idx]
         on = kw > 0.0  # an open pump draws power; a closed one (or one at shut-off head) none
         pj = P[:, self.junc_idx] * self._pf
-        if self._H is None:  # specific gravity 1: a tank's pressure is its level
-            levels = P[:, self.tank_idx] * self._pf
-        else:
-            levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
+        levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
+        sens = P[:, self.sensor_idx] * self._pf
+        is_tank = self._sensor_tank >= 0
+        if is_tank.any():
+            sens[:, is_tank] = levels[:, self._sensor_tank[is_tank]]
         # the loop ends on the state at 24:00, which lasts no time: rows [:-1] carry energy
         hours = dts[:-1] / 3600.0
         price = self.prices[((times[:-1] + self.pstart) // self.pstep) % len(self.prices)]
@@ -217,7 +233,7 @@ class Simulator:
         tr = None
         if trace:
             tr = Trace(times.copy(), self.pump_ids, on.copy(), kw.copy(), self.sensor_ids,
-                       P[:, self.sensor_idx] * self._pf, self.tank_ids, levels.copy(),
+                       sens.copy(), self.tank_ids, levels.copy(),
                        pj.min(axis=1) if n_j else np.full(n, np.nan))
         pumps = tuple(PumpStats(pid, float(kwh[i]), float(cost[i]), int(starts[i]),
                                 float(on_h[i]), float(peak_pump[i]))
@@ -235,7 +251,9 @@ class Simulator:
             min_pressure_time_s=int(jmin_t[j]) if n_j else 0,
             junction_min_m=jmin if n_j else np.array([]),
             junction_min_time_s=jmin_t if n_j else np.array([]), n_steps=n,
-            wall_s=time.perf_counter() - t0, trace=tr)
+            wall_s=time.perf_counter() - t0, trace=tr,
+            pumps_on_start=tuple(bool(v) for v in on[0]),
+            sensors_start_m=tuple(float(v) for v in sens[0]))
 
     def _reset_hydraulics(self) -> None:
         try:
@@ -249,11 +267,6 @@ class Simulator:
         nan = float("nan")
         return DayRun(False, err, warnings, nan, nan, (), (), nan, "", 0,
                       np.array([]), np.array([]), 0, wall, None)
-
-
-def _specific_gravity(text: str) -> float:
-    m = re.search(r"^\s*SPECIFIC\s+GRAVITY\s+([-+0-9.eE]+)", text, flags=re.I | re.M)
-    return float(m.group(1)) if m else 1.0
 
 
 def _demand_charge(text: str) -> float:

@@ -1,0 +1,96 @@
+"""Today's control as thresholds: where a pump's INP controls are a level (or pressure)
+hysteresis on one node, they are a point of the search space (a known-feasible start).
+
+A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T ABOVE b``
+(``a < b``) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
+``T`` as sensor, in every period of the day.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import wntr
+from wntr.network.controls import Comparison, Control
+
+from wdn_control.model.network import control_actions
+from wdn_control.model.problem import ThresholdSpace
+
+_BELOW = (Comparison.lt, Comparison.le)
+_ABOVE = (Comparison.gt, Comparison.ge)
+
+
+@dataclass(frozen=True)
+class TodayThresholds:
+    """A pump's current control read as a threshold pair (m at ``sensor``)."""
+
+    pump: str
+    sensor: str
+    sensor_is_tank: bool
+    on_below_m: float
+    off_above_m: float
+
+
+def _status_value(value: object) -> int | None:
+    try:
+        return int(value)  # LinkStatus: 0 closed, 1 open
+    except (TypeError, ValueError):
+        return None
+
+
+def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThresholds | None:
+    """The pump's simple controls as ``on_below``/``off_above`` (m), or None.
+
+    None when the pump's controls are not exactly one OPEN-below and one CLOSED-above
+    condition on the level of one tank (or the pressure of one junction), with the ON
+    level below the OFF level -- e.g. clock-time controls, rules, or several sensors.
+    """
+    on: list[tuple[str, str, float]] = []
+    off: list[tuple[str, str, float]] = []
+    for _, ctl in wn.controls():
+        acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
+        if not acts:
+            continue
+        if not isinstance(ctl, Control) or len(acts) != 1 or acts[0].target()[1] != "status":
+            return None
+        cond = ctl.condition
+        src, attr = getattr(cond, "_source_obj", None), getattr(cond, "_source_attr", None)
+        rel, value = getattr(cond, "_relation", None), getattr(cond, "_threshold", None)
+        if src is None or attr not in ("level", "pressure") or value is None:
+            return None
+        status = _status_value(acts[0]._value)
+        if status == 1 and rel in _BELOW:
+            on.append((src.name, attr, float(value)))
+        elif status == 0 and rel in _ABOVE:
+            off.append((src.name, attr, float(value)))
+        else:
+            return None
+    if len(on) != 1 or len(off) != 1 or on[0][:2] != off[0][:2] or not on[0][2] < off[0][2]:
+        return None
+    (sensor, attr, lo), (_, _, hi) = on[0], off[0]
+    return TodayThresholds(pump, sensor, attr == "level", lo, hi)
+
+
+def today_point(space: ThresholdSpace,
+                wn: wntr.network.WaterNetworkModel | str | Path) -> np.ndarray | None:
+    """Today's control as a decision vector of ``space`` (m), or None where it is not one.
+
+    ``wn`` is the network's model or its INP path. It is one when every controlled pump's
+    controls translate
+    (:func:`today_thresholds`) onto the sensor the site configures for it; the values
+    are today's in every period, whether or not they fall on the grid.
+    """
+    if not isinstance(wn, wntr.network.WaterNetworkModel):
+        wn = wntr.network.WaterNetworkModel(str(wn))
+    x = np.empty(space.dim)
+    cache: dict[str, TodayThresholds | None] = {}
+    for j, q in enumerate(space.pairs):
+        if q.pump not in cache:
+            cache[q.pump] = today_thresholds(wn, q.pump)
+        t = cache[q.pump]
+        if t is None or t.sensor != q.sensor or t.sensor_is_tank != q.sensor_is_tank:
+            return None
+        x[j], x[j + space.tau] = t.on_below_m, t.off_above_m
+    return x
