@@ -1,0 +1,44 @@
+"""Never worse than today: ``optimize`` exports rules only when its best safe candidate
+beats the baseline on the same scenarios, by the nightly gate's own test."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+from wdn_control.model.config import Grid
+from wdn_control.model.network import check_config
+from wdn_control.model.site import Site
+from wdn_control.ops.jobs import optimize_job
+from wdn_control.ops.nightly import gate
+
+
+def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
+    """Pump 335 on tank 1 may only switch ON below 6.0-6.2 m and OFF above 6.5-6.7 m: it
+    pumps more than today's 5.21/5.82 m controls, so every safe candidate costs more."""
+    p = replace(demo_site.cfg.pumps[1], sensor="1", lower=Grid(6.0, 6.2, 0.1),
+                upper=Grid(6.5, 6.7, 0.1))
+    cfg = check_config(replace(demo_site.cfg, pumps=(p,),
+                               optimizer=replace(demo_site.cfg.optimizer, initial_design=3),
+                               execution=replace(demo_site.cfg.execution, executor="serial")),
+                       demo_site.info)
+    out = optimize_job(Site(cfg, demo_site.info), tmp_path / "run", budget=2, seed=1)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["best"] is not None and run["best"]["feasible"]
+    assert run["best"]["cost"] > run["baseline"]["cost"]
+    assert run["improved"] is False and out.run["improved"] is False
+    assert not gate(run, 0.0).passed
+    names = {f.name for f in (tmp_path / "run").iterdir()}
+    assert names == {"run.json", "evaluations.jsonl", "report.html"}
+    page = (tmp_path / "run" / "report.html").read_text()
+    assert "id='not-improved'" in page and "no rules were exported" in page
+
+
+def test_improved_when_the_gate_would_pass(demo_site, tmp_path):
+    cfg = replace(demo_site.cfg, optimizer=replace(demo_site.cfg.optimizer, initial_design=2),
+                  execution=replace(demo_site.cfg.execution, executor="serial"))
+    out = optimize_job(Site(cfg, demo_site.info), tmp_path / "run", budget=0, seed=5, report=False)
+    run = out.run
+    assert run["best"]["cost"] < run["baseline"]["cost"]
+    assert run["improved"] is True and gate(run, 0.0).passed
+    assert {"rules.txt", "rules.inp", "scada.csv"} <= {f.name for f in (tmp_path / "run").iterdir()}
