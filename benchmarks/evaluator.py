@@ -27,7 +27,7 @@ import numpy as np
 import wntr
 
 from wdn_control.formats.inpfile import write_inp
-from wdn_control.formats.rules import pressure_to_inp
+from wdn_control.formats.rules import threshold_to_inp
 from wdn_control.model.config import load_config
 from wdn_control.model.network import check_config, describe, load_model
 from wdn_control.simulation.evaluator import Evaluator
@@ -92,7 +92,8 @@ def bench(name: str, reps: int, tmp: Path) -> dict:
         steps.append(r.per_scenario[0].run.n_steps)
 
     def run_b(i: int) -> None:
-        sim.set_premises([pressure_to_inp(v, info.flow_units) for v in xs[i]])
+        sim.set_premises([threshold_to_inp(v, info.flow_units, t)
+                          for v, t in zip(xs[i], sp.coord_is_tank)])
         t0 = time.perf_counter()
         raw_hydraulics(sim)
         tb.append(time.perf_counter() - t0)

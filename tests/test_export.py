@@ -72,17 +72,25 @@ def test_net3_exports_match_epanet(demo_site, demo_out):
 
 
 def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
+    from wdn_control.model.today import today_point
+
     sp = net6_eval.space
+    # today's level controls, moved a little: a feasible warm-start point cheaper than
+    # today, so that the short run has a best and exports it
+    x = today_point(sp, net6_site.info.path)
+    assert net6_eval.evaluate(x).feasible
     rng = np.random.default_rng(5)
-    for _ in range(40):  # a feasible warm-start point, so that the short run has a best
-        x = sp.repair(rng.uniform(sp.lower_bounds, sp.upper_bounds), True)
-        if net6_eval.evaluate(x).feasible:
+    base = net6_eval.baseline().cost
+    for _ in range(40):
+        y = sp.repair(x + rng.normal(0.0, 0.15, x.shape), True)
+        r = net6_eval.evaluate(y)
+        if r.feasible and r.cost < base:
             break
     else:
-        pytest.fail("no feasible Net6 point in 40 draws")
+        pytest.fail("no feasible Net6 point cheaper than today near today's in 40 draws")
     out = tmp_path / "run6"
     one_day = Site(replace(net6_site.cfg, demand=None), net6_site.info)  # the INP's own day
-    optimize_job(one_day, out, budget=0, warm=[x], seed=1)
+    optimize_job(one_day, out, budget=0, warm=[y], seed=1)
     check_run_folder(one_day, out)
 
 

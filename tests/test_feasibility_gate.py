@@ -9,7 +9,7 @@ from dataclasses import replace
 from wdn_control.model.config import Grid
 from wdn_control.model.network import check_config
 from wdn_control.model.site import Site
-from wdn_control.ops.jobs import optimize_job
+from wdn_control.ops.jobs import improves, optimize_job
 from wdn_control.ops.nightly import gate
 
 
@@ -27,7 +27,7 @@ def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
     assert run["best"] is not None and run["best"]["feasible"]
     assert run["best"]["cost"] > run["baseline"]["cost"]
     assert run["improved"] is False and out.run["improved"] is False
-    assert not gate(run, 0.0).passed
+    assert not gate(run, 0.0).passed and not improves(run)
     names = {f.name for f in (tmp_path / "run").iterdir()}
     assert names == {"run.json", "evaluations.jsonl", "report.html"}
     page = (tmp_path / "run" / "report.html").read_text()
@@ -40,5 +40,21 @@ def test_improved_when_the_gate_would_pass(demo_site, tmp_path):
     out = optimize_job(Site(cfg, demo_site.info), tmp_path / "run", budget=0, seed=5, report=False)
     run = out.run
     assert run["best"]["cost"] < run["baseline"]["cost"]
-    assert run["improved"] is True and gate(run, 0.0).passed
+    assert run["improved"] is True and gate(run, 0.0).passed and improves(run)
     assert {"rules.txt", "rules.inp", "scada.csv"} <= {f.name for f in (tmp_path / "run").iterdir()}
+
+
+def test_improves_is_the_nightly_gate():
+    """Hand cases: the two agree for every margin, safe and unsafe baselines, no best."""
+    def run(base_cost, base_ok, best_cost, best_ok=True):
+        best = None if best_cost is None else {"cost": best_cost, "feasible": best_ok,
+                                                "per_scenario": [{}]}
+        return {"currency": "EUR", "baseline": {"cost": base_cost, "feasible": base_ok,
+                                                 "label": "current control"}, "best": best}
+    cases = [run(100, True, 99), run(100, True, 100), run(100, True, 100.01),
+             run(100, False, 120), run(100, True, None), run(100, False, None)]
+    for margin in (0.0, 0.01, 0.02):
+        for r in cases:
+            assert improves(r, margin) == gate(r, margin).passed, (r, margin)
+    assert [improves(r) for r in cases] == [True, True, False, True, False, False]
+    assert not improves(run(100, True, 99.5), 0.01)

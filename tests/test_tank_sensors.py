@@ -46,7 +46,7 @@ def test_check_config_accepts_a_tank_sensor(demo_site):
     with pytest.raises(ConfigError, match=r"pumps\[0\]\.lower.*above the top level of tank 1"):
         check_config(replace(demo_site.cfg, pumps=(high,)), demo_site.info)
     bad = replace(demo_site.cfg.pumps[1], sensor="nowhere")
-    with pytest.raises(ConfigError, match="unknown junction or tank 'nowhere'"):
+    with pytest.raises(ConfigError, match="unknown junction 'nowhere' in Net3.inp, and no tank"):
         check_config(replace(demo_site.cfg, pumps=(bad,)), demo_site.info)
 
 

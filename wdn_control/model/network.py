@@ -203,8 +203,9 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
         sensor = pc.sensor or info.pump(pc.pump).discharge
         if sensor not in nodes and sensor not in tanks:
             raise ConfigError(cfg.path, f"pumps[{i}].sensor",
-                              f"unknown junction or tank {sensor!r} in {info.path.name}; a "
-                              "sensor must be a junction (its pressure) or a tank (its level)")
+                              f"unknown junction {sensor!r} in {info.path.name}, and no tank "
+                              "of that name; a sensor must be a junction (its pressure) or a "
+                              "tank (its level)")
         if sensor in tanks:
             top = tanks[sensor].max_level_m
             for k, g in (("lower", pc.lower), ("upper", pc.upper)):

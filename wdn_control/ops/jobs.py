@@ -110,6 +110,15 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
     return EvaluateOutcome(res, base, out, inp_cost(site, text)), ev
 
 
+def improves(run: dict[str, Any], margin: float = 0.0) -> bool:
+    """The nightly gate's test (``ops.nightly.gate``) of a run: its best is feasible on
+    every scenario and, when the baseline is, costs at most ``1 - margin`` times it."""
+    base, best = run["baseline"], run.get("best")
+    if best is None or not best["feasible"]:
+        return False
+    return not base["feasible"] or best["cost"] <= base["cost"] * (1.0 - margin)
+
+
 @dataclass(frozen=True)
 class OptimizeOutcome:
     """What ``optimize`` did: the run folder, its run.json content, how it stopped."""
@@ -208,11 +217,9 @@ def optimize_job(site: Site, out_dir: str | Path, *, budget: int | None = None,
                    "feasible_evaluations": sum(r.trial.feasible for r in loop.records),
                    "execution": {"executor": x.executor, "workers": executor.workers, "batch": x.q()},
                    "coordinates": list(ev.space.names)})
-        from wdn_control.ops.nightly import gate
-
-        # never worse than today: rules are exported only when they pass the nightly
-        # gate's own test (with no margin) against the baseline on the same scenarios
-        run["improved"] = best is not None and gate(run, 0.0).passed
+        # never worse than today: rules are exported only when they beat the baseline on
+        # the same scenarios
+        run["improved"] = improves(run)
         write_atomic(folder / RUN_JSON, json.dumps(run, indent=1) + "\n")
         if run["improved"]:
             from wdn_control.export import write_exports
