@@ -35,7 +35,7 @@ ELEVATION, PRESSURE, HEAD, DEMAND, BASEDEMAND = (
     _tk.ELEVATION, _tk.PRESSURE, _tk.HEAD, _tk.DEMAND, _tk.BASEDEMAND)
 MINLEVEL, MAXLEVEL, TANKLEVEL = _tk.MINLEVEL, _tk.MAXLEVEL, _tk.TANKLEVEL
 FLOW, STATUS, ENERGY, PUMP_STATE = _tk.FLOW, _tk.STATUS, _tk.ENERGY, _tk.PUMP_STATE
-INITSTATUS = _tk.INITSTATUS
+INITSTATUS, INITSETTING = _tk.INITSTATUS, _tk.INITSETTING
 DURATION, HYDSTEP, PATTERNSTEP, PATTERNSTART = (
     _tk.DURATION, _tk.HYDSTEP, _tk.PATTERNSTEP, _tk.PATTERNSTART)
 RULESTEP, REPORTSTEP, STARTTIME = _tk.RULESTEP, _tk.REPORTSTEP, _tk.STARTTIME
@@ -189,6 +189,10 @@ class Project:
     def link_value(self, index: int, prop: int) -> float:
         self._check(_LIB.EN_getlinkvalue(self._h, index, prop, ctypes.byref(self._d)))
         return self._d.value
+
+    def link_type(self, index: int) -> int:
+        self._check(_LIB.EN_getlinktype(self._h, index, ctypes.byref(self._i)))
+        return self._i.value
 
     def set_link_value(self, index: int, prop: int, value: float) -> None:
         self._check(_LIB.EN_setlinkvalue(self._h, index, prop, float(value)))

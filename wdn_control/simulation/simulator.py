@@ -70,7 +70,7 @@ class Simulator:
         # a tank sensor reads its level: column of the tank in the level matrix, or -1
         self._sensor_tank = np.array([self.tank_ids.index(s) if s in self.tank_ids else -1
                                       for s in self.sensor_ids], dtype=int)
-        self._link_index: dict[str, int] = {}
+        self._link_index: dict[str, tuple[int, bool, float]] = {}  # id -> index, pump?, speed
         self.rule_index = {p.rule_id(k): k for k in range(1, p.count(epanet.RULECOUNT) + 1)}
         self._slot_rules = np.array([self.rule_index[s.rule_id] for s in self.slots], dtype=int)
         self.duration = p.time_param(epanet.DURATION)
@@ -104,13 +104,22 @@ class Simulator:
             self.p.set_premise_value(int(k), slot.premise, float(v))
 
     def set_initial_status(self, status: Mapping[str, bool]) -> None:
-        """Links' status at 00:00 (True: open), in memory; EPANET resets to it every run
-        (``EN_INITSTATUS`` also sets a pump's speed setting: 1 when opened, 0 when closed)."""
+        """Links' status at 00:00 (True: open), in memory; EPANET resets to it every run.
+
+        A pump closed in the INP has speed setting 0, and ``EN_INITSTATUS`` alone would
+        open it at speed 0 (it runs, drawing no power): an opened pump gets its INP speed,
+        or 1 (as :func:`~wdn_control.formats.inpfile.write_inp` writes it).
+        """
         for lid, on in status.items():
-            k = self._link_index.get(lid)
-            if k is None:
-                k = self._link_index[lid] = self.p.link_index(lid)
+            if lid not in self._link_index:
+                k = self.p.link_index(lid)
+                pump = self.p.link_type(k) == epanet.PUMP
+                speed = self.p.link_value(k, epanet.INITSETTING) if pump else 0.0
+                self._link_index[lid] = (k, pump, speed if speed > 0 else 1.0)
+            k, pump, speed = self._link_index[lid]
             self.p.set_link_value(k, epanet.INITSTATUS, 1.0 if on else 0.0)
+            if pump and on:
+                self.p.set_link_value(k, epanet.INITSETTING, speed)
 
     def set_patterns(self, patterns: Mapping[str, Sequence[float]] | None) -> None:
         """Demand multipliers for a scenario; patterns not named return to the INP's."""
