@@ -153,3 +153,16 @@ def test_scada_says_level_for_a_tank(demo_site, tmp_path):
     df.to_csv(p, index=False)
     assert read_thresholds_csv(p, space).tolist() == pytest.approx(x.tolist())
     assert set(pd.read_csv(p)["sensor_id"].astype(str)) == {"1"}
+
+
+def test_pump_closed_in_the_inp_opened_at_00_00_runs(demo_site, tmp_path):
+    """Net3's pump 10 is CLOSED in the INP (speed 0); thresholds that start it at 00:00
+    start it at speed 1 in memory as in the exported file (EPANET's report agrees)."""
+    with Evaluator(demo_site.cfg, demo_site.info) as ev:
+        x = np.array([8.4, 9.6, 4.1, 3.9, 9.9, 9.7, 7.2, 4.0])  # 10 night ON below 9.6 m
+        assert ev.start_status(x, ev.scenarios[0])["10"] is True
+        res = ev.evaluate(x, trace=True)
+        inp = write_atomic(tmp_path / "p10.inp", ev.inp_text(x).text)
+    tr = res.per_scenario[0].run.trace
+    assert tr.pump_kw[0, tr.pump_ids.index("10")] > 10.0  # kW: really pumping
+    assert epanet_energy_report(inp).total_cost == pytest.approx(res.cost, rel=1e-3)
