@@ -220,7 +220,8 @@ def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
     with make_evaluator(demo_site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         again = ev.evaluate(x)
-        assert again.feasible and again.cost == pytest.approx(run["best"]["cost"], rel=1e-9)
+        # run.json holds costs to 6 decimals
+        assert again.feasible and again.cost == pytest.approx(run["best"]["cost"], abs=1e-6)
         assert [s.scenario for s in again.per_scenario] == [s["name"] for s in run["scenarios"]]
 
 
