@@ -11,8 +11,14 @@ from scipy.stats import norm
 from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.optimize.acquisition import expected_improvement
-from wdn_control.optimize.constrained import (ConstrainedSMBO, TrustRegion, box_candidates,
-                                              constrained_value, log_p_feasible, trust_state)
+from wdn_control.optimize.constrained import (
+    ConstrainedSMBO,
+    TrustRegion,
+    box_candidates,
+    constrained_value,
+    log_p_feasible,
+    trust_state,
+)
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Trial
 from wdn_control.optimize.space import SearchSpace

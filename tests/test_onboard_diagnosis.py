@@ -17,7 +17,13 @@ from independent import wntr_day
 from wdn_control.model.config import Feasibility
 from wdn_control.model.network import describe, load_model
 from wdn_control.model.tariff import PriceBlock, Tariff
-from wdn_control.onboard.diagnosis import FATAL, WARNING, diagnose, time_steps, today_infeasible
+from wdn_control.onboard.diagnosis import (
+    FATAL,
+    WARNING,
+    diagnose,
+    time_steps,
+    today_infeasible,
+)
 from wdn_control.onboard.today import run_today
 from wdn_control.simulation import feasibility
 

@@ -123,6 +123,10 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
         con.print(Text.assemble(("no feasible thresholds found", "red"), ": nothing exported"))
         return
     sv = run.savings
+    if run.improved is False:
+        con.print(Text.assemble(("not improved", "yellow"), f": the best safe candidate costs {run.best.cost:.2f} "
+                                f"{cur}/day, not less than the current control; keep it: no rules exported"))
+        return
     con.print(f"optimised: {run.best.cost:.2f} {cur}/day; saving {sv.per_day:.2f} "
               f"{cur}/day ({sv.percent:.1f} %), {sv.per_year:.0f} {cur}/year")
     t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from wdn_control.errors import InputError
-from wdn_control.export.files import rules_inp_text
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
@@ -23,10 +22,12 @@ from wdn_control.model.config import OptimizerSettings
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
+from wdn_control.model.today import today_point
 from wdn_control.onboard.check import check_site
 from wdn_control.onboard.diagnosis import Diagnosis
 from wdn_control.onboard.init import propose
 from wdn_control.ops.execution import make_executor
+from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal
 from wdn_control.optimize.loop import (
@@ -178,6 +179,7 @@ def plan_of(site: Site, *, budget: int | None = None, acquisition: str | None = 
                            seed=o.seed if seed is None else seed))
 
 
+
 @dataclass(frozen=True)
 class OptimizeOutcome:
     """What ``optimize`` did: the run's record, how it stopped, what it resumed."""
@@ -218,7 +220,11 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         if plan.baseline_x is not None:
             base = ev.evaluate(np.asarray(plan.baseline_x, float), trace=True, label=plan.baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
-        opt = _optimizer(space, o, plan.warm)
+        warm = list(plan.warm)
+        today = today_point(ev.space, site.info.path)  # today's control, where thresholds
+        if today is not None and not any(np.allclose(today, w) for w in warm):
+            warm.append(today)
+        opt = _optimizer(space, o, warm)
         n_init = len(opt.initial)
         deadline = time.monotonic() + plan.deadline_s if plan.deadline_s else None
         ex = site.cfg.execution
@@ -233,7 +239,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         if rec is not None:
             x = np.array(rec.trial.x)
             res = ev.evaluate(x, trace=True, label="optimised")
-            exported = inp_cost(site, rules_inp_text(site, ev.space, x, ev.scenarios[0].patterns))
+            exported = inp_cost(site, ev.inp_text(x))  # the reference day, as exported
             best = result_record(res, ev.space, exported_inp_cost=exported)
         run = RunRecord(
             network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
@@ -251,6 +257,9 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size()},
             coordinates=ev.space.names)
+        # never worse than today: rules count as optimised only when they beat the baseline
+        # on the same scenarios, as the nightly gate (with no margin) would have it
+        run = replace(run, improved=gate(run, 0.0).passed)
     return OptimizeOutcome(run, loop.stopped, loop.resumed)
 
 
@@ -270,5 +279,5 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
                      acquisition=o.acquisition)
     folder.mkdir(parents=True, exist_ok=True)
     out = optimize_job(site, journal, plan, on_eval=on_eval, stop=stop)
-    write_run_folder(site, out.run, folder, exports=out.run.best is not None)
+    write_run_folder(site, out.run, folder, exports=bool(out.run.improved))
     return out

@@ -42,6 +42,7 @@ class ThresholdRecord:
     end: str
     on_below_m: float
     off_above_m: float
+    quantity: str = "pressure"  # "level" for a tank sensor (m above its bottom)
 
 
 def named_thresholds(thresholds: Iterable[ThresholdRecord]) -> dict[str, float]:
@@ -129,6 +130,7 @@ class RunRecord:
     execution: Mapping[str, Any] = field(default_factory=dict)
     coordinates: tuple[str, ...] = ()
     gate: GateRecord | None = None
+    improved: bool | None = None  # the best beats the baseline as the gate would have it
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -157,6 +159,7 @@ class RunRecord:
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
+            "improved": self.improved,
         }
         if self.gate is not None:
             d["gate"] = asdict(self.gate)
@@ -202,6 +205,7 @@ class RunRecord:
                 execution=dict(d.get("execution") or {}),
                 coordinates=tuple(d.get("coordinates") or ()),
                 gate=GateRecord(bool(g["passed"]), str(g["reason"]), g.get("run_id")) if g else None,
+                improved=d.get("improved"),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as exc:
@@ -262,7 +266,8 @@ def savings(baseline: float, best: float | None) -> Savings | None:
 def thresholds_of(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) -> tuple[ThresholdRecord, ...]:
     """The thresholds of decision vector ``x`` (m)."""
     return tuple(ThresholdRecord(t.pump, t.period.name, t.sensor, hhmm(t.period.start_s),
-                                 hhmm(t.period.end_s), round(t.on_below_m, 6), round(t.off_above_m, 6))
+                                 hhmm(t.period.end_s), round(t.on_below_m, 6), round(t.off_above_m, 6),
+                                 t.quantity)
                  for t in space.to_set(np.asarray(x, dtype=float)).thresholds)
 
 
