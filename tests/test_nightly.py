@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -65,7 +66,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
         assert len(st.evaluations(run1["gate"]["run_id"])) == run1["evaluations"]
     # night 2: deployed rules are the baseline and the warm start; passes again
     site = load_site(cfg)
-    out2 = run_night(site)
+    out2 = run_night(site, again=True)  # the same date: once more, on purpose
     assert out2.gate.passed and latest(tmp_path) == out2.folder
     run2 = json.loads((out2.folder / "run.json").read_text())
     assert run2["baseline"]["label"].startswith("deployed rules (run 1)")
@@ -76,7 +77,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert first_x == pytest.approx(deployed)  # the deployed thresholds were evaluated first
     # night 3: an impossible margin: the gate fails, latest stays, the report says why
     cfg3 = make_site(tmp_path, margin=0.99)
-    out3 = run_night(load_site(cfg3))
+    out3 = run_night(load_site(cfg3), again=True)
     assert not out3.gate.passed and latest(tmp_path) == out2.folder
     assert not (out3.folder / "rules.inp").exists() and (out3.folder / "report.html").exists()
     assert "kept the deployed rules" in (out3.folder / "report.html").read_text()
@@ -148,16 +149,22 @@ def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
     env = {**os.environ, "COLUMNS": "200"}
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg), "--every", "1"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    log = tmp_path / "nightly.log"
     t0 = time.time()
-    while time.time() - t0 < 180 and not (tmp_path / "outbox" / "latest").exists():
+    while time.time() - t0 < 240 and "already ran" not in (log.read_text() if log.exists() else ""):
         time.sleep(0.5)
-    assert (tmp_path / "outbox" / "latest").exists(), "the scheduled night never published"
     p.send_signal(signal.SIGTERM)
     out, errtext = p.communicate(timeout=300)
     assert p.returncode == 0, errtext
-    text = (tmp_path / "nightly.log").read_text()
+    text = log.read_text()
     assert "serving site demo" in text and "night done" in text and "signal SIGTERM" in text
-    assert "stopped after" in text
+    assert "stopped after 1 night(s)" in text  # every later firing the same date: nothing done
+    assert len(list((tmp_path / "outbox").glob("20*"))) == 1
+    # APScheduler's own warnings reach the log file, timestamped (the 1-s trigger fires
+    # while the first night is still running)
+    skipped = [ln for ln in text.splitlines() if "skipped: maximum number of running instances" in ln]
+    assert skipped and all(re.match(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} WARNING apscheduler", ln)
+                           for ln in skipped)
 
 
 def test_corrupt_store_not_overwritten(tmp_path):
@@ -173,7 +180,7 @@ def test_corrupt_store_not_overwritten(tmp_path):
 def test_locked_store_clear_error(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"
-    Store(db).close()
+    Store(db, "demo", create=True).close()
     c = sqlite3.connect(db, isolation_level=None)
     c.execute("PRAGMA journal_mode=DELETE")
     c.execute("BEGIN EXCLUSIVE")
@@ -192,7 +199,7 @@ def test_rollback_with_one_deployed_run_is_refused(tmp_path):
     from wdn_control.ops.nightly import rollback
 
     cfg = make_site(tmp_path)
-    with Store(tmp_path / "store.sqlite") as st:
+    with Store(tmp_path / "store.sqlite", "demo", create=True) as st:
         rid = st.start_run("demo", "2026-12-01", "h", lambda i: str(tmp_path / f"work-{i}"))
         assert st.run(rid).folder == str(tmp_path / f"work-{rid}")
         for kind in ("gate", "approved"):

@@ -138,6 +138,8 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
 
 def render_night(con: Console, outcome: NightOutcome) -> None:
     """The nightly job's verdict and where it published."""
+    if outcome.note:  # the night had already run: nothing was done
+        con.print(outcome.note)
     con.print(Text(outcome.gate.reason, "green" if outcome.gate.passed else "yellow"))
     con.print(f"run {outcome.run_id}: published {outcome.folder}"
               + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))

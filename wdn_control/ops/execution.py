@@ -7,8 +7,11 @@ results in the order of the points given, so a batch gives the same numbers what
 ran it.
 
 Faults: a worker that dies (a crash inside the EPANET library, a killed process) costs
-the evaluations it held; they are retried once on a fresh worker, then recorded as
-failed with the reason, and the run goes on.
+the evaluations it held; they are retried once on a fresh worker (a fresh pool, for local
+processes, whether the broken pool is noticed by a result or by the next ``submit``),
+then recorded as failed with the reason, and the run goes on. Workers ignore SIGINT (the
+parent stops them: no traceback of theirs reaches the log), and their simulators' temp
+folders live under one folder the executor removes when it closes.
 """
 
 from __future__ import annotations
@@ -16,6 +19,9 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import shutil
+import signal
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -25,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.model.demand import DemandScenario
+from wdn_control.ops.faults import fault
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import (
     DayRun,
@@ -98,7 +105,27 @@ def _evaluator(job: Job) -> Evaluator:
 
 def evaluate_one(job: Job, x: np.ndarray) -> EvaluationResult:
     """Evaluate one point on this worker's (cached) evaluator."""
+    fault("worker")
     return _evaluator(job).evaluate(np.asarray(x, float))
+
+
+def close_worker() -> int:
+    """Close this worker's evaluators (their EPANET projects and temp folders)."""
+    cache = _WORKER.pop("evaluators", {})
+    for ev in cache.values():
+        ev.close()
+    return len(cache)
+
+
+def _worker_init(parent: int, temp_root: str) -> None:
+    """A pool worker: its temp folders under the pool's, SIGINT left to the parent (a
+    Ctrl-C stops the run there, after the batch in flight, without a traceback from each
+    worker), and an exit of its own when the parent is killed."""
+    from wdn_control.simulation import simulator
+
+    simulator.TEMP_ROOT = temp_root
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _watch_parent(parent)
 
 
 def _watch_parent(parent: int) -> None:
@@ -155,22 +182,31 @@ class ProcessExecutor:
     name = "processes"
 
     def __init__(self, job: Job, workers: int) -> None:
+        from wdn_control.simulation.simulator import TEMP_PREFIX
+
         self.job, self.workers = job, workers
+        # the workers' temp folders, removed by close() whatever became of the workers
+        self.temp_root = tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-pool-")
         self.pool = self._pool()
 
     def _pool(self) -> ProcessPoolExecutor:
         # spawn, not fork: a worker must not inherit the parent's open EPANET projects or
         # the nightly lock (a forked child would hold the lock after the parent is killed)
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                   initializer=_watch_parent, initargs=(os.getpid(),))
+                                   initializer=_worker_init, initargs=(os.getpid(), self.temp_root))
 
     def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
         tasks = split(self.job, xs, self.workers)
         done: list[EvaluationResult | None] = [None] * len(tasks)
         todo = list(range(len(tasks)))
         for attempt in (1, 2):
-            futs = {k: self.pool.submit(evaluate_one, tasks[k][1], xs[tasks[k][0]]) for k in todo}
             lost = []
+            futs = {}
+            for k in todo:
+                try:  # a pool whose worker died between batches breaks here, not in result()
+                    futs[k] = self.pool.submit(evaluate_one, tasks[k][1], xs[tasks[k][0]])
+                except BrokenProcessPool as exc:
+                    lost.append((k, f"worker process died, pool broken ({exc})"))
             for k, f in futs.items():
                 try:
                     done[k] = f.result()
@@ -178,10 +214,10 @@ class ProcessExecutor:
                     lost.append((k, f"worker process died ({exc})"))
             if not lost:
                 break
-            log.warning("a worker died: %d task(s) lost, attempt %d", len(lost), attempt)
+            log.warning("a worker died: %d task(s) lost, attempt %d of 2", len(lost), attempt)
             self.pool.shutdown(wait=False, cancel_futures=True)
             self.pool = self._pool()
-            todo = [k for k, _ in lost]
+            todo = sorted(k for k, _ in lost)
             if attempt == 2:
                 for k, why in lost:
                     i, part = tasks[k]
@@ -189,7 +225,10 @@ class ProcessExecutor:
         return _collect(xs, tasks, done, self.job.objective)
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        try:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        finally:
+            shutil.rmtree(self.temp_root, ignore_errors=True)
 
 
 class DaskExecutor:
@@ -229,6 +268,10 @@ class DaskExecutor:
         return _collect(xs, tasks, done, self.job.objective)
 
     def close(self) -> None:
+        try:  # the workers' evaluators: their EPANET projects and temp folders
+            self.client.run(close_worker)
+        except Exception as exc:  # a worker already gone keeps nothing open  # noqa: BLE001
+            log.debug("closing the workers' evaluators: %s", exc)
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()

@@ -8,12 +8,20 @@ deployed thresholds and the best earlier evaluations, within the budget and the 
 committing every evaluation to the store as it completes (a killed night resumes from
 them); apply the safety gate; publish into ``<outbox>/<night>/`` and repoint
 ``<outbox>/latest`` atomically when the gate passes (and no manual approval is asked).
+
+What survives what (README, "What survives what"): a night is keyed by its date in the
+site's time zone and runs at most once, whatever the clock does; its publication is
+recorded as pending (the folder's name) before it is written, the run is finished and
+its deployment row added in one transaction, and ``latest`` follows. Every command that
+takes the site's lock calls :func:`recover` first: leftovers of a killed publication are
+removed and ``latest`` is repointed to the store's current deployment.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -25,10 +33,19 @@ from wdn_control.errors import ConfigError, InputError
 from wdn_control.model.config import NightlySettings
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
+from wdn_control.ops.faults import fault
 from wdn_control.ops.gate import gate
 from wdn_control.ops.jobs import optimize_job, plan_of
-from wdn_control.ops.publish import REPORT, publish_night, repoint_latest
+from wdn_control.ops.publish import (
+    REPORT,
+    check_outbox,
+    night_folder,
+    publish_night,
+    repoint_latest,
+    sweep_outbox,
+)
 from wdn_control.ops.store import Deployment, RunRow, Store, StoreJournal, night_lock
+from wdn_control.simulation.simulator import sweep_stale_temp
 from wdn_control.optimize.loop import Progress, StopSignal
 from wdn_control.records.run import (
     GateRecord,
@@ -50,7 +67,8 @@ class NightOutcome:
     gate: GateRecord
     deployed: bool
     resumed: int
-    stopped: str
+    stopped: str  # the loop's ("budget", "deadline"), or "already ran"
+    note: str = ""
 
     @property
     def report(self) -> Path:
@@ -79,12 +97,52 @@ def evaluations_total(site: Site) -> int:
     return 1 + n.warm_best + site.cfg.optimizer.initial_design + n.budget
 
 
-def _night(tz: str) -> str:
-    return datetime.now(ZoneInfo(tz)).strftime("%Y-%m-%d")
+def night_of(tz: str, clock: Callable[[], datetime] | None = None) -> str:
+    """The night's key: today's date in the site's time zone (ISO), from ``clock``
+    (an aware datetime; default: now)."""
+    t = clock() if clock is not None else datetime.now(ZoneInfo(tz))
+    return t.astimezone(ZoneInfo(tz)).strftime("%Y-%m-%d")
+
+
+def recover(store: Store, site_name: str, outbox: Path) -> list[str]:
+    """Finish what a killed command left, holding the site's lock: remove a killed
+    publication's temporary folder and link, and repoint ``latest`` to the store's current
+    deployment (a kill between the deployment row and ``latest``). Returns what was done,
+    each also logged as a warning."""
+    notes = [f"removed {p.name}, left by a killed publication" for p in sweep_outbox(outbox)]
+    cur = store.current(site_name)
+    link = outbox / "latest"
+    if cur is not None:
+        target = Path(cur.folder)
+        if not target.is_dir():
+            notes.append(f"the deployed run {cur.run_id}'s folder {target} is missing; latest left as it is")
+        elif not link.is_symlink() or link.resolve() != target.resolve():
+            repoint_latest(outbox, target)
+            notes.append(f"latest repointed to {target}: the deployment of run {cur.run_id} "
+                         "had been recorded, the link not yet moved")
+    gone = sweep_stale_temp()
+    if gone:
+        notes.append(f"removed {gone} temporary simulation folder(s) of killed processes")
+    for note in notes:
+        log.warning("%s", note)
+    return notes
+
+
+def _already(store: Store, row: RunRow) -> NightOutcome:
+    """The outcome of a night that has already run (a second start the same night)."""
+    from wdn_control.records.run import GateRecord
+
+    note = f"night {row.night} already ran (run {row.id}); nothing done"
+    log.info("%s", note)
+    g = GateRecord(bool(row.gate_passed), row.gate_reason or "", row.id)
+    cur = store.current(row.site)
+    return NightOutcome(row.id, Path(row.published or row.folder), g,
+                        cur is not None and cur.run_id == row.id, 0, "already ran", note)
 
 
 def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
-              on_eval: Progress | None = None, today: str | None = None) -> NightOutcome:
+              on_eval: Progress | None = None, today: str | None = None,
+              again: bool = False) -> NightOutcome:
     """The whole night's job, now.
 
     Parameters
@@ -95,61 +153,81 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
     stop : an event that stops the optimisation after the batch in flight.
     on_eval : progress callback.
     today : the night's date (ISO); default: today in the site's time zone.
+    again : run a night that has already run once more (published as ``<night>-2``...);
+        default: a second start of the same night does nothing and says so.
     """
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store) as store:
-        night = today or _night(n.timezone)
+    name = site.cfg.name
+    with night_lock(n.store, name), Store(n.store, name, create=True) as store:
+        recover(store, name, n.outbox)
+        fault("start")
+        night = today or night_of(n.timezone)
         space = ThresholdSpace(site.cfg.pumps)
-        pending = store.unfinished(site.cfg.name, site.cfg.config_hash)
+        for rid in store.abandon_stale(name, site.cfg.config_hash):
+            log.warning("run %s abandoned: the site config changed since it started", rid)
+        pending = store.unfinished(name, site.cfg.config_hash)
         if resume and pending is None:
-            raise InputError(f"{n.store}: no interrupted nightly run of site {site.cfg.name!r} to resume")
+            raise InputError(f"{n.store}: no interrupted nightly run of site {name!r} to resume")
         if pending is not None and resume is not False:
             run_id, night = pending.id, pending.night
             log.info("resuming run %s of %s from %d stored evaluations", run_id, night,
                      len(store.evaluations(run_id)))
-            resumed_run = True
+            check_outbox(n.outbox)
         else:
             if pending is not None:
                 store.finish_run(pending.id, "abandoned")
-            run_id = store.start_run(site.cfg.name, night, site.cfg.config_hash,
-                                     lambda i: str(n.workdir / f"{night}-run{i}"))
-            resumed_run = False
+            done = store.done_run(name, night)
+            if done is not None and not again:
+                return _already(store, done)
+            check_outbox(n.outbox)
+            cur = store.current(name)
+            run_id = store.start_run(name, night, site.cfg.config_hash,
+                                     lambda i: str(n.workdir / f"{night}-run{i}"), cur.id if cur else None)
+        row = store.run(run_id)
         # the deployment in force when this night started (a resumed night keeps its own)
-        started = store.run(run_id).started_at
-        deps = [d for d in store.deployments(site.cfg.name)
-                if not resumed_run or d.deployed_at <= started]
-        deployed = deps[-1] if deps else None
-        base_x = space.vector_of(_named(deployed.thresholds)) if deployed else None
-        warm = [base_x] if base_x is not None else []
-        for named in store.best_evaluations(site.cfg.name, n.warm_best, run_id):
-            w = space.vector_of(named)
-            if w is not None and not any(np.allclose(w, v) for v in warm):
-                warm.append(w)
-        plan = replace(plan_of(site, budget=n.budget), warm=tuple(warm), baseline_x=base_x,
-                       baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
-                                       else "current control"),
-                       before=night, deadline_s=60.0 * n.deadline_minutes)
-        out = optimize_job(site, StoreJournal(store, run_id, space.names), plan,
-                           on_eval=on_eval, stop=stop)
-        if out.stopped == "interrupted":
-            store.finish_run(run_id, "running")  # resumable: stays pending
-            raise KeyboardInterrupt
-        g = gate(out.run, n.gate_margin, run_id)
+        deployed = store.deployment(row.base_deployment) if row.base_deployment else None
+        final = Path(row.published) if row.published else night_folder(n.outbox, night)
+        if final.is_dir():  # published before a kill: the folder is whole, keep its verdict
+            run, stopped, resumed = read_run(final), "budget", len(store.evaluations(run_id))
+            g = run.gate if run.gate is not None else gate(run, n.gate_margin, run_id)
+        else:
+            base_x = space.vector_of(_named(deployed.thresholds)) if deployed else None
+            warm = [base_x] if base_x is not None else []
+            for named in store.best_evaluations(name, n.warm_best, run_id):
+                w = space.vector_of(named)
+                if w is not None and not any(np.allclose(w, v) for v in warm):
+                    warm.append(w)
+            plan = replace(plan_of(site, budget=n.budget), warm=tuple(warm), baseline_x=base_x,
+                           baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
+                                           else "current control"),
+                           before=night, deadline_s=60.0 * n.deadline_minutes)
+            out = optimize_job(site, StoreJournal(store, run_id, space.names), plan,
+                               on_eval=on_eval, stop=stop)
+            if out.stopped == "interrupted":
+                store.finish_run(run_id, "running")  # resumable: stays pending
+                raise KeyboardInterrupt
+            stopped, resumed = out.stopped, out.resumed
+            g = gate(out.run, n.gate_margin, run_id)
+            if g.passed and n.manual_approval:
+                g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
+                                                       f"(wdn-control deploy --run {run_id})", 1))
+            run = out.run.with_gate(g)
         deploy = g.passed and not n.manual_approval
-        if g.passed and n.manual_approval:
-            g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
-                                                   f"(wdn-control deploy --run {run_id})", 1))
-        run = out.run.with_gate(g)
-        pub = publish_night(site, run, n.outbox, night)
+        if not row.published:
+            store.mark_publishing(run_id, str(final))
+        fault("publishing")
+        pub = publish_night(site, run, final)
+        store.complete_run(run_id, dict(
+            baseline_label=run.baseline.label, baseline_cost=run.baseline.cost,
+            best_cost=run.best.cost if run.best else None, gate_passed=int(g.passed),
+            gate_reason=g.reason, published=str(pub)),
+            ("gate", str(pub), _listed(run)) if deploy else None)
+        fault("deployed")
         if deploy:
-            store.deploy(site.cfg.name, run_id, "gate", str(pub), _listed(run))
             repoint_latest(n.outbox, pub)
-        store.finish_run(run_id, "done", baseline_label=run.baseline.label,
-                         baseline_cost=run.baseline.cost,
-                         best_cost=run.best.cost if run.best else None, gate_passed=int(g.passed),
-                         gate_reason=g.reason, published=str(pub))
+            fault("latest")
         log.info("night %s run %s: %s", night, run_id, g.reason)
-        return NightOutcome(run_id, pub, g, deploy, out.resumed, out.stopped)
+        return NightOutcome(run_id, pub, g, deploy, resumed, stopped)
 
 
 def _listed(run: RunRecord) -> list[dict[str, Any]]:
@@ -164,16 +242,27 @@ def _named(thresholds: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def history(site: Site) -> tuple[list[RunRow], list[Deployment]]:
-    """``wdn-control runs``: the site's nightly runs and deployments."""
+    """``wdn-control runs``: the site's nightly runs and deployments (never creates a store)."""
     n = settings(site)
-    with Store(n.store) as st:
+    with Store(n.store, site.cfg.name) as st:
         return st.runs(site.cfg.name), st.deployments(site.cfg.name)
+
+
+def _check_folder(folder: Path, run_id: int, what: str, current: Deployment | None) -> None:
+    """A run's published folder is there with its rules, or the command stops here."""
+    missing = [f for f in ("run.json", "rules.inp", "scada.csv") if not (folder / f).is_file()]
+    if missing:
+        now = f"still run {current.run_id}" if current else "unchanged"
+        raise InputError(f"{folder}: run {run_id}'s published folder is "
+                         f"{'gone' if not folder.is_dir() else 'incomplete (no ' + ', '.join(missing) + ')'}: "
+                         f"cannot {what} it; nothing was changed and latest is {now}")
 
 
 def approve(site: Site, run_id: int) -> Path:
     """``wdn-control deploy --run ID``: an operator approves a run whose gate passed."""
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store) as store:
+    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
+        recover(store, site.cfg.name, n.outbox)
         row = store.run(run_id)
         if row.site != site.cfg.name:
             raise InputError(f"run {run_id} belongs to site {row.site!r}, not {site.cfg.name!r}")
@@ -181,26 +270,34 @@ def approve(site: Site, run_id: int) -> Path:
             raise InputError(f"run {run_id} did not pass the safety gate ({row.gate_reason or row.status}): "
                              "it cannot be deployed")
         pub = Path(row.published)
+        cur = store.current(site.cfg.name)
+        if cur is not None and cur.run_id == run_id:
+            raise InputError(f"run {run_id} is already the deployed run (latest -> {cur.folder})")
+        _check_folder(pub, run_id, "deploy", cur)
         store.deploy(site.cfg.name, run_id, "approved", str(pub), _listed(read_run(pub)))
+        fault("deployed")
         repoint_latest(n.outbox, pub)
         return pub
 
 
 def rollback(site: Site) -> tuple[Path, int]:
-    """Back to the deployment before the current one; ``latest`` repointed."""
+    """Back to the deployment before the current one; ``latest`` repointed.
+
+    The deployments in force form a chain (:meth:`Store.chain`): each rollback steps one
+    link back, so rolling back twice goes two deployments back, never forth again; with
+    nothing before the current deployment it is a clear error.
+    """
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store) as store:
-        deps = store.deployments(site.cfg.name)
-        if len(deps) < 2:
-            raise InputError(f"{n.store}: nothing to roll back to ({len(deps)} deployment(s) of "
-                             f"site {site.cfg.name!r})")
-        cur = deps[-1]
-        # the deployment that was current before the current one took over
-        prev = next((d for d in reversed(deps[:-1]) if d.run_id != cur.run_id), None)
-        if prev is None:
-            raise InputError(f"{n.store}: nothing to roll back to (every deployment of site "
-                             f"{site.cfg.name!r} is run {cur.run_id})")
+    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
+        recover(store, site.cfg.name, n.outbox)
+        chain = store.chain(site.cfg.name)
+        if len(chain) < 2:
+            what = (f"run {chain[-1].run_id} is the only deployment in force (earlier ones were "
+                    "rolled back already or there were none)" if chain else "no deployment yet")
+            raise InputError(f"{n.store}: nothing to roll back to for site {site.cfg.name!r}: {what}")
+        cur, prev = chain[-1], chain[-2]
+        _check_folder(Path(prev.folder), prev.run_id, "roll back to", cur)
         store.deploy(site.cfg.name, prev.run_id, "rollback", prev.folder, prev.thresholds)
+        fault("deployed")
         repoint_latest(n.outbox, Path(prev.folder))
         return Path(prev.folder), prev.run_id
-

@@ -1,8 +1,10 @@
 """Writing a run's files, each once: ``run.json``, the exports, ``report.html``.
 
-A night's folder is written whole under a temporary name in the outbox, flushed to disk,
-and renamed into place in one step, so that a reader (and a resumed night) sees either
-no folder or a complete one.
+A night's folder is written whole under a temporary name in the outbox
+(``.<name>.<pid>.partial``), flushed to disk, and renamed into place in one step, so that
+a reader (and a resumed night) sees either no folder or a complete one. A write that
+fails (outbox read-only or full) removes what it wrote and is a :class:`PublishError`;
+a folder left by a killed process is removed on the next start (:func:`sweep_outbox`).
 """
 
 from __future__ import annotations
@@ -11,13 +13,20 @@ import os
 import shutil
 from pathlib import Path
 
+from wdn_control.errors import WdnError
 from wdn_control.export.files import write_exports
 from wdn_control.fileio import write_atomic
 from wdn_control.model.site import Site
+from wdn_control.ops.faults import fault
 from wdn_control.records.run import RUN_JSON, RunRecord
 from wdn_control.report.html import render_report
 
 REPORT = "report.html"
+PARTIAL = ".partial"
+
+
+class PublishError(WdnError, OSError):
+    """The outbox cannot take the night's folder (read-only, full, not a folder)."""
 
 
 def write_run_folder(site: Site, run: RunRecord, folder: Path, *, exports: bool) -> Path:
@@ -26,6 +35,7 @@ def write_run_folder(site: Site, run: RunRecord, folder: Path, *, exports: bool)
     write_atomic(folder / RUN_JSON, run.dumps())
     if exports:
         write_exports(site, run, folder)
+    fault("publish-files")
     write_atomic(folder / REPORT, render_report(run, unit=site.cfg.export.scada_pressure_unit,
                                                 gate=run.gate))
     return folder
@@ -54,33 +64,87 @@ def _fsync_tree(folder: Path) -> None:
     _fsync(folder)
 
 
-def publish_night(site: Site, run: RunRecord, outbox: Path, night: str) -> Path:
-    """Write the night's folder (exports only if its gate passed) and move it into place.
-
-    Returns
-    -------
-    Path
-        the published folder ``<outbox>/<night>[-k]``.
-    """
-    outbox.mkdir(parents=True, exist_ok=True)
-    final = night_folder(outbox, night)
-    tmp = outbox / f".{final.name}.{os.getpid()}.partial"
-    shutil.rmtree(tmp, ignore_errors=True)
+def check_outbox(outbox: Path) -> None:
+    """The outbox can take a folder (made, written and removed), checked before a night's
+    work so that a read-only outbox stops the job at once, not after the optimisation."""
+    probe = outbox / f".probe.{os.getpid()}{PARTIAL}"
     try:
+        outbox.mkdir(parents=True, exist_ok=True)
+        probe.mkdir(exist_ok=True)
+        (probe / "w").write_bytes(b"w")
+    except OSError as exc:
+        raise PublishError(f"{outbox}: the outbox cannot be written ({exc.strerror or exc}); "
+                           "fix [nightly] outbox or its permissions, then run again") from None
+    finally:
+        shutil.rmtree(probe, ignore_errors=True)
+
+
+def sweep_outbox(outbox: Path) -> list[Path]:
+    """Remove what killed publications left: ``.*.partial`` folders and ``.latest.*``
+    links. Call it holding the site's lock (no publication of this outbox is running)."""
+    gone: list[Path] = []
+    if not outbox.is_dir():
+        return gone
+    for p in outbox.iterdir():
+        if p.name.startswith(".") and (p.name.endswith(PARTIAL) or p.name.startswith(".latest.")):
+            if p.is_symlink() or p.is_file():
+                p.unlink()
+            else:
+                shutil.rmtree(p, ignore_errors=True)
+            gone.append(p)
+    return gone
+
+
+def publish_night(site: Site, run: RunRecord, final: Path) -> Path:
+    """Write the night's folder ``final`` (exports only if its gate passed) and move it
+    into place. A ``final`` already there is a publication completed before a kill: it
+    is whole (it was renamed into place whole) and is kept as it is.
+
+    Raises
+    ------
+    PublishError
+        when the outbox cannot take it; nothing of it is left behind.
+    """
+    if final.is_dir():
+        return final
+    outbox = final.parent
+    tmp = outbox / f".{final.name}.{os.getpid()}{PARTIAL}"
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        outbox.mkdir(parents=True, exist_ok=True)
         write_run_folder(site, run, tmp, exports=run.gate is not None and run.gate.passed)
         _fsync_tree(tmp)
         os.rename(tmp, final)
         _fsync(outbox)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise PublishError(f"{outbox}: the night's folder could not be written ({exc.strerror or exc}); "
+                           "nothing was published, latest is unchanged and the night's evaluations "
+                           "are stored: free the outbox, then run again to publish") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    fault("published")
     return final
 
 
 def repoint_latest(outbox: Path, target: Path) -> None:
-    """``<outbox>/latest`` -> ``target``, atomically (a reader never sees it missing)."""
+    """``<outbox>/latest`` -> ``target``, atomically (a reader never sees it missing).
+
+    Raises
+    ------
+    PublishError
+        when the outbox cannot take the link (the store already says what is deployed:
+        the next start repoints it).
+    """
     tmp = outbox / f".latest.{os.getpid()}"
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
-    os.symlink(os.path.relpath(target, outbox), tmp)
-    os.replace(tmp, outbox / "latest")
+    try:
+        outbox.mkdir(parents=True, exist_ok=True)
+        if tmp.is_symlink() or tmp.exists():
+            tmp.unlink()
+        os.symlink(os.path.relpath(target, outbox), tmp)
+        os.replace(tmp, outbox / "latest")
+    except OSError as exc:
+        raise PublishError(f"{outbox / 'latest'}: could not be repointed to {target} "
+                           f"({exc.strerror or exc}); the deployment is recorded in the store and "
+                           "latest follows it on the next start") from None

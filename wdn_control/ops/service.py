@@ -4,7 +4,13 @@ A ``CronTrigger`` from the site's ``schedule`` and ``timezone``, a fixed job id,
 ``coalesce`` (missed nights run once), ``max_instances = 1``, a misfire grace time.
 SIGTERM and SIGINT stop the scheduler; a night in progress stops after the evaluation in
 flight and stays resumable in the store (the next night, or ``nightly --once``, resumes
-it). Logs go to the site's log file and to the console.
+it). Logs -- APScheduler's own warnings (a run skipped or missed) included -- go to the
+site's log file and to the console, with a timestamp.
+
+A night is keyed by its date in the site's time zone (``nightly.night_of``), so that the
+trigger firing twice in one night (02:00 on the last Sunday of October exists twice in
+Europe/Rome, and APScheduler fires at both) runs it once; the second firing logs that the
+night already ran.
 """
 
 from __future__ import annotations
@@ -12,6 +18,8 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from collections.abc import Callable
+from datetime import datetime
 from pathlib import Path
 
 from apscheduler.schedulers.blocking import BlockingScheduler
@@ -20,19 +28,54 @@ from apscheduler.triggers.interval import IntervalTrigger
 
 from wdn_control.errors import WdnError
 from wdn_control.model.site import Site
-from wdn_control.ops.nightly import run_night, settings
+from wdn_control.ops.nightly import night_of, run_night, settings
 
 log = logging.getLogger("wdn_control.ops.service")
 
 
-def setup_logging(logfile: Path) -> None:
+_OURS = "_wdn_control_handler"
+
+
+def setup_logging(logfile: Path) -> list[logging.Handler]:
+    """The log file and the console, timestamped, for this package and for APScheduler
+    (whose warnings -- a run skipped, a run missed -- would otherwise reach the console
+    bare and never the file). Calling it again replaces the handlers it added."""
     logfile.parent.mkdir(parents=True, exist_ok=True)
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-    root = logging.getLogger("wdn_control")
-    root.setLevel(logging.INFO)
-    for h in (logging.FileHandler(logfile), logging.StreamHandler()):
+    handlers: list[logging.Handler] = [logging.FileHandler(logfile), logging.StreamHandler()]
+    for h in handlers:
         h.setFormatter(fmt)
-        root.addHandler(h)
+        setattr(h, _OURS, True)
+    for name, level in (("wdn_control", logging.INFO), ("apscheduler", logging.WARNING)):
+        lg = logging.getLogger(name)
+        for old in [h for h in lg.handlers if getattr(h, _OURS, False)]:
+            lg.removeHandler(old)
+            old.close()
+        lg.setLevel(level)
+        for h in handlers:
+            lg.addHandler(h)
+    return handlers
+
+
+def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
+              clock: Callable[[], datetime] | None = None) -> Callable[[], None]:
+    """The scheduler's job: tonight's night (keyed by ``clock``'s date in the site's time
+    zone), its outcome logged; ``nights['ok']`` counts the nights run."""
+    n = settings(site)
+
+    def night() -> None:
+        try:
+            out = run_night(site, stop=stop, today=night_of(n.timezone, clock))
+            if out.stopped == "already ran":
+                return
+            nights["ok"] += 1
+            log.info("night done: %s; report %s", out.gate.reason, out.report)
+        except KeyboardInterrupt:
+            log.info("night stopped by a signal; its evaluations are stored and it will resume")
+        except WdnError as exc:
+            log.error("night failed: %s", exc)
+
+    return night
 
 
 def serve(site: Site, every_s: float | None = None) -> int:
@@ -50,16 +93,7 @@ def serve(site: Site, every_s: float | None = None) -> int:
     nights = {"ok": 0}
     sched = BlockingScheduler(timezone=n.timezone)
 
-    def night() -> None:
-        try:
-            out = run_night(site, stop=stop)
-            nights["ok"] += 1
-            log.info("night done: %s; report %s", out.gate.reason, out.report)
-        except KeyboardInterrupt:
-            log.info("night stopped by a signal; its evaluations are stored and it will resume")
-        except WdnError as exc:
-            log.error("night failed: %s", exc)
-
+    night = night_job(site, stop, nights)
     trigger = (IntervalTrigger(seconds=every_s, timezone=n.timezone) if every_s
                else CronTrigger.from_crontab(n.schedule, timezone=n.timezone))
     sched.add_job(night, trigger, id=f"nightly-{site.cfg.name}", coalesce=True, max_instances=1,

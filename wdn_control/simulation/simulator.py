@@ -11,6 +11,7 @@ charge is the charge per kW times the peak of the summed pump power, as EPANET d
 from __future__ import annotations
 
 import ctypes
+import os
 import re
 import shutil
 import tempfile
@@ -33,6 +34,49 @@ from wdn_control.simulation.results import (
 )
 
 
+TEMP_ROOT: str | None = None
+"""Where simulators put their INP copies; None: the system's temp folder. A process pool
+sets it in its workers to a folder the parent removes (a killed worker leaves nothing)."""
+TEMP_PREFIX = "wdn-sim-"
+
+
+def temp_dir() -> str:
+    """A new ``wdn-sim-<pid>-*`` folder (the pid lets :func:`sweep_stale_temp` tell a
+    killed process's folder from a live one's)."""
+    return tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=TEMP_ROOT)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale_temp(root: str | None = None) -> int:
+    """Remove this user's ``wdn-sim-<pid>-*`` folders whose process is gone (killed
+    before it could clean up). Returns how many were removed."""
+    base = Path(root or tempfile.gettempdir())
+    n = 0
+    try:
+        entries = list(base.glob(f"{TEMP_PREFIX}*"))
+    except OSError:
+        return 0
+    for d in entries:
+        pid = d.name[len(TEMP_PREFIX):].split("-", 1)[0]
+        try:
+            if not pid.isdigit() or not d.is_dir() or d.stat().st_uid != os.getuid() or _alive(int(pid)):
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        n += 1
+    return n
+
+
 class Simulator:
     """One INP opened in EPANET once per process, re-run for every evaluation.
 
@@ -46,7 +90,7 @@ class Simulator:
     def __init__(self, inp: InpText, info: NetworkInfo, sensors: Sequence[str] = ()) -> None:
         self.info = info
         self.slots = inp.slots
-        self._dir = tempfile.mkdtemp(prefix="wdn-sim-")
+        self._dir = temp_dir()
         path = Path(self._dir) / "model.inp"
         path.write_text(inp.text)
         self.p = epanet.Project(path)
