@@ -152,3 +152,46 @@ def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     same(serial, got)
     assert got.cost == pytest.approx(serial.cost, rel=1e-12)
     assert [s.scenario for s in got.per_scenario] == [s.scenario for s in serial.per_scenario]
+
+
+def test_pool_broken_between_batches_is_retried_on_a_fresh_pool(demo_job):
+    """A worker killed while idle: the pool notices and breaks, and the next batch meets
+    it in ``submit`` (not in ``result``). The batch runs on a fresh pool and gives the
+    serial numbers; nothing is recorded as failed."""
+    ev, job = demo_job
+    xs = points(ev.space, 4, seed=5)
+    serial = SerialExecutor(ev).evaluate_batch(xs)
+    px = ProcessExecutor(job, 2)
+    try:
+        px.evaluate_batch(xs[:1])
+        os.kill(pids(px)[0], signal.SIGKILL)
+        t0 = time.time()
+        while not px.pool._broken and time.time() - t0 < 30:  # the pool's own flag
+            time.sleep(0.05)
+        assert px.pool._broken, "the pool did not notice its dead worker"
+        with pytest.raises(Exception):  # the fault as it reaches submit
+            px.pool.submit(worker_pid).result()
+        got = px.evaluate_batch(xs)
+    finally:
+        px.close()
+    for a, b in zip(serial, got):
+        same(a, b)
+    assert all(r.label != "failed" for r in got)
+
+
+def test_evaluation_that_kills_every_worker_is_recorded_failed(demo_job, monkeypatch):
+    """Every worker SIGKILLs itself as it starts an evaluation (``WDN_FAULT=worker@*``):
+    each point is tried twice, then recorded infeasible with the reason; the batch returns
+    and the executor's temp folder is gone when it closes."""
+    ev, job = demo_job
+    monkeypatch.setenv("WDN_FAULT", "worker@*")
+    px = ProcessExecutor(job, 2)
+    try:
+        got = px.evaluate_batch(points(ev.space, 3, seed=6))
+    finally:
+        px.close()
+    assert len(got) == 3
+    for r in got:
+        assert not r.feasible and r.label == "failed"
+        assert any("lost twice" in why and "worker process died" in why for why in r.reasons)
+    assert not os.path.exists(px.temp_root)

@@ -217,7 +217,12 @@ class Store:
         if version > SCHEMA_VERSION:
             raise StoreError(f"{self.path}: a store of a newer wdn-control (schema {version}, this one "
                              f"reads {SCHEMA_VERSION}); {untouched}")
-        check = [r[0] for r in self.db.execute("PRAGMA quick_check")]
+        try:
+            check = [r[0] for r in self.db.execute("PRAGMA quick_check")]
+        except sqlite3.DatabaseError as exc:  # so damaged that the check itself stops
+            if "locked" in str(exc):
+                raise
+            check = [str(exc)]
         if check != ["ok"]:
             raise StoreError(f"{self.path}: the store is damaged (SQLite quick_check: "
                              f"{'; '.join(map(str, check[:5]))}); {untouched}")
