@@ -19,7 +19,7 @@ import sqlite3
 import subprocess
 import sys
 import time
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
@@ -359,12 +359,12 @@ def test_dst_night_fired_twice_runs_once(tmp_path):
 
     tz = ZoneInfo("Europe/Rome")
     trig = CronTrigger.from_crontab("0 2 * * *", timezone="Europe/Rome")
-    t, fires = datetime(2026, 10, 24, 12, 0, tzinfo=tz), []
-    while t is not None and t < datetime(2026, 10, 26, 0, 0, tzinfo=tz):
-        t = trig.get_next_fire_time(fires[-1] if fires else None, t)
-        if t.date().isoformat() == "2026-10-25":
-            fires.append(t)
-        t = t + timedelta(microseconds=1)
+    prev, now, fires = None, datetime(2026, 10, 24, 12, 0, tzinfo=tz), []
+    for _ in range(4):  # the scheduler's own sequence: the next fire time after the last
+        prev = trig.get_next_fire_time(prev, now)
+        now = (prev.astimezone(timezone.utc) + timedelta(seconds=1)).astimezone(tz)
+        if prev.date().isoformat() == "2026-10-25":
+            fires.append(prev)
     assert [f.utcoffset() for f in fires] == [timedelta(hours=2), timedelta(hours=1)]  # the fault
     site = load_site(make_site(tmp_path))
     nights = {"ok": 0}
