@@ -177,7 +177,11 @@ class Store:
                                    "or [nightly] store names the wrong file")
             if not site:
                 raise ValueError("a new store needs the name of its site")
-            _create(self.path, site)
+            try:
+                _create(self.path, site)
+            except OSError as exc:
+                raise StoreError(f"{self.path}: the store cannot be created ({exc.strerror or exc}); "
+                                 "check [nightly] store and its folder's permissions") from None
         try:
             self.db = _connect(self.path)
             try:
@@ -460,8 +464,12 @@ def night_lock(store_path: Path, site: str) -> Iterator[None]:
     SIGKILL). The holder writes its site and pid into the lock, so that a refusal names
     the site whose night is running, whichever config asked."""
     lock = _lock_path(store_path)
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise StoreError(f"{lock}: the site's lock cannot be taken ({exc.strerror or exc}); "
+                         "check [nightly] store and its folder's permissions") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
