@@ -77,7 +77,7 @@ def run_one(name: str, path: Path, budget: int) -> dict:
     from wdn_control.model.site import load_site
     from wdn_control.onboard.check import check_site
     from wdn_control.onboard.init import init_site, propose
-    from wdn_control.ops.jobs import optimize_job
+    from wdn_control.ops.jobs import optimize_folder, plan_of
 
     t0 = time.perf_counter()
     row: dict = {"network": name, "budget": budget}
@@ -111,14 +111,14 @@ def run_one(name: str, path: Path, budget: int) -> dict:
 
             warm = [read_thresholds_csv(res.today_csv, ThresholdSpace(site.cfg.pumps))]
         row["warm_today"] = warm is not None
-        out = optimize_job(site, Path(tmp) / "run", budget=budget, report=False, warm=warm)
-        run = out.run
-        row["today"] = run["baseline"]["cost"]
-        row["today_feasible"] = run["baseline"]["feasible"]
-        row["evaluations"] = run["evaluations"]
-        row["feasible_evaluations"] = run["feasible_evaluations"]
-        row["best"] = run["best"]["cost"] if run["best"] else None
-        row["saving_pct"] = run["savings"]["percent"] if run["best"] else None
+        plan = replace(plan_of(site, budget=budget), warm=tuple(warm or ()))
+        run = optimize_folder(site, Path(tmp) / "run", plan).run
+        row["today"] = run.baseline.cost
+        row["today_feasible"] = run.baseline.feasible
+        row["evaluations"] = run.evaluations
+        row["feasible_evaluations"] = run.feasible_evaluations
+        row["best"] = run.best.cost if run.best else None
+        row["saving_pct"] = run.savings.percent if run.savings else None
         row["optimize_s"] = round(time.perf_counter() - t1, 1)
         row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row

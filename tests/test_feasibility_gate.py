@@ -9,8 +9,9 @@ from dataclasses import replace
 from wdn_control.model.config import Grid
 from wdn_control.model.network import check_config
 from wdn_control.model.site import Site
-from wdn_control.ops.jobs import improves, optimize_job
-from wdn_control.ops.nightly import gate
+from wdn_control.ops.gate import gate
+from wdn_control.ops.jobs import optimize_folder, plan_of
+from wdn_control.records.run import ResultRecord, RunRecord
 
 
 def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
@@ -22,12 +23,13 @@ def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
                                optimizer=replace(demo_site.cfg.optimizer, initial_design=3),
                                execution=replace(demo_site.cfg.execution, executor="serial")),
                        demo_site.info)
-    out = optimize_job(Site(cfg, demo_site.info), tmp_path / "run", budget=2, seed=1)
+    site = Site(cfg, demo_site.info)
+    out = optimize_folder(site, tmp_path / "run", plan_of(site, budget=2, seed=1))
     run = json.loads((tmp_path / "run" / "run.json").read_text())
     assert run["best"] is not None and run["best"]["feasible"]
     assert run["best"]["cost"] > run["baseline"]["cost"]
-    assert run["improved"] is False and out.run["improved"] is False
-    assert not gate(run, 0.0).passed and not improves(run)
+    assert run["improved"] is False and out.run.improved is False
+    assert not gate(out.run, 0.0).passed
     names = {f.name for f in (tmp_path / "run").iterdir()}
     assert names == {"run.json", "evaluations.jsonl", "report.html"}
     page = (tmp_path / "run" / "report.html").read_text()
@@ -37,24 +39,23 @@ def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
 def test_improved_when_the_gate_would_pass(demo_site, tmp_path):
     cfg = replace(demo_site.cfg, optimizer=replace(demo_site.cfg.optimizer, initial_design=2),
                   execution=replace(demo_site.cfg.execution, executor="serial"))
-    out = optimize_job(Site(cfg, demo_site.info), tmp_path / "run", budget=0, seed=5, report=False)
+    site = Site(cfg, demo_site.info)
+    out = optimize_folder(site, tmp_path / "run", plan_of(site, budget=0, seed=5))
     run = out.run
-    assert run["best"]["cost"] < run["baseline"]["cost"]
-    assert run["improved"] is True and gate(run, 0.0).passed and improves(run)
+    assert run.best.cost < run.baseline.cost
+    assert run.improved is True and gate(run, 0.0).passed
     assert {"rules.txt", "rules.inp", "scada.csv"} <= {f.name for f in (tmp_path / "run").iterdir()}
 
 
-def test_improves_is_the_nightly_gate():
-    """Hand cases: the two agree for every margin, safe and unsafe baselines, no best."""
+def test_improved_by_hand():
+    """``improved`` is the gate with no margin: hand cases, safe and unsafe baselines, no best."""
     def run(base_cost, base_ok, best_cost, best_ok=True):
-        best = None if best_cost is None else {"cost": best_cost, "feasible": best_ok,
-                                                "per_scenario": [{}]}
-        return {"currency": "EUR", "baseline": {"cost": base_cost, "feasible": base_ok,
-                                                 "label": "current control"}, "best": best}
+        best = None if best_cost is None else ResultRecord("optimised", best_cost, best_ok, None,
+                                                           "mean", ({},))
+        return RunRecord("n.inp", "h", "t", "s", "discrete", "ei", 1, "EUR", (), "mean", (),
+                         ResultRecord("current control", base_cost, base_ok, None, "mean", ({},)),
+                         best, None)
     cases = [run(100, True, 99), run(100, True, 100), run(100, True, 100.01),
              run(100, False, 120), run(100, True, None), run(100, False, None)]
-    for margin in (0.0, 0.01, 0.02):
-        for r in cases:
-            assert improves(r, margin) == gate(r, margin).passed, (r, margin)
-    assert [improves(r) for r in cases] == [True, True, False, True, False, False]
-    assert not improves(run(100, True, 99.5), 0.01)
+    assert [gate(r, 0.0).passed for r in cases] == [True, True, False, True, False, False]
+    assert not gate(run(100, True, 99.5), 0.01).passed and gate(run(100, True, 99), 0.01).passed

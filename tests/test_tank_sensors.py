@@ -43,7 +43,7 @@ def test_check_config_accepts_a_tank_sensor(demo_site):
     assert cfg.pumps[0].sensor_is_tank
     assert not check_config(demo_site.cfg, demo_site.info).pumps[0].sensor_is_tank
     high = replace(demo_site.cfg.pumps[1], sensor="1", lower=Grid(11.0, 12.0, 0.5))
-    with pytest.raises(ConfigError, match=r"pumps\[0\]\.lower.*above the top level of tank 1"):
+    with pytest.raises(ConfigError, match=r"\[\[pumps\]\]\[1\] lower.*above the top level of tank 1"):
         check_config(replace(demo_site.cfg, pumps=(high,)), demo_site.info)
     bad = replace(demo_site.cfg.pumps[1], sensor="nowhere")
     with pytest.raises(ConfigError, match="unknown junction 'nowhere' in Net3.inp, and no tank"):

@@ -6,7 +6,6 @@ Every export is derived from the run's record and the site: the thresholds of
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +13,14 @@ import numpy as np
 from wdn_control.errors import InputError
 from wdn_control.export.scada import scada_csv
 from wdn_control.fileio import write_atomic
-from wdn_control.formats.inpfile import InpText, write_inp
+from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.rules import rules_block
+from wdn_control.model.demand import DemandScenario
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
 from wdn_control.model.units import FACTORS_M
 from wdn_control.records.run import RUN_JSON, RunRecord, read_run
+from wdn_control.simulation.evaluator import Evaluator
 
 FORMATS = {"rules": "rules.txt", "inp": "rules.inp", "scada": "scada.csv"}
 
@@ -35,10 +36,14 @@ def best_vector(run: RunRecord, space: ThresholdSpace) -> np.ndarray:
     return x
 
 
-def rules_inp_text(site: Site, space: ThresholdSpace, x: np.ndarray,
-                   patterns: Mapping[str, Sequence[float]]) -> InpText:
-    """The standalone INP of thresholds ``x`` on a demand day (what the evaluator runs)."""
-    return write_inp(site.cfg, site.info, space=space, thresholds=space.to_set(x), patterns=patterns)
+def rules_inp_text(site: Site, run: RunRecord, x: np.ndarray) -> InpText:
+    """The standalone INP of thresholds ``x`` on the run's reference day: exactly what the
+    evaluator ran (the pumps' status at 00:00 comes from today's control on that day)."""
+    ref = run.scenarios[0] if run.scenarios else None
+    sc = (DemandScenario(ref.name, ref.weight, dict(ref.patterns)) if ref is not None
+          else DemandScenario("reference"))
+    with Evaluator(site.cfg, site.info, (sc,)) as ev:
+        return ev.inp_text(x)
 
 
 def render(site: Site, run: RunRecord, fmt: str, unit: str | None = None) -> str:
@@ -49,8 +54,7 @@ def render(site: Site, run: RunRecord, fmt: str, unit: str | None = None) -> str
         text, _ = rules_block(space, space.to_set(x), site.info.flow_units)
         return "[RULES]\n" + text + "\n"
     if fmt == "inp":
-        ref = run.scenarios[0].patterns if run.scenarios else {}
-        return rules_inp_text(site, space, x, ref).text
+        return rules_inp_text(site, run, x).text
     unit = unit or site.cfg.export.scada_pressure_unit
     if unit not in FACTORS_M:
         raise InputError(f"unknown pressure unit {unit!r}; expected one of {', '.join(FACTORS_M)}")
