@@ -110,10 +110,10 @@ def test_per_tank_config_parsed_and_checked(demo_site, tmp_path):
     assert f.tank_tolerance_m("3") == 0.5 and f.tank_margin_m("3") == f.tank_min_margin_m
     check_config(cfg, demo_site.info)
     p.write_text(site_text() + '\n[feasibility.tanks.T9]\nmin_margin_m = 0.2\n')
-    with pytest.raises(ConfigError, match=r"feasibility\.tanks\.T9.*unknown tank 'T9'"):
+    with pytest.raises(ConfigError, match=r"\[feasibility\] tanks\.T9: unknown tank 'T9'"):
         check_config(load_config(p), demo_site.info)
     p.write_text(site_text() + '\n[feasibility.tanks.1]\nmargin = 0.2\n')
-    with pytest.raises(ConfigError, match=r"feasibility\.tanks\.1\.margin"):
+    with pytest.raises(ConfigError, match=r"\[feasibility\] tanks\.1\.margin: unknown key `margin`; did you mean `min_margin_m`"):
         load_config(p)
 
 

@@ -140,12 +140,13 @@ def test_todays_level_control_is_a_point_of_the_space(demo_site):
 
 def test_scada_says_level_for_a_tank(demo_site, tmp_path):
     cfg = tank_cfg(demo_site)
-    from wdn_control.records.serialize import thresholds_list
+    from wdn_control.records.run import ResultRecord, RunRecord, thresholds_of
 
     space = ThresholdSpace(cfg.pumps)
     x = np.array([4.0, 6.5, 5.5, 7.4])
-    run = {"site": "demo", "created_at": "2026-12-14T02:00:00", "config_hash": "abcdef0123",
-           "currency": "EUR", "best": {"cost": 1.0, "thresholds": thresholds_list(space, x)}}
+    best = ResultRecord("optimised", 1.0, True, None, "mean", ({},), thresholds_of(space, x))
+    run = RunRecord("Net3.inp", "abcdef0123", "2026-12-14T02:00:00", "", "discrete", "ei", 1, "EUR",
+                    (), "mean", (), best, best, None, site="demo")
     df = scada_frame(run, "psi")
     assert set(df["quantity"]) == {"level"} and set(df["unit"]) == {"m"}
     assert df["switch_on_below"].tolist() == [4.0, 6.5]
