@@ -71,7 +71,7 @@ def candidates() -> list[tuple[str, Path, str]]:
     return out
 
 
-def run_one(name: str, path: Path, budget: int) -> dict:
+def run_one(name: str, path: Path, budget: int, sensors: str = "junction") -> dict:
     """init, check, evaluate, optimize on one network."""
     from wdn_control.model.config import ExecutionSettings
     from wdn_control.model.site import load_site
@@ -80,11 +80,11 @@ def run_one(name: str, path: Path, budget: int) -> dict:
     from wdn_control.ops.jobs import optimize_folder, plan_of
 
     t0 = time.perf_counter()
-    row: dict = {"network": name, "budget": budget}
+    row: dict = {"network": name, "budget": budget, "sensors": sensors}
     auto = propose(path, "auto")
     row["auto"] = [f"{p.pump}:{p.sensor}({p.sensor_kind})" for p in auto.pumps if p.controlled]
     with tempfile.TemporaryDirectory(prefix="wdn-onboard-") as tmp:
-        res = init_site(path, Path(tmp) / "site.toml", sensors="junction")
+        res = init_site(path, Path(tmp) / "site.toml", sensors=sensors)
         prop = res.proposal
         row["init"] = [f"{p.pump}:{p.sensor}" for p in prop.pumps if p.controlled]
         row["left_out"] = [p.pump for p in prop.pumps if not p.controlled]
@@ -170,6 +170,9 @@ def main() -> None:
     ap.add_argument("--only", action="append", help="network name(s) (default: all)")
     ap.add_argument("--table", action="store_true", help="only write the table from the log")
     ap.add_argument("--log", type=Path, default=LOG)
+    ap.add_argument("--doc", type=Path, default=DOC, help="the Markdown file the table goes into")
+    ap.add_argument("--sensors", choices=("junction", "auto"), default="junction",
+                    help="init's sensor choice (auto: the tank today's control reads)")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     cands = candidates()
@@ -185,7 +188,7 @@ def main() -> None:
                 continue
             budget = min(a.budget, SLOW.get(name, a.budget))
             print(f"{name} (budget {budget}) ...", flush=True)
-            row = run_one(name, path, budget)
+            row = run_one(name, path, budget, a.sensors)
             row["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
             row["machine"] = f"{platform.machine()} {_cpu()}, Python {platform.python_version()}"
             done[name] = row
@@ -193,10 +196,10 @@ def main() -> None:
                 f.write(json.dumps(row) + "\n")
             print(json.dumps(row), flush=True)
     order = [n for n, _, why in cands if not why and n in done]
-    text = DOC.read_text() if DOC.exists() else ""
+    text = a.doc.read_text() if a.doc.exists() else ""
     head, mark, rest = text.partition("<!-- table -->")
     _, end, tail = rest.partition("<!-- end table -->")
-    DOC.write_text((head + mark if mark else "<!-- table -->") + "\n"
+    a.doc.write_text((head + mark if mark else "<!-- table -->") + "\n"
                    + table([done[n] for n in order], left_out) + "\n<!-- end table -->"
                    + (tail if end else "\n"))
 

@@ -141,9 +141,11 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
+    # "paper": forest + SVM region + focus search, as published (the default: the
+    # constrained method has not yet beaten it in the protocol, docs/benchmarks.md);
     # "constrained": margins learned by a forest, P(feasible) in the acquisition, a trust
-    # region beside focus search; "paper": forest + SVM region + focus search, as published
-    method: str = "constrained"
+    # region beside focus search
+    method: str = "paper"
     trust_region: bool = True
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
 
