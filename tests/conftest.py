@@ -76,6 +76,19 @@ def net6_eval(net6_site: Site):
     ev.close()
 
 
+@pytest.fixture(scope="session")
+def demo_report(demo_site, tmp_path_factory):
+    """A small optimisation of the demo, written as a run folder (run.json, exports,
+    report.html); returns the folder and run.json's content."""
+    import json
+
+    from wdn_control.ops.jobs import optimize_folder, plan_of
+
+    out = tmp_path_factory.mktemp("rep") / "run"
+    optimize_folder(demo_site, out, plan_of(demo_site, budget=12, seed=4))
+    return out, json.loads((out / "run.json").read_text())
+
+
 def site_text(*replace: tuple[str, str]) -> str:
     """The demo config's text with some lines replaced (old, new), network path absolute."""
     text = DEMO.read_text().replace('"../../sample_networks/net3/Net3.inp"', f'"{NET3_INP}"')

@@ -9,13 +9,12 @@ import subprocess
 
 import pytest
 
-from wdn_control.ops.jobs import optimize_folder, plan_of
 from wdn_control.records.run import RunRecord
 from wdn_control.report.html import _fmt
 
 
-def dump_dom(chromium, path, tmp_path) -> str:
-    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+def dump_dom(chromium, path, tmp_path, *flags: str) -> str:
+    r = subprocess.run([chromium, *flags, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                         "--no-first-run", "--disable-background-networking",
                         "--disable-component-update", "--disable-sync",
                         f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
@@ -24,13 +23,6 @@ def dump_dom(chromium, path, tmp_path) -> str:
                         "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     return r.stdout
-
-
-@pytest.fixture(scope="module")
-def demo_report(demo_site, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rep") / "run"
-    optimize_folder(demo_site, out, plan_of(demo_site, budget=12, seed=4))
-    return out, json.loads((out / "run.json").read_text())
 
 
 def test_report_renders_in_chromium(chromium, demo_report, tmp_path):

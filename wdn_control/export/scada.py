@@ -24,7 +24,7 @@ def scada_frame(run: RunRecord, unit: str) -> pd.DataFrame:
             "start": t.start, "end": t.end,
             "switch_on_below": round(from_metres(t.on_below_m, unit), 4),
             "switch_off_above": round(from_metres(t.off_above_m, unit), 4),
-            "valid_from": run.created_at[:10], "run_id": run_tag(run),
+            "valid_from": run.valid_from, "run_id": run_tag(run),
             "expected_cost_per_day": round(best.cost, 2), "currency": run.currency})
     return pd.DataFrame(rows, columns=COLUMNS)
 

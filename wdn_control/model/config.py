@@ -149,6 +149,7 @@ class DemandSettings:
     date_format: str | None = None  # strftime; None: ISO 8601 (or dayfirst)
     dayfirst: bool = False
     na_values: tuple[str, ...] = ()  # missing-value tokens beyond the built-in ones
+    synthetic: bool = False  # the history is generated, not measured (the report says so)
 
 
 @dataclass(frozen=True)
@@ -311,8 +312,9 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 # --- sections -----------------------------------------------------------------------------
 
 def _tariff(r: _Reader) -> Tariff:
-    r.check_keys({"hourly", "blocks", "demand_charge"})
+    r.check_keys({"hourly", "blocks", "demand_charge", "co2_kg_per_kwh"})
     dc = r.number("demand_charge", 0.0, lo=0.0)
+    co2 = r.number("co2_kg_per_kwh", None, lo=0.0)  # grid emission factor, optional
     if ("hourly" in r.table) == ("blocks" in r.table):
         raise r.fail("hourly", "give exactly one of 'hourly' (24 prices) or 'blocks'")
     if "hourly" in r.table:
@@ -320,7 +322,7 @@ def _tariff(r: _Reader) -> Tariff:
         if len(prices) != 24 or not all(isinstance(p, (int, float)) and not isinstance(p, bool)
                                         and p >= 0 for p in prices):
             raise r.fail("hourly", f"expected 24 non-negative prices per kWh, got {prices!r}")
-        return Tariff.hourly([float(p) for p in prices], dc)
+        return Tariff(Tariff.hourly([float(p) for p in prices]).blocks, dc, co2)
     raw = r.get("blocks", list)
     blocks = []
     for i, b in enumerate(raw):
@@ -342,7 +344,7 @@ def _tariff(r: _Reader) -> Tariff:
         edge = b.end_s
     if edge != DAY_S:
         raise r.fail("blocks", "blocks must end at 24:00")
-    return Tariff(tuple(blocks), dc)
+    return Tariff(tuple(blocks), dc, co2)
 
 
 def _grid(r: _Reader, k: str) -> Grid:
@@ -458,7 +460,7 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
     d = DemandSettings(Path("."), ())
     r.check_keys({"history", "columns", "timestamp", "timezone", "select", "window_days",
                   "scenarios", "objective", "max_gap_hours", "spike_factor", "delimiter",
-                  "decimal", "thousands", "date_format", "dayfirst", "na_values"})
+                  "decimal", "thousands", "date_format", "dayfirst", "na_values", "synthetic"})
     hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
     if not hist.is_file():
         raise r.fail("history", f"history file not found: {hist}")
@@ -492,7 +494,8 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
         window_days=r.integer("window_days", d.window_days, lo=1),
         scenarios=r.integer("scenarios", d.scenarios, lo=1), objective=obj,
         max_gap_hours=r.number("max_gap_hours", d.max_gap_hours, lo=0.0),
-        spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True))
+        spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True),
+        synthetic=r.get("synthetic", bool, False))
 
 
 DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab", "|": "vertical bar"}

@@ -31,10 +31,12 @@ class Tariff:
     ----------
     blocks : price blocks covering 00:00-24:00 without gaps or overlaps.
     demand_charge : currency per kW of the day's peak total pump power.
+    co2_kg_per_kwh : the grid's emission factor, kg CO2 per kWh (None: not configured).
     """
 
     blocks: tuple[PriceBlock, ...]
     demand_charge: float = 0.0
+    co2_kg_per_kwh: float | None = None
 
     def price_at(self, clock_s: float) -> float:
         """Price (currency/kWh) in force at a clock time (s after midnight, wraps)."""

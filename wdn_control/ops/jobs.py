@@ -41,14 +41,17 @@ from wdn_control.records.run import (
     LOG,
     RunRecord,
     ScenarioRecord,
+    limits_of,
     now_utc,
     result_json,
     result_record,
     savings,
     software,
+    tariff_of,
 )
 from wdn_control.scenarios.history import read_site_history
 from wdn_control.scenarios.select import build_scenarios
+from wdn_control.simulation.delivery import delivered_m3
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
@@ -233,7 +236,11 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size()},
-            coordinates=ev.space.names)
+            coordinates=ev.space.names,
+            night=plan.before or "", limits=limits_of(site.cfg.feasibility),
+            tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
+            delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
+            synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic))
     return OptimizeOutcome(run, loop.stopped, loop.resumed)
 
 

@@ -139,7 +139,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         if g.passed and n.manual_approval:
             g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
                                                    f"(wdn-control deploy --run {run_id})", 1))
-        run = out.run.with_gate(g)
+        run = replace(out.run.with_gate(g), trend=_trend(store.runs(site.cfg.name), run_id))
         pub = publish_night(site, run, n.outbox, night)
         if deploy:
             store.deploy(site.cfg.name, run_id, "gate", str(pub), _listed(run))
@@ -150,6 +150,13 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                          gate_reason=g.reason, published=str(pub))
         log.info("night %s run %s: %s", night, run_id, g.reason)
         return NightOutcome(run_id, pub, g, deploy, out.resumed, out.stopped)
+
+
+def _trend(rows: list[RunRow], run_id: int, nights: int = 14) -> tuple[dict[str, Any], ...]:
+    """The site's last finished nights before this run, for the report's trend."""
+    done = [r for r in rows if r.id != run_id and r.status == "done"][-nights:]
+    return tuple({"night": r.night, "run_id": r.id, "baseline_cost": r.baseline_cost,
+                  "best_cost": r.best_cost, "gate_passed": bool(r.gate_passed)} for r in done)
 
 
 def _listed(run: RunRecord) -> list[dict[str, Any]]:

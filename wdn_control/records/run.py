@@ -129,6 +129,13 @@ class RunRecord:
     execution: Mapping[str, Any] = field(default_factory=dict)
     coordinates: tuple[str, ...] = ()
     gate: GateRecord | None = None
+    # what the report needs to say what the numbers mean (all optional, additive)
+    night: str = ""  # the night the rules are for (ISO date): their valid-from date
+    limits: Mapping[str, Any] = field(default_factory=dict)  # what "safe" means: limits_of()
+    tariff: Mapping[str, Any] = field(default_factory=dict)  # the prices: tariff_of()
+    delivered_m3: Mapping[str, float] = field(default_factory=dict)  # scenario -> m³/day
+    synthetic_demand: bool = False  # the demand history is generated, not measured
+    trend: tuple[Mapping[str, Any], ...] = ()  # earlier nights: night, baseline/best cost, gate
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -137,6 +144,11 @@ class RunRecord:
 
     def with_gate(self, gate: GateRecord) -> "RunRecord":
         return replace(self, gate=gate)
+
+    @property
+    def valid_from(self) -> str:
+        """The date the rules apply from: the night's, else the run's creation date."""
+        return self.night or self.created_at[:10]
 
     # -- JSON -------------------------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:
@@ -157,6 +169,9 @@ class RunRecord:
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
+            "night": self.night, "limits": dict(self.limits), "tariff": dict(self.tariff),
+            "delivered_m3": dict(self.delivered_m3), "synthetic_demand": self.synthetic_demand,
+            "trend": [dict(t) for t in self.trend],
         }
         if self.gate is not None:
             d["gate"] = asdict(self.gate)
@@ -202,6 +217,11 @@ class RunRecord:
                 execution=dict(d.get("execution") or {}),
                 coordinates=tuple(d.get("coordinates") or ()),
                 gate=GateRecord(bool(g["passed"]), str(g["reason"]), g.get("run_id")) if g else None,
+                night=str(d.get("night") or ""), limits=dict(d.get("limits") or {}),
+                tariff=dict(d.get("tariff") or {}),
+                delivered_m3={str(k): float(v) for k, v in (d.get("delivered_m3") or {}).items()},
+                synthetic_demand=bool(d.get("synthetic_demand", False)),
+                trend=tuple(dict(t) for t in d.get("trend") or ()),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as exc:
@@ -276,6 +296,26 @@ def result_record(res: EvaluationResult, space: ThresholdSpace,
         thresholds=thresholds_of(space, res.x) if res.x is not None else (),
         exported_inp_cost=exported_inp_cost,
         trace=trace_dict(res.per_scenario[0].run.trace))
+
+
+def limits_of(feas: Any) -> dict[str, Any]:
+    """What "safe" means, from the site's ``[feasibility]`` table (m, starts per day)."""
+    return {"service_pressure_m": feas.service_pressure_m, "calibrate": feas.calibrate,
+            "pressure_allowance_m": feas.pressure_allowance_m,
+            "tank_end_tolerance_m": feas.tank_end_tolerance_m,
+            "tank_min_margin_m": feas.tank_min_margin_m,
+            "max_starts_per_day": feas.max_starts_per_day}
+
+
+def tariff_of(tariff: Any, start_clock_s: int = 0) -> dict[str, Any]:
+    """The site's tariff as the record keeps it: blocks in clock time (``HH:MM``), prices
+    per kWh, the demand charge per kW, the grid's CO₂ factor (kg/kWh or None) and the
+    clock time of the simulation's start (s), which maps trace times to prices."""
+    return {"blocks": [{"start": hhmm(b.start_s), "end": hhmm(b.end_s), "price": b.price}
+                       for b in tariff.blocks],
+            "demand_charge": tariff.demand_charge,
+            "co2_kg_per_kwh": getattr(tariff, "co2_kg_per_kwh", None),
+            "start_clock_s": int(start_clock_s)}
 
 
 def now_utc() -> str:

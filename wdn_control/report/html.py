@@ -1,19 +1,36 @@
-"""The manager's report: one self-contained HTML file (plotly.js inlined, opens offline).
+"""The manager's report: one self-contained HTML file that states the decision.
 
-Every number and curve comes from the run's record (``run.json``); nothing is recomputed
-here. Headline figures carry element ids (``cost-current``,
-``cost-optimised``, ``saving-day``, ``saving-year``, ``saving-percent``) so that a test
-can read them back from the rendered page.
+The page opens offline (from a mail attachment or a USB stick): plotly.js is inlined,
+gzip-compressed and base64-encoded (1.96 MB instead of 4.8 MB), and unpacked by the
+browser's own ``DecompressionStream`` before the charts are drawn; a browser without it
+says so where the charts would be. Every number and curve comes from the run's record
+(``run.json``); :mod:`wdn_control.report.economics` does the arithmetic. Headline figures
+carry element ids (``recommendation``, ``cost-current``, ``cost-optimised``,
+``saving-day``, ``saving-year``, ``saving-year-range``, ``saving-percent``) so that a
+test can read them back from the rendered page.
+
+Order: the decision (deploy / hold, why, from when, how to roll back), the saving and the
+limits that "safe" means, energy and cost per tariff period, the cost per scenario, the
+trend over earlier nights, the charts (pumps over the tariff, pressures at the sensors,
+tanks), the thresholds as exported; the appendix holds the engineer's details (the
+optimiser's convergence, the safety margins per scenario, provenance).
 """
 
 from __future__ import annotations
 
+import base64
+import gzip
 import html
+import json
+import re
+from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import plotly.graph_objects as go
 import plotly.io as pio
+from plotly.offline import get_plotlyjs
 
 from wdn_control.export.scada import scada_frame
 from wdn_control.fileio import write_atomic
@@ -24,35 +41,107 @@ from wdn_control.records.run import (
     ThresholdRecord,
     read_run,
 )
+from wdn_control.report.economics import (
+    CURRENT,
+    OFF_LINE,
+    ON_LINE,
+    OPTIMISED,
+    TANK_COLOURS,
+    co2_avoided_kg,
+    decision,
+    kwh_per_m3,
+    period_breakdown,
+    periods,
+    saving_range,
+    tightest,
+)
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0;color:#1d2733;background:#f5f7fa}
-main{max-width:1180px;margin:0 auto;padding:24px}
-h1{font-size:26px;margin:0 0 4px} h2{font-size:19px;margin:28px 0 8px;border-bottom:1px solid #d5dbe3;padding-bottom:4px}
-.sub{color:#5b6b7c;margin:0 0 18px}
-.cards{display:grid;grid-template-columns:repeat(auto-fit,minmax(190px,1fr));gap:12px}
-.card{background:#fff;border-radius:8px;padding:14px 16px;box-shadow:0 1px 3px rgba(0,0,0,.08)}
-.card .k{color:#5b6b7c;font-size:13px} .card .v{font-size:24px;font-weight:600;margin-top:4px}
+main{max-width:1180px;margin:0 auto;padding:20px}
+h1{font-size:24px;margin:14px 0 4px} h2{font-size:19px;margin:28px 0 8px;border-bottom:1px solid #c5ccd6;padding-bottom:4px}
+h3{font-size:15px;margin:4px 6px 2px;overflow-wrap:anywhere}
+.sub{color:#4a5866;margin:0 0 14px}
+.decision{padding:12px 16px;border-radius:8px;margin:0 0 10px;font-size:16px;line-height:1.45}
+.decision.ok{background:#e3f4e8;border-left:6px solid #157a3c} .decision.no{background:#fdecea;border-left:6px solid #b42318}
+.decision strong{font-size:19px}
+.flag{background:#fff4d6;border-left:6px solid #8a5a00;padding:8px 14px;border-radius:6px;margin:8px 0}
+.cards{display:grid;grid-template-columns:repeat(auto-fit,minmax(170px,1fr));gap:10px}
+.card{background:#fff;border-radius:8px;padding:12px 14px;box-shadow:0 1px 3px rgba(0,0,0,.08)}
+.card .k{color:#4a5866;font-size:13px} .card .v{font-size:22px;font-weight:600;margin-top:4px}
+.card .r{color:#4a5866;font-size:12px;margin-top:2px}
 .good{color:#157a3c} .bad{color:#b42318}
-table{border-collapse:collapse;background:#fff;font-size:13px;width:100%}
-th,td{border:1px solid #dde3ea;padding:5px 8px;text-align:right} th{background:#eef2f6} td:first-child,th:first-child{text-align:left}
+.table-wrap{overflow-x:auto;-webkit-overflow-scrolling:touch;margin:6px 0 10px;max-width:100%}
+table{border-collapse:collapse;background:#fff;font-size:13px;min-width:100%}
+caption{caption-side:top;text-align:left;font-size:13px;color:#4a5866;padding:4px 0;position:sticky;left:0;max-width:calc(100vw - 28px)}
+th,td{border:1px solid #dde3ea;padding:5px 8px;text-align:left;vertical-align:top}
+td.n{text-align:right;white-space:nowrap} td.k{white-space:nowrap} th{background:#eef2f6}
 .chart{background:#fff;border-radius:8px;margin:10px 0;padding:6px}
-.verdict{padding:10px 14px;border-radius:8px;margin:14px 0;font-weight:600}
-.verdict.ok{background:#e3f4e8;color:#157a3c} .verdict.no{background:#fdecea;color:#b42318}
-small{color:#5b6b7c}
+.chart .summary{margin:2px 8px 6px;font-size:13px;color:#36434f}
+.nocharts{color:#b42318;padding:8px}
+#appendix{margin-top:36px;border-top:3px double #c5ccd6}
+small{color:#4a5866}
+@media (max-width:600px){main{padding:10px} h1{font-size:20px} .decision{font-size:15px}}
+@page{size:A4;margin:12mm}
+@media print{
+ body{background:#fff} main{max-width:none;padding:0}
+ .modebar,.modebar-container,#js-errors{display:none!important}
+ .chart{break-inside:avoid;page-break-inside:avoid;width:100%!important;box-shadow:none;padding:0}
+ .table-wrap{overflow:visible} table{font-size:7.5pt;width:100%;min-width:0;break-inside:avoid;page-break-inside:avoid}
+ th,td,td.n,td.k{white-space:normal;overflow-wrap:break-word;padding:2px 3px}
+ thead{display:table-header-group} h2{break-after:avoid}
+ .card{box-shadow:none;border:1px solid #c5ccd6}
+}
 """
 
 GUARD = """<script>window.__wdnErrors=[];window.addEventListener('error',function(e){
 window.__wdnErrors.push(String(e.message||e));var p=document.getElementById('js-errors');
 if(p){p.textContent=window.__wdnErrors.join('\\n');}});</script>"""
 
-DONE = """<script>(function(){var n=document.querySelectorAll('.js-plotly-plot').length;
+# Unpack plotly.js, draw every chart, then say how many were drawn (tests read it). A
+# print lays the charts out at the width of an A4 page less its margins (CSS px).
+PRINT_WIDTH_PX = 700
+LOADER = """<script>(function(){
+function done(){var n=document.querySelectorAll('.js-plotly-plot').length;
 document.body.setAttribute('data-charts',String(n));
-var p=document.getElementById('js-errors');if(p){p.textContent=(window.__wdnErrors||[]).join('\\n');}})();</script>"""
+var p=document.getElementById('js-errors');if(p){p.textContent=(window.__wdnErrors||[]).join('\\n');}}
+function draw(){var figs=document.querySelectorAll('script[data-figure]');var all=[];
+figs.forEach(function(s){var f=JSON.parse(s.textContent);var d=document.getElementById(s.getAttribute('data-figure'));
+all.push(Plotly.newPlot(d,f.data,f.layout,CONFIG));});
+function each(f){document.querySelectorAll('.js-plotly-plot').forEach(f);}
+function toPrint(){each(function(d){Plotly.relayout(d,{width:PRINT_W});});}
+function toScreen(){each(function(d){Plotly.relayout(d,{width:null,autosize:true});});}
+window.addEventListener('beforeprint',toPrint);window.addEventListener('afterprint',toScreen);
+if(window.matchMedia){window.matchMedia('print').addListener(function(m){if(m.matches){toPrint();}else{toScreen();}});}
+Promise.all(all).then(done,function(e){window.__wdnErrors.push(String(e));done();});}
+var b64=document.getElementById('plotly-gz');
+if(!b64){done();return;}
+if(typeof DecompressionStream==='undefined'){document.querySelectorAll('.plot').forEach(function(d){
+d.innerHTML='<p class="nocharts">This browser cannot unpack the charts (it lacks DecompressionStream); open the file in a current Chrome, Edge, Firefox or Safari. The tables hold every figure.</p>';});done();return;}
+var bin=atob(b64.textContent.trim());var u=new Uint8Array(bin.length);for(var i=0;i<bin.length;i++){u[i]=bin.charCodeAt(i);}
+new Response(new Blob([u]).stream().pipeThrough(new DecompressionStream('gzip'))).text().then(function(code){
+var s=document.createElement('script');s.textContent=code;document.head.appendChild(s);draw();},
+function(e){window.__wdnErrors.push('plotly.js: '+e);done();});})();</script>"""
+
+# no cloud: plotly's "Edit in Chart Studio" / "Send data to cloud" are off and removed
+PLOTLY_CONFIG = {"displaylogo": False, "showSendToCloud": False, "showEditInChartStudio": False,
+                 "showLink": False, "modeBarButtonsToRemove": ["sendDataToCloud", "editInChartStudio",
+                                                               "lasso2d", "select2d"],
+                 "responsive": True}
+
+
+@lru_cache(maxsize=1)
+def plotly_gz_b64() -> str:
+    """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header)."""
+    return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 9, mtime=0)).decode("ascii")
 
 
 def _fmt(v: float | None, nd: int = 2) -> str:
     return "-" if v is None else f"{v:,.{nd}f}"
+
+
+def _signed(v: float | None, nd: int = 2) -> str:
+    return "-" if v is None else f"{v:+,.{nd}f}"
 
 
 def _step(times: list[int], values: list[float]) -> tuple[list[float], list[float]]:
@@ -68,63 +157,105 @@ def _step(times: list[int], values: list[float]) -> tuple[list[float], list[floa
     return xs, ys
 
 
-def _layout(fig: go.Figure, title: str, ytitle: str, height: int = 320) -> go.Figure:
-    fig.update_layout(title=title, height=height, margin=dict(l=60, r=20, t=50, b=40),
-                      xaxis_title="hour of the day", yaxis_title=ytitle, template="plotly_white",
-                      legend=dict(orientation="h", y=-0.2))
+@dataclass(frozen=True)
+class Chart:
+    """A figure with its title (HTML, so it wraps on a phone), its text alternative and a
+    one-sentence summary shown under it."""
+
+    fig: go.Figure
+    title: str
+    summary: str
+
+
+def _layout(fig: go.Figure, ytitle: str, height: int = 320, xtitle: str = "hour of the day") -> go.Figure:
+    fig.update_layout(height=height, margin=dict(l=56, r=16, t=16, b=40), xaxis_title=xtitle,
+                      yaxis_title=ytitle, template="plotly_white",
+                      legend=dict(orientation="h", y=-0.22, yanchor="top", x=0))
+    if xtitle.startswith("hour"):
+        fig.update_xaxes(range=[0, 24], dtick=3)
     return fig
 
 
-def fig_best_seen(runs: list[RunRecord], currency: str) -> go.Figure:
+def fig_best_seen(runs: list[RunRecord], currency: str) -> Chart:
     fig = go.Figure()
-    for run in runs:
+    styles = ("solid", "dash", "dot", "dashdot")
+    colours = (OPTIMISED, CURRENT, ON_LINE, OFF_LINE)
+    for i, run in enumerate(runs):
         ys = list(run.best_seen)
         fig.add_trace(go.Scatter(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
-                                 name=f"{run.acquisition} ({run.mode})"))
+                                 line=dict(color=colours[i % 4], dash=styles[i % 4], width=2),
+                                 name=f"best safe cost, {run.acquisition} ({run.mode})"))
     base = runs[0].baseline
-    fig.add_hline(y=base.cost, line_dash="dash", line_color="#555", annotation_text=base.label)
-    fig.add_vline(x=runs[0].initial_design, line_dash="dot", line_color="#999")
-    _layout(fig, "Best cost found against simulations run", f"{currency} per day")
-    fig.update_layout(xaxis_title="evaluations")
-    return fig
+    fig.add_hline(y=base.cost, line_dash="dash", line_color=OFF_LINE, annotation_text=base.label)
+    fig.add_vline(x=runs[0].initial_design, line_dash="dot", line_color="#555")
+    _layout(fig, f"{currency} per day", xtitle="simulations run")
+    seen = [v for v in runs[0].best_seen if v is not None]
+    summary = (f"The best safe cost found fell from {_fmt(seen[0])} to {_fmt(seen[-1])} {currency}/day "
+               f"over {len(runs[0].best_seen)} simulations; the {base.label} costs {_fmt(base.cost)}."
+               if seen else "No safe candidate was found.")
+    return Chart(fig, "Best cost found against simulations run", summary)
 
 
-def fig_pumps(run: RunRecord) -> go.Figure:
+def _tariff_steps(run: RunRecord) -> tuple[list[float], list[float]]:
+    xs, ys = [], []
+    start = float(run.tariff.get("start_clock_s", 0)) / 3600
+    for b in run.tariff.get("blocks") or ():
+        h = lambda s: int(s[:2]) + int(s[3:]) / 60  # noqa: E731
+        a, e = (h(b["start"]) - start) % 24, (h(b["end"]) - start) % 24 or 24
+        xs += [a, e]
+        ys += [b["price"], b["price"]]
+    order = sorted(range(0, len(xs), 2), key=lambda i: xs[i])
+    return [x for i in order for x in xs[i:i + 2]], [y for i in order for y in ys[i:i + 2]]
+
+
+def fig_pumps(run: RunRecord) -> Chart:
+    """Each pump in two lanes (current, optimised) labelled OFF/ON, over the tariff."""
     assert run.best is not None
     bt, ot = run.baseline.trace, run.best.trace
     pumps = list(dict.fromkeys(t.pump for t in run.best.thresholds))
     fig = go.Figure()
-    for k, p in enumerate(pumps):
-        off = 2.5 * (len(pumps) - 1 - k)
-        for tr, name, dash in ((bt, "current", "dot"), (ot, "optimised", "solid")):
-            xs, ys = _step(tr["times_s"], [off + v * (0.9 if name == "current" else 1.0) for v in tr["pumps"][p]])
-            fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"pump {p} {name}",
-                                     line=dict(dash=dash, width=2)))
-    fig.update_yaxes(tickvals=[2.5 * (len(pumps) - 1 - k) + 0.5 for k in range(len(pumps))],
-                     ticktext=[f"pump {p}" for p in pumps])
-    return _layout(fig, "Pump ON/OFF over the reference day (current vs optimised)", "",
-                   height=160 + 70 * len(pumps))
+    tx, ty = _tariff_steps(run)
+    ticks, text, notes = [], [], []
+    lanes = [(p, tr, lab, col, dash) for p in pumps
+             for tr, lab, col, dash in ((bt, run.baseline.label, CURRENT, "dot"), (ot, "optimised", OPTIMISED, "solid"))]
+    n = len(lanes)
+    for k, (p, tr, lab, col, dash) in enumerate(lanes):
+        y0 = 1.7 * (n - 1 - k)
+        xs, ys = _step(tr["times_s"], [y0 + v for v in tr["pumps"][p]])
+        fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"pump {p}, {lab}",
+                                 line=dict(color=col, dash=dash, width=2.5)))
+        ticks += [y0, y0 + 1]
+        text += ["OFF", "ON"]
+        notes.append(dict(x=0.1, y=y0 + 1.18, xref="x", yref="y", text=f"pump {html.escape(p)}, {html.escape(lab)}",
+                          showarrow=False, xanchor="left", yanchor="bottom", font=dict(size=11, color="#1d2733")))
+    if tx:
+        top = max(ty) * 1.15 or 1.0
+        for i in range(0, len(tx), 2):  # the tariff as shaded bands behind the lanes
+            fig.add_shape(type="rect", x0=tx[i], x1=tx[i + 1], y0=0, y1=ty[i], xref="x", yref="y2",
+                          fillcolor="rgba(86,180,233,0.22)", line_width=0, layer="below")
+        fig.add_trace(go.Scatter(x=tx, y=ty, yaxis="y2", mode="lines", name=f"tariff, {run.currency}/kWh",
+                                 line=dict(color="#555555", width=1.2, dash="longdash")))
+        fig.update_layout(yaxis2=dict(overlaying="y", side="right", range=[0, top], showgrid=False,
+                                      title=f"{run.currency}/kWh", tickvals=sorted(set(ty)),
+                                      tickformat=".2f"))
+    fig.update_layout(annotations=notes)
+    fig.update_layout(yaxis=dict(tickvals=ticks, ticktext=text, range=[-0.3, 1.7 * (n - 1) + 1.6]))
+    _layout(fig, "", height=170 + 62 * n)
+    fig.update_layout(margin=dict(l=44, r=56, t=16, b=40))
+    uses = {lab: period_breakdown(tr, run.tariff) for lab, tr in (("base", bt), ("best", ot))} if tx else {}
+    if uses:
+        cheap = uses["best"][0].period
 
+        def share(u):
+            tot = sum(x.kwh for x in u)
+            return 100 * u[0].kwh / tot if tot else 0.0
 
-def fig_sensors(run: RunRecord) -> list[go.Figure]:
-    assert run.best is not None
-    bt, ot = run.baseline.trace, run.best.trace
-    figs = []
-    by_sensor: dict[str, list[ThresholdRecord]] = {}
-    for t in run.best.thresholds:
-        by_sensor.setdefault(t.sensor, []).append(t)
-    for s, ths in by_sensor.items():
-        fig = go.Figure()
-        for tr, name, dash in ((bt, "current control", "dot"), (ot, "optimised", "solid")):
-            fig.add_trace(go.Scatter(x=[t / 3600 for t in tr["times_s"]], y=tr["sensors_m"][s],
-                                     mode="lines", name=f"pressure, {name}", line=dict(dash=dash)))
-        for t in ths:
-            for v, color, what in ((t.on_below_m, "#157a3c", "ON below"), (t.off_above_m, "#b42318", "OFF above")):
-                xs, ys = _window_line(t, v)
-                fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=color, dash="dash"),
-                                         name=f"{t.pump} {t.period} {what}"))
-        figs.append(_layout(fig, f"Pressure at sensor {s} with its switching thresholds", "m of head"))
-    return figs
+        summary = (f"On the reference day {_fmt(share(uses['best']), 0)} % of the optimised pumping energy "
+                   f"falls in the cheapest tariff period ({_fmt(cheap.price, 3)} {run.currency}/kWh, "
+                   f"{cheap.label}), against {_fmt(share(uses['base']), 0)} % under the {run.baseline.label}.")
+    else:
+        summary = "Pump ON/OFF over the reference day, current against optimised."
+    return Chart(fig, "Pumps ON/OFF over the reference day, with the tariff behind", summary)
 
 
 def _window_line(t: ThresholdRecord, v: float) -> tuple[list[float | None], list[float | None]]:
@@ -135,92 +266,260 @@ def _window_line(t: ThresholdRecord, v: float) -> tuple[list[float | None], list
     return [a, 24, None, 0, b], [v, v, None, v, v]  # across midnight
 
 
-def fig_tanks(run: RunRecord) -> go.Figure:
+def fig_sensors(run: RunRecord) -> list[Chart]:
+    assert run.best is not None
+    bt, ot = run.baseline.trace, run.best.trace
+    out = []
+    by_sensor: dict[str, list[ThresholdRecord]] = {}
+    for t in run.best.thresholds:
+        by_sensor.setdefault(t.sensor, []).append(t)
+    for s, ths in by_sensor.items():
+        fig = go.Figure()
+        for tr, name, col, dash in ((bt, run.baseline.label, CURRENT, "dot"), (ot, "optimised", OPTIMISED, "solid")):
+            fig.add_trace(go.Scatter(x=[t / 3600 for t in tr["times_s"]], y=tr["sensors_m"][s],
+                                     mode="lines", name=f"pressure, {name}", line=dict(color=col, dash=dash, width=2)))
+        for t in ths:
+            for v, col, dash, what in ((t.on_below_m, ON_LINE, "dash", "ON below"),
+                                       (t.off_above_m, OFF_LINE, "dashdot", "OFF above")):
+                xs, ys = _window_line(t, v)
+                fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=col, dash=dash, width=1.6),
+                                         name=f"{t.pump} {t.period}: {what} {v:.2f} m"))
+        vals = [v for v in ot["sensors_m"][s] if v is not None]
+        rules = "; ".join(f"pump {t.pump} ({t.period}, {t.start}–{t.end}) switches ON below "
+                          f"{t.on_below_m:.2f} m and OFF above {t.off_above_m:.2f} m" for t in ths)
+        summary = (f"Under the optimised rules the pressure at sensor {s} stays between "
+                   f"{_fmt(min(vals))} and {_fmt(max(vals))} m; {rules}.")
+        out.append(Chart(_layout(fig, "m of head"), f"Pressure at sensor {s} and its switching thresholds",
+                         summary))
+    return out
+
+
+def fig_tanks(run: RunRecord) -> Chart:
     assert run.best is not None
     bt, ot = run.baseline.trace, run.best.trace
     tanks = run.best.per_scenario[0]["tanks"]
+    btanks = {t["tank"]: t for t in run.baseline.per_scenario[0]["tanks"]}
     fig = go.Figure()
-    palette = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]
     for i, t in enumerate(tanks[:12]):
-        c = palette[i % len(palette)]
+        c = TANK_COLOURS[i % len(TANK_COLOURS)]
         name = t["tank"]
-        for tr, lab, dash in ((bt, "current", "dot"), (ot, "optimised", "solid")):
+        for tr, lab, dash in ((bt, run.baseline.label, "dot"), (ot, "optimised", "solid")):
             fig.add_trace(go.Scatter(x=[x / 3600 for x in tr["times_s"]], y=tr["tanks_m"][name],
-                                     mode="lines", line=dict(color=c, dash=dash), name=f"tank {name} {lab}"))
+                                     mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}"))
         fig.add_trace(go.Scatter(x=[0, 24], y=[t["start_m"]] * 2, mode="lines", showlegend=False,
                                  line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start"))
         fig.add_trace(go.Scatter(x=[0, 24], y=[t["min_limit_m"]] * 2, mode="lines", showlegend=False,
-                                 line=dict(color=c, width=1), opacity=0.4, name=f"tank {name} min"))
-    return _layout(fig, "Tank levels (dotted: current; solid: optimised; dash-dot: start level; thin: minimum)",
-                   "m above tank bottom", height=420)
+                                 line=dict(color=c, width=1, dash="longdash"), name=f"tank {name} minimum"))
+    ends = "; ".join(f"tank {t['tank']} ends {_signed(t['end_m'] - t['start_m'])} m from its start "
+                     f"({_signed(btanks[t['tank']]['end_m'] - btanks[t['tank']]['start_m'])} m under the "
+                     f"{run.baseline.label})" for t in tanks if t["tank"] in btanks)
+    return Chart(_layout(fig, "m above tank bottom", height=420),
+                 "Tank levels over the reference day (dotted: current; solid: optimised; dash-dot: "
+                 "start level; long dash: minimum)", f"On the reference day {ends}.")
 
 
-def _table(headers: list[str], rows: list[list[Any]], tid: str = "") -> str:
-    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in headers)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
-    return f'<table{f" id={tid!r}" if tid else ""}><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
+_NUMBER = re.compile(r"^[-+−≥≤]?\s?[\d,.]+( [a-zA-Z/³%]+)?$")
+
+
+def _cell_class(text: str) -> str:
+    """Numbers right-aligned, short tokens (dates, ids) kept on one line."""
+    if _NUMBER.match(text):
+        return " class=n"
+    return " class=k" if len(text) <= 16 and " " not in text else ""
+
+
+def _table(headers: list[str], rows: list[list[Any]], tid: str, caption: str) -> str:
+    """A table with its caption, in a wrapper that scrolls sideways on a narrow screen
+    (no column is ever hidden)."""
+    h = "".join(f"<th scope='col'>{html.escape(str(x)).replace('_', '_<wbr>')}</th>" for x in headers)
+    body = "".join("<tr>" + "".join(f"<td{_cell_class(str(c))}>{html.escape(str(c))}</td>"
+                                    for c in r) + "</tr>" for r in rows)
+    return (f"<div class='table-wrap' role='region' tabindex='0' aria-label='{html.escape(caption, quote=True)}'>"
+            f"<table id='{html.escape(tid, quote=True)}'><caption>{html.escape(caption)}</caption>"
+            f"<thead><tr>{h}</tr></thead><tbody>{body}</tbody></table></div>")
+
+
+def _chart_html(i: int, c: Chart) -> str:
+    fig = json.loads(pio.to_json(c.fig, validate=False))
+    data = json.dumps({"data": fig.get("data", []), "layout": fig.get("layout", {})},
+                      separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
+    label = html.escape(f"{c.title}. {c.summary}", quote=True)
+    return (f"<figure class='chart' id='figure-{i}'><h3>{html.escape(c.title)}</h3>"
+            f"<div class='plot' role='img' aria-label='{label}'><div id='chart-{i}' "
+            f"style='height:{int(fig.get('layout', {}).get('height', 320))}px;width:100%'></div></div>"
+            f"<script type='application/json' data-figure='chart-{i}'>{data}</script>"
+            f"<p class='summary'>{html.escape(c.summary)}</p></figure>")
+
+
+def _decision(run: RunRecord) -> str:
+    d = decision(run)
+    what = ("the new pump rules" if d.deploy else "the current rules: do not load the new ones")
+    return (f"<div class='decision {'ok' if d.deploy else 'no'}' id='recommendation' role='status'>"
+            f"<strong>Recommendation: {d.word}</strong> {what}"
+            f"{f', valid from {html.escape(d.valid_from)}' if d.deploy else ''}. "
+            f"<span id='why'>Why: {html.escape(d.why)}.</span> "
+            f"<span id='rollback'>{html.escape(d.rollback[:1].upper() + d.rollback[1:])}.</span></div>")
+
+
+def _cards(run: RunRecord) -> str:
+    base, best, cur = run.baseline, run.best, run.currency
+    sv, rng = run.savings, saving_range(base, best) if best is not None else None
+    assert sv is not None and best is not None
+    label = base.label[:1].upper() + base.label[1:]
+    e_b, e_o = kwh_per_m3(run, base), kwh_per_m3(run, best)
+    cards = [(html.escape(label), f"<span id='cost-current'>{_fmt(base.cost)}</span> {cur}/day", "", ""),
+             ("Optimised", f"<span id='cost-optimised'>{_fmt(best.cost)}</span> {cur}/day", "good", ""),
+             ("Saving per day", f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", "good",
+              f"<span id='saving-percent'>{_fmt(sv.percent, 1)}</span> % of today's cost"),
+             ("Saving per year", f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", "good",
+              (f"range <span id='saving-year-range'>{_fmt(rng.low_year, 0)} – {_fmt(rng.high_year, 0)}</span>"
+               f" {cur} (every day like the scenario saving least / most; above: weighted mean)")
+              if rng else ""),
+             ("Energy per day", f"{_fmt(base.energy_kwh, 0)} → <span id='kwh-optimised'>{_fmt(best.energy_kwh, 0)}</span> kWh",
+              "", "weighted over the scenarios")]
+    if e_b is not None and e_o is not None:
+        cards.append(("Energy per m³ delivered", f"{_fmt(e_b, 3)} → <span id='kwh-per-m3'>{_fmt(e_o, 3)}</span> kWh/m³",
+                      "", "pump energy / water delivered to the junctions"))
+    co2 = co2_avoided_kg(run)
+    if co2 is not None:
+        cards.append(("CO₂ avoided", f"<span id='co2-avoided'>{_fmt(co2, 0)}</span> kg/day", "good" if co2 >= 0 else "bad",
+                      f"{_fmt(co2 * 365 / 1000, 1)} t/year at {run.tariff['co2_kg_per_kwh']} kg/kWh"))
+    return "<div class='cards'>" + "".join(
+        f"<div class='card'><div class='k'>{k}</div><div class='v {c}'>{v}</div>"
+        f"{f'<div class=r>{r}</div>' if r else ''}</div>" for k, v, c, r in cards) + "</div>"
+
+
+def _limits(run: RunRecord, best: ResultRecord) -> str:
+    """What "safe" means, each limit beside the closest the new rules came on any scenario."""
+    lim, tb, tt = run.limits, tightest(run.baseline), tightest(best)
+    if not lim:
+        return ""
+    cal = bool(lim.get("calibrate"))
+    rows = [["service pressure at every demand junction",
+             f"≥ {_fmt(lim['service_pressure_m'], 1)} m" + (" (or, where today's control is already below "
+                                                           f"it, no lower than today − {_fmt(lim.get('pressure_allowance_m'), 1)} m)" if cal else ""),
+             f"{_fmt(tt.pressure_m)} m", tt.pressure_where, f"{_fmt(tb.pressure_m)} m"],
+            ["tank level at the end of the day", f"≥ start − {_fmt(lim['tank_end_tolerance_m'], 2)} m"
+             + (" (or today's end, if lower)" if cal else ""),
+             f"{_signed(tt.tank_end_m)} m", tt.tank_end_where, f"{_signed(tb.tank_end_m)} m"],
+            ["tank level at all times", f"≥ minimum + {_fmt(lim['tank_min_margin_m'], 2)} m",
+             f"minimum + {_fmt(tt.tank_margin_m)} m", tt.tank_margin_where, f"minimum + {_fmt(tb.tank_margin_m)} m"]]
+    if lim.get("max_starts_per_day") is not None:
+        rows.append(["pump starts per day", f"≤ {lim['max_starts_per_day']}", str(tt.starts), tt.starts_where,
+                     str(tb.starts)])
+    n = len(best.per_scenario)
+    return ("<h2>What “safe” means</h2>" + _table(
+        ["limit", "required", "closest, optimised", "where (worst of all scenarios)", f"closest, {run.baseline.label}"],
+        rows, "limits", f"The limits every candidate was checked against on each of the {n} demand scenarios, "
+                        "and the closest the new rules and the current control came to each (worst scenario)."))
+
+
+def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
+    if not run.tariff.get("blocks") or base.trace is None or best.trace is None:
+        return ""
+    cur = run.currency
+    ub, uo = period_breakdown(base.trace, run.tariff), period_breakdown(best.trace, run.tariff)
+    rows = [[u.period.label, _fmt(u.period.price, 3), _fmt(b.kwh, 0), _fmt(u.kwh, 0), _fmt(b.cost), _fmt(u.cost),
+             _fmt(b.cost - u.cost)] for b, u in zip(ub, uo)]
+    rows.append(["whole day", "", _fmt(sum(x.kwh for x in ub), 0), _fmt(sum(x.kwh for x in uo), 0),
+                 _fmt(sum(x.cost for x in ub)), _fmt(sum(x.cost for x in uo)),
+                 _fmt(sum(x.cost for x in ub) - sum(x.cost for x in uo))])
+    ref = html.escape(str(best.per_scenario[0]["name"]))
+    note = (f"<p><small>Demand charge: {_fmt(run.tariff.get('demand_charge'), 2)} {cur} per kW of the day's "
+            "peak pump power (not included above).</small></p>" if run.tariff.get("demand_charge") else "")
+    return ("<h2>Energy and cost per tariff period</h2>" + _table(
+        ["tariff period", f"price {cur}/kWh", f"kWh, {base.label}", "kWh, optimised", f"{cur}, {base.label}",
+         f"{cur}, optimised", f"saving {cur}"], rows, "periods",
+        f"Pump energy and energy cost in each tariff period on the reference day ({ref}): the rules save "
+        "money by moving pumping into cheaper hours.") + note)
+
+
+def _trend(run: RunRecord) -> str:
+    if not run.trend:
+        return ""
+    cur = run.currency
+    rows = [[t.get("night", ""), t.get("run_id", ""), _fmt(t.get("baseline_cost")), _fmt(t.get("best_cost")),
+             _fmt(t["baseline_cost"] - t["best_cost"]) if t.get("baseline_cost") is not None and t.get("best_cost") is not None else "-",
+             "passed" if t.get("gate_passed") else "kept the deployed rules"] for t in run.trend]
+    rows.append([run.night or run.created_at[:10], "tonight", _fmt(run.baseline.cost),
+                 _fmt(run.best.cost if run.best else None), _fmt(run.savings.per_day if run.savings else None),
+                 ("passed" if run.gate.passed else "kept the deployed rules") if run.gate else "-"])
+    return "<h2>Earlier nights</h2>" + _table(
+        ["night", "run", f"baseline {cur}/day", f"best {cur}/day", f"saving {cur}/day", "gate"], rows, "trend",
+        "The site's previous nights from the store, oldest first, and tonight.")
 
 
 def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
-                  unit: str = "m", gate: GateRecord | None = None) -> str:
+                  unit: str = "m", gate: GateRecord | None = None, *, compress: bool = True) -> str:
     """The report page as one HTML string.
 
     Parameters
     ----------
     run : the run's record.
-    compare : further runs (other acquisitions) whose best-seen curves join the first figure.
+    compare : further runs (other acquisitions) whose best-seen curves join the convergence chart.
     unit : pressure unit of the thresholds table (as exported to SCADA).
     gate : the safety gate's verdict (nightly runs); default: the record's own.
+    compress : inline plotly.js gzip-compressed (default) or as it is (4.8 MB).
     """
-    gate = gate or run.gate
+    if gate is not None:
+        run = replace(run, gate=gate)
     cur = run.currency
     base, best = run.baseline, run.best
-    parts = [f"<h1>Pump control: {html.escape(run.site or run.network)}</h1>",
-             f"<p class='sub'>{html.escape(run.network)} · run of {html.escape(run.created_at)} · "
-             f"{len(run.scenarios)} demand scenario(s), objective {html.escape(run.objective)}</p>"]
-    if gate is not None:
-        cls = "ok" if gate.passed else "no"
-        parts.append(f"<div class='verdict {cls}' id='gate'>{html.escape(gate.reason)}</div>")
-    figs: list[go.Figure] = []
+    parts = [_decision(run),
+             f"<h1>Pump control: {html.escape(run.site or run.network)}</h1>",
+             f"<p class='sub'>{html.escape(run.network)} · rules for {html.escape(run.valid_from)} · "
+             f"computed {html.escape(run.created_at)} · {len(run.scenarios)} demand scenario(s), "
+             f"objective {html.escape(run.objective)}</p>"]
+    if run.synthetic_demand:
+        parts.append("<p class='flag' id='synthetic'><strong>Synthetic demand data.</strong> The demand days "
+                     "behind these figures are generated, not measured: they show what the method does, not "
+                     "what this network will save.</p>")
+    if run.gate is not None:
+        parts.append(f"<p><small id='gate'>Safety gate: {html.escape(run.gate.reason)}</small></p>")
+    charts: list[Chart] = []
+    appendix: list[Chart] = [fig_best_seen([run] + (compare or []), cur)] if any(
+        v is not None for v in run.best_seen) else []
     if best is None:
-        parts.append("<div class='verdict no'>No feasible thresholds were found: keep the current control.</div>")
+        parts.append("<p class='decision no'>No feasible thresholds were found: keep the current control.</p>")
     else:
-        sv = run.savings
-        assert sv is not None
-        label = html.escape(base.label)  # the nightly: deployed rules
-        cards = [(label[:1].upper() + label[1:], f"<span id='cost-current'>{_fmt(base.cost)}</span> {cur}/day", ""),
-                 ("Optimised", f"<span id='cost-optimised'>{_fmt(best.cost)}</span> {cur}/day", "good"),
-                 ("Saving per day", f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", "good"),
-                 ("Saving per year", f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", "good"),
-                 ("Saving", f"<span id='saving-percent'>{_fmt(sv.percent, 1)}</span> %", "good"),
-                 ("Energy per day", f"{_fmt(base.energy_kwh, 0)} → <span id='kwh-optimised'>"
-                                    f"{_fmt(best.energy_kwh, 0)}</span> kWh", "")]
-        parts.append("<div class='cards'>" + "".join(
-            f"<div class='card'><div class='k'>{k}</div><div class='v {c}'>{v}</div></div>" for k, v, c in cards)
-            + "</div>")
+        parts.append(_cards(run))
+        parts.append(_limits(run, best))
+        parts.append(_periods(run, base, best))
         rows = []
         for b, o in zip(base.per_scenario, best.per_scenario):
             rows.append([b["name"], _fmt(b["weight"], 3), _fmt(b["cost"]), _fmt(o["cost"]),
-                         _fmt(b["cost"] - o["cost"]), "yes" if o["feasible"] else "NO"])
+                         _fmt(b["cost"] - o["cost"]) if b["cost"] is not None and o["cost"] is not None else "-",
+                         "yes" if o["feasible"] else "NO"])
         parts.append("<h2>Cost per demand scenario</h2>" + _table(
-            ["scenario", "weight", f"current {cur}/day", f"optimised {cur}/day", f"saving {cur}/day",
-             "safe"], rows, "scenarios"))
-        figs = [fig_best_seen([run] + (compare or []), cur), fig_pumps(run), *fig_sensors(run), fig_tanks(run)]
-        parts.append(_safety(base, best))
+            ["scenario", "weight", f"{base.label} {cur}/day", f"optimised {cur}/day", f"saving {cur}/day",
+             "safe"], rows, "scenarios",
+            "Each demand day the rules were learned on, with its weight in the objective."))
+        parts.append(_trend(run))
+        charts = [fig_pumps(run), *fig_sensors(run), fig_tanks(run)]
+        parts.append("<h2>How the pumps, pressures and tanks behave</h2>")
+        parts += [_chart_html(i, c) for i, c in enumerate(charts)]
         df = scada_frame(run, unit)
         parts.append("<h2>Thresholds as exported (what the operator loads)</h2>" + _table(
-            list(df.columns), df.values.tolist(), "thresholds"))
-    parts.append("<h2>Charts</h2>")
-    for i, f in enumerate(figs):
-        parts.append("<div class='chart'>" + pio.to_html(
-            f, full_html=False, include_plotlyjs=(i == 0), div_id=f"chart-{i}",
-            config={"displaylogo": False, "responsive": True}) + "</div>")
+            list(df.columns), df.values.tolist(), "thresholds",
+            f"The SCADA export (scada.csv) row for row, pressures in {unit}."))
+    parts.append("<section id='appendix'><h2>Appendix: the engineer's details</h2>")
+    parts += [_chart_html(len(charts) + i, c) for i, c in enumerate(appendix)]
+    if best is not None:
+        parts.append(_safety(base, best))
     parts.append(_provenance(run))
-    parts.append("<pre id='js-errors' style='color:#b42318'></pre>")
+    parts.append("</section><pre id='js-errors' style='color:#b42318'></pre>")
+    n_charts = len(charts) + len(appendix)
+    lib = ""
+    if n_charts:
+        lib = (f"<script type='application/octet-stream' id='plotly-gz'>{plotly_gz_b64()}</script>" if compress
+               else f"<script>{get_plotlyjs()}</script>")
+    loader = LOADER.replace("CONFIG", json.dumps(PLOTLY_CONFIG)).replace("PRINT_W", str(PRINT_WIDTH_PX))
+    if not compress:  # plotly.js is already there: draw at once
+        loader = loader.replace("var b64=document.getElementById('plotly-gz');", "var b64=null;draw();return;")
     title = html.escape(f"wdn-control report: {run.site or run.network}")
     return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{title}</title>"
             f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
-            f"<style>{CSS}</style>{GUARD}</head><body><main>{''.join(parts)}</main>{DONE}</body></html>")
+            f"<style>{CSS}</style>{GUARD}</head><body><main>{''.join(parts)}</main>{lib}{loader}</body></html>")
 
 
 def _safety(base: ResultRecord, best: ResultRecord) -> str:
@@ -230,18 +529,23 @@ def _safety(base: ResultRecord, best: ResultRecord) -> str:
         rows.append([b["name"], f"{_fmt(mp_b.get('value_m'))} m at {mp_b.get('node', '-')}",
                      f"{_fmt(mp_o.get('value_m'))} m at {mp_o.get('node', '-')} ({mp_o.get('time', '-')})",
                      "; ".join(v["message"] for v in o["violations"]) or "none"])
-    out = ["<h2>Safety margins</h2>", _table(["scenario", "lowest service pressure, current",
-                                              "lowest service pressure, optimised", "violations"], rows, "safety")]
+    out = ["<h3>Safety margins per scenario</h3>", _table(
+        ["scenario", f"lowest service pressure, {base.label}", "lowest service pressure, optimised", "violations"],
+        rows, "safety", "The lowest pressure at a demand junction on each scenario, and any failed check.")]
+    trows = []
+    for b, o in zip(base.per_scenario, best.per_scenario):
+        for t, bt in zip(o["tanks"], b["tanks"]):
+            trows.append([o["name"], t["tank"], _fmt(t["start_m"]), _fmt(bt["end_m"]), _fmt(t["end_m"]),
+                          _signed(t["end_m"] - t["start_m"]), _fmt(t["min_m"]), _fmt(t["min_limit_m"])])
+    out.append(_table(["scenario", "tank", "start", f"end, {base.label}", "end, optimised", "end − start, optimised",
+                       "lowest", "minimum"], trows, "tanks", "Tank levels on every scenario, m above the tank bottom."))
     ref_b, ref_o = base.per_scenario[0], best.per_scenario[0]
-    trows = [[t["tank"], _fmt(t["start_m"]), _fmt(bt["end_m"]), _fmt(t["end_m"]), _fmt(t["end_m"] - t["start_m"]),
-              _fmt(t["min_m"]), _fmt(t["min_limit_m"])] for t, bt in zip(ref_o["tanks"], ref_b["tanks"])]
-    out.append(f"<p><small>Tanks on the reference day ({html.escape(ref_o['name'])}), m:</small></p>"
-               + _table(["tank", "start", "end, current", "end, optimised", "end − start", "lowest", "minimum"], trows, "tanks"))
     prow = [[p["pump"], bp["starts"], p["starts"], _fmt(bp["hours_on"]), _fmt(p["hours_on"]),
              _fmt(bp["energy_kwh"], 0), _fmt(p["energy_kwh"], 0)]
             for p, bp in zip(ref_o["pumps"], ref_b["pumps"])]
-    out.append(_table(["pump", "starts, current", "starts, optimised", "hours ON, current",
-                       "hours ON, optimised", "kWh, current", "kWh, optimised"], prow, "pumps"))
+    out.append(_table(["pump", f"starts, {base.label}", "starts, optimised", f"hours ON, {base.label}",
+                       "hours ON, optimised", f"kWh, {base.label}", "kWh, optimised"], prow, "pumps",
+                      f"Each pump on the reference day ({ref_o['name']})."))
     return "".join(out)
 
 
@@ -249,13 +553,15 @@ def _provenance(run: RunRecord) -> str:
     sc = ", ".join(f"{s.name} ({s.weight:.3f})" for s in run.scenarios)
     rows = [["network", run.network], ["config hash", run.config_hash],
             ["scenarios (weight)", sc],
+            ["demand data", "synthetic (generated)" if run.synthetic_demand else "the site's history"],
             ["method", ("random search" if run.acquisition == "random"
                         else f"RF-SMBO, {run.acquisition}") + f", {run.mode}"],
             ["evaluations", f"{run.evaluations} ({run.initial_design} initial + budget {run.budget}; "
                             f"{run.feasible_evaluations} feasible)"],
             ["seed", run.seed], ["created", run.created_at], ["software", run.software],
             ["cost of the exported INP (reference day)", _fmt(run.best.exported_inp_cost if run.best else None)]]
-    return "<h2>Provenance</h2>" + _table(["", ""], rows, "provenance")
+    return "<h3>Provenance</h3>" + _table(["item", "value"], rows, "provenance",
+                                          "Where every figure of this report comes from.")
 
 
 def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str = "m") -> Path:
@@ -265,4 +571,4 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str =
     return write_atomic(target, render_report(run, unit=unit))
 
 
-__all__ = ["render_report", "write_report"]
+__all__ = ["render_report", "write_report", "PLOTLY_CONFIG"]
