@@ -81,6 +81,11 @@ class PumpControl:
     lower: Grid
     upper: Grid
     bypass: tuple[str, ...] = ()  # links closed while the pump runs, opened when it stops
+    min_band_m: float = 0.0  # least off_above - on_below (m): a band sensor noise cannot cross
+
+
+# Default switching band: this many steps of the pump's coarser grid (0.5 m on 0.1-m grids).
+BAND_STEPS = 5
 
 
 @dataclass(frozen=True)
@@ -361,7 +366,7 @@ def _grid(r: _Reader, k: str) -> Grid:
 
 
 def _pump(r: _Reader) -> PumpControl:
-    r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass"})
+    r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass", "min_band_m"})
     pid = r.get("id", str)
     sensor = r.get("sensor", str, None)
     bypass = r.get("bypass", list, [], what="a list of link ids")
@@ -372,6 +377,14 @@ def _pump(r: _Reader) -> PumpControl:
         raise r.fail("lower", f"lower grid ({lower.min_m:g}-{lower.max_m:g} m) lies entirely at "
                               f"or above the upper grid ({upper.min_m:g}-{upper.max_m:g} m): "
                               "no pair with on_below < off_above exists")
+    band = r.number("min_band_m", None, lo=0.0)
+    if band is None:  # the default, narrowed to what the grids allow
+        band = min(BAND_STEPS * max(lower.step_m, upper.step_m), upper.max_m - lower.min_m)
+    elif lower.min_m + band > upper.max_m + 1e-9:
+        raise r.fail("min_band_m", f"a band of {band:g} m does not fit the grids: the lowest ON "
+                                   f"threshold ({lower.min_m:g} m) plus the band exceeds the "
+                                   f"highest OFF threshold ({upper.max_m:g} m); expected at most "
+                                   f"{upper.max_m - lower.min_m:g}")
     periods = DEFAULT_PERIODS
     if "periods" in r.table:
         raw = r.get("periods", list)
@@ -389,7 +402,7 @@ def _pump(r: _Reader) -> PumpControl:
             out.append(Period(name, pr.clock("start"), pr.clock("end", allow_24=True)))
         _check_periods(r, out)
         periods = tuple(out)
-    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass))
+    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass), round(band, 9))
 
 
 def _check_periods(r: _Reader, periods: list[Period]) -> None:

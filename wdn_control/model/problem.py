@@ -3,6 +3,10 @@
 The vector has ``2 tau`` coordinates: ``x[j]`` is the ON-below threshold of pair ``j``
 and ``x[j + tau]`` its OFF-above threshold, pairs ordered pump by pump, period by period
 (as in the site config). Every value is metres of pressure head at the pump's sensor.
+
+c2 is ``on_below + gap <= off_above`` for every pair, with ``gap`` the pump's switching
+band (``[[pumps]] min_band_m``) and at least :data:`MIN_GAP_M`: a band narrower than a
+sensor's noise and a SCADA's polling would make the pump chatter.
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ import numpy as np
 from wdn_control.model.config import Grid, Period, PumpControl
 
 ON, OFF = "on_below", "off_above"
-# Smallest gap kept between a pair in relaxed mode: below EPANET's 0.001 premise
-# tolerance the two rules could both hold.
+# Smallest gap kept between a pair (a band of 0 still keeps it): below EPANET's 0.001
+# premise tolerance the two rules could both hold.
 MIN_GAP_M = 0.01
+# Rounding slack of the band check: grid levels such as 5.3 - 4.8 are 0.49999999 m.
+GAP_TOL_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,7 @@ class _Pair:
     lower: Grid
     upper: Grid
     bypass: tuple[str, ...] = ()
+    band: float = 0.0
 
 
 class ThresholdSpace:
@@ -74,7 +81,8 @@ class ThresholdSpace:
     """
 
     def __init__(self, pumps: tuple[PumpControl, ...]) -> None:
-        self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass)
+        self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass,
+                                 getattr(p, "min_band_m", 0.0))
                            for p in pumps for per in p.periods)
         tau = len(self.pairs)
         self.tau = tau
@@ -87,6 +95,8 @@ class ThresholdSpace:
         self.lower_bounds = np.array([c.grid.min_m for c in self.coordinates])
         self.upper_bounds = np.array([c.grid.max_m for c in self.coordinates])
         self.levels = tuple(c.grid.values() for c in self.coordinates)
+        # per pair, the least off_above - on_below (m): the pump's band, at least MIN_GAP_M
+        self.gaps = np.array([max(q.band, MIN_GAP_M) for q in self.pairs])
 
     @staticmethod
     def coordinate_name(pump: str, period: str, kind: str) -> str:
@@ -95,12 +105,15 @@ class ThresholdSpace:
 
     def vector_of(self, named: Mapping[str, float]) -> np.ndarray | None:
         """The decision vector (m) of thresholds given by coordinate name, or None when
-        they do not fit this space (a coordinate missing, or c2 violated)."""
+        they do not fit this space (a coordinate missing, or ON not below OFF).
+
+        The band is not asked of thresholds read back (deployed rules stay what they are);
+        a warm start drawn from them is repaired into the band by the optimizer."""
         try:
             x = np.array([float(named[n]) for n in self.names])
         except KeyError:
             return None
-        return x if self.satisfies_c2(x) else None
+        return x if self.satisfies_c2(x, band=False) else None
 
     @property
     def dim(self) -> int:
@@ -110,10 +123,18 @@ class ThresholdSpace:
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.coordinates)
 
-    def satisfies_c2(self, x: np.ndarray) -> bool:
-        """True when ``on_below < off_above`` for every pair."""
+    def satisfies_c2(self, x: np.ndarray, band: bool = True) -> bool:
+        """True when ``on_below + gap <= off_above`` for every pair (``gap``: the pump's
+        band, at least MIN_GAP_M); with ``band=False`` only ``on_below < off_above``."""
         x = np.asarray(x, dtype=float)
-        return bool(np.all(x[: self.tau] < x[self.tau:]))
+        d = x[self.tau:] - x[: self.tau]
+        if not band:
+            return bool(np.all(d > 0))
+        return bool(np.all(d >= self.gaps - GAP_TOL_M))
+
+    def band_of(self, pump: str) -> float:
+        """The least ``off_above - on_below`` of a pump's pairs, m."""
+        return float(max(g for q, g in zip(self.pairs, self.gaps) if q.pump == pump))
 
     def in_bounds(self, x: np.ndarray) -> bool:
         x = np.asarray(x, dtype=float)
@@ -148,29 +169,30 @@ class ThresholdSpace:
         """Map a point of the box onto the grid (discrete) and make it satisfy c2.
 
         A violating pair is moved apart the least: the upper threshold is raised to the
-        next level above the lower one when it can be, otherwise the lower one is lowered.
-        Config validation guarantees that some valid pair exists for every pump.
+        first level at least the band above the lower one when it can be, otherwise the
+        lower one is lowered. Config validation guarantees that some valid pair exists for
+        every pump (the lowest ON level plus the band is at most the highest OFF level).
         """
         x = np.clip(np.asarray(x, dtype=float), self.lower_bounds, self.upper_bounds)
         if discrete:
             x = np.array([lv[np.argmin(np.abs(lv - v))] for lv, v in zip(self.levels, x)])
         tau = self.tau
         for j in range(tau):
-            lo, hi = x[j], x[j + tau]
-            if lo < hi:
+            lo, hi, gap = x[j], x[j + tau], self.gaps[j]
+            if hi - lo >= gap - GAP_TOL_M:
                 continue
             up_lv, lo_lv = self.levels[j + tau], self.levels[j]
             if discrete:
-                above = up_lv[up_lv > lo + 1e-9]
+                above = up_lv[up_lv >= lo + gap - GAP_TOL_M]
                 if above.size:
                     x[j + tau] = above[0]
                 else:
-                    x[j] = lo_lv[lo_lv < up_lv[-1] - 1e-9][-1]
+                    x[j] = lo_lv[lo_lv <= up_lv[-1] - gap + GAP_TOL_M][-1]
                     x[j + tau] = up_lv[-1]
             else:
-                if lo + MIN_GAP_M <= self.upper_bounds[j + tau]:
-                    x[j + tau] = lo + MIN_GAP_M
+                if lo + gap <= self.upper_bounds[j + tau]:
+                    x[j + tau] = lo + gap
                 else:
                     x[j + tau] = self.upper_bounds[j + tau]
-                    x[j] = x[j + tau] - MIN_GAP_M
+                    x[j] = x[j + tau] - gap
         return x

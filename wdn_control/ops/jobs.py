@@ -237,7 +237,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size()},
             coordinates=ev.space.names,
-            night=plan.before or "", limits=limits_of(site.cfg.feasibility),
+            night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps),
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
             delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
             synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic))

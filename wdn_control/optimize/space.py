@@ -3,9 +3,10 @@
 Points are drawn from a *region* -- per coordinate, an interval (relaxed) or a set of
 allowed grid levels (discrete) -- through one map from the unit cube: for pair ``j`` the
 lower threshold takes quantile ``u[j]`` of its region, and the upper threshold takes
-quantile ``u[j + tau]`` of the part of its region that lies above the lower one. Every
-point so drawn satisfies ``on_below < off_above`` (c2) by construction, and a Latin
-hypercube in ``u`` stays a Latin hypercube coordinate by coordinate.
+quantile ``u[j + tau]`` of the part of its region that lies at least the pump's band
+above the lower one. Every point so drawn satisfies ``on_below + band <= off_above`` (c2)
+by construction, and a Latin hypercube in ``u`` stays a Latin hypercube coordinate by
+coordinate.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from wdn_control.model.problem import MIN_GAP_M, ThresholdSpace
+from wdn_control.model.problem import GAP_TOL_M, ThresholdSpace
 
 
 @dataclass(frozen=True)
@@ -63,30 +64,30 @@ class SearchSpace:
         tau = self.tau
         x = np.empty_like(u)
         for j in range(tau):
-            k = j + tau
+            k, gap = j + tau, self.space.gaps[j]
             if self.pair_discrete[j]:
                 lo_lv, hi_lv = region.levels[j], region.levels[k]
-                # a lower level needs some upper level above it
-                ok_lo = lo_lv[lo_lv < hi_lv.max() - 1e-9]
+                # a lower level needs some upper level at least the band above it
+                ok_lo = lo_lv[lo_lv <= hi_lv.max() - gap + GAP_TOL_M]
                 if ok_lo.size == 0:  # region of the pair collapsed: use the whole grid
                     lo_lv = np.array(self.space.levels[j])
                     hi_lv = np.array(self.space.levels[k])
-                    ok_lo = lo_lv[lo_lv < hi_lv.max() - 1e-9]
+                    ok_lo = lo_lv[lo_lv <= hi_lv.max() - gap + GAP_TOL_M]
                 a = ok_lo[np.minimum((u[:, j] * ok_lo.size).astype(int), ok_lo.size - 1)]
                 x[:, j] = a
                 hs = np.sort(hi_lv)
-                first = np.searchsorted(hs, a + 1e-9, side="left")  # first level above a
+                first = np.searchsorted(hs, a + gap - GAP_TOL_M, side="left")  # first level a band above a
                 count = hs.size - first  # >= 1 by the choice of ok_lo
                 pick = first + np.minimum((u[:, k] * count).astype(int), count - 1)
                 x[:, k] = hs[pick]
             else:
-                lo_a, lo_b = region.lo[j], min(region.hi[j], region.hi[k] - MIN_GAP_M)
+                lo_a, lo_b = region.lo[j], min(region.hi[j], region.hi[k] - gap)
                 if lo_b < lo_a:
                     lo_a, lo_b = self.space.lower_bounds[j], min(
-                        self.space.upper_bounds[j], self.space.upper_bounds[k] - MIN_GAP_M)
+                        self.space.upper_bounds[j], self.space.upper_bounds[k] - gap)
                 a = lo_a + u[:, j] * (lo_b - lo_a)
                 x[:, j] = a
-                b_lo = np.maximum(region.lo[k], a + MIN_GAP_M)
+                b_lo = np.maximum(region.lo[k], a + gap)
                 b_hi = np.maximum(region.hi[k], b_lo)
                 x[:, k] = b_lo + u[:, k] * (b_hi - b_lo)
         return x
@@ -129,8 +130,7 @@ class SearchSpace:
                 step = rng.normal(0.0, scale * (hi[i] - lo[i]), rows.size)
                 X[rows, i] = np.clip(X[rows, i] + step, lo[i], hi[i])
         tau = self.tau
-        gap = np.where(np.array(self.pair_discrete), 1e-9, MIN_GAP_M - 1e-12)
-        bad = X[:, tau:] - X[:, :tau] < gap
+        bad = X[:, tau:] - X[:, :tau] < self.space.gaps - GAP_TOL_M
         X[:, :tau] = np.where(bad, A[:, :tau], X[:, :tau])
         X[:, tau:] = np.where(bad, A[:, tau:], X[:, tau:])
         return X

@@ -298,13 +298,15 @@ def result_record(res: EvaluationResult, space: ThresholdSpace,
         trace=trace_dict(res.per_scenario[0].run.trace))
 
 
-def limits_of(feas: Any) -> dict[str, Any]:
-    """What "safe" means, from the site's ``[feasibility]`` table (m, starts per day)."""
+def limits_of(feas: Any, pumps: Iterable[Any] = ()) -> dict[str, Any]:
+    """What "safe" means, from the site's ``[feasibility]`` table (m, starts per day), and
+    each controlled pump's switching band (``[[pumps]] min_band_m``, m)."""
     return {"service_pressure_m": feas.service_pressure_m, "calibrate": feas.calibrate,
             "pressure_allowance_m": feas.pressure_allowance_m,
             "tank_end_tolerance_m": feas.tank_end_tolerance_m,
             "tank_min_margin_m": feas.tank_min_margin_m,
-            "max_starts_per_day": feas.max_starts_per_day}
+            "max_starts_per_day": feas.max_starts_per_day,
+            "min_band_m": {p.pump: float(getattr(p, "min_band_m", 0.0)) for p in pumps}}
 
 
 def tariff_of(tariff: Any, start_clock_s: int = 0) -> dict[str, Any]:

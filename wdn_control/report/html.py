@@ -414,6 +414,30 @@ def _limits(run: RunRecord, best: ResultRecord) -> str:
                         "and the closest the new rules and the current control came to each (worst scenario)."))
 
 
+def _max_starts(result: ResultRecord, pump: str) -> int | None:
+    vals = [q["starts"] for s in result.per_scenario for q in s.get("pumps") or () if q["pump"] == pump]
+    return max(vals) if vals else None
+
+
+def _bands(run: RunRecord, best: ResultRecord) -> str:
+    """Per pump: the switching band asked and used, and its starts per day."""
+    bands = (run.limits or {}).get("min_band_m") or {}
+    cap = (run.limits or {}).get("max_starts_per_day")
+    rows = []
+    for pump in dict.fromkeys(t.pump for t in best.thresholds):
+        used = min(t.off_above_m - t.on_below_m for t in best.thresholds if t.pump == pump)
+        per = "; ".join(f"{t.period} {t.on_below_m:.2f} → {t.off_above_m:.2f} m"
+                        for t in best.thresholds if t.pump == pump)
+        rows.append([pump, f"≥ {_fmt(bands.get(pump), 2)} m" if pump in bands else "-", f"{_fmt(used, 2)} m", per,
+                     str(_max_starts(best, pump)), str(_max_starts(run.baseline, pump)),
+                     f"≤ {cap}" if cap is not None else "-"])
+    return _table(["pump", "band required (OFF − ON)", "narrowest band used", "ON below → OFF above, per period",
+                   "starts per day, optimised (most)", f"starts per day, {run.baseline.label} (most)", "starts limit"],
+                  rows, "bands", "Each pump's switching band (the gap between its ON and OFF thresholds, "
+                                 "which keeps sensor noise and SCADA polling from toggling it) and its starts "
+                                 "per day on the busiest scenario.")
+
+
 def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
     if not run.tariff.get("blocks") or base.trace is None or best.trace is None:
         return ""
@@ -484,6 +508,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
     else:
         parts.append(_cards(run))
         parts.append(_limits(run, best))
+        parts.append(_bands(run, best))
         parts.append(_periods(run, base, best))
         rows = []
         for b, o in zip(base.per_scenario, best.per_scenario):

@@ -107,7 +107,7 @@ class Evaluator:
         if isinstance(x, ThresholdSet):
             x = self.space.to_vector(x)
         x = np.asarray(x, dtype=float)
-        if not self.space.satisfies_c2(x):
+        if not self.space.satisfies_c2(x, band=False):  # the band binds what is proposed
             raise ValueError("thresholds violate on_below < off_above (c2)")
         if not self._limits:
             self.baseline()
