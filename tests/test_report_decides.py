@@ -84,6 +84,12 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     pump_chart = dom.split('id="chart-0"', 1)[1].split('class="chart"', 1)[0]
     assert 'class="main-svg"' in pump_chart and "tariff, EUR/kWh" in pump_chart
     assert ">ON<" in pump_chart and ">OFF<" in pump_chart  # lanes labelled
+    # the multi-day check, as run.json has it, with its tank chart
+    md = _table_rows(dom, "multiday")
+    assert md[0] == ["mean daily cost", f"{_fmt(run['multiday']['baseline_mean_cost'])} EUR",
+                     f"{_fmt(run['multiday']['best_mean_cost'])} EUR"]
+    assert len(md) == 1 + run["multiday"]["days"] + len(run["multiday"]["drift_m_per_day"])
+    assert "consecutive days" in dom.split('id="chart-', 5)[-1] or "consecutive days" in dom
     # synthetic demand flagged; every chart has a text alternative and a summary
     assert 'id="synthetic"' in dom
     n = dom.count('class="chart"')

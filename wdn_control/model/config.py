@@ -192,6 +192,7 @@ class NightlySettings:
     manual_approval: bool = False
     misfire_grace_s: int = 3600
     warm_best: int = 3
+    max_drift_m_per_day: float = 0.1  # the gate: how fast a tank may fall over the multi-day check
 
 
 @dataclass(frozen=True)
@@ -553,7 +554,7 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
     d = NightlySettings(Path("."), Path("."), Path("."), Path("."))
     r.check_keys({"store", "outbox", "workdir", "log", "schedule", "timezone", "budget",
                   "deadline_minutes", "gate_margin", "manual_approval", "misfire_grace_s",
-                  "warm_best"})
+                  "warm_best", "max_drift_m_per_day"})
 
     def path(k: str, default: str) -> Path:
         return (base / r.get(k, str, default, what="a path, relative to this file")).resolve()
@@ -571,7 +572,8 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
         gate_margin=r.number("gate_margin", d.gate_margin, lo=0.0, hi=1.0),
         manual_approval=r.get("manual_approval", bool, d.manual_approval),
         misfire_grace_s=r.integer("misfire_grace_s", d.misfire_grace_s, lo=1),
-        warm_best=r.integer("warm_best", d.warm_best, lo=0))
+        warm_best=r.integer("warm_best", d.warm_best, lo=0),
+        max_drift_m_per_day=r.number("max_drift_m_per_day", d.max_drift_m_per_day, lo=0.0))
 
 
 def _execution(r: _Reader) -> ExecutionSettings:

@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 from wdn_control.records.run import GateRecord, RunRecord
+from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, drift_refusal
 
 
-def gate(run: RunRecord, margin: float, run_id: int | None = None) -> GateRecord:
-    """Feasible on every scenario, and cheaper than the baseline by at least ``margin``.
+def gate(run: RunRecord, margin: float, run_id: int | None = None,
+         max_drift: float = MAX_DRIFT_M_PER_DAY) -> GateRecord:
+    """Feasible on every scenario, cheaper than the baseline by at least ``margin``, and
+    no tank drifting down over the multi-day check.
 
     Parameters
     ----------
     run : the night's run record.
     margin : fraction of the baseline cost the new rules must save (0.02 = 2 %).
     run_id : the store's id of the run, kept in the verdict.
+    max_drift : how fast (m/day) a tank may fall over the multi-day check beyond the
+        baseline's own fall (``[nightly] max_drift_m_per_day``).
     """
     base, best, cur = run.baseline, run.best, run.currency
     if best is None:
@@ -20,6 +25,9 @@ def gate(run: RunRecord, margin: float, run_id: int | None = None) -> GateRecord
                                  "scenario", run_id)
     if not best.feasible:  # pragma: no cover - best is chosen among feasible ones
         return GateRecord(False, "kept the deployed rules: the best candidate is not feasible", run_id)
+    why = drift_refusal(run.multiday, max_drift, cur)
+    if why is not None:
+        return GateRecord(False, f"kept the deployed rules: {why}", run_id)
     n = len(best.per_scenario)
     if not base.feasible:
         return GateRecord(True, f"published: the baseline ({base.label}) is unsafe on tonight's "

@@ -53,6 +53,7 @@ from wdn_control.scenarios.history import read_site_history
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.delivery import delivered_m3
 from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.multiday import multiday_check
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
 
@@ -215,12 +216,15 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         finally:
             executor.close()
         rec = best_record(loop.records)
-        best = None
+        best, multiday = None, {}
         if rec is not None:
             x = np.array(rec.trial.x)
             res = ev.evaluate(x, trace=True, label="optimised")
             exported = inp_cost(site, rules_inp_text(site, ev.space, x, ev.scenarios[0].patterns))
             best = result_record(res, ev.space, exported_inp_cost=exported)
+            # the rules and the baseline over consecutive days, tanks carried over
+            multiday = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, x,
+                                      plan.baseline_x, base.label).to_json()
         run = RunRecord(
             network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
             software=software(), mode=o.mode, acquisition=o.acquisition, seed=o.seed,
@@ -240,7 +244,8 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps),
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
             delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
-            synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic))
+            synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic),
+            multiday=multiday)
     return OptimizeOutcome(run, loop.stopped, loop.resumed)
 
 

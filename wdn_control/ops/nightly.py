@@ -134,7 +134,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         if out.stopped == "interrupted":
             store.finish_run(run_id, "running")  # resumable: stays pending
             raise KeyboardInterrupt
-        g = gate(out.run, n.gate_margin, run_id)
+        g = gate(out.run, n.gate_margin, run_id, n.max_drift_m_per_day)
         deploy = g.passed and not n.manual_approval
         if g.passed and n.manual_approval:
             g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "

@@ -136,6 +136,7 @@ class RunRecord:
     delivered_m3: Mapping[str, float] = field(default_factory=dict)  # scenario -> m³/day
     synthetic_demand: bool = False  # the demand history is generated, not measured
     trend: tuple[Mapping[str, Any], ...] = ()  # earlier nights: night, baseline/best cost, gate
+    multiday: Mapping[str, Any] = field(default_factory=dict)  # simulation.multiday: days, costs, drift
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -171,7 +172,7 @@ class RunRecord:
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
             "night": self.night, "limits": dict(self.limits), "tariff": dict(self.tariff),
             "delivered_m3": dict(self.delivered_m3), "synthetic_demand": self.synthetic_demand,
-            "trend": [dict(t) for t in self.trend],
+            "trend": [dict(t) for t in self.trend], "multiday": dict(self.multiday),
         }
         if self.gate is not None:
             d["gate"] = asdict(self.gate)
@@ -222,6 +223,7 @@ class RunRecord:
                 delivered_m3={str(k): float(v) for k, v in (d.get("delivered_m3") or {}).items()},
                 synthetic_demand=bool(d.get("synthetic_demand", False)),
                 trend=tuple(dict(t) for t in d.get("trend") or ()),
+                multiday=dict(d.get("multiday") or {}),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as exc:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.records.run import ResultRecord, RunRecord
+from wdn_control.simulation.multiday import drift_refusal
 
 DAY_S = 86_400
 
@@ -56,7 +57,8 @@ class Decision:
 
 def decision(run: RunRecord) -> Decision:
     """Deploy when the safety gate passed (a nightly run) or, for a run without a gate, when
-    the best rules are safe on every scenario and cheaper than the baseline."""
+    the best rules are safe on every scenario, cheaper than the baseline, and pass the
+    multi-day check with the gate's default drift limit."""
     base, best, gate = run.baseline, run.best, run.gate
     cfg = run.config_path.rsplit("/", 1)[-1] or "site.toml"
     if gate is not None:
@@ -66,10 +68,14 @@ def decision(run: RunRecord) -> Decision:
         ok, why = False, "no candidate was safe on every demand scenario"
     elif base.cost is not None and best.cost is not None and best.cost >= base.cost:
         ok, why = False, "the best safe candidate is not cheaper than the " + base.label
+    elif (refusal := drift_refusal(run.multiday, currency=run.currency)) is not None:
+        ok, why = False, refusal
     else:
         ok = best is not None and best.feasible
         why = (f"safe on all {len(best.per_scenario)} demand scenarios and cheaper than the "
                f"{base.label}" if ok else "the best candidate is not safe on every scenario")
+        if ok and run.multiday:
+            why += f", also over {run.multiday.get('days')} consecutive days with the tanks carried over"
     if ok:
         back = (f"to go back, run `wdn-control rollback --config {cfg}` (the previous rules "
                 "are re-published as latest) or load the previous scada.csv")

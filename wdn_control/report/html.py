@@ -318,6 +318,50 @@ def fig_tanks(run: RunRecord) -> Chart:
                  "start level; long dash: minimum)", f"On the reference day {ends}.")
 
 
+def fig_multiday(run: RunRecord) -> Chart:
+    """Tank levels over the multi-day check, the baseline against the rules."""
+    md = run.multiday
+    hours = md["times_h"]
+    fig = go.Figure()
+    for i, (tank, v) in enumerate(md["tanks_m"].items()):
+        c = TANK_COLOURS[i % len(TANK_COLOURS)]
+        for ys, lab, dash in ((v["baseline"], md.get("baseline_label", "current control"), "dot"),
+                              (v["best"], "optimised", "solid")):
+            if ys:
+                fig.add_trace(go.Scatter(x=[h / 24 for h in hours], y=ys, mode="lines",
+                                         line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}"))
+    _layout(fig, "m above tank bottom", height=380, xtitle="day")
+    fig.update_xaxes(dtick=1)
+    drift = md.get("drift_m_per_day") or {}
+    worst = min(drift, key=drift.get) if drift else None
+    summary = (f"Over {md['days']} consecutive days the rules cost {_fmt(md.get('best_mean_cost'))} "
+               f"{run.currency}/day on average against {_fmt(md.get('baseline_mean_cost'))}; the fastest "
+               f"falling tank under the rules is tank {worst} at {_signed(drift[worst], 3)} m/day."
+               if worst is not None else "")
+    return Chart(fig, f"Tank levels over {md['days']} consecutive days (dotted: current; solid: optimised)",
+                 summary)
+
+
+def _multiday(run: RunRecord) -> str:
+    md = run.multiday
+    if not md:
+        return ""
+    cur, base = run.currency, md.get("baseline_label", run.baseline.label)
+    bd, od = md.get("baseline_drift_m_per_day") or {}, md.get("drift_m_per_day") or {}
+    rows = [["mean daily cost", f"{_fmt(md.get('baseline_mean_cost'))} {cur}", f"{_fmt(md.get('best_mean_cost'))} {cur}"]]
+    for d, (b, o) in enumerate(zip(md.get("baseline_daily_cost") or (), md.get("best_daily_cost") or ()), 1):
+        rows.append([f"day {d} cost", f"{_fmt(b)} {cur}", f"{_fmt(o)} {cur}"])
+    for tank in od:
+        rows.append([f"tank {tank} drift", f"{_signed(bd.get(tank), 3)} m/day", f"{_signed(od[tank], 3)} m/day"])
+    conv = md.get("controls_converted_to_clocktime") or 0
+    note = (f"<p><small>{conv} control(s) of the INP written AT TIME (elapsed time, once) were run as "
+            "AT CLOCKTIME (every day) for this check.</small></p>" if conv else "")
+    return (f"<h2>Multi-day check ({md.get('days')} days, tanks carried over)</h2>" + _table(
+        ["", base, "optimised"], rows, "multiday",
+        f"Both controls run for {md.get('days')} consecutive days (the scenarios in turn) without resetting "
+        "the tanks; drift is the least-squares slope of each tank's level at the start of every day.") + note)
+
+
 _NUMBER = re.compile(r"^[-+−≥≤]?\s?[\d,.]+( [a-zA-Z/³%]+)?$")
 
 
@@ -520,7 +564,10 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
              "safe"], rows, "scenarios",
             "Each demand day the rules were learned on, with its weight in the objective."))
         parts.append(_trend(run))
+        parts.append(_multiday(run))
         charts = [fig_pumps(run), *fig_sensors(run), fig_tanks(run)]
+        if run.multiday.get("times_h"):
+            charts.append(fig_multiday(run))
         parts.append("<h2>How the pumps, pressures and tanks behave</h2>")
         parts += [_chart_html(i, c) for i, c in enumerate(charts)]
         df = scada_frame(run, unit)
