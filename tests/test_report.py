@@ -29,7 +29,8 @@ def test_report_renders_in_chromium(chromium, demo_report, tmp_path):
     out, run = demo_report
     dom = dump_dom(chromium, out / "report.html", tmp_path)
     n_sensors = len({t["sensor"] for t in run["best"]["thresholds"]})
-    expected = 3 + n_sensors  # best seen, pump timeline, one per sensor, tanks
+    # pump timeline, one per sensor, tanks, tanks over the multi-day check, best seen
+    expected = 4 + n_sensors
     assert f'data-charts="{expected}"' in dom
     for i in range(expected):
         block = dom.split(f'id="chart-{i}"', 1)[1].split('class="chart"', 1)[0]

@@ -89,7 +89,7 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     assert md[0] == ["mean daily cost", f"{_fmt(run['multiday']['baseline_mean_cost'])} EUR",
                      f"{_fmt(run['multiday']['best_mean_cost'])} EUR"]
     assert len(md) == 1 + run["multiday"]["days"] + len(run["multiday"]["drift_m_per_day"])
-    assert "consecutive days" in dom.split('id="chart-', 5)[-1] or "consecutive days" in dom
+    assert f"<h3>Tank levels over {run['multiday']['days']} consecutive days" in dom
     # synthetic demand flagged; every chart has a text alternative and a summary
     assert 'id="synthetic"' in dom
     n = dom.count('class="chart"')
