@@ -81,7 +81,7 @@ td.n{text-align:right;white-space:nowrap} td.k{white-space:nowrap} th{background
 .nocharts{color:#b42318;padding:8px}
 #appendix{margin-top:36px;border-top:3px double #c5ccd6}
 small{color:#4a5866}
-@media (max-width:600px){main{padding:10px} h1{font-size:20px} .decision{font-size:15px}}
+@media (max-width:600px){main{padding:10px} h1{font-size:20px} .decision{font-size:15px} th,td{min-width:6.5em} td.n{min-width:0}}
 @page{size:A4;margin:12mm}
 @media print{
  body{background:#fff} main{max-width:none;padding:0}
