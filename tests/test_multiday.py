@@ -100,4 +100,8 @@ def test_gate_refuses_tanks_that_drift_down(demo_report):
     dearer = replace(ok, multiday={**ok.multiday, "best_mean_cost": 3.0})
     g = gate(dearer, 0.0, max_drift=0.1)
     assert not g.passed and "cost more" in g.reason
+    # ... unless today's control is unsafe: safe rules replace it even if dearer
+    unsafe = replace(dearer, baseline=replace(dearer.baseline, feasible=False))
+    assert gate(unsafe, 0.0, max_drift=0.1).passed
+    assert not gate(replace(down, baseline=unsafe.baseline), 0.0, max_drift=0.1).passed  # drift still refuses
 

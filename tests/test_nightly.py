@@ -63,8 +63,9 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert run1["gate"]["passed"] and run1["baseline"]["label"] == "current control"
     with Store(tmp_path / "store.sqlite") as st:
         assert len(st.evaluations(run1["gate"]["run_id"])) == run1["evaluations"]
-    # night 2: deployed rules are the baseline and the warm start; passes again
-    site = load_site(cfg)
+    # night 2: deployed rules are the baseline and the warm start; passes again (margin 0:
+    # the deployed rules are evaluated first, so the best is never dearer)
+    site = load_site(make_site(tmp_path, margin=0.0))
     out2 = run_night(site)
     assert out2.gate.passed and latest(tmp_path) == out2.folder
     run2 = json.loads((out2.folder / "run.json").read_text())
@@ -144,7 +145,9 @@ def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
 
 
 def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
-    cfg = make_site(tmp_path, budget=2)
+    # budget 8: the first budget at which the demo's first night (switching bands of
+    # 0.5 m) finds rules cheaper than today's control, so that one night publishes
+    cfg = make_site(tmp_path, budget=8)
     env = {**os.environ, "COLUMNS": "200"}
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg), "--every", "1"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

@@ -25,7 +25,7 @@ def gate(run: RunRecord, margin: float, run_id: int | None = None,
                                  "scenario", run_id)
     if not best.feasible:  # pragma: no cover - best is chosen among feasible ones
         return GateRecord(False, "kept the deployed rules: the best candidate is not feasible", run_id)
-    why = drift_refusal(run.multiday, max_drift, cur)
+    why = drift_refusal(run.multiday, max_drift, cur, check_cost=base.feasible)
     if why is not None:
         return GateRecord(False, f"kept the deployed rules: {why}", run_id)
     n = len(best.per_scenario)

@@ -68,7 +68,7 @@ def decision(run: RunRecord) -> Decision:
         ok, why = False, "no candidate was safe on every demand scenario"
     elif base.cost is not None and best.cost is not None and best.cost >= base.cost:
         ok, why = False, "the best safe candidate is not cheaper than the " + base.label
-    elif (refusal := drift_refusal(run.multiday, currency=run.currency)) is not None:
+    elif (refusal := drift_refusal(run.multiday, currency=run.currency, check_cost=base.feasible)) is not None:
         ok, why = False, refusal
     else:
         ok = best is not None and best.feasible

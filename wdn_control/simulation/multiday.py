@@ -40,14 +40,15 @@ MAX_DRIFT_M_PER_DAY = 0.1  # the default of [nightly] max_drift_m_per_day
 
 
 def drift_refusal(md: Mapping[str, Any], max_drift: float = MAX_DRIFT_M_PER_DAY,
-                  currency: str = "") -> str | None:
+                  currency: str = "", check_cost: bool = True) -> str | None:
     """Why the multi-day check refuses the rules, or None.
 
     A tank drifts down when the least-squares slope of its day-start levels over the
     check is below ``-max_drift`` (m/day) -- or, where the baseline drifts down too, below
     the baseline's slope less ``max_drift``: the rules may not empty a tank faster than
     the control they replace. A check that did not run to its end refuses too, and so
-    do rules that cost more than the baseline over the check.
+    do rules that cost more than the baseline over the check (with ``check_cost``: not
+    when the baseline is unsafe, where any safe rules are better than it).
 
     Parameters
     ----------
@@ -67,7 +68,7 @@ def drift_refusal(md: Mapping[str, Any], max_drift: float = MAX_DRIFT_M_PER_DAY,
     if bad:
         return (f"over the {md.get('days')}-day check the tanks drift down: " + ", ".join(bad))
     b, o = md.get("baseline_mean_cost"), md.get("best_mean_cost")
-    if b is not None and o is not None and o > b:
+    if check_cost and b is not None and o is not None and o > b:
         return (f"over the {md.get('days')}-day check the rules cost more ({o:.2f} against {b:.2f} "
                 f"{currency}/day)")
     return None
