@@ -146,7 +146,9 @@ def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
 
 
 def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
-    cfg = make_site(tmp_path, budget=2)
+    # budget 8: the first budget at which the demo's first night (switching bands of
+    # 0.5 m) finds rules cheaper than today's control, so that one night publishes
+    cfg = make_site(tmp_path, budget=8)
     env = {**os.environ, "COLUMNS": "200"}
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg), "--every", "1"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

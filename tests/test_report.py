@@ -3,19 +3,15 @@ error, headline numbers equal to run.json, and no network resource referenced.""
 
 from __future__ import annotations
 
-import json
 import re
 import subprocess
 
-import pytest
-
-from wdn_control.ops.jobs import optimize_folder, plan_of
 from wdn_control.records.run import RunRecord
 from wdn_control.report.html import _fmt
 
 
-def dump_dom(chromium, path, tmp_path) -> str:
-    r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+def dump_dom(chromium, path, tmp_path, *flags: str) -> str:
+    r = subprocess.run([chromium, *flags, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                         "--no-first-run", "--disable-background-networking",
                         "--disable-component-update", "--disable-sync",
                         f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
@@ -26,18 +22,12 @@ def dump_dom(chromium, path, tmp_path) -> str:
     return r.stdout
 
 
-@pytest.fixture(scope="module")
-def demo_report(demo_site, tmp_path_factory):
-    out = tmp_path_factory.mktemp("rep") / "run"
-    optimize_folder(demo_site, out, plan_of(demo_site, budget=12, seed=4))
-    return out, json.loads((out / "run.json").read_text())
-
-
 def test_report_renders_in_chromium(chromium, demo_report, tmp_path):
     out, run = demo_report
     dom = dump_dom(chromium, out / "report.html", tmp_path)
     n_sensors = len({t["sensor"] for t in run["best"]["thresholds"]})
-    expected = 3 + n_sensors  # best seen, pump timeline, one per sensor, tanks
+    # pump timeline, one per sensor, tanks, tanks over the multi-day check, best seen
+    expected = 4 + n_sensors
     assert f'data-charts="{expected}"' in dom
     for i in range(expected):
         block = dom.split(f'id="chart-{i}"', 1)[1].split('class="chart"', 1)[0]

@@ -83,6 +83,7 @@ class PumpControl:
     lower: Grid
     upper: Grid
     bypass: tuple[str, ...] = ()  # links closed while the pump runs, opened when it stops
+    min_band_m: float = 0.0  # least off_above - on_below (m): a band sensor noise cannot cross
     # set by check_config: the sensor is a tank, whose "pressure" is its level (m above
     # its bottom; rules read TANK id LEVEL)
     sensor_is_tank: bool = False
@@ -95,6 +96,10 @@ class TankLimits:
     tank: str
     min_margin_m: float | None = None
     end_tolerance_m: float | None = None
+
+
+# Default switching band: this many steps of the pump's coarser grid (0.5 m on 0.1-m grids).
+BAND_STEPS = 5
 
 
 @dataclass(frozen=True)
@@ -185,6 +190,7 @@ class DemandSettings:
     date_format: str | None = None  # strftime; None: ISO 8601 (or dayfirst)
     dayfirst: bool = False
     na_values: tuple[str, ...] = ()  # missing-value tokens beyond the built-in ones
+    synthetic: bool = False  # the history is generated, not measured (the report says so)
 
 
 @dataclass(frozen=True)
@@ -222,6 +228,7 @@ class NightlySettings:
     manual_approval: bool = False
     misfire_grace_s: int = 3600
     warm_best: int = 3
+    max_drift_m_per_day: float = 0.1  # the gate: how fast a tank may fall over the multi-day check
 
 
 @dataclass(frozen=True)
@@ -347,8 +354,9 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 # --- sections -----------------------------------------------------------------------------
 
 def _tariff(r: _Reader) -> Tariff:
-    r.check_keys({"hourly", "blocks", "demand_charge"})
+    r.check_keys({"hourly", "blocks", "demand_charge", "co2_kg_per_kwh"})
     dc = r.number("demand_charge", 0.0, lo=0.0)
+    co2 = r.number("co2_kg_per_kwh", None, lo=0.0)  # grid emission factor, optional
     if ("hourly" in r.table) == ("blocks" in r.table):
         raise r.fail("hourly", "give exactly one of 'hourly' (24 prices) or 'blocks'")
     if "hourly" in r.table:
@@ -356,7 +364,7 @@ def _tariff(r: _Reader) -> Tariff:
         if len(prices) != 24 or not all(isinstance(p, (int, float)) and not isinstance(p, bool)
                                         and p >= 0 for p in prices):
             raise r.fail("hourly", f"expected 24 non-negative prices per kWh, got {prices!r}")
-        return Tariff.hourly([float(p) for p in prices], dc)
+        return Tariff(Tariff.hourly([float(p) for p in prices]).blocks, dc, co2)
     raw = r.get("blocks", list)
     blocks = []
     for i, b in enumerate(raw):
@@ -378,7 +386,7 @@ def _tariff(r: _Reader) -> Tariff:
         edge = b.end_s
     if edge != DAY_S:
         raise r.fail("blocks", "blocks must end at 24:00")
-    return Tariff(tuple(blocks), dc)
+    return Tariff(tuple(blocks), dc, co2)
 
 
 def _grid(r: _Reader, k: str) -> Grid:
@@ -395,7 +403,7 @@ def _grid(r: _Reader, k: str) -> Grid:
 
 
 def _pump(r: _Reader) -> PumpControl:
-    r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass"})
+    r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass", "min_band_m"})
     pid = r.get("id", str)
     sensor = r.get("sensor", str, None)
     bypass = r.get("bypass", list, [], what="a list of link ids")
@@ -406,6 +414,14 @@ def _pump(r: _Reader) -> PumpControl:
         raise r.fail("lower", f"lower grid ({lower.min_m:g}-{lower.max_m:g} m) lies entirely at "
                               f"or above the upper grid ({upper.min_m:g}-{upper.max_m:g} m): "
                               "no pair with on_below < off_above exists")
+    band = r.number("min_band_m", None, lo=0.0)
+    if band is None:  # the default, narrowed to what the grids allow
+        band = min(BAND_STEPS * max(lower.step_m, upper.step_m), upper.max_m - lower.min_m)
+    elif lower.min_m + band > upper.max_m + 1e-9:
+        raise r.fail("min_band_m", f"a band of {band:g} m does not fit the grids: the lowest ON "
+                                   f"threshold ({lower.min_m:g} m) plus the band exceeds the "
+                                   f"highest OFF threshold ({upper.max_m:g} m); expected at most "
+                                   f"{upper.max_m - lower.min_m:g}")
     periods = DEFAULT_PERIODS
     if "periods" in r.table:
         raw = r.get("periods", list)
@@ -423,7 +439,7 @@ def _pump(r: _Reader) -> PumpControl:
             out.append(Period(name, pr.clock("start"), pr.clock("end", allow_24=True)))
         _check_periods(r, out)
         periods = tuple(out)
-    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass))
+    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass), round(band, 9))
 
 
 def _check_periods(r: _Reader, periods: list[Period]) -> None:
@@ -509,7 +525,7 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
     d = DemandSettings(Path("."), ())
     r.check_keys({"history", "columns", "timestamp", "timezone", "select", "window_days",
                   "scenarios", "objective", "max_gap_hours", "spike_factor", "delimiter",
-                  "decimal", "thousands", "date_format", "dayfirst", "na_values"})
+                  "decimal", "thousands", "date_format", "dayfirst", "na_values", "synthetic"})
     hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
     if not hist.is_file():
         raise r.fail("history", f"history file not found: {hist}")
@@ -543,7 +559,8 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
         window_days=r.integer("window_days", d.window_days, lo=1),
         scenarios=r.integer("scenarios", d.scenarios, lo=1), objective=obj,
         max_gap_hours=r.number("max_gap_hours", d.max_gap_hours, lo=0.0),
-        spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True))
+        spike_factor=r.number("spike_factor", d.spike_factor, lo=1.0, strict_lo=True),
+        synthetic=r.get("synthetic", bool, False))
 
 
 DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab", "|": "vertical bar"}
@@ -588,7 +605,7 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
     d = NightlySettings(Path("."), Path("."), Path("."), Path("."))
     r.check_keys({"store", "outbox", "workdir", "log", "schedule", "timezone", "budget",
                   "deadline_minutes", "gate_margin", "manual_approval", "misfire_grace_s",
-                  "warm_best"})
+                  "warm_best", "max_drift_m_per_day"})
 
     def path(k: str, default: str) -> Path:
         return (base / r.get(k, str, default, what="a path, relative to this file")).resolve()
@@ -606,7 +623,8 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
         gate_margin=r.number("gate_margin", d.gate_margin, lo=0.0, hi=1.0),
         manual_approval=r.get("manual_approval", bool, d.manual_approval),
         misfire_grace_s=r.integer("misfire_grace_s", d.misfire_grace_s, lo=1),
-        warm_best=r.integer("warm_best", d.warm_best, lo=0))
+        warm_best=r.integer("warm_best", d.warm_best, lo=0),
+        max_drift_m_per_day=r.number("max_drift_m_per_day", d.max_drift_m_per_day, lo=0.0))
 
 
 def _execution(r: _Reader) -> ExecutionSettings:

@@ -207,11 +207,11 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                 store.finish_run(run_id, "running")  # resumable: stays pending
                 raise KeyboardInterrupt
             stopped, resumed = out.stopped, out.resumed
-            g = gate(out.run, n.gate_margin, run_id)
+            g = gate(out.run, n.gate_margin, run_id, n.max_drift_m_per_day)
             if g.passed and n.manual_approval:
                 g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
                                                        f"(wdn-control deploy --run {run_id})", 1))
-            run = out.run.with_gate(g)
+            run = replace(out.run.with_gate(g), trend=_trend(store.runs(name), run_id))
         deploy = g.passed and not n.manual_approval
         if not row.published:
             store.mark_publishing(run_id, str(final))
@@ -228,6 +228,13 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             fault("latest")
         log.info("night %s run %s: %s", night, run_id, g.reason)
         return NightOutcome(run_id, pub, g, deploy, resumed, stopped)
+
+
+def _trend(rows: list[RunRow], run_id: int, nights: int = 14) -> tuple[dict[str, Any], ...]:
+    """The site's last finished nights before this run, for the report's trend."""
+    done = [r for r in rows if r.id != run_id and r.status == "done"][-nights:]
+    return tuple({"night": r.night, "run_id": r.id, "baseline_cost": r.baseline_cost,
+                  "best_cost": r.best_cost, "gate_passed": bool(r.gate_passed)} for r in done)
 
 
 def _listed(run: RunRecord) -> list[dict[str, Any]]:
