@@ -13,7 +13,8 @@ from wdn_control.errors import ConfigError
 from wdn_control.model.config import BAND_STEPS, Grid, Period, PumpControl, load_config
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.optimizer import Trial, make_optimizer
+from wdn_control.optimize.methods import TrustRegion, make_optimizer
+from wdn_control.optimize.optimizer import Trial
 from wdn_control.optimize.space import SearchSpace
 
 DAY = (Period("day", 6 * 3600, 23 * 3600), Period("night", 23 * 3600, 6 * 3600))
@@ -38,11 +39,12 @@ band_b = st.floats(0.0, 4.5, allow_nan=False)
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 10_000), discrete=st.booleans(), a=band_a, b=band_b,
-       acq=st.sampled_from(["ei", "lcb", "random"]))
-def test_every_proposal_keeps_the_band(seed, discrete, a, b, acq):
+       acq=st.sampled_from(["ei", "lcb", "random"]), method=st.sampled_from(["paper", "constrained"]))
+def test_every_proposal_keeps_the_band(seed, discrete, a, b, acq, method):
     space = SearchSpace(banded_space(a, b), discrete)
-    knobs = {} if acq == "random" else dict(focus=FocusSearch(60, 2, 2), local=LocalSearch(3, 40))
-    opt = make_optimizer(space, acq, seed, 6, **knobs)
+    knobs = {} if acq == "random" else dict(focus=FocusSearch(60, 2, 2), local=LocalSearch(3, 40),
+                                            trust=TrustRegion(points=60))
+    opt = make_optimizer(space, acq, seed, 6, method=method, **knobs)
     for _ in range(12):
         p = opt.ask()
         assert bands_kept(space.space, p.x, (a, b)), (p.x, a, b)
@@ -51,7 +53,7 @@ def test_every_proposal_keeps_the_band(seed, discrete, a, b, acq):
             assert space.space.on_grid(p.x)
         gap = p.x[4:] - p.x[:4]
         opt.tell(Trial(tuple(p.x), float(np.sum((p.x - 5.0) ** 2) / 10 + np.sum(1 / gap)), bool(np.all(gap > 1.2)),
-                       p.phase))
+                       p.phase, margin=float(np.min(gap) - 1.2)))
 
 
 @settings(max_examples=60, deadline=None)
