@@ -106,7 +106,9 @@ class OptimizeProgress:
             self.feasible += 1
             self.best = min(self.best, t.cost)
         best = f"{self.best:.2f} {self.currency}" if self.best < float("inf") else "-"
-        self.progress.update(self.task, advance=1, best=best,
+        # warm starts (today's control, deployed rules) join the design: the total follows
+        total = max(self.progress.tasks[0].total or 0, self.n)
+        self.progress.update(self.task, advance=1, best=best, total=total,
                              share=f"{100 * self.feasible / self.n:.0f}%")
 
 
@@ -124,8 +126,8 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
         return
     sv = run.savings
     if run.improved is False:
-        con.print(Text.assemble(("not improved", "yellow"), f": the best safe candidate costs {run.best.cost:.2f} "
-                                f"{cur}/day, not less than the current control; keep it: no rules exported"))
+        con.print(Text.assemble(("not improved", "yellow"), f": {run.improved_reason}; keep the current "
+                                "control: no rules exported"))
         return
     con.print(f"optimised: {run.best.cost:.2f} {cur}/day; saving {sv.per_day:.2f} "
               f"{cur}/day ({sv.percent:.1f} %), {sv.per_year:.0f} {cur}/year")

@@ -271,7 +271,8 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             multiday=multiday)
         # never worse than today: rules count as optimised only when they beat the baseline
         # on the same scenarios, as the nightly gate (with no margin) would have it
-        run = replace(run, improved=gate(run, 0.0).passed)
+        g = gate(run, 0.0)
+        run = replace(run, improved=g.passed, improved_reason=g.reason.split(": ", 1)[-1])
     return OptimizeOutcome(run, loop.stopped, loop.resumed)
 
 

@@ -131,6 +131,7 @@ class RunRecord:
     coordinates: tuple[str, ...] = ()
     gate: GateRecord | None = None
     improved: bool | None = None  # the best beats the baseline as the gate would have it
+    improved_reason: str = ""  # why (the gate's own words, with no margin)
     # what the report needs to say what the numbers mean (all optional, additive)
     night: str = ""  # the night the rules are for (ISO date): their valid-from date
     limits: Mapping[str, Any] = field(default_factory=dict)  # what "safe" means: limits_of()
@@ -172,7 +173,7 @@ class RunRecord:
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
-            "improved": self.improved,
+            "improved": self.improved, "improved_reason": self.improved_reason,
             "night": self.night, "limits": dict(self.limits), "tariff": dict(self.tariff),
             "delivered_m3": dict(self.delivered_m3), "synthetic_demand": self.synthetic_demand,
             "trend": [dict(t) for t in self.trend], "multiday": dict(self.multiday),
@@ -221,7 +222,7 @@ class RunRecord:
                 execution=dict(d.get("execution") or {}),
                 coordinates=tuple(d.get("coordinates") or ()),
                 gate=GateRecord(bool(g["passed"]), str(g["reason"]), g.get("run_id")) if g else None,
-                improved=d.get("improved"),
+                improved=d.get("improved"), improved_reason=str(d.get("improved_reason") or ""),
                 night=str(d.get("night") or ""), limits=dict(d.get("limits") or {}),
                 tariff=dict(d.get("tariff") or {}),
                 delivered_m3={str(k): float(v) for k, v in (d.get("delivered_m3") or {}).items()},

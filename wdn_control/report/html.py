@@ -554,10 +554,9 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
         parts.append("<p class='decision no'>No feasible thresholds were found: keep the current control.</p>")
     else:
         if run.improved is False and run.gate is None:
-            parts.append(f"<p class='decision no' id='not-improved'>Not improved: the best candidate "
-                         f"safe on every scenario costs {_fmt(best.cost)} {cur}/day, not less than "
-                         f"the {html.escape(base.label)} ({_fmt(base.cost)} {cur}/day). Keep it; no "
-                         f"rules were exported. Below: that candidate against it.</p>")
+            parts.append(f"<p class='decision no' id='not-improved'>Not improved: "
+                         f"{html.escape(run.improved_reason)}. Keep the {html.escape(base.label)}; no "
+                         f"rules were exported. Below: the best safe candidate against it.</p>")
         parts.append(_cards(run))
         parts.append(_limits(run, best))
         parts.append(_bands(run, best))
