@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 from epanet_reference import epanet_energy_report, epanet_status_log
 
+from wdn_control.export.files import write_exports
 from wdn_control.export.scada import COLUMNS
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
@@ -76,14 +77,15 @@ def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
     from wdn_control.model.today import today_point
 
     sp = net6_eval.space
-    # today's level controls, moved a little: a feasible warm-start point cheaper than
-    # today, so that the short run has a best and exports it
+    # today's level controls, moved: a feasible warm-start point cheaper than today, so
+    # that the short run has a best and exports it (today's own point is narrower than the
+    # default switching band, so repair moves it; 0.6 m steps find one within 40 draws)
     x = today_point(sp, net6_site.info.path)
     assert net6_eval.evaluate(x).feasible
     rng = np.random.default_rng(5)
     base = net6_eval.baseline().cost
     for _ in range(40):
-        y = sp.repair(x + rng.normal(0.0, 0.15, x.shape), True)
+        y = sp.repair(x + rng.normal(0.0, 0.6, x.shape), True)
         r = net6_eval.evaluate(y)
         if r.feasible and r.cost < base:
             break
@@ -91,7 +93,9 @@ def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
         pytest.fail("no feasible Net6 point cheaper than today near today's in 40 draws")
     out = tmp_path / "run6"
     one_day = Site(replace(net6_site.cfg, demand=None), net6_site.info)  # the INP's own day
-    optimize_folder(one_day, out, replace(plan_of(one_day, budget=0, seed=1), warm=(y,)))
+    run = optimize_folder(one_day, out, replace(plan_of(one_day, budget=0, seed=1), warm=(y,))).run
+    if not run.improved:  # cheaper on the day but not over the week: exported on request,
+        write_exports(one_day, run, out)  # as `wdn-control export --run` does
     check_run_folder(one_day, out)
 
 

@@ -125,8 +125,10 @@ def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase):
     assert r.returncode == 0, r.stderr
     a, b = evaluations(ref_dir / "store.sqlite"), evaluations(run_dir / "store.sqlite")
     assert [e[1:] for e in a] == [e[1:] for e in b]  # same points, same costs, same order
-    ra = json.loads((ref_dir / "outbox" / "latest" / "run.json").read_text())
-    rb = json.loads((run_dir / "outbox" / "latest" / "run.json").read_text())
+    # the night's published folder (whether its gate passed and latest moved or not)
+    ra, rb = (json.loads(next(p for p in (d / "outbox").iterdir() if p.is_dir() and not p.is_symlink()
+                              and not p.name.startswith(".")).joinpath("run.json").read_text())
+              for d in (ref_dir, run_dir))
     assert rb["resumed_evaluations"] == kept and rb["best"]["cost"] == ra["best"]["cost"]
     assert rb["best_seen"] == ra["best_seen"]
     consistent(run_dir).close()

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from epanet_reference import parse_energy_report, run_file
 
-from wdn_control.formats.inpfile import write_inp
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.ops.gate import gate
 from wdn_control.ops.jobs import site_scenarios
 from wdn_control.records.run import RunRecord
+from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.multiday import (
     clock_controls,
     drift,
@@ -31,7 +31,8 @@ def week(demo_site, demo_report):
     sc, _, _ = site_scenarios(demo_site)
     sp = ThresholdSpace(demo_site.cfg.pumps)
     x = sp.vector_of(RunRecord.from_json(run).best.named_thresholds())
-    return sc, sp, x, multiday_check(demo_site.cfg, demo_site.info, sp, sc, x)
+    with Evaluator(demo_site.cfg, demo_site.info, sc) as ev:  # the INP as the evaluator runs it
+        return sc, sp, x, multiday_check(demo_site.cfg, demo_site.info, sp, sc, x, inp_text=ev.inp_text), ev.inp_text
 
 
 def test_clock_controls():
@@ -51,7 +52,7 @@ def test_drift_is_the_least_squares_slope():
 
 
 def test_week_matches_epanet_and_its_first_day(week, demo_site, demo_report):
-    sc, sp, x, check = week
+    sc, sp, x, check, inp_text = week
     _, run = demo_report
     assert check.days == 7 and check.baseline.completed and check.best.completed
     assert check.baseline.converted_controls == 14  # Net3's pump 10 schedule, AT TIME
@@ -63,9 +64,7 @@ def test_week_matches_epanet_and_its_first_day(week, demo_site, demo_report):
         assert levels[1] == pytest.approx(ends[tank], abs=2e-3)  # the day's end is the next day's start
     # the whole week, run by EPANET as a file: its energy report's cost per day is the mean
     for xx, res in ((None, check.baseline), (x, check.best)):
-        one_day = (write_inp(demo_site.cfg, demo_site.info, patterns=sc[0].patterns) if xx is None else
-                   write_inp(demo_site.cfg, demo_site.info, space=sp, thresholds=sp.to_set(xx),
-                             patterns=sc[0].patterns))
+        one_day = inp_text(xx)
         text, _ = week_text(one_day.text, demo_site.info, sc)
         rep = parse_energy_report(run_file(text))
         assert rep.total_cost == pytest.approx(res.mean_daily_cost, rel=2e-3)

@@ -21,7 +21,7 @@ from wdn_control.ops.nightly import run_night
 from wdn_control.ops.store import Store, night_lock
 
 
-def make_site(tmp_path: Path, budget: int = 6, margin: float = 0.01, extra: str = "") -> Path:
+def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str = "") -> Path:
     text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"))
     text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
     text += f"""

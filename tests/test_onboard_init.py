@@ -62,7 +62,8 @@ def test_init_evaluate_optimize(inp, tmp_path):
     assert run["baseline"]["cost"] == pytest.approx(d["cost"], rel=1e-9)
     if run["best"] is not None:
         assert run["best"]["feasible"] is True
-        assert (out / "rules.txt").is_file()
+        # rules are exported only when they beat today's control (the gate, 7 days included)
+        assert (out / "rules.txt").is_file() == bool(run["improved"])
 
 
 def _reads(inp: Path, pump: str) -> set[str]:

@@ -247,7 +247,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             best = result_record(res, ev.space, exported_inp_cost=exported)
             # the rules and the baseline over consecutive days, tanks carried over
             multiday = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, x,
-                                      plan.baseline_x, base.label).to_json()
+                                      plan.baseline_x, base.label, inp_text=ev.inp_text).to_json()
         run = RunRecord(
             network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
             software=software(), mode=o.mode, acquisition=o.acquisition, seed=o.seed,

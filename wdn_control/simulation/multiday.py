@@ -21,7 +21,7 @@ the run divided by ``days``, plus the demand charge on each day's peak, averaged
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -274,7 +274,8 @@ __all__ = ["DAYS", "clock_controls", "with_duration", "drift", "week_patterns", 
 
 def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, scenarios: Sequence[DemandScenario],
                    best_x: np.ndarray, baseline_x: np.ndarray | None = None,
-                   baseline_label: str = "current control", days: int = DAYS) -> MultiDayCheck:
+                   baseline_label: str = "current control", days: int = DAYS,
+                   inp_text: Callable[[np.ndarray | None], InpText] | None = None) -> MultiDayCheck:
     """The rules ``best_x`` against the baseline (``baseline_x``, or the INP's current
     control when None) over ``days`` consecutive days of the cycled ``scenarios``.
 
@@ -285,10 +286,15 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
     space : the site's ThresholdSpace.
     scenarios : the demand days (cycled in this order).
     best_x, baseline_x : decision vectors, m.
+    inp_text : the first day's INP of a vector (None: today's control), as the evaluator
+        runs it (:meth:`Evaluator.inp_text`: the pumps' status at 00:00 included); default
+        the rules alone.
     """
     first = scenarios[0].patterns
 
     def inp(x: np.ndarray | None) -> InpText:
+        if inp_text is not None:
+            return inp_text(None if x is None else np.asarray(x, float))
         if x is None:
             return write_inp(cfg, info, patterns=first)
         return write_inp(cfg, info, space=space, thresholds=space.to_set(np.asarray(x, float)), patterns=first)
