@@ -72,3 +72,12 @@ def write_atomic(path: str | Path, text: str) -> Path:
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
     os.replace(tmp, path)
     return path
+
+
+def fsync_path(path: str | Path) -> None:
+    """Flush a file's or a folder's entry to disk (a folder: its renames and new names)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from wdn_control.errors import WdnError
 from wdn_control.export.files import write_exports
-from wdn_control.fileio import write_atomic
+from wdn_control.fileio import fsync_path, write_atomic
 from wdn_control.model.site import Site
 from wdn_control.ops.faults import fault
 from wdn_control.records.run import RUN_JSON, RunRecord
@@ -49,19 +49,11 @@ def night_folder(outbox: Path, night: str) -> Path:
     return d
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _fsync_tree(folder: Path) -> None:
     """The files of a flat folder, then the folder itself."""
     for p in folder.iterdir():
-        _fsync(p)
-    _fsync(folder)
+        fsync_path(p)
+    fsync_path(folder)
 
 
 def check_outbox(outbox: Path) -> None:
@@ -115,7 +107,7 @@ def publish_night(site: Site, run: RunRecord, final: Path) -> Path:
         write_run_folder(site, run, tmp, exports=run.gate is not None and run.gate.passed)
         _fsync_tree(tmp)
         os.rename(tmp, final)
-        _fsync(outbox)
+        fsync_path(outbox)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         raise PublishError(f"{outbox}: the night's folder could not be written ({exc.strerror or exc}); "

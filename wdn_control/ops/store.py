@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from wdn_control.errors import WdnError
+from wdn_control.fileio import fsync_path
 from wdn_control.ops.faults import fault
 from wdn_control.optimize.journal import Record, record_dict, record_of
 
@@ -114,14 +115,6 @@ def _connect(path: Path) -> sqlite3.Connection:
     return sqlite3.connect(uri, uri=True, timeout=5.0, isolation_level=None)
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _create(path: Path, site: str) -> None:
     """A new, marked store at ``path``: built whole aside, then hard-linked into place
     (which fails if a file appeared meanwhile: that one is then identified, not replaced)."""
@@ -142,9 +135,9 @@ def _create(path: Path, site: str) -> None:
     finally:
         db.close()
     try:
-        _fsync(tmp)
+        fsync_path(tmp)
         os.link(tmp, path)
-        _fsync(path.parent)
+        fsync_path(path.parent)
     except FileExistsError:
         pass
     finally:
