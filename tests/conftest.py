@@ -97,3 +97,28 @@ def site_text(*replace: tuple[str, str]) -> str:
         assert old in text, old
         text = text.replace(old, new)
     return text
+
+
+def nightly_site(tmp_path: Path, *replace: tuple[str, str], budget: int, margin: float,
+                 store: Path | None = None, extra: str = "", cfg: str = "site.toml") -> Path:
+    """A small demo site (3 scenarios, initial design 5) whose [nightly] keeps everything
+    in ``tmp_path``; ``replace`` as for :func:`site_text`. Returns the config's path."""
+    text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"),
+                     *replace)
+    text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
+    text += f"""
+[nightly]
+store = "{store or tmp_path / 'store.sqlite'}"
+outbox = "{tmp_path}/outbox"
+workdir = "{tmp_path}/work"
+log = "{tmp_path}/nightly.log"
+schedule = "0 2 * * *"
+timezone = "Europe/Rome"
+budget = {budget}
+deadline_minutes = 20
+gate_margin = {margin}
+{extra}
+"""
+    p = tmp_path / cfg
+    p.write_text(text)
+    return p

@@ -25,7 +25,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import pytest
-from conftest import site_text
+from conftest import nightly_site
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.store import APPLICATION_ID, Store, night_lock
@@ -35,27 +35,12 @@ SERIAL = ('executor = "processes"', 'executor = "serial"')
 
 def make_site(tmp_path: Path, budget: int = 4, margin: float = 0.01, name: str = "demo",
               store: Path | None = None, executor: str = "serial", cfg: str = "site.toml") -> Path:
-    rep = [("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5")]
+    rep = []
     if executor == "serial":
         rep.append(SERIAL)
     if name != "demo":
         rep.append(('name = "demo"', f'name = "{name}"'))
-    text = site_text(*rep).split("\n[nightly]", 1)[0]
-    text += f"""
-[nightly]
-store = "{store or tmp_path / 'store.sqlite'}"
-outbox = "{tmp_path}/outbox"
-workdir = "{tmp_path}/work"
-log = "{tmp_path}/nightly.log"
-schedule = "0 2 * * *"
-timezone = "Europe/Rome"
-budget = {budget}
-deadline_minutes = 20
-gate_margin = {margin}
-"""
-    p = tmp_path / cfg
-    p.write_text(text)
-    return p
+    return nightly_site(tmp_path, *rep, budget=budget, margin=margin, store=store, cfg=cfg)
 
 
 def cli(*args, fault: str | None = None, env_extra: dict | None = None, timeout=600, **kw):

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import site_text
+from conftest import nightly_site
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.nightly import run_night
@@ -22,24 +22,7 @@ from wdn_control.ops.store import Store, night_lock
 
 
 def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str = "") -> Path:
-    text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"))
-    text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
-    text += f"""
-[nightly]
-store = "{tmp_path}/store.sqlite"
-outbox = "{tmp_path}/outbox"
-workdir = "{tmp_path}/work"
-log = "{tmp_path}/nightly.log"
-schedule = "0 2 * * *"
-timezone = "Europe/Rome"
-budget = {budget}
-deadline_minutes = 20
-gate_margin = {margin}
-{extra}
-"""
-    p = tmp_path / "site.toml"
-    p.write_text(text)
-    return p
+    return nightly_site(tmp_path, budget=budget, margin=margin, extra=extra)
 
 
 def cli(*args, timeout=600, **kw):
