@@ -223,9 +223,8 @@ class ConstrainedSMBO(_AskTell):
         return np.array([r[0] for r in rows], float), np.array([r[1] for r in rows], float)
 
     def ask(self) -> Proposal:
-        n = len(self.history.trials)
-        if n < len(self.initial):
-            return Proposal(self.initial[n], "initial")
+        if (p := self._design_point()) is not None:
+            return p
         rng = self._rng()
         X, y, feas = self.history.arrays()
         seen = _Seen(X)

@@ -89,6 +89,11 @@ class _AskTell:
     def ask(self) -> Proposal:  # pragma: no cover - each optimizer has its own
         raise NotImplementedError
 
+    def _design_point(self) -> Proposal | None:
+        """The next point of the initial design, while it lasts."""
+        n = len(self.history.trials)
+        return Proposal(self.initial[n], "initial") if n < len(self.initial) else None
+
     def _model_settings(self, acquisition: "str | Acquisition", n_trees: int,
                         lcb_beta: float | None, aei_noise: float, focus: FocusSearch) -> None:
         """The settings every model-based optimizer shares (an acquisition given by name
@@ -131,9 +136,8 @@ class RandomSearch(_AskTell):
     name = "random"
 
     def ask(self) -> Proposal:
-        n = len(self.history.trials)
-        if n < len(self.initial):
-            return Proposal(self.initial[n], "initial")
+        if (p := self._design_point()) is not None:
+            return p
         return Proposal(self.space.uniform(1, self._rng())[0], "random")
 
 
@@ -162,9 +166,8 @@ class SMBO(_AskTell):
         self.region = FeasibleRegion(space.space.lower_bounds, space.space.upper_bounds)
 
     def ask(self) -> Proposal:
-        n = len(self.history.trials)
-        if n < len(self.initial):
-            return Proposal(self.initial[n], "initial")
+        if (p := self._design_point()) is not None:
+            return p
         rng = self._rng()
         X, y, feas = self.history.arrays()
         self.region.fit(X, feas)
