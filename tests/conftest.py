@@ -48,7 +48,9 @@ def chromium() -> str:
 def pytest_terminal_summary(terminalreporter) -> None:
     """Say it at the end, even under -q: the browser tests were skipped, and why."""
     if _browser_skips:
-        terminalreporter.write_line(f"browser tests skipped ({len(_browser_skips)} test(s) "
+        # the fixture is asked once per session; count the tests it skipped
+        n = sum("no Chromium" in str(r.longrepr) for r in terminalreporter.stats.get("skipped", []))
+        terminalreporter.write_line(f"browser tests skipped ({n} test(s) "
                                     f"needing Chromium): {_browser_skips[0]}", yellow=True)
 
 
