@@ -62,7 +62,7 @@ def test_evaluate_thresholds_csv(tmp_path):
     assert {t["pump"] for t in d["thresholds"]} == {"10", "335"}
     assert epanet_energy_report(out).total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3)
     # the INP holds the reference (first) scenario's demand; the cost is the robust mean
-    assert d["per_scenario"][0]["cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
+    assert d["per_scenario"][0]["energy_cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
     w = [s["weight"] for s in d["per_scenario"]]
     c = [s["cost"] for s in d["per_scenario"]]
     assert len(w) == 7 and d["cost"] == pytest.approx(sum(a * b for a, b in zip(w, c)) / sum(w), rel=1e-6)

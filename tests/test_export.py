@@ -46,7 +46,10 @@ def check_run_folder(site, out):
     assert rep.version.startswith("2.3")
     assert rep.total_cost == pytest.approx(run["best"]["exported_inp_cost"], rel=1e-3)
     # the INP holds the first scenario's demand
-    assert run["best"]["exported_inp_cost"] == pytest.approx(run["best"]["per_scenario"][0]["cost"], rel=1e-6)
+    day = run["best"]["per_scenario"][0]
+    assert run["best"]["exported_inp_cost"] == pytest.approx(day["energy_cost"], rel=1e-6)
+    # the figure every comparison uses is the energy cost plus the stored water's value
+    assert day["cost"] == pytest.approx(day["energy_cost"] + day["storage_value"], abs=1e-5)
     text = (out / "rules.inp").read_text()
     assert "ENERGY     YES" in text and "GLOBAL PATTERN         WDN_TARIFF" in text
     assert (out / "rules.txt").read_text().split("\n", 1)[1].strip() in text

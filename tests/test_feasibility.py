@@ -88,6 +88,19 @@ def test_tank_end_floor_has_slack_below_todays_end():
     assert checks(day(tanks=[tank(1.0, 0.83, 0.8, lo_lim=0.1)]), lim) == ["tank_end_level"]
 
 
+def test_tank_end_reference_today_holds_tanks_to_todays_end():
+    # today's control ends the tank 0.5 m above its start: "start" lets the rules end at
+    # the start (less the tolerance), "today" holds them to today's end
+    today = day(tanks=[tank(1.0, 1.5, 0.9, lo_lim=0.1)])
+    by_start = feasibility.calibrate(today, J, Feasibility(tank_end_tolerance_m=0.1))
+    by_today = feasibility.calibrate(today, J, Feasibility(tank_end_tolerance_m=0.1, tank_end_reference="today"))
+    assert by_start.tank_end_floor_m["T1"] == pytest.approx(0.9)
+    assert by_today.tank_end_floor_m["T1"] == pytest.approx(1.4)
+    ends_at_start = day(tanks=[tank(1.0, 1.0, 0.9, lo_lim=0.1)])
+    assert checks(ends_at_start, by_start) == []
+    assert checks(ends_at_start, by_today) == ["tank_end_level"]
+
+
 def test_per_tank_limits():
     s = Feasibility(tank_min_margin_m=0.5, tank_end_tolerance_m=0.1,
                     tanks=(TankLimits("T2", min_margin_m=0.0, end_tolerance_m=2.0),))

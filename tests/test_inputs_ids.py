@@ -67,7 +67,7 @@ def test_distinct_rules_and_exported_inp_costs_what_was_scored(tmp_path, a, b):
             assert f"PUMP {a} STATUS" in text and f"PUMP {b} STATUS" in text
             rep = parse_energy_report(run_file(text))
             assert rep.version.startswith("2.3")
-            assert rep.total_cost == pytest.approx(res.cost, rel=1e-3), (x, res.reasons)
+            assert rep.total_cost == pytest.approx(res.energy_cost, rel=1e-3), (x, res.reasons)
             per_pump = {p.pump: p.cost for p in res.per_scenario[0].run.pumps}
             for pid in (a, b):
                 assert rep.pump_cost[pid] == pytest.approx(per_pump[pid], rel=1e-3, abs=0.01)

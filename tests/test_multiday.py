@@ -15,6 +15,7 @@ from wdn_control.model.problem import ThresholdSpace
 from wdn_control.ops.gate import gate
 from wdn_control.ops.jobs import site_scenarios
 from wdn_control.records.run import RunRecord
+from wdn_control.report.economics import decision
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.multiday import (
     clock_controls,
@@ -57,8 +58,8 @@ def test_week_matches_epanet_and_its_first_day(week, demo_site, demo_report):
     assert check.days == 7 and check.baseline.completed and check.best.completed
     assert check.baseline.converted_controls == 14  # Net3's pump 10 schedule, AT TIME
     # day 1 is the one-day evaluation of the first scenario (same start levels, same demand)
-    assert check.baseline.daily_cost[0] == pytest.approx(run["baseline"]["per_scenario"][0]["cost"], rel=1e-6)
-    assert check.best.daily_cost[0] == pytest.approx(run["best"]["per_scenario"][0]["cost"], rel=1e-6)
+    assert check.baseline.daily_cost[0] == pytest.approx(run["baseline"]["per_scenario"][0]["energy_cost"], rel=1e-6)
+    assert check.best.daily_cost[0] == pytest.approx(run["best"]["per_scenario"][0]["energy_cost"], rel=1e-6)
     ends = {t["tank"]: t["end_m"] for t in run["best"]["per_scenario"][0]["tanks"]}
     for tank, levels in check.best.day_levels_m.items():
         assert levels[1] == pytest.approx(ends[tank], abs=2e-3)  # the day's end is the next day's start
@@ -79,7 +80,11 @@ def test_demo_record_has_the_multiday_entry(demo_report):
     md = run["multiday"]
     assert md["days"] == 7 and set(md["drift_m_per_day"]) == {"1", "2", "3"}
     assert md["baseline_mean_cost"] > 0 and md["best_mean_cost"] > 0
-    assert np.mean(md["best_daily_cost"]) == pytest.approx(md["best_mean_cost"], rel=1e-4)
+    # storage-fair: the energy of the days plus the week's stored water, per day
+    assert (np.mean(md["best_daily_cost"]) + md["best_storage_value"] / 7
+            == pytest.approx(md["best_mean_cost"], rel=1e-4))
+    assert (np.mean(md["baseline_daily_cost"]) + md["baseline_storage_value"] / 7
+            == pytest.approx(md["baseline_mean_cost"], rel=1e-4))
 
 
 def test_gate_refuses_tanks_that_drift_down(demo_report):
@@ -104,3 +109,17 @@ def test_gate_refuses_tanks_that_drift_down(demo_report):
     assert gate(unsafe, 0.0, max_drift=0.1).passed
     assert not gate(replace(down, baseline=unsafe.baseline), 0.0, max_drift=0.1).passed  # drift still refuses
 
+
+
+def test_report_decision_uses_the_sites_drift_limit(demo_report):
+    """The report's verdict reads the drift limit the run was held to ([nightly]
+    max_drift_m_per_day, kept in run.json's limits), not the gate's default."""
+    _, run = demo_report
+    rec = RunRecord.from_json(run)
+    md = {**rec.multiday, "drift_m_per_day": {"1": 0.0, "2": -0.15, "3": 0.0},
+          "baseline_drift_m_per_day": {"1": 0.0, "2": 0.0, "3": 0.0},
+          "best_mean_cost": 1.0, "baseline_mean_cost": 2.0}
+    strict = replace(rec, multiday=md, gate=None, limits={**rec.limits, "max_drift_m_per_day": 0.1})
+    loose = replace(strict, limits={**rec.limits, "max_drift_m_per_day": 0.2})
+    assert not decision(strict).deploy and "tank 2 -0.150 m/day" in decision(strict).why
+    assert decision(loose).deploy

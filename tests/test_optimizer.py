@@ -216,7 +216,7 @@ def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
     # independently: EPANET 2.3's report on the exported INP, and a fresh evaluator on the
     # thresholds read back from the SCADA export
     ref = run["best"]["per_scenario"][0]
-    assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(ref["cost"], rel=1e-3)
+    assert epanet_energy_report(out / "rules.inp").total_cost == pytest.approx(ref["energy_cost"], rel=1e-3)
     from wdn_control.ops.jobs import make_evaluator
     with make_evaluator(demo_site) as ev:
         x = read_thresholds_csv(out / "scada.csv", ev.space)

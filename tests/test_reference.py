@@ -33,9 +33,9 @@ def _check(site, ev, x, tmp_path, base_day):
     inp = write_atomic(tmp_path / "cand.inp", ev.inp_text(np.array(x)).text)
     report = epanet_energy_report(inp)
     assert report.version.startswith("2.3")
-    assert report.total_cost == pytest.approx(res.cost, rel=1e-3)
+    assert report.total_cost == pytest.approx(res.energy_cost, rel=1e-3)
     # the file opened on its own gives the in-memory cost (solver start differs only)
-    assert inp_cost(site, ev.inp_text(np.array(x))) == pytest.approx(res.cost, rel=1e-6)
+    assert inp_cost(site, ev.inp_text(np.array(x))) == pytest.approx(res.energy_cost, rel=1e-6)
     cand = wntr_day(inp)
     assert wntr_feasible(cand, base_day, site.cfg.feasibility) == res.feasible, res.reasons
     return res
@@ -51,7 +51,7 @@ def test_baseline_matches_epanet_report(demo_site, demo_eval, tmp_path):
     base = demo_eval.baseline()
     inp = write_atomic(tmp_path / "base.inp", demo_eval.inp_text(None).text)
     report = epanet_energy_report(inp)
-    assert report.total_cost == pytest.approx(base.cost, rel=1e-3)
+    assert report.total_cost == pytest.approx(base.energy_cost, rel=1e-3)
     for p in base.per_scenario[0].run.pumps:
         assert report.pump_cost[p.pump] == pytest.approx(p.cost, abs=0.006)
     assert base.feasible
@@ -96,8 +96,8 @@ def test_demand_charge_against_epanet(demo_site, tmp_path):
         assert peak_kw > 0
         assert rep.demand_charge / dc**2 == pytest.approx(peak_kw, abs=0.01)
         assert rep.total_cost - rep.demand_charge == pytest.approx(run.energy_cost, abs=0.02)
-        assert res.cost == pytest.approx(run.energy_cost + dc * peak_kw)
-        assert inp_cost(Site(cfg, demo_site.info), ev.inp_text(x)) == pytest.approx(res.cost)
+        assert res.energy_cost == pytest.approx(run.energy_cost + dc * peak_kw)
+        assert inp_cost(Site(cfg, demo_site.info), ev.inp_text(x)) == pytest.approx(res.energy_cost)
 
 
 NET6_SEEDS = [5, 11, 23]
@@ -117,7 +117,7 @@ def test_net6_cost_and_verdict(net6_site, net6_eval, net6_base_day, tmp_path):
           for s in NET6_SEEDS]
     base = net6_eval.baseline()
     inp = write_atomic(tmp_path / "b.inp", net6_eval.inp_text(None).text)
-    assert epanet_energy_report(inp).total_cost == pytest.approx(base.cost, rel=1e-3)
+    assert epanet_energy_report(inp).total_cost == pytest.approx(base.energy_cost, rel=1e-3)
     verdicts = []
     for x in xs:
         res = net6_eval.evaluate(x)

@@ -90,6 +90,14 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
                      f"{_fmt(run['multiday']['best_mean_cost'])} EUR"]
     assert len(md) == 1 + run["multiday"]["days"] + len(run["multiday"]["drift_m_per_day"])
     assert f"<h3>Tank levels over {run['multiday']['days']} consecutive days" in dom
+    # the costs are storage-fair, and the page says so with the energy bills beside them
+    st = _table_rows(dom, "storage")
+    assert [r[0] for r in st] == ["1", "2", "3", "all tanks"]
+    assert st[-1][4:6] == [f"{run['baseline']['storage_value']:+,.2f}", f"{run['best']['storage_value']:+,.2f}"]
+    assert (f"{_fmt(run['baseline']['energy_cost'])} → {_fmt(run['best']['energy_cost'])}"
+            in _text(dom.split('id="storage-fair"', 1)[1].split("</p>", 1)[0]))
+    assert run["baseline"]["cost"] == pytest.approx(run["baseline"]["energy_cost"] + run["baseline"]["storage_value"],
+                                                    abs=1e-4)
     # synthetic demand flagged; every chart has a text alternative and a summary
     assert 'id="synthetic"' in dom
     n = dom.count('class="chart"')

@@ -68,7 +68,7 @@ def test_tank_level_rules_switch_where_the_evaluator_says(demo_site, tmp_path):
     # switched by the level (04:37 off above 6.1 m, 22:21 on below 5.0 m), not the clock
     assert len(got) >= 2 and not {t for t, _ in got} & {6 * 3600, 23 * 3600}, got
     assert switches_from_trace(tr, "335") == got
-    assert epanet_energy_report(inp).total_cost == pytest.approx(res.cost, rel=1e-3)
+    assert epanet_energy_report(inp).total_cost == pytest.approx(res.energy_cost, rel=1e-3)
     # the sensor's trace is the tank's level (head - elevation, m), as WNTR computes it
     level = wntr_day(inp)["levels"]["1"]
     k = tr.sensor_ids.index("1")
@@ -166,4 +166,4 @@ def test_pump_closed_in_the_inp_opened_at_00_00_runs(demo_site, tmp_path):
         inp = write_atomic(tmp_path / "p10.inp", ev.inp_text(x).text)
     tr = res.per_scenario[0].run.trace
     assert tr.pump_kw[0, tr.pump_ids.index("10")] > 10.0  # kW: really pumping
-    assert epanet_energy_report(inp).total_cost == pytest.approx(res.cost, rel=1e-3)
+    assert epanet_energy_report(inp).total_cost == pytest.approx(res.energy_cost, rel=1e-3)

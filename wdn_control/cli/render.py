@@ -30,6 +30,10 @@ def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
     verdict = Text("feasible", "green") if res.feasible else Text("infeasible", "red")
     con.print(Text.assemble((res.label, "bold"), f": {res.cost:.2f} {currency}/day ({res.objective} over "
                             f"{len(res.per_scenario)} scenario(s)), {res.energy_kwh:.1f} kWh/day, ", verdict))
+    if res.completed and res.cost != res.energy_cost:
+        con.print(f"  storage-fair: energy {res.energy_cost:.2f} {currency}/day "
+                  f"{res.cost - res.energy_cost:+.2f} for the water the tanks end the day short of "
+                  "their start (negative: stored water)")
     for s in res.per_scenario:
         r = s.run
         if not r.completed:
@@ -49,6 +53,8 @@ def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
             t.add_row(k.tank, f"{k.start_m:.2f}", f"{k.end_m:.2f}", f"{k.min_m:.2f}", f"{k.max_m:.2f}",
                       f"{k.min_limit_m:.2f}-{k.max_limit_m:.2f}")
         con.print(t)
+        for tank, dv, value in (s.storage.changes(r) if s.storage is not None else ()):
+            con.print(f"  tank {tank}: {dv:+.1f} m³ over the day, valued {value:+.2f} {currency}")
         con.print(f"  lowest pressure at a demand junction: {r.min_pressure_m:.2f} m at "
                   f"{r.min_pressure_node}, {hhmm(r.min_pressure_time_s)}; demand charge "
                   f"{r.demand_cost:.2f} {currency}; {r.n_steps} hydraulic steps")
@@ -112,6 +118,13 @@ class OptimizeProgress:
                              share=f"{100 * self.feasible / self.n:.0f}%")
 
 
+def _split(r: Any) -> str:
+    """`` (energy X, stored water +Y)`` when the cost holds a storage value."""
+    if r.energy_cost is None or not r.storage_value:
+        return ""
+    return f" (energy {r.energy_cost:.2f}, stored water {r.storage_value:+.2f})"
+
+
 def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     """Summary after ``optimize``."""
     run = outcome.run
@@ -119,7 +132,7 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     con.print(f"run folder: {folder}  ({run.evaluations} evaluations, "
               f"{run.feasible_evaluations} feasible; stopped: {outcome.stopped}"
               + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
-    con.print(f"current control: {run.baseline.cost:.2f} {cur}/day")
+    con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
     con.print(f"report: {folder / 'report.html'}")
     if run.best is None or run.savings is None:
         con.print(Text.assemble(("no feasible thresholds found", "red"), ": nothing exported"))
@@ -129,7 +142,7 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
         con.print(Text.assemble(("not improved", "yellow"), f": {run.improved_reason}; keep the current "
                                 "control: no rules exported"))
         return
-    con.print(f"optimised: {run.best.cost:.2f} {cur}/day; saving {sv.per_day:.2f} "
+    con.print(f"optimised: {run.best.cost:.2f} {cur}/day{_split(run.best)}; saving {sv.per_day:.2f} "
               f"{cur}/day ({sv.percent:.1f} %), {sv.per_year:.0f} {cur}/year")
     t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)
     for c in ("pump", "period", "sensor", "window", "ON below", "OFF above"):

@@ -116,6 +116,10 @@ class Feasibility:
     # (same code) does not count against a candidate
     warning_window_minutes: float = 60.0
     tanks: tuple[TankLimits, ...] = ()
+    # "start": a tank ends no lower than min(start, today's end) - tolerance (the stored
+    # water's value settles the rest, [storage]); "today": no lower than today's control
+    # ends it, less the tolerance
+    tank_end_reference: str = "start"
 
     def tank_margin_m(self, tank: str) -> float:
         """Margin above a tank's minimum level (m)."""
@@ -127,6 +131,34 @@ class Feasibility:
         t = next((x for x in self.tanks if x.tank == tank), None)
         return (self.tank_end_tolerance_m if t is None or t.end_tolerance_m is None
                 else t.end_tolerance_m)
+
+
+@dataclass(frozen=True)
+class TankStorage:
+    """How one tank's stored water is priced (``[storage.tanks.ID]``); None: found."""
+
+    tank: str
+    pumps: tuple[str, ...] | None = None  # the pumps that fill it
+    value_per_m3: float | None = None  # a fixed price of a stored m³, currency/m³
+
+
+@dataclass(frozen=True)
+class StorageSettings:
+    """The storage-fair cost (``[storage]``, simulation/storage.py).
+
+    With ``value = true`` every cost compared (candidate, today's control, the gate) is
+    the energy cost plus the value of the water the tanks end the day short of their
+    start: volume × the kWh per m³ that the tank's filling pumps achieve under today's
+    control that day × the cheapest price they can run at (``price_per_kwh``; default
+    the tariff's lowest).
+    """
+
+    value: bool = True
+    price_per_kwh: float | None = None
+    tanks: tuple[TankStorage, ...] = ()
+
+    def tank(self, tank: str) -> TankStorage:
+        return next((t for t in self.tanks if t.tank == tank), TankStorage(tank))
 
 
 @dataclass(frozen=True)
@@ -248,6 +280,7 @@ class SiteConfig:
     demand: DemandSettings | None = None
     nightly: NightlySettings | None = None
     execution: ExecutionSettings = field(default_factory=ExecutionSettings)
+    storage: StorageSettings = field(default_factory=StorageSettings)
 
 
 # --- parsing helpers ----------------------------------------------------------------
@@ -461,7 +494,7 @@ def _check_periods(r: _Reader, periods: list[Period]) -> None:
 def _feasibility(r: _Reader) -> Feasibility:
     r.check_keys({"service_pressure_m", "calibrate", "pressure_allowance_m",
                   "tank_end_tolerance_m", "tank_min_margin_m", "max_starts_per_day",
-                  "warning_window_minutes", "tanks"})
+                  "warning_window_minutes", "tanks", "tank_end_reference"})
     tr = r.sub("tanks")
     tanks = []
     for tid in tr.table:
@@ -480,7 +513,26 @@ def _feasibility(r: _Reader) -> Feasibility:
         max_starts_per_day=r.integer("max_starts_per_day", None, lo=1),
         warning_window_minutes=r.number("warning_window_minutes", 60.0, lo=0.0),
         tanks=tuple(tanks),
+        tank_end_reference=r.choice("tank_end_reference", ("start", "today"), "start"),
     )
+
+
+def _storage(r: _Reader) -> StorageSettings:
+    r.check_keys({"value", "price_per_kwh", "tanks"})
+    tr = r.sub("tanks")
+    tanks = []
+    for tid in tr.table:
+        t = tr.sub(tid)
+        if not t.table:
+            raise tr.fail(tid, "expected a table {pumps, value_per_m3}")
+        t.check_keys({"pumps", "value_per_m3"})
+        pumps = t.get("pumps", list, None, what="a list of pump ids")
+        if pumps is not None and (not pumps or not all(isinstance(x, str) for x in pumps)):
+            raise t.fail("pumps", f"expected a non-empty list of pump ids (strings), got {pumps!r}")
+        tanks.append(TankStorage(tid, tuple(pumps) if pumps is not None else None,
+                                 t.number("value_per_m3", None, lo=0.0)))
+    return StorageSettings(r.get("value", bool, True), r.number("price_per_kwh", None, lo=0.0),
+                           tuple(tanks))
 
 
 def _optimizer(r: _Reader) -> OptimizerSettings:
@@ -652,7 +704,7 @@ def _check_sections(path: Path, data: dict[str, Any]) -> None:
 
 
 SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly",
-            "execution"}
+            "execution", "storage"}
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -718,6 +770,7 @@ def load_config(path: str | Path) -> SiteConfig:
     demand = _demand(root.sub("demand"), path.parent)
     nightly = _nightly(root.sub("nightly"), path.parent)
     execution = _execution(root.sub("execution"))
+    storage = _storage(root.sub("storage"))
     digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest, demand, nightly, execution)
+                      opt, export, digest, demand, nightly, execution, storage)

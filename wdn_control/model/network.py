@@ -230,6 +230,17 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
             raise ConfigError(cfg.path, f"feasibility.tanks.{t.tank}",
                               f"unknown tank {t.tank!r} in {info.path.name}; tanks are: "
                               f"{', '.join(sorted(tanks)) or 'none'}")
+    pump_ids = {p.id for p in info.pumps}
+    for t in cfg.storage.tanks:
+        if t.tank not in tanks:
+            raise ConfigError(cfg.path, f"storage.tanks.{t.tank}",
+                              f"unknown tank {t.tank!r} in {info.path.name}; tanks are: "
+                              f"{', '.join(sorted(tanks)) or 'none'}")
+        for pid in t.pumps or ():
+            if pid not in pump_ids:
+                raise ConfigError(cfg.path, f"storage.tanks.{t.tank}.pumps",
+                                  f"unknown pump {pid!r} in {info.path.name}; pumps are: "
+                                  f"{', '.join(sorted(pump_ids))}")
     if cfg.demand is not None:
         for i, c in enumerate(cfg.demand.columns):
             for pid in c.patterns:

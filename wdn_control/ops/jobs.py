@@ -58,7 +58,7 @@ from wdn_control.scenarios.history import read_site_history
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.delivery import delivered_m3
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.simulation.multiday import multiday_check
+from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, multiday_check
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
 
@@ -217,6 +217,10 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
     stop : once set, the loop stops after the batch in flight.
     """
     o = plan.optimizer
+    # the multi-day check's drift limit: the site's nightly gate's, so that "improved" and
+    # the nightly verdict agree
+    max_drift = (site.cfg.nightly.max_drift_m_per_day if site.cfg.nightly is not None
+                 else MAX_DRIFT_M_PER_DAY)
     with make_evaluator(site, plan.before) as ev:
         # the current control calibrates the limits; its trace is needed only when it is
         # also the baseline of the run
@@ -247,7 +251,8 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             best = result_record(res, ev.space, exported_inp_cost=exported)
             # the rules and the baseline over consecutive days, tanks carried over
             multiday = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, x,
-                                      plan.baseline_x, base.label, inp_text=ev.inp_text).to_json()
+                                      plan.baseline_x, base.label, inp_text=ev.inp_text,
+                                      storage=ev.storage(ev.scenarios[0])).to_json()
         run = RunRecord(
             network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
             software=software(), mode=o.mode, acquisition=o.acquisition, seed=o.seed,
@@ -264,14 +269,14 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size()},
             coordinates=ev.space.names,
-            night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps),
+            night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps, max_drift),
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
             delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
             synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic),
             multiday=multiday)
         # never worse than today: rules count as optimised only when they beat the baseline
         # on the same scenarios, as the nightly gate (with no margin) would have it
-        g = gate(run, 0.0)
+        g = gate(run, 0.0, max_drift=max_drift)
         run = replace(run, improved=g.passed, improved_reason=g.reason.split(": ", 1)[-1])
     return OptimizeOutcome(run, loop.stopped, loop.resumed)
 

@@ -60,7 +60,7 @@ class ResultRecord:
     """``baseline`` or ``best``: cost (currency/day), verdict, and the days' detail."""
 
     label: str
-    cost: float | None
+    cost: float | None  # the storage-fair cost: energy_cost + storage_value
     feasible: bool
     energy_kwh: float | None
     objective: str
@@ -68,6 +68,8 @@ class ResultRecord:
     thresholds: tuple[ThresholdRecord, ...] = ()
     exported_inp_cost: float | None = None
     trace: Mapping[str, Any] | None = None
+    energy_cost: float | None = None  # what EPANET's energy report says (objective over days)
+    storage_value: float | None = None  # the stored water's signed value (simulation/storage.py)
 
     def named_thresholds(self) -> dict[str, float]:
         """Thresholds by coordinate name (``pump/period/on_below``), m."""
@@ -238,7 +240,8 @@ class RunRecord:
 def result_json(r: ResultRecord | None) -> dict[str, Any] | None:
     if r is None:
         return None
-    d: dict[str, Any] = {"label": r.label, "cost": r.cost, "feasible": r.feasible,
+    d: dict[str, Any] = {"label": r.label, "cost": r.cost, "energy_cost": r.energy_cost,
+                         "storage_value": r.storage_value, "feasible": r.feasible,
                          "energy_kwh": r.energy_kwh, "objective": r.objective,
                          "per_scenario": [dict(s) for s in r.per_scenario]}
     if r.thresholds:
@@ -258,7 +261,8 @@ def _result_of(d: Mapping[str, Any] | None) -> ResultRecord | None:
         objective=str(d.get("objective", "mean")),
         per_scenario=tuple(d.get("per_scenario") or ()),
         thresholds=tuple(ThresholdRecord(**t) for t in d.get("thresholds") or ()),
-        exported_inp_cost=d.get("exported_inp_cost"), trace=d.get("trace"))
+        exported_inp_cost=d.get("exported_inp_cost"), trace=d.get("trace"),
+        energy_cost=d.get("energy_cost", d.get("cost")), storage_value=d.get("storage_value", 0.0))
 
 
 # -- building a record from results ---------------------------------------------------------
@@ -303,18 +307,22 @@ def result_record(res: EvaluationResult, space: ThresholdSpace,
         objective=d["objective"], per_scenario=tuple(d["per_scenario"]),
         thresholds=thresholds_of(space, res.x) if res.x is not None else (),
         exported_inp_cost=exported_inp_cost,
-        trace=trace_dict(res.per_scenario[0].run.trace))
+        trace=trace_dict(res.per_scenario[0].run.trace),
+        energy_cost=d["energy_cost"], storage_value=d["storage_value"])
 
 
-def limits_of(feas: Any, pumps: Iterable[Any] = ()) -> dict[str, Any]:
-    """What "safe" means, from the site's ``[feasibility]`` table (m, starts per day), and
-    each controlled pump's switching band (``[[pumps]] min_band_m``, m)."""
+def limits_of(feas: Any, pumps: Iterable[Any] = (), max_drift: float | None = None) -> dict[str, Any]:
+    """What "safe" means, from the site's ``[feasibility]`` table (m, starts per day),
+    each controlled pump's switching band (``[[pumps]] min_band_m``, m) and the multi-day
+    check's drift limit (``[nightly] max_drift_m_per_day``, m/day; None: the default)."""
     return {"service_pressure_m": feas.service_pressure_m, "calibrate": feas.calibrate,
             "pressure_allowance_m": feas.pressure_allowance_m,
             "tank_end_tolerance_m": feas.tank_end_tolerance_m,
             "tank_min_margin_m": feas.tank_min_margin_m,
             "max_starts_per_day": feas.max_starts_per_day,
-            "min_band_m": {p.pump: float(getattr(p, "min_band_m", 0.0)) for p in pumps}}
+            "tank_end_reference": getattr(feas, "tank_end_reference", "start"),
+            "min_band_m": {p.pump: float(getattr(p, "min_band_m", 0.0)) for p in pumps},
+            **({"max_drift_m_per_day": max_drift} if max_drift is not None else {})}
 
 
 def tariff_of(tariff: Any, start_clock_s: int = 0) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.records.run import ResultRecord, RunRecord
-from wdn_control.simulation.multiday import drift_refusal
+from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, drift_refusal
 
 DAY_S = 86_400
 
@@ -58,7 +58,7 @@ class Decision:
 def decision(run: RunRecord) -> Decision:
     """Deploy when the safety gate passed (a nightly run) or, for a run without a gate, when
     the best rules are safe on every scenario, cheaper than the baseline, and pass the
-    multi-day check with the gate's default drift limit."""
+    multi-day check with the site's drift limit (``run.limits``, else the gate's default)."""
     base, best, gate = run.baseline, run.best, run.gate
     cfg = run.config_path.rsplit("/", 1)[-1] or "site.toml"
     if gate is not None:
@@ -68,7 +68,8 @@ def decision(run: RunRecord) -> Decision:
         ok, why = False, "no candidate was safe on every demand scenario"
     elif base.cost is not None and best.cost is not None and best.cost >= base.cost:
         ok, why = False, "the best safe candidate is not cheaper than the " + base.label
-    elif (refusal := drift_refusal(run.multiday, currency=run.currency, check_cost=base.feasible)) is not None:
+    elif (refusal := drift_refusal(run.multiday, (run.limits or {}).get("max_drift_m_per_day", MAX_DRIFT_M_PER_DAY),
+                                   currency=run.currency, check_cost=base.feasible)) is not None:
         ok, why = False, refusal
     else:
         ok = best is not None and best.feasible
@@ -196,6 +197,38 @@ def weighted(values: Sequence[float | None], weights: Sequence[float]) -> float 
     return sum(v * w for v, w in pairs) / sw if sw else float(np.mean([v for v, _ in pairs]))
 
 
+@dataclass(frozen=True)
+class TankStorage:
+    """One tank's stored water over the day, weighted over the scenarios: the volume it
+    ends above its start (m³), the price of a m³ (currency/m³) and the signed value
+    (currency; > 0 adds to the cost)."""
+
+    tank: str
+    volume_change_m3: float | None
+    value_per_m3: float | None
+    value: float | None
+    pumps: tuple[str, ...]
+    how: str
+
+
+def storage_by_tank(result: ResultRecord) -> tuple[TankStorage, ...]:
+    """Per tank, the weighted mean of the scenarios' ``storage`` entries of ``run.json``."""
+    ws = [float(s["weight"]) for s in result.per_scenario]
+    tanks: dict[str, list[tuple[Mapping[str, Any], float]]] = {}
+    for s, w in zip(result.per_scenario, ws):
+        for t in s.get("storage") or ():
+            tanks.setdefault(t["tank"], []).append((t, w))
+    out = []
+    for tank, rows in tanks.items():
+        w = [x[1] for x in rows]
+        first = rows[0][0]
+        out.append(TankStorage(tank, weighted([r["volume_change_m3"] for r, _ in rows], w),
+                               weighted([r["value_per_m3"] for r, _ in rows], w),
+                               weighted([r["value"] for r, _ in rows], w),
+                               tuple(first.get("pumps") or ()), str(first.get("how", ""))))
+    return tuple(out)
+
+
 def kwh_per_m3(run: RunRecord, result: ResultRecord) -> float | None:
     """Pump energy per m³ delivered, weighted over the scenarios (kWh/m³)."""
     vals, ws = [], []
@@ -255,4 +288,5 @@ def tightest(result: ResultRecord) -> Tightest:
 
 __all__ = ["PALETTE", "Decision", "decision", "SavingRange", "saving_range", "Period", "periods",
            "PeriodUse", "period_breakdown", "kwh_per_m3", "co2_avoided_kg", "contrast_ratio",
-           "Tightest", "tightest", "weighted"]
+           "Tightest", "tightest", "weighted",
+           "TankStorage", "storage_by_tank"]

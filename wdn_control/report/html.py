@@ -52,6 +52,7 @@ from wdn_control.report.economics import (
     kwh_per_m3,
     period_breakdown,
     saving_range,
+    storage_by_tank,
     tightest,
 )
 
@@ -436,6 +437,35 @@ def _cards(run: RunRecord) -> str:
         f"{f'<div class=r>{r}</div>' if r else ''}</div>" for k, v, c, r in cards) + "</div>"
 
 
+def _storage(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
+    """The stored water behind the storage-fair costs: per tank, what each control leaves
+    in it at the end of the day and what that is worth."""
+    tb, to = storage_by_tank(base), {t.tank: t for t in storage_by_tank(best)}
+    if not tb or base.energy_cost is None or best.energy_cost is None:
+        return ""
+    cur = run.currency
+    rows = []
+    for b in tb:
+        o = to.get(b.tank)
+        rows.append([b.tank, _signed(b.volume_change_m3, 0), _signed(o.volume_change_m3 if o else None, 0),
+                     _fmt(b.value_per_m3, 4), _signed(b.value), _signed(o.value if o else None),
+                     ", ".join(b.pumps) or "-"])
+    rows.append(["all tanks", "", "", "", _signed(base.storage_value), _signed(best.storage_value), ""])
+    raw = base.energy_cost - best.energy_cost
+    return (f"<h2>Stored water: the costs are storage-fair</h2><p id='storage-fair'>Every cost above is the "
+            f"energy bill plus the value of the water the tanks end the day short of their start (a m³ is "
+            f"priced at what its filling pumps spend on it today, at the cheapest tariff price; water "
+            f"added is a credit). Energy bills alone: <span id='energy-current'>{_fmt(base.energy_cost)}</span>"
+            f" → <span id='energy-optimised'>{_fmt(best.energy_cost)}</span> {cur}/day (saving "
+            f"{_fmt(raw)}); the stored water changes the saving by {_signed(base.storage_value - best.storage_value if best.storage_value is not None and base.storage_value is not None else None)}"
+            f" {cur}/day.</p>" + _table(
+                ["tank", f"m³ at day's end vs start, {base.label}", "m³, optimised", f"{cur} per m³",
+                 f"value {cur}, {base.label}", f"value {cur}, optimised", "filling pumps"], rows, "storage",
+                "Per tank, weighted over the scenarios: the volume each control leaves in it at the end "
+                "of the day against its start, and its value (positive: still to be pumped, added to "
+                "the cost)."))
+
+
 def _limits(run: RunRecord, best: ResultRecord) -> str:
     """What "safe" means, each limit beside the closest the new rules came on any scenario."""
     lim, tb, tt = run.limits, tightest(run.baseline), tightest(best)
@@ -558,6 +588,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
                          f"{html.escape(run.improved_reason)}. Keep the {html.escape(base.label)}; no "
                          f"rules were exported. Below: the best safe candidate against it.</p>")
         parts.append(_cards(run))
+        parts.append(_storage(run, base, best))
         parts.append(_limits(run, best))
         parts.append(_bands(run, best))
         parts.append(_periods(run, base, best))

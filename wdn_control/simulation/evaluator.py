@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from wdn_control.simulation import feasibility
 from wdn_control.simulation.margins import day_margin
 from wdn_control.simulation.results import DayRun, EvaluationResult, ScenarioResult
 from wdn_control.simulation.simulator import Simulator
+from wdn_control.simulation.storage import NO_STORAGE, StoragePrices, storage_prices
 
 
 class Evaluator:
@@ -51,6 +53,7 @@ class Evaluator:
         self._rules: Simulator | None = None
         self._base: Simulator | None = None
         self._limits: dict[str, feasibility.Limits] = {}
+        self._storage: dict[str, StoragePrices] = {}  # per scenario, from today's run
         # per scenario, today's state at 00:00: sensor values (m) and pump statuses
         self._start: dict[str, tuple[dict[str, float], dict[str, bool]]] = {}
         self._baseline: EvaluationResult | None = None
@@ -87,6 +90,12 @@ class Evaluator:
             self.baseline()
         return self._limits[scenario.name]
 
+    def storage(self, scenario: DemandScenario) -> StoragePrices:
+        """The price of stored water on a scenario, from today's control on it."""
+        if scenario.name not in self._storage:
+            self.baseline()
+        return self._storage[scenario.name]
+
     def baseline(self, trace: bool = False) -> EvaluationResult:
         """The current control (the INP's own controls and rules) on every scenario."""
         if self._baseline is not None and not trace:
@@ -96,11 +105,15 @@ class Evaluator:
         per = []
         for sc in self.scenarios:
             sim.set_patterns(sc.patterns)
-            run = sim.run(trace=trace)
+            run = sim.run(trace=True)  # the flows and volumes price the stored water
             lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
             self._limits[sc.name] = lim
             self._start[sc.name] = self._today_start(run)
-            per.append(_scenario_result(sc, run, lim))
+            self._storage[sc.name] = (storage_prices(run, self.cfg.storage, float(min(sim.prices)))
+                                      if len(sim.prices) else NO_STORAGE)
+            if not trace:
+                run = replace(run, trace=None)
+            per.append(_scenario_result(sc, run, lim, self._storage[sc.name]))
         res = EvaluationResult("current control", None, tuple(per), self.objective,
                                time.perf_counter() - t0)
         if not trace:
@@ -140,7 +153,7 @@ class Evaluator:
             sim.set_patterns(sc.patterns)
             sim.set_initial_status(self.start_status(x, sc))
             run = sim.run(trace=trace)
-            per.append(_scenario_result(sc, run, self._limits[sc.name]))
+            per.append(_scenario_result(sc, run, self._limits[sc.name], self._storage[sc.name]))
         return EvaluationResult(label, tuple(float(v) for v in x), tuple(per), self.objective,
                                 time.perf_counter() - t0)
 
@@ -155,7 +168,10 @@ class Evaluator:
                          patterns=sc.patterns, initial_status=self.start_status(v, sc))
 
 
-def _scenario_result(sc: DemandScenario, run: DayRun, lim: feasibility.Limits) -> ScenarioResult:
-    """A day checked against its limits, with its worst margin and the limits kept."""
+def _scenario_result(sc: DemandScenario, run: DayRun, lim: feasibility.Limits,
+                     storage: StoragePrices = NO_STORAGE) -> ScenarioResult:
+    """A day checked against its limits, with its worst margin, the limits kept and the
+    value of the water it leaves the tanks short of."""
     v = feasibility.check(run, lim)
-    return ScenarioResult(sc.name, sc.weight, run, v, day_margin(run, lim, v), lim)
+    return ScenarioResult(sc.name, sc.weight, run, v, day_margin(run, lim, v), lim,
+                          storage.value(run), storage)

@@ -14,7 +14,8 @@ control is feasible on every day by construction and nobody is worse off than to
   ``pressure_allowance_m``;
 - a tank must stay above its minimum level plus its margin; a tank that today's control
   takes to (or starts at) that level on this day is held to today's lowest level;
-- a tank must end no lower than ``min(start, today's end) - tolerance``;
+- a tank must end no lower than ``min(start, today's end) - tolerance`` (with
+  ``tank_end_reference = "today"``: no lower than today's end less the tolerance);
 - an EPANET warning that today's control raises on this day (same code, within
   ``warning_window_minutes``) is not held against a candidate; any other is.
 
@@ -57,7 +58,8 @@ def calibrate(baseline: DayRun, junctions: tuple[str, ...], settings: Feasibilit
     floor = np.where(base >= svc, svc, base - settings.pressure_allowance_m)
     ends, mins, held = {}, {}, set()
     for t in baseline.tanks:
-        ends[t.tank] = min(t.start_m, t.end_m) - settings.tank_tolerance_m(t.tank)
+        ref = t.end_m if settings.tank_end_reference == "today" else min(t.start_m, t.end_m)
+        ends[t.tank] = ref - settings.tank_tolerance_m(t.tank)
         plain = t.min_limit_m + settings.tank_margin_m(t.tank)
         if t.min_m < plain + AT_LEVEL_M:
             mins[t.tank] = t.min_m

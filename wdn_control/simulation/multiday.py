@@ -15,7 +15,9 @@ schedule becomes its daily schedule). The learned rules use ``SYSTEM CLOCKTIME``
 
 The drift of a tank is the least-squares slope (m/day) of its level at the start and at
 the end of every day (``days + 1`` points); the mean daily cost is the energy cost over
-the run divided by ``days``, plus the demand charge on each day's peak, averaged.
+the run divided by ``days``, plus the demand charge on each day's peak, averaged, plus
+the value of the water the tanks end the run short of their start (simulation/storage.py,
+priced as on the first scenario), divided by ``days``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from wdn_control.model.network import NetworkInfo
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.tariff import DAY_S
 from wdn_control.simulation.simulator import Simulator
+from wdn_control.simulation.storage import NO_STORAGE, StoragePrices
 
 DAYS = 7
 MAX_DRIFT_M_PER_DAY = 0.1  # the default of [nightly] max_drift_m_per_day
@@ -139,6 +142,7 @@ class MultiDayRun:
     day_levels_m: Mapping[str, tuple[float, ...]] = field(default_factory=dict)  # 00:00 of days 0..n
     drift_m_per_day: Mapping[str, float] = field(default_factory=dict)
     converted_controls: int = 0
+    storage_value: float = 0.0  # the run's end-minus-start stored water, valued (currency)
 
 
 def drift(levels: Sequence[float]) -> float:
@@ -201,7 +205,8 @@ def week_text(text: str, info: NetworkInfo, scenarios: Sequence[DemandScenario],
 
 
 def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario], label: str,
-             demand_charge: float = 0.0, days: int = DAYS) -> MultiDayRun:
+             demand_charge: float = 0.0, days: int = DAYS,
+             storage: StoragePrices = NO_STORAGE) -> MultiDayRun:
     """Run one control (its one-day INP text) for ``days`` consecutive days.
 
     Parameters
@@ -212,6 +217,7 @@ def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario
     label : what the control is ("current control", "optimised").
     demand_charge : currency per kW of each day's peak pump power.
     days : how many days.
+    storage : the price of each tank's stored water (currency/m³).
     """
     text, converted = week_text(inp.text, info, scenarios, days)
     with Simulator(InpText(text, inp.slots), info) as sim:
@@ -235,8 +241,10 @@ def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario
     tanks = {tid: tuple(np.round(np.interp(hours * 3600, t, tr.tank_level_m[:, i]), 4).tolist())
              for i, tid in enumerate(tr.tank_ids)}
     day_levels = {tid: tuple(v[::24]) for tid, v in tanks.items()}
-    return MultiDayRun(label, True, "", float(np.mean(costs)), tuple(costs), tuple(hours.tolist()), tanks,
-                       day_levels, {tid: round(drift(v), 6) for tid, v in day_levels.items()}, converted)
+    sv = storage.value(run)
+    return MultiDayRun(label, True, "", float(np.mean(costs)) + sv / days, tuple(costs),
+                       tuple(hours.tolist()), tanks, day_levels,
+                       {tid: round(drift(v), 6) for tid, v in day_levels.items()}, converted, sv)
 
 
 @dataclass(frozen=True)
@@ -252,6 +260,7 @@ class MultiDayCheck:
         b, o = self.baseline, self.best
         return {"days": self.days, "baseline_label": b.label,
                 "baseline_mean_cost": _num(b.mean_daily_cost), "best_mean_cost": _num(o.mean_daily_cost),
+                "baseline_storage_value": _num(b.storage_value), "best_storage_value": _num(o.storage_value),
                 "drift_m_per_day": dict(o.drift_m_per_day),
                 "baseline_drift_m_per_day": dict(b.drift_m_per_day),
                 "baseline_daily_cost": [_num(c) for c in b.daily_cost],
@@ -275,7 +284,8 @@ __all__ = ["DAYS", "clock_controls", "with_duration", "drift", "week_patterns", 
 def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, scenarios: Sequence[DemandScenario],
                    best_x: np.ndarray, baseline_x: np.ndarray | None = None,
                    baseline_label: str = "current control", days: int = DAYS,
-                   inp_text: Callable[[np.ndarray | None], InpText] | None = None) -> MultiDayCheck:
+                   inp_text: Callable[[np.ndarray | None], InpText] | None = None,
+                   storage: StoragePrices = NO_STORAGE) -> MultiDayCheck:
     """The rules ``best_x`` against the baseline (``baseline_x``, or the INP's current
     control when None) over ``days`` consecutive days of the cycled ``scenarios``.
 
@@ -289,6 +299,8 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
     inp_text : the first day's INP of a vector (None: today's control), as the evaluator
         runs it (:meth:`Evaluator.inp_text`: the pumps' status at 00:00 included); default
         the rules alone.
+    storage : the price of stored water (the first scenario's), so that the mean daily
+        costs are storage-fair as every other cost.
     """
     first = scenarios[0].patterns
 
@@ -300,8 +312,8 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
         return write_inp(cfg, info, space=space, thresholds=space.to_set(np.asarray(x, float)), patterns=first)
 
     dc = cfg.tariff.demand_charge
-    return MultiDayCheck(days, run_days(inp(baseline_x), info, scenarios, baseline_label, dc, days),
-                         run_days(inp(best_x), info, scenarios, "optimised", dc, days))
+    return MultiDayCheck(days, run_days(inp(baseline_x), info, scenarios, baseline_label, dc, days, storage),
+                         run_days(inp(best_x), info, scenarios, "optimised", dc, days, storage))
 
 
 __all__ += ["multiday_check", "drift_refusal", "MAX_DRIFT_M_PER_DAY"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +21,8 @@ class SimMessage:
 
 @dataclass(frozen=True)
 class PumpStats:
-    """One pump over the day: energy (kWh), cost (currency), starts, hours ON, peak kW."""
+    """One pump over the day: energy (kWh), cost (currency), starts, hours ON, peak kW,
+    volume pumped (m³)."""
 
     pump: str
     energy_kwh: float
@@ -28,11 +30,12 @@ class PumpStats:
     starts: int
     hours_on: float
     peak_kw: float
+    volume_m3: float = float("nan")
 
 
 @dataclass(frozen=True)
 class TankStats:
-    """One tank over the day; levels in metres above the tank bottom."""
+    """One tank over the day; levels in metres above the tank bottom, volumes in m³."""
 
     tank: str
     start_m: float
@@ -41,6 +44,8 @@ class TankStats:
     max_m: float
     min_limit_m: float
     max_limit_m: float
+    start_volume_m3: float = float("nan")
+    end_volume_m3: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,8 @@ class Trace:
     tank_ids: tuple[str, ...]
     tank_level_m: np.ndarray  # (steps, tanks)
     min_pressure_m: np.ndarray  # (steps,) lowest pressure at a demand junction
+    pump_flow_m3s: np.ndarray | None = None  # (steps, pumps) m³/s, 0 when off
+    tank_volume_m3: np.ndarray | None = None  # (steps, tanks) m³
 
 
 @dataclass(frozen=True)
@@ -137,7 +144,12 @@ class Limits:
 
 @dataclass(frozen=True)
 class ScenarioResult:
-    """One candidate on one demand scenario, and the limits it was checked against."""
+    """One candidate on one demand scenario, and the limits it was checked against.
+
+    ``storage_value`` is the signed value of the water the tanks end the day short of
+    their start (simulation/storage.py; currency, 0 when the site does not price it);
+    ``storage`` the prices it was computed with.
+    """
 
     scenario: str
     weight: float
@@ -145,14 +157,22 @@ class ScenarioResult:
     violations: tuple[Violation, ...]
     margin: float = float("nan")  # worst check margin, m (simulation/margins.py)
     limits: Limits | None = field(default=None, repr=False)
+    storage_value: float = 0.0
+    storage: Any = field(default=None, repr=False)  # simulation.storage.StoragePrices
 
     @property
     def feasible(self) -> bool:
         return not self.violations
 
     @property
-    def cost(self) -> float:
+    def energy_cost(self) -> float:
+        """What EPANET's energy report says for the day: energy plus demand charge."""
         return self.run.cost
+
+    @property
+    def cost(self) -> float:
+        """The storage-fair cost that every comparison uses."""
+        return self.run.cost + self.storage_value
 
 
 @dataclass(frozen=True)
@@ -179,6 +199,15 @@ class EvaluationResult:
         if not self.completed:
             return float("nan")
         costs = np.array([s.cost for s in self.per_scenario])
+        weights = np.array([s.weight for s in self.per_scenario])
+        return aggregate(costs, weights, self.objective)
+
+    @property
+    def energy_cost(self) -> float:
+        """The objective over scenarios of the energy cost alone (no storage value)."""
+        if not self.completed:
+            return float("nan")
+        costs = np.array([s.energy_cost for s in self.per_scenario])
         weights = np.array([s.weight for s in self.per_scenario])
         return aggregate(costs, weights, self.objective)
 

@@ -97,6 +97,8 @@ class Simulator:
         fu = FlowUnits[info.flow_units]
         self._pf = float(to_si(fu, 1.0, HydParam.Pressure))  # INP pressure unit -> m
         self._hf = float(to_si(fu, 1.0, HydParam.Length))  # INP length unit -> m
+        self._qf = float(to_si(fu, 1.0, HydParam.Flow))  # INP flow unit -> m³/s
+        self._vf = float(to_si(fu, 1.0, HydParam.Volume))  # INP volume unit -> m³
         self.n_nodes, self.n_links = p.count(epanet.NODECOUNT), p.count(epanet.LINKCOUNT)
         self.pump_ids = tuple(x.id for x in info.pumps)
         self.pump_idx = np.array([p.link_index(x) - 1 for x in self.pump_ids], dtype=int)
@@ -178,6 +180,8 @@ class Simulator:
         """(Re)allocate the per-step buffers EPANET writes into, ``n`` steps long."""
         self._P = np.empty((n, self.n_nodes))  # EN_PRESSURE of every node
         self._E = np.empty((n, self.n_links))  # EN_ENERGY of every link (kW; 0 when off)
+        self._Q = np.empty((n, self.n_links))  # EN_FLOW of every link (INP flow unit)
+        self._V = np.empty((n, self.n_nodes))  # EN_TANKVOLUME (INP volume unit; 0 off tanks)
         self._H = np.empty((n, self.n_nodes)) if self._need_head else None
         self._cap = n
 
@@ -200,10 +204,12 @@ class Simulator:
         get_n, get_l, run_h, next_h = (lib.EN_getnodevalues, lib.EN_getlinkvalues,
                                        lib.EN_runH, lib.EN_nextH)
         PRESSURE, ENERGY, HEAD = epanet.PRESSURE, epanet.ENERGY, epanet.HEAD
+        FLOW, VOLUME = epanet.FLOW, epanet.TANKVOLUME
         try:
             p.init_hydraulics()
             k = 0
             rp, re_, rh = self._P.ctypes.data, self._E.ctypes.data, 0
+            rq, rv = self._Q.ctypes.data, self._V.ctypes.data
             sp, se = self._P.strides[0], self._E.strides[0]
             if self._H is not None:
                 rh = self._H.ctypes.data
@@ -216,10 +222,13 @@ class Simulator:
                 if k == self._cap:
                     self._grow()
                     rp, re_ = self._P.ctypes.data, self._E.ctypes.data
+                    rq, rv = self._Q.ctypes.data, self._V.ctypes.data
                     if self._H is not None:
                         rh = self._H.ctypes.data
                 get_n(h, PRESSURE, rp + k * sp)
                 get_l(h, ENERGY, re_ + k * se)
+                get_l(h, FLOW, rq + k * se)
+                get_n(h, VOLUME, rv + k * sp)
                 if rh:
                     get_n(h, HEAD, rh + k * sp)
                 code = next_h(h, by_dt)
@@ -245,10 +254,10 @@ class Simulator:
                                trace, t0)
 
     def _grow(self) -> None:
-        old = (self._P, self._E, self._H)
+        old = (self._P, self._E, self._H, self._Q, self._V)
         n = self._cap
         self._rows(2 * n)
-        self._P[:n], self._E[:n] = old[0], old[1]
+        self._P[:n], self._E[:n], self._Q[:n], self._V[:n] = old[0], old[1], old[3], old[4]
         if self._H is not None:
             self._H[:n] = old[2]
 
@@ -259,6 +268,9 @@ class Simulator:
         on = kw > 0.0  # an open pump draws power; a closed one (or one at shut-off head) none
         pj = P[:, self.junc_idx] * self._pf
         levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
+        volumes = self._V[:n][:, self.tank_idx] * self._vf
+        # a pump's flow is positive while it runs; a closed one reports ~0
+        flow = np.maximum(self._Q[:n][:, self.pump_idx], 0.0) * self._qf
         sens = P[:, self.sensor_idx] * self._pf
         is_tank = self._sensor_tank >= 0
         if is_tank.any():
@@ -276,6 +288,7 @@ class Simulator:
             peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
         starts = (on[1:] > on[:-1]).sum(axis=0)
         on_h = hours @ on[:-1]
+        pumped = (3600.0 * hours) @ flow[:-1]
         n_j = pj.shape[1]
         if n_j:
             kmin = pj.argmin(axis=0)
@@ -286,13 +299,15 @@ class Simulator:
         if trace:
             tr = Trace(times.copy(), self.pump_ids, on.copy(), kw.copy(), self.sensor_ids,
                        sens.copy(), self.tank_ids, levels.copy(),
-                       pj.min(axis=1) if n_j else np.full(n, np.nan))
+                       pj.min(axis=1) if n_j else np.full(n, np.nan), flow.copy(),
+                       volumes.copy())
         pumps = tuple(PumpStats(pid, float(kwh[i]), float(cost[i]), int(starts[i]),
-                                float(on_h[i]), float(peak_pump[i]))
+                                float(on_h[i]), float(peak_pump[i]), float(pumped[i]))
                       for i, pid in enumerate(self.pump_ids))
         tmin, tmax = levels.min(axis=0), levels.max(axis=0)
         tanks = tuple(TankStats(tid, float(levels[0, i]), float(levels[-1, i]), float(tmin[i]),
-                                float(tmax[i]), float(self.tank_min[i]), float(self.tank_max[i]))
+                                float(tmax[i]), float(self.tank_min[i]), float(self.tank_max[i]),
+                                float(volumes[0, i]), float(volumes[-1, i]))
                       for i, tid in enumerate(self.tank_ids))
         return DayRun(
             completed=True, error=None, warnings=tuple(warnings),

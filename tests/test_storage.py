@@ -1,0 +1,178 @@
+"""The storage-fair cost: a candidate that saves only by draining a tank saves nothing.
+
+The network is one pump lifting water from a reservoir into one cylindrical tank that
+feeds a constant demand, under a flat tariff. Today's control refills the tank; the
+candidate lets it run down over the day. Its energy bill is lower, but the water it
+leaves missing must be pumped back tomorrow at the same kWh per m³: the storage value
+(the tank's volume change, from its diameter and levels, × the stated price) removes
+the saving.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wdn_control.model.site import load_site
+from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.storage import filling_pumps
+
+INP = """[TITLE]
+one pump, one tank, a constant demand
+[JUNCTIONS]
+ J1  0  5  FLAT
+ J2  5  0
+[RESERVOIRS]
+ R1  0
+[TANKS]
+ T1  40  3  0.5  6  12  0
+[PIPES]
+ P1  J2  T1  500  300  130  0  Open
+ P2  T1  J1  500  300  130  0  Open
+[PUMPS]
+ PU1  R1  J2  HEAD C1
+[CURVES]
+ C1  25  60
+[PATTERNS]
+ FLAT  1
+[CONTROLS]
+ LINK PU1 OPEN IF NODE T1 BELOW 2.5
+ LINK PU1 CLOSED IF NODE T1 ABOVE 4.5
+[ENERGY]
+ GLOBAL EFFIC 75
+[TIMES]
+ DURATION 24:00
+ HYDRAULIC TIMESTEP 0:15
+ PATTERN TIMESTEP 1:00
+[OPTIONS]
+ UNITS LPS
+ HEADLOSS H-W
+[END]
+"""
+
+SITE = """[site]
+name = "one tank"
+network = "net.inp"
+currency = "EUR"
+
+[tariff]
+blocks = [{ start = "00:00", end = "24:00", price = 0.20 }]
+
+[feasibility]
+service_pressure_m = 20.0
+tank_end_tolerance_m = 4.0   # the candidate may end the day low: only its price is tested
+tank_min_margin_m = 0.0
+
+[[pumps]]
+id = "PU1"
+sensor = "T1"
+periods = [{ name = "all", start = "00:00", end = "24:00" }]
+lower = { min = 0.6, max = 3.0, step = 0.1 }
+upper = { min = 1.0, max = 5.0, step = 0.1 }
+min_band_m = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def site_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("storage")
+    (d / "net.inp").write_text(INP)
+    (d / "site.toml").write_text(SITE)
+    return d
+
+
+def test_draining_a_tank_saves_nothing_once_its_water_is_priced(site_dir):
+    site = load_site(site_dir / "site.toml")
+    with Evaluator(site.cfg, site.info) as ev:
+        today = ev.baseline().per_scenario[0]
+        drain = ev.evaluate(np.array([0.8, 1.5])).per_scenario[0]  # on below 0.8, off above 1.5
+        price = ev.storage(ev.scenarios[0]).tanks[0]
+    assert today.feasible and drain.feasible
+    # the energy bill alone says the candidate saves a lot
+    raw_saving = today.energy_cost - drain.energy_cost
+    assert raw_saving > 0.2 * today.energy_cost
+
+    # by hand: the tank is a 12 m cylinder; its volume change is area × level change
+    area = math.pi * 12.0 ** 2 / 4.0
+    t_today, t_drain = today.run.tanks[0], drain.run.tanks[0]
+    dv_today = area * (t_today.end_m - t_today.start_m)
+    dv_drain = area * (t_drain.end_m - t_drain.start_m)
+    assert dv_drain < -100.0  # it ends the day well below its start
+    # the price of a m³: the pump's own kWh per m³ today (energy over volume pumped) at
+    # the cheapest (here the only) price
+    pump = today.run.pumps[0]
+    kwh_per_m3 = pump.energy_kwh / pump.volume_m3
+    assert price.pumps == ("PU1",)
+    assert price.kwh_per_m3 == pytest.approx(kwh_per_m3, rel=1e-9)
+    assert price.value_per_m3 == pytest.approx(0.20 * kwh_per_m3, rel=1e-9)
+    assert drain.storage_value == pytest.approx(-dv_drain * 0.20 * kwh_per_m3, rel=1e-3)
+    assert today.storage_value == pytest.approx(-dv_today * 0.20 * kwh_per_m3, rel=1e-3, abs=1e-3)
+
+    # storage-fair, the saving is gone: what is left is within 5 % of the raw saving
+    # (the pump lifts against a slightly lower tank when it drains)
+    fair_saving = today.cost - drain.cost
+    assert abs(fair_saving) < 0.05 * raw_saving
+
+
+def test_pump_volume_matches_epanet_flow_integral(site_dir):
+    """The volume a pump delivers is the tank's gain plus the demand it fed, m³."""
+    site = load_site(site_dir / "site.toml")
+    with Evaluator(site.cfg, site.info) as ev:
+        run = ev.baseline(trace=True).per_scenario[0].run
+    area = math.pi * 12.0 ** 2 / 4.0
+    t = run.tanks[0]
+    demand_m3 = 5e-3 * 86400  # 5 L/s all day
+    assert run.pumps[0].volume_m3 == pytest.approx(area * (t.end_m - t.start_m) + demand_m3, rel=2e-3)
+    assert t.end_volume_m3 - t.start_volume_m3 == pytest.approx(area * (t.end_m - t.start_m), rel=1e-6)
+    assert filling_pumps(run.trace) == {"T1": ("PU1",)}
+
+
+def test_fixed_value_and_switch_off(site_dir, tmp_path):
+    (tmp_path / "net.inp").write_text(INP)
+    fixed = SITE + '\n[storage.tanks.T1]\nvalue_per_m3 = 0.5\n'
+    (tmp_path / "fixed.toml").write_text(fixed)
+    off = SITE + '\n[storage]\nvalue = false\n'
+    (tmp_path / "off.toml").write_text(off)
+    x = np.array([0.8, 1.5])
+    with Evaluator(load_site(tmp_path / "fixed.toml").cfg, load_site(tmp_path / "fixed.toml").info) as ev:
+        r = ev.evaluate(x).per_scenario[0]
+    t = r.run.tanks[0]
+    assert r.storage_value == pytest.approx(-(t.end_volume_m3 - t.start_volume_m3) * 0.5, rel=1e-9)
+    site = load_site(tmp_path / "off.toml")
+    with Evaluator(site.cfg, site.info) as ev:
+        r = ev.evaluate(x).per_scenario[0]
+    assert r.storage_value == 0.0 and r.cost == r.energy_cost
+
+
+def test_storage_config_errors_name_the_key(tmp_path):
+    (tmp_path / "net.inp").write_text(INP)
+    bad = SITE + '\n[storage.tanks.T9]\npumps = ["PU1"]\n'
+    (tmp_path / "bad.toml").write_text(bad)
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+                        str(tmp_path / "bad.toml")], capture_output=True, text=True)
+    assert r.returncode == 2 and "[storage] tanks.T9" in r.stderr and "unknown tank" in r.stderr
+    assert "Traceback" not in r.stderr
+    bad = SITE + '\n[storage.tanks.T1]\npumps = ["PX"]\n'
+    (tmp_path / "bad2.toml").write_text(bad)
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+                        str(tmp_path / "bad2.toml")], capture_output=True, text=True)
+    assert r.returncode == 2 and "[storage] tanks.T1.pumps" in r.stderr and "'PX'" in r.stderr
+
+
+def test_run_json_keeps_raw_and_adjusted(site_dir):
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+                        str(site_dir / "site.toml"), "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    day = d["per_scenario"][0]
+    assert d["cost"] == pytest.approx(d["energy_cost"] + d["storage_value"], abs=1e-5)
+    assert day["cost"] == pytest.approx(day["energy_cost"] + day["storage_value"], abs=1e-5)
+    (tank,) = day["storage"]
+    assert tank["tank"] == "T1" and tank["pumps"] == ["PU1"]
+    assert tank["value"] == pytest.approx(-tank["volume_change_m3"] * tank["value_per_m3"], rel=1e-4, abs=1e-6)
