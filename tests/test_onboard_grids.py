@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
+from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids, through
 
 
 def test_junction_grid_widens_today_by_half_its_span():
@@ -32,3 +32,21 @@ def test_junction_beside_a_tank_sees_the_tank_range_shifted():
     # a junction swinging beyond the shifted range keeps today's range inside
     w = beside_tank_grids(3.0, 5.0, 50.0, (51.0, 60.0))
     assert (w.lower.min_m, w.upper.max_m) == (51.0, 60.0)
+
+
+def test_grids_pass_through_todays_thresholds():
+    # Net6's pump PUMP-3863: ON below 8.65632 m (28.4 ft), OFF above 8.9916 m (29.5 ft), the
+    # tank's top level; a 0.1-m grid from 0 has neither, and its top (8.9 m) cuts the OFF off
+    g = tank_grids(0.0, 8.9916, pair=(8.65632, 8.9916))
+    assert (g.lower.min_m, g.lower.max_m, g.lower.step_m) == (0.05632, 8.95632, 0.1)
+    assert (g.upper.min_m, g.upper.max_m) == (0.0916, 8.9916)
+    assert 8.65632 in g.lower.values() and 8.9916 in g.upper.values()
+    # Net1's tank 2 (100-150 ft): today 110 / 140 ft; inside the range, through both
+    n1 = tank_grids(30.48, 45.72, pair=(33.528, 42.672))
+    assert (n1.lower.min_m, n1.lower.max_m) == (30.528, 45.628)
+    assert (n1.upper.min_m, n1.upper.max_m) == (30.572, 45.672)
+    # a junction's grids cover the range around today's pressures, through them, never below 0
+    j = junction_grids(1.0, 2.0, pair=(1.23, 1.87))  # span 1 m: lower 0.5-1.5, upper 1.5-2.5
+    assert (j.lower.min_m, j.lower.max_m) == (0.43, 1.53)
+    assert (j.upper.min_m, j.upper.max_m) == (1.47, 2.57)
+    assert through(0.0, 1.0, 0.1, 0.03, outward=True).min_m == 0.03

@@ -33,6 +33,36 @@ def resolution(span_m: float) -> float:
     return COARSE_STEP_M if span_m > COARSE_SPAN_M else FINE_STEP_M
 
 
+def through(lo: float, hi: float, step: float, value: float, outward: bool = False) -> Grid:
+    """A grid of ``step`` whose levels include ``value``, spanning ``lo`` to ``hi``.
+
+    The levels lie inside ``[lo, hi]`` or, with ``outward``, cover it (never below 0);
+    ``value`` is always one of them. Today's thresholds are seldom on a lattice from 0
+    (Net6's are whole tenths of a foot): a grid through them keeps today's control a point
+    of the space, on the grid, so that the optimizer's repair leaves it as it is.
+
+    Parameters
+    ----------
+    lo, hi : the range to span, m.
+    step : the grid step, m.
+    value : the level the grid passes through, m.
+    outward : cover ``[lo, hi]`` (a junction) rather than stay inside it (a tank).
+    """
+    lo, hi = min(lo, value), max(hi, value)
+    if outward:
+        below = int(np.ceil((value - max(lo, 0.0)) / step - 1e-9))
+        if value - below * step < -1e-9:  # never below 0 m
+            below -= 1
+        above = int(np.ceil((hi - value) / step - 1e-9))
+    else:
+        below = int(np.floor((value - lo) / step + 1e-9))
+        above = int(np.floor((hi - value) / step + 1e-9))
+    if below + above == 0:
+        above = 1
+    a = value - below * step
+    return Grid(round(a, 9), round(a + (below + above) * step, 9), step)
+
+
 def _snap(lo: float, hi: float, step: float) -> Grid:
     lo = float(np.floor(max(lo, 0.0) / step + 1e-9) * step)
     hi = float(np.ceil(hi / step - 1e-9) * step)
@@ -41,43 +71,59 @@ def _snap(lo: float, hi: float, step: float) -> Grid:
 
 
 def tank_grids(min_level_m: float, max_level_m: float,
-               today: tuple[float, ...] = ()) -> GridProposal:
+               today: tuple[float, ...] = (),
+               pair: tuple[float, float] | None = None) -> GridProposal:
     """Both grids over a tank's operating range, its minimum to its maximum level.
 
     The grid lies inside the range (a level below the minimum or above the maximum is
-    never reached) at a level sensor's resolution, 0.1 m.
+    never reached) at a level sensor's resolution, 0.1 m. With ``pair``, the lower grid
+    passes through today's ON level and the upper one through today's OFF level
+    (:func:`through`), so today's control is a point of the space.
 
     Parameters
     ----------
     min_level_m, max_level_m : the tank's levels above its bottom, m.
     today : thresholds today's control uses on this tank (kept inside the grids).
+    pair : the pump's own ON-below and OFF-above levels today, m.
     """
-    lo, hi = min((min_level_m, *today)), max((max_level_m, *today))
+    lo, hi = min((min_level_m, *today, *(pair or ()))), max((max_level_m, *today, *(pair or ())))
     step = FINE_STEP_M
+    why = (f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to maximum level), "
+           f"step {step:g} m")
+    if pair is not None:
+        return GridProposal(through(lo, hi, step, pair[0]), through(lo, hi, step, pair[1]),
+                            why + f", through today's ON {pair[0]:.4g} m and OFF {pair[1]:.4g} m")
     a = float(np.ceil(lo / step - 1e-6) * step)  # within a micro-step: on the level
     b = max(float(np.floor(hi / step + 1e-6) * step), a + step)
     g = Grid(round(a, 3), round(b, 3), step)
-    return GridProposal(g, g, f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to "
-                              f"maximum level), step {step:g} m")
+    return GridProposal(g, g, why)
 
 
-def junction_grids(p_min_m: float, p_max_m: float, today: tuple[float, ...] = ()) -> GridProposal:
+def junction_grids(p_min_m: float, p_max_m: float, today: tuple[float, ...] = (),
+                   pair: tuple[float, float] | None = None) -> GridProposal:
     """Grids around the pressure range a junction sees today.
 
     The lower grid runs from half the span below today's minimum to the middle of the
     range, the upper grid from the middle to half the span above today's maximum, so
     thresholds can both tighten and widen today's band. ``today``'s thresholds are kept
-    inside.
+    inside; with ``pair`` (the pump's own ON-below and OFF-above pressures today) the
+    lower grid passes through the first and the upper grid through the second.
     """
     lo, hi = float(p_min_m), float(p_max_m)
     span = max(hi - lo, MIN_SPAN_M)
     step = resolution(span)
     mid = 0.5 * (lo + hi)
+    why = (f"today's range {lo:.2f}-{hi:.2f} m widened by half its span ({span:.2f} m), "
+           f"step {step:g} m")
+    if pair is not None:
+        on, off = pair
+        lower = through(min(lo - 0.5 * span, on), max(mid, on), step, on, outward=True)
+        upper = through(min(mid, off), max(hi + 0.5 * span, off), step, off, outward=True)
+        return GridProposal(lower, upper, why + f", through today's ON {on:.4g} m and OFF "
+                                               f"{off:.4g} m")
     lower = _snap(min([lo - 0.5 * span, *today]), max([mid, *[t for t in today if t < mid]]), step)
     upper = _snap(min([mid, *[t for t in today if t >= mid]]), max([hi + 0.5 * span, *today]), step)
-    return GridProposal(lower, upper,
-                        f"today's range {lo:.2f}-{hi:.2f} m widened by half its span "
-                        f"({span:.2f} m), step {step:g} m")
+    return GridProposal(lower, upper, why)
 
 
 def beside_tank_grids(min_level_m: float, max_level_m: float, offset_m: float,

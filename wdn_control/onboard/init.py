@@ -21,10 +21,11 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.errors import InputError
-from wdn_control.model.config import DEFAULT_PERIODS, Feasibility
-from wdn_control.model.network import NetworkInfo, describe, load_model
-from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids
+from wdn_control.errors import InputError, WdnError
+from wdn_control.model.config import BAND_STEPS, DEFAULT_PERIODS, Feasibility, PumpControl, SiteConfig
+from wdn_control.model.network import NetworkInfo, check_config, describe, load_model
+from wdn_control.model.sensors import GridProposal, beside_tank_grids, junction_grids, tank_grids
+from wdn_control.model.today import today_thresholds
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 from wdn_control.onboard.controls import Read, bypass_links, control_reads
 from wdn_control.onboard.diagnosis import (
@@ -36,6 +37,7 @@ from wdn_control.onboard.diagnosis import (
     zero_speed_pumps,
 )
 from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text
+from wdn_control.onboard.replay import finding, replay_today
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.today import TodayRun, run_today, run_without
 from wdn_control.simulation import feasibility
@@ -123,10 +125,16 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         if j is not None:
             why += f"; the junction beside tank {node} whose pressure tracks its level best"
             fills, node, kind = node, j, "junction"
-    pair = _pair(values) if read is not None else None
+    # this pump's own hysteresis on its sensor, when today's control is one: the grids pass
+    # through it and the band is no wider, so that it is a point of the space as it is
+    own = today_thresholds(wn, pump)
+    exact = (own is not None and read is not None and own.sensor == node
+             and own.sensor_is_tank == (kind == "tank"))
+    pair = ((own.on_below_m, own.off_above_m) if exact else
+            _pair(values) if read is not None else None)
     if kind == "tank":
         t = tanks[node]
-        grids = tank_grids(t.min_level_m, t.max_level_m, values)
+        grids = tank_grids(t.min_level_m, t.max_level_m, values, pair if exact else None)
         rng = (t.min_level_m, t.max_level_m)
         if today.ok:
             rng = _range(today, node)
@@ -147,8 +155,18 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
                                       values if on_tank else ())
             pair = (pair[0] + off, pair[1] + off) if pair and on_tank else None
         else:
-            grids = junction_grids(*rng, today=values if read is not None else ())
-    return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair)
+            grids = junction_grids(*rng, today=values if read is not None else (),
+                                   pair=pair if exact else None)
+    return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair,
+                    _band(grids, pair) if exact else None)
+
+
+def _band(grids: GridProposal, pair: tuple[float, float]) -> float | None:
+    """Today's band (m, rounded down to the micrometre) where it is narrower than the default
+    switching band (:data:`BAND_STEPS` steps of the grid), else None (the default)."""
+    today = pair[1] - pair[0]
+    default = BAND_STEPS * max(grids.lower.step_m, grids.upper.step_m)
+    return float(np.floor(today * 1e6 + 1e-6) / 1e6) if today < default - 1e-9 else None
 
 
 def _pair(values: tuple[float, ...]) -> tuple[float, float] | None:
@@ -230,6 +248,44 @@ def _feasibility(info: NetworkInfo, today: TodayRun, plans: list[PumpPlan]) -> t
                        max_starts_per_day=starts), ch
 
 
+def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility) -> SiteConfig:
+    """The site the proposal's TOML describes (sensors resolved), to run it before writing."""
+    pumps = []
+    for pl in plans:
+        if not pl.controlled or pl.grids is None:
+            continue
+        lo, up = pl.grids.lower, pl.grids.upper
+        band = (pl.min_band_m if pl.min_band_m is not None else
+                min(BAND_STEPS * max(lo.step_m, up.step_m), up.max_m - lo.min_m))
+        pumps.append(PumpControl(pl.pump, pl.sensor, DEFAULT_PERIODS, lo, up, pl.bypass, band))
+    cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
+                     tariff=tariff, feasibility=feas, pumps=tuple(pumps))
+    return check_config(cfg, info)
+
+
+def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility,
+            findings: list[Finding]) -> tuple[Feasibility, list[Choice], list[Finding]]:
+    """Today's control run as the proposed thresholds: the pressure allowance it needs to
+    stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not."""
+    if not any(p.controlled and p.grids is not None for p in plans):
+        return feas, [], findings
+    try:
+        rep = replay_today(_site(info, plans, tariff, feas), info)
+    except WdnError:  # a site the TOML cannot hold: loading it will say why
+        return feas, [], findings
+    if rep is None:
+        return feas, [], findings
+    ch = []
+    if rep.allowance_m > feas.pressure_allowance_m:
+        feas = replace(feas, pressure_allowance_m=rep.allowance_m)
+        ch.append(Choice("pressure_allowance_m", f"{rep.allowance_m:g}", (
+            f"today's control run as threshold rules falls {rep.shortfall_m * 1000:.1f} mm below "
+            f"today's minimum pressure at junction {rep.shortfall_at} (EPANET times level controls "
+            "exactly and checks rules each second): a junction below the service pressure today "
+            "may go this much lower, so that today's control stays a feasible start")))
+    return feas, ch, findings + finding(rep)
+
+
 def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     """Look at a network and today's control; decide what its site config should be.
 
@@ -277,6 +333,8 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
+        feas, rch, findings = _replay(info, plans, tariff, feas, findings)
+        choices += rch
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))
         findings = sorted(findings + found, key=lambda f: f.severity != "fatal")
@@ -323,7 +381,7 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     today = None
     if out is not None and has_today:
         rows = ["pump,period,on_below_m,off_above_m"]
-        rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.4f},{p.today_m[1]:.4f}"
+        rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.6f},{p.today_m[1]:.6f}"
                  for p in ctl for per in DEFAULT_PERIODS]
         today = write_atomic(csv_path, "\n".join(rows) + "\n")
     return InitResult(path, text, prop, today)

@@ -13,7 +13,7 @@ import re
 from pathlib import Path
 
 from wdn_control.errors import InputError
-from wdn_control.model.config import DEFAULT_PERIODS, Grid
+from wdn_control.model.config import BAND_STEPS, DEFAULT_PERIODS, Grid
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
 from wdn_control.onboard.plan import Choice, Proposal
@@ -33,8 +33,14 @@ def _clock(s: int) -> str:
     return f"{s // 3600:02d}:{s % 3600 // 60:02d}"
 
 
+def _num(v: float) -> str:
+    """A number as TOML reads it back exactly enough (to the nanometre): a grid through
+    today's thresholds (e.g. 5.4864 m, 18 ft) must keep them on it."""
+    return repr(round(float(v), 9))
+
+
 def _grid_toml(g: Grid) -> str:
-    return f"{{ min = {g.min_m:g}, max = {g.max_m:g}, step = {g.step_m:g} }}"
+    return f"{{ min = {_num(g.min_m)}, max = {_num(g.max_m)}, step = {_num(g.step_m)} }}"
 
 
 def _demand(history: Path, out_dir: Path, wn, info: NetworkInfo) -> tuple[list[str], list[Choice]]:
@@ -134,6 +140,9 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
           "calibrate = true",
           f"tank_end_tolerance_m = {f.tank_end_tolerance_m:g}  " + _c(why.get("tank_end_tolerance_m", "")),
           f"tank_min_margin_m = {f.tank_min_margin_m:g}  " + _c(why.get("tank_min_margin_m", ""))]
+    if f.pressure_allowance_m > 0.0:
+        L.append(f"pressure_allowance_m = {_num(f.pressure_allowance_m)}  "
+                 + _c(why.get("pressure_allowance_m", "")))
     if f.max_starts_per_day is not None:
         L.append(f"max_starts_per_day = {f.max_starts_per_day}  " + _c(why.get("max_starts_per_day", "")))
     L.append("")
@@ -151,6 +160,11 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             block.append("]")
             block.append(f"lower = {_grid_toml(pl.grids.lower)}")
             block.append(f"upper = {_grid_toml(pl.grids.upper)}")
+            if pl.min_band_m is not None:
+                default = BAND_STEPS * max(pl.grids.lower.step_m, pl.grids.upper.step_m)
+                block.append(f"min_band_m = {_num(pl.min_band_m)}  " + _c(
+                    f"today's band on this sensor, narrower than the default {default:g} m: "
+                    "today's control stays a point of the space (widen it if the pump chatters)"))
         head = [_c(f"Pump {pl.pump}: {pl.why}.")]
         if pl.today_m is not None:
             head.append(_c(f"Today's control on this sensor: ON below {pl.today_m[0]:.2f} m, OFF "

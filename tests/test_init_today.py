@@ -1,0 +1,119 @@
+"""``init``'s default site (tank sensors): today's control, translated into its thresholds,
+is a point of the space that the optimizer's repair leaves as it is, evaluates as today's
+control does, and starts the optimizer from a feasible point.
+
+Independent values: today's thresholds are read from the INP text (Net1:
+``LINK 9 OPEN IF NODE 2 BELOW 110`` / ``CLOSED IF ... ABOVE 140``, feet), and today's
+control is run by the baseline engine (the INP's own controls, which EPANET times
+exactly), against which the translated rules are compared switch by switch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import wntr
+from conftest import ROOT
+
+from wdn_control.model.site import load_site
+from wdn_control.model.today import today_point
+from wdn_control.onboard.init import init_site
+from wdn_control.simulation.evaluator import Evaluator
+
+FT = 0.3048
+NET1 = ROOT / "sample_networks" / "net1" / "Net1.inp"
+NET6 = Path(wntr.__file__).parent / "library" / "networks" / "Net6.inp"
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "COLUMNS": "200"})
+
+
+def _point_is_today(cfg_path: Path, on_m: float, off_m: float):
+    """Today's point of the site at ``cfg_path``, checked, and its evaluation with the baseline's."""
+    site = load_site(cfg_path)
+    with Evaluator(site.cfg, site.info) as ev:
+        sp = ev.space
+        x = today_point(sp, site.info.path)
+        assert x is not None
+        assert x.tolist() == pytest.approx([on_m] * sp.tau + [off_m] * sp.tau, abs=1e-9)
+        # on the grid, inside it and inside the band: the optimizer's repair keeps it as it is
+        assert sp.on_grid(x) and sp.in_bounds(x) and sp.satisfies_c2(x)
+        assert sp.repair(x, discrete=True).tolist() == pytest.approx(x.tolist(), abs=1e-8)
+        return x, ev.baseline(trace=True), ev.evaluate(x, trace=True)
+
+
+def test_default_init_todays_point_is_feasible_and_starts_optimize(tmp_path):
+    cfg = tmp_path / "site.toml"
+    r = _cli("init", str(NET1), "--out", str(cfg))  # the default: --sensors auto
+    assert r.returncode == 0, r.stderr
+    pump = tomllib.loads(cfg.read_text())["pumps"][0]
+    assert (pump["id"], pump["sensor"]) == ("9", "2")  # tank 2, the node today's control reads
+    x, base, res = _point_is_today(cfg, 110 * FT, 140 * FT)
+    assert res.feasible, res.per_scenario[0].violations
+    assert res.cost == pytest.approx(base.cost, rel=3e-4)
+    b, t = base.per_scenario[0].run, res.per_scenario[0].run
+    (pb,), (pt,) = b.pumps, t.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+    # today's control is feasible as it is, and a short optimize starts from its point
+    r = _cli("evaluate", "--config", str(cfg), "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["feasible"] is True, r.stdout + r.stderr
+    out = tmp_path / "run"
+    r = _cli("optimize", "--config", str(cfg), "--budget", "4", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["evaluations"] == 15  # today's point + 10 LHS + 4
+    recs = [json.loads(x) for x in (out / "evaluations.jsonl").read_text().splitlines()]
+    first = recs[0]
+    assert list(first["x"].values()) == pytest.approx(x.tolist(), abs=1e-9)
+    assert first["feasible"] is True
+    assert run["feasible_evaluations"] >= 1
+    # never reported worse than today: the best is at most today's cost
+    assert run["best"]["feasible"] is True
+    assert run["best"]["cost"] <= run["baseline"]["cost"] + 1e-9
+
+
+def test_a_band_narrower_than_the_default_is_kept(tmp_path):
+    """Net1 with pump 9 stopped 1 ft above its start level (a 0.3048-m band, narrower than
+    the default 0.5 m): init writes today's band, so the point is not pushed apart."""
+    inp = tmp_path / "narrow.inp"
+    inp.write_text(NET1.read_text().replace("NODE 2 ABOVE 140", "NODE 2 ABOVE 111"))
+    res = init_site(inp, tmp_path / "site.toml")
+    (pl,) = res.proposal.pumps
+    assert pl.min_band_m == pytest.approx(1 * FT, abs=1e-6) and pl.min_band_m <= 1 * FT
+    assert tomllib.loads(res.toml)["pumps"][0]["min_band_m"] == pl.min_band_m
+    x, base, r = _point_is_today(res.path, 110 * FT, 111 * FT)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=1e-3)
+
+
+def test_net6_todays_point_is_feasible_on_the_default_site(tmp_path):
+    """Net6's today thresholds are tenths of a foot, 11 of its 19 bands narrower than 0.5 m
+    and several at the tank's top level: on init's default site the point is kept as it
+    is, and it passes every check -- with the pressure allowance init measured (rules are
+    checked each second, today's level controls timed exactly: millimetres apart)."""
+    res = init_site(NET6, tmp_path / "site.toml")
+    f = tomllib.loads(res.toml)["feasibility"]
+    allowance = f.get("pressure_allowance_m", 0.0)
+    assert 0.0 <= allowance <= 0.1
+    site = load_site(res.path)
+    with Evaluator(site.cfg, site.info) as ev:
+        x = today_point(ev.space, NET6)
+        assert x is not None
+        assert ev.space.repair(x, discrete=True).tolist() == pytest.approx(x.tolist(), abs=1e-8)
+        base, r = ev.baseline(), ev.evaluate(x)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=1e-3)
+    # the allowance is no more than the shortfall rounded up to the centimetre
+    short = np.max(np.where(base.per_scenario[0].run.junction_min_m < f["service_pressure_m"],
+                            base.per_scenario[0].run.junction_min_m - r.per_scenario[0].run.junction_min_m,
+                            0.0))
+    assert allowance == pytest.approx(np.ceil(max(short, 0.0) / 0.01 - 1e-9) * 0.01, abs=1e-9)

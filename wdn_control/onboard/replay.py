@@ -1,0 +1,123 @@
+"""Today's control replayed as threshold rules on a site: is it a feasible point of the space?
+
+Where every controlled pump is switched today by one ON-below/OFF-above pair on its
+sensor, that pair is a point of the site's space (:func:`wdn_control.model.today.today_point`)
+and the optimizer starts from it. It should evaluate as today's control does, but not to
+the millimetre: EPANET times a level control exactly, while it checks rules every rule
+step (1 s here) with a 0.001 premise tolerance, so each switch moves by a few seconds and,
+on a large network, a junction's lowest pressure by millimetres (Net6: 3.5 mm at one
+junction, 7 junctions below today's minimum). A junction below the service pressure
+today is held to today's minimum with ``pressure_allowance_m`` of slack, 0 by default;
+``init`` sets the allowance to that shortfall rounded up to the centimetre, at most
+:data:`MAX_ALLOWANCE_M`. A larger shortfall, or any other failed check, is not a timing
+difference: it is reported (:func:`finding`), never absorbed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from wdn_control.model.config import Feasibility, SiteConfig
+from wdn_control.model.demand import REFERENCE, DemandScenario
+from wdn_control.model.network import NetworkInfo
+from wdn_control.model.today import today_point
+from wdn_control.onboard.diagnosis import Finding
+from wdn_control.simulation import feasibility
+from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.results import Violation
+
+MAX_ALLOWANCE_M = 0.1  # a pressure reading's resolution: more is not a timing difference
+CM = 0.01
+
+
+@dataclass(frozen=True)
+class Replay:
+    """Today's control as thresholds (``x``, m) against today's control, on each scenario.
+
+    ``shortfall_m`` is how far the replay fell below today's minimum at a junction held to
+    it (the worst over scenarios, 0 when none did); ``violations`` are the replay's failed
+    checks per scenario under the site's limits with ``allowance_m`` of pressure slack.
+    """
+
+    x: np.ndarray
+    cost: float
+    today_cost: float
+    shortfall_m: float
+    shortfall_at: str  # the junction of the worst shortfall ("" when none)
+    allowance_m: float
+    violations: tuple[tuple[str, tuple[Violation, ...]], ...]
+
+    @property
+    def feasible(self) -> bool:
+        return not any(v for _, v in self.violations)
+
+
+def _shortfall(run, base, junctions: tuple[str, ...], settings: Feasibility) -> tuple[float, str]:
+    """The replay's worst drop below today's minimum at a junction below service today (m,
+    and where; 0 and "" when none dropped)."""
+    if not (run.completed and base.completed and settings.calibrate):
+        return 0.0, ""
+    drop = np.where(base.junction_min_m < settings.service_pressure_m,
+                    base.junction_min_m - run.junction_min_m, 0.0)
+    k = int(np.argmax(drop)) if drop.size else 0
+    return (float(drop[k]), junctions[k]) if drop.size and drop[k] > 0.0 else (0.0, "")
+
+
+def replay_today(cfg: SiteConfig, info: NetworkInfo,
+                 scenarios: Sequence[DemandScenario] = (REFERENCE,),
+                 fit_allowance: bool = True) -> Replay | None:
+    """Run today's control as thresholds on the site (``cfg``, sensors resolved).
+
+    Parameters
+    ----------
+    cfg, info : the site and its network.
+    scenarios : the demand days (the INP's own by default).
+    fit_allowance : set the pressure allowance to the shortfall, rounded up to the
+        centimetre, when it is at most :data:`MAX_ALLOWANCE_M` (``init``); otherwise the
+        site's own allowance is kept (``check``).
+
+    Returns
+    -------
+    Replay, or None when today's control is not a point of the site's space.
+    """
+    with Evaluator(cfg, info, scenarios) as ev:
+        x = today_point(ev.space, info.path)
+        if x is None:
+            return None
+        base, res = ev.baseline(), ev.evaluate(x)
+    f = cfg.feasibility
+    short, where = max(_shortfall(r.run, b.run, info.demand_junctions, f)
+                       for r, b in zip(res.per_scenario, base.per_scenario))
+    allowance = f.pressure_allowance_m
+    if fit_allowance and allowance < short <= MAX_ALLOWANCE_M:
+        allowance = float(np.ceil(short / CM - 1e-9) * CM)
+    g = replace(f, pressure_allowance_m=allowance)
+    out = []
+    for r, b in zip(res.per_scenario, base.per_scenario):
+        lim = feasibility.calibrate(b.run, info.demand_junctions, g)
+        out.append((r.scenario, feasibility.check(r.run, lim)))
+    return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out))
+
+
+def finding(rep: Replay) -> list[Finding]:
+    """A warning when today's control, as thresholds, fails a check (nothing when it passes)."""
+    if rep.feasible:
+        return []
+    many = len(rep.violations) > 1
+    bad = [(s, v) for s, v in rep.violations if v]
+    msgs = [(f"{s}: " if many else "") + x.message for s, vs in bad for x in vs[:3]]
+    todo = ("the optimizer starts without a known-feasible point; look at the checks it fails "
+            "(a junction held to today's minimum: [feasibility] pressure_allowance_m; a tank: "
+            "[feasibility.tanks.ID] end_tolerance_m)")
+    if rep.shortfall_m > MAX_ALLOWANCE_M:
+        todo += (f"; it falls {rep.shortfall_m:.3f} m below today's minimum pressure, more than "
+                 f"a timing difference ({MAX_ALLOWANCE_M:g} m)")
+    return [Finding("warning", "today_point_infeasible",
+                    f"today's control run as threshold rules (cost {rep.cost:.2f} against "
+                    f"today's {rep.today_cost:.2f}) fails the site's limits: " + "; ".join(msgs[:4])
+                    + (f" (and {len(msgs) - 4} more)" if len(msgs) > 4 else ""),
+                    tuple(dict.fromkeys(x.subject for _, vs in bad for x in vs))[:8],
+                    "", todo)]
