@@ -24,7 +24,7 @@ from wdn_control.model.config import Feasibility, SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.today import today_point
-from wdn_control.onboard.diagnosis import Finding
+from wdn_control.onboard.diagnosis import WARNING, Finding
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.results import Violation
@@ -115,7 +115,7 @@ def finding(rep: Replay) -> list[Finding]:
     if rep.shortfall_m > MAX_ALLOWANCE_M:
         todo += (f"; it falls {rep.shortfall_m:.3f} m below today's minimum pressure, more than "
                  f"a timing difference ({MAX_ALLOWANCE_M:g} m)")
-    return [Finding("warning", "today_point_infeasible",
+    return [Finding(WARNING, "today_point_infeasible",
                     f"today's control run as threshold rules (cost {rep.cost:.2f} against "
                     f"today's {rep.today_cost:.2f}) fails the site's limits: " + "; ".join(msgs[:4])
                     + (f" (and {len(msgs) - 4} more)" if len(msgs) > 4 else ""),
