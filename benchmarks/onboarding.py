@@ -1,9 +1,9 @@
 """Onboarding benchmark: ``init`` -> ``check`` -> ``evaluate`` -> ``optimize`` on every
 network of WNTR's library and test networks that has pumps and tanks.
 
-For each network: what ``init`` chose (with junction sensors, which every site config
-accepts today, and what it would choose with tank sensors allowed), what ``check``
-reported, today's cost under init's example tariff, the best cost after ``optimize``
+For each network: what ``init`` chose (its default ``--sensors auto``: the node today's
+control reads, a tank allowed; ``--sensors junction`` for the junction beside it), what
+``check`` reported, today's cost under init's example tariff, the best cost after ``optimize``
 (10 + budget evaluations, serial, seed 1), the saving, the share of feasible
 evaluations and the wall time. One network at a time; results go to a JSON-lines file
 (one line per network, so a stopped run continues) and the Markdown table is written
@@ -12,6 +12,8 @@ from it.
     nice .venv/bin/python benchmarks/onboarding.py                  # all, budget 200
     nice .venv/bin/python benchmarks/onboarding.py --only Net1 --budget 20
     .venv/bin/python benchmarks/onboarding.py --table               # table from the log
+    nice .venv/bin/python benchmarks/onboarding.py --sensors junction \
+        --log docs/onboarding_junction.jsonl --doc docs/onboarding_junction.md
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ def candidates() -> list[tuple[str, Path, str]]:
     return out
 
 
-def run_one(name: str, path: Path, budget: int, sensors: str = "junction") -> dict:
+def run_one(name: str, path: Path, budget: int, sensors: str = "auto") -> dict:
     """init, check, evaluate, optimize on one network."""
     from wdn_control.model.config import ExecutionSettings
     from wdn_control.model.site import load_site
@@ -133,8 +135,11 @@ def _few(items: list[str], n: int = 4) -> str:
 
 def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
     """The Markdown of docs/onboarding.md."""
-    L = ["| network | init chose (pump:sensor) | with tank sensors | check | today EUR/day | best EUR/day | saving | feasible | evaluations | wall |",
-         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    auto_only = all(r.get("sensors") == "auto" for r in rows)
+    L = ["| network | init chose (pump:sensor) | "
+         + ("" if auto_only else "with tank sensors | ")
+         + "check | today EUR/day | best EUR/day | saving | feasible | evaluations | wall |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |" + ("" if auto_only else " --- |")]
     for r in rows:
         chk = r["check"]
         if chk.get("fatal"):
@@ -142,18 +147,22 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
         else:
             c = "ok" + (f" (warnings: {', '.join(chk['warnings'])})" if chk["warnings"] else "")
         c = c.replace("|", "\\|")
-        init = _few(r.get("init", []))
+        auto = _few(r.get("auto", []))
+        init = auto if auto_only else _few(r.get("init", []))
         if r.get("left_out"):
             init += f" (left out: {_few(r['left_out'])})"
-        auto = _few(r.get("auto", []))
         fe = (f"{100 * r['feasible_evaluations'] / r['evaluations']:.0f} %"
               if r.get("evaluations") else "-")
+        if r.get("evaluations"):
+            fe += f" ({r['feasible_evaluations']})"
         best = f"{r['best']:.2f}" if r.get("best") is not None else ("none feasible" if "today" in r else "-")
-        sav = f"{r['saving_pct']:.1f} %" if r.get("saving_pct") is not None else "-"
+        sav = f"{round(r['saving_pct'], 1) + 0.0:.1f} %" if r.get("saving_pct") is not None else "-"
+        if (r.get("saving_pct") or 0.0) < 0.0:  # the best feasible candidate costs more
+            sav = "none: today's kept"
         ev = (f"{11 if r.get('warm_today') else 10} + {r['budget']}") if "today" in r else "-"
         today = f"{r['today']:.2f}" if "today" in r else "-"
-        L.append(f"| {r['network']} | {init} | {auto} | {c} | {today} | {best} | {sav} | {fe} | "
-                 f"{ev} | {r['wall_s']:.0f} s |")
+        L.append(f"| {r['network']} | {init} | " + ("" if auto_only else f"{auto} | ")
+                 + f"{c} | {today} | {best} | {sav} | {fe} | {ev} | {r['wall_s']:.0f} s |")
     dates = sorted(r["date"] for r in rows if "date" in r)
     machines = sorted({r["machine"] for r in rows if "machine" in r})
     if dates:
@@ -171,8 +180,9 @@ def main() -> None:
     ap.add_argument("--table", action="store_true", help="only write the table from the log")
     ap.add_argument("--log", type=Path, default=LOG)
     ap.add_argument("--doc", type=Path, default=DOC, help="the Markdown file the table goes into")
-    ap.add_argument("--sensors", choices=("junction", "auto"), default="junction",
-                    help="init's sensor choice (auto: the tank today's control reads)")
+    ap.add_argument("--sensors", choices=("junction", "auto"), default="auto",
+                    help="init's sensor choice (auto, init's default: the tank today's control "
+                         "reads; junction: the junction beside it)")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     cands = candidates()
