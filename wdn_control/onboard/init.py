@@ -8,8 +8,11 @@ tank the pump fills, found hydraulically (the tank whose level moves most when t
 is kept off all day), or the junction beside that tank (``sensors = "junction"``). Grids
 come from the range the sensor covers (a tank: its minimum to maximum level; a junction
 beside a tank: that range seen at the junction; any other junction: what it sees today),
-at the resolution of :mod:`wdn_control.model.sensors`. Feasibility is calibrated on
-today's control, and checked: today's control must pass the limits written.
+at the resolution of :mod:`wdn_control.model.sensors`, through today's thresholds where
+a pump's control today is one pair on its sensor (with today's band where it is narrower
+than the default), so that today's control is a point of the space. Feasibility is
+calibrated on today's control, and checked: today's control must pass the limits
+written, and today's control run as thresholds too (:mod:`wdn_control.onboard.replay`).
 """
 
 from __future__ import annotations
@@ -263,18 +266,18 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
     return check_config(cfg, info)
 
 
-def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility,
-            findings: list[Finding]) -> tuple[Feasibility, list[Choice], list[Finding]]:
+def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
+            feas: Feasibility) -> tuple[Feasibility, list[Choice], list[Finding]]:
     """Today's control run as the proposed thresholds: the pressure allowance it needs to
     stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not."""
     if not any(p.controlled and p.grids is not None for p in plans):
-        return feas, [], findings
+        return feas, [], []
     try:
         rep = replay_today(_site(info, plans, tariff, feas), info)
     except WdnError:  # a site the TOML cannot hold: loading it will say why
-        return feas, [], findings
+        return feas, [], []
     if rep is None:
-        return feas, [], findings
+        return feas, [], []
     ch = []
     if rep.allowance_m > feas.pressure_allowance_m:
         feas = replace(feas, pressure_allowance_m=rep.allowance_m)
@@ -283,7 +286,7 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feas
             f"today's minimum pressure at junction {rep.shortfall_at} (EPANET times level controls "
             "exactly and checks rules each second): a junction below the service pressure today "
             "may go this much lower, so that today's control stays a feasible start")))
-    return feas, ch, findings + finding(rep)
+    return feas, ch, finding(rep)
 
 
 def propose(network: str | Path, sensors: str = "auto") -> Proposal:
@@ -333,10 +336,11 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
-        feas, rch, findings = _replay(info, plans, tariff, feas, findings)
+        feas, rch, replayed = _replay(info, plans, tariff, feas)
         choices += rch
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))
+        found = found or replayed  # today's own failure says more than its translation's
         findings = sorted(findings + found, key=lambda f: f.severity != "fatal")
     if not any(p.controlled for p in plans) and not any(f.code == "no_pumps" for f in findings):
         findings.insert(0, Finding("fatal", "no_controllable_pump",
