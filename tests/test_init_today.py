@@ -76,9 +76,13 @@ def test_default_init_todays_point_is_feasible_and_starts_optimize(tmp_path):
     assert list(first["x"].values()) == pytest.approx(x.tolist(), abs=1e-9)
     assert first["feasible"] is True
     assert run["feasible_evaluations"] >= 1
-    # never reported worse than today: the best is at most today's cost
+    # the best is at most today's point's cost (it is in the design, feasible), and rules
+    # count as optimised (and are exported) only when they beat today's control
     assert run["best"]["feasible"] is True
-    assert run["best"]["cost"] <= run["baseline"]["cost"] + 1e-9
+    assert run["best"]["cost"] <= first["cost"] + 1e-9
+    assert (out / "rules.txt").is_file() == bool(run["improved"])
+    if run["improved"]:
+        assert run["best"]["cost"] < run["baseline"]["cost"]
 
 
 def test_a_band_narrower_than_the_default_is_kept(tmp_path):
