@@ -146,6 +146,15 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
     if f.max_starts_per_day is not None:
         L.append(f"max_starts_per_day = {f.max_starts_per_day}  " + _c(why.get("max_starts_per_day", "")))
     L.append("")
+    if info.tanks:
+        L += [_c("Costs are storage-fair: the energy bill plus the water the tanks end the day"),
+              _c("short of their start, at the kWh/m³ of the pumps that fill each tank (found"),
+              _c("from today's run) x the tariff's lowest price. Name a tank's pumps or fix its"),
+              _c("value per m³ below; value = false compares energy bills alone."),
+              "[storage]", "value = true",
+              f"# [storage.tanks.{_s(info.tanks[0].id)}]",
+              f"# pumps = [{_s(info.pumps[0].id) if info.pumps else ''}]",
+              "# value_per_m3 = 0.01", ""]
     for pl in prop.pumps:
         block = ["[[pumps]]", f"id = {_s(pl.pump)}"]
         if pl.sensor is not None and pl.grids is not None:
