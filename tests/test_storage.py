@@ -176,3 +176,28 @@ def test_run_json_keeps_raw_and_adjusted(site_dir):
     (tank,) = day["storage"]
     assert tank["tank"] == "T1" and tank["pumps"] == ["PU1"]
     assert tank["value"] == pytest.approx(-tank["volume_change_m3"] * tank["value_per_m3"], rel=1e-4, abs=1e-6)
+
+
+def test_week_check_picks_the_cheapest_candidate_whose_tank_does_not_drift_down(site_dir):
+    """The cheapest one-day candidate lets the tank fall 0.13 m a day over 7 days (the
+    limit is 0.1): the run's best is the next cheapest, which the week accepts."""
+    from wdn_control.model.config import OptimizerSettings
+    from wdn_control.ops.jobs import RunPlan, _week_checked
+    from wdn_control.optimize.journal import Record
+    from wdn_control.optimize.optimizer import Trial
+
+    site = load_site(site_dir / "site.toml")
+    with Evaluator(site.cfg, site.info) as ev:
+        base = ev.baseline()
+        xs = [np.array([0.8, 1.5]), np.array([2.0, 3.0]), np.array([2.5, 4.5])]
+        res = [ev.evaluate(x) for x in xs]
+        assert all(r.feasible for r in res)
+        assert res[0].cost < res[1].cost < base.cost  # draining is cheapest, even storage-fair
+        recs = [Record(i, Trial(tuple(x), r.cost, True)) for i, (x, r) in enumerate(zip(xs, res))]
+        chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.1)
+        assert chosen.index == 1 and md["candidate_rank"] == 2 and md["candidates_checked"] == 2
+        assert md["drift_m_per_day"]["T1"] > -0.1
+        # with a looser drift limit the cheapest stands
+        chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.2)
+        assert chosen.index == 0 and md["candidate_rank"] == 1
+        assert md["drift_m_per_day"]["T1"] < -0.1

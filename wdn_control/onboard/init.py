@@ -25,11 +25,22 @@ import numpy as np
 import wntr
 
 from wdn_control.errors import InputError, WdnError
-from wdn_control.model.config import BAND_STEPS, DEFAULT_PERIODS, Feasibility, PumpControl, SiteConfig
+from wdn_control.model.config import (
+    BAND_STEPS,
+    DEFAULT_PERIODS,
+    Feasibility,
+    PumpControl,
+    SiteConfig,
+)
 from wdn_control.model.network import NetworkInfo, check_config, describe, load_model
-from wdn_control.model.sensors import GridProposal, beside_tank_grids, junction_grids, tank_grids
-from wdn_control.model.today import today_thresholds
+from wdn_control.model.sensors import (
+    GridProposal,
+    beside_tank_grids,
+    junction_grids,
+    tank_grids,
+)
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
+from wdn_control.model.today import today_thresholds
 from wdn_control.onboard.controls import Read, bypass_links, control_reads
 from wdn_control.onboard.diagnosis import (
     Diagnosis,

@@ -29,11 +29,10 @@ from wdn_control.onboard.init import propose
 from wdn_control.ops.execution import make_executor
 from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
-from wdn_control.optimize.journal import Journal, JsonlJournal
+from wdn_control.optimize.journal import Journal, JsonlJournal, Record
 from wdn_control.optimize.loop import (
     Progress,
     StopSignal,
-    best_record,
     best_seen,
     run_loop,
 )
@@ -58,7 +57,11 @@ from wdn_control.scenarios.history import read_site_history
 from wdn_control.scenarios.select import build_scenarios
 from wdn_control.simulation.delivery import delivered_m3
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, multiday_check
+from wdn_control.simulation.multiday import (
+    MAX_DRIFT_M_PER_DAY,
+    drift_refusal,
+    multiday_check,
+)
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
 
@@ -204,6 +207,35 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                           method=o.method, **knobs)
 
 
+WEEK_CANDIDATES = 5  # the cheapest feasible candidates the multi-day check may try
+
+
+def _week_checked(site: Site, ev: Evaluator, records: Sequence[Record], base: EvaluationResult,
+                  plan: RunPlan, max_drift: float) -> tuple[Record | None, dict]:
+    """The run's best and its multi-day check: the cheapest feasible candidate whose 7
+    consecutive days (tanks carried over) the gate accepts, among the
+    :data:`WEEK_CANDIDATES` cheapest that beat the baseline; else the cheapest, with the
+    check that refuses it. A one-day evaluation cannot see a tank drawn down day after
+    day: the week decides between candidates the day cannot tell apart."""
+    ranked = sorted((r for r in records if r.trial.feasible), key=lambda r: (r.trial.cost, r.index))
+    if not ranked:
+        return None, {}
+    first, first_md, week = ranked[0], {}, None
+    for k, r in enumerate(ranked[:WEEK_CANDIDATES]):
+        if k and base.feasible and r.trial.cost >= base.cost:
+            break  # no cheaper candidate left to try
+        check = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, np.array(r.trial.x),
+                               plan.baseline_x, base.label, inp_text=ev.inp_text,
+                               storage=ev.storage(ev.scenarios[0]), baseline_run=week)
+        week = check.baseline
+        md = {**check.to_json(), "candidate_rank": k + 1}
+        if k == 0:
+            first_md = md
+        if drift_refusal(md, max_drift, site.cfg.currency, check_cost=base.feasible) is None:
+            return r, {**md, "candidates_checked": k + 1}
+    return first, {**first_md, "candidates_checked": min(len(ranked), WEEK_CANDIDATES)}
+
+
 def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
                  on_eval: Progress | None = None, stop: StopSignal | None = None) -> OptimizeOutcome:
     """Learn thresholds for a site; return the run's record (nothing written but the journal).
@@ -242,17 +274,13 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
                             deadline=deadline, stop=stop, batch_size=ex.batch_size())
         finally:
             executor.close()
-        rec = best_record(loop.records)
-        best, multiday = None, {}
+        rec, multiday = _week_checked(site, ev, loop.records, base, plan, max_drift)
+        best = None
         if rec is not None:
             x = np.array(rec.trial.x)
             res = ev.evaluate(x, trace=True, label="optimised")
             exported = inp_cost(site, ev.inp_text(x))  # the reference day, as exported
             best = result_record(res, ev.space, exported_inp_cost=exported)
-            # the rules and the baseline over consecutive days, tanks carried over
-            multiday = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, x,
-                                      plan.baseline_x, base.label, inp_text=ev.inp_text,
-                                      storage=ev.storage(ev.scenarios[0])).to_json()
         run = RunRecord(
             network=site.info.path.name, config_hash=site.cfg.config_hash, created_at=now_utc(),
             software=software(), mode=o.mode, acquisition=o.acquisition, seed=o.seed,

@@ -285,7 +285,8 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
                    best_x: np.ndarray, baseline_x: np.ndarray | None = None,
                    baseline_label: str = "current control", days: int = DAYS,
                    inp_text: Callable[[np.ndarray | None], InpText] | None = None,
-                   storage: StoragePrices = NO_STORAGE) -> MultiDayCheck:
+                   storage: StoragePrices = NO_STORAGE,
+                   baseline_run: MultiDayRun | None = None) -> MultiDayCheck:
     """The rules ``best_x`` against the baseline (``baseline_x``, or the INP's current
     control when None) over ``days`` consecutive days of the cycled ``scenarios``.
 
@@ -301,6 +302,7 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
         the rules alone.
     storage : the price of stored water (the first scenario's), so that the mean daily
         costs are storage-fair as every other cost.
+    baseline_run : the baseline's days, when an earlier check of the same run has them.
     """
     first = scenarios[0].patterns
 
@@ -312,8 +314,8 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
         return write_inp(cfg, info, space=space, thresholds=space.to_set(np.asarray(x, float)), patterns=first)
 
     dc = cfg.tariff.demand_charge
-    return MultiDayCheck(days, run_days(inp(baseline_x), info, scenarios, baseline_label, dc, days, storage),
-                         run_days(inp(best_x), info, scenarios, "optimised", dc, days, storage))
+    base = baseline_run or run_days(inp(baseline_x), info, scenarios, baseline_label, dc, days, storage)
+    return MultiDayCheck(days, base, run_days(inp(best_x), info, scenarios, "optimised", dc, days, storage))
 
 
 __all__ += ["multiday_check", "drift_refusal", "MAX_DRIFT_M_PER_DAY"]
