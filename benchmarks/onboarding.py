@@ -157,8 +157,11 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
             fe += f" ({r['feasible_evaluations']})"
         best = f"{r['best']:.2f}" if r.get("best") is not None else ("none feasible" if "today" in r else "-")
         sav = f"{round(r['saving_pct'], 1) + 0.0:.1f} %" if r.get("saving_pct") is not None else "-"
-        if (r.get("saving_pct") or 0.0) < 0.0:  # the best feasible candidate costs more
-            sav = "none: today's kept"
+        if r.get("best") is not None and r.get("today") is not None:
+            if r["best"] > r["today"]:  # the best feasible candidate costs more
+                sav = "none: today's kept"
+            elif r["today"] <= 0.0:  # today stores more water than it pays for: no share
+                sav = f"{r['today'] - r['best']:.2f} EUR/day"
         ev = (f"{11 if r.get('warm_today') else 10} + {r['budget']}") if "today" in r else "-"
         today = f"{r['today']:.2f}" if "today" in r else "-"
         L.append(f"| {r['network']} | {init} | " + ("" if auto_only else f"{auto} | ")
