@@ -88,7 +88,11 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     md = _table_rows(dom, "multiday")
     assert md[0] == ["mean daily cost", f"{_fmt(run['multiday']['baseline_mean_cost'])} EUR",
                      f"{_fmt(run['multiday']['best_mean_cost'])} EUR"]
-    assert len(md) == 1 + run["multiday"]["days"] + len(run["multiday"]["drift_m_per_day"])
+    m = run["multiday"]
+    assert md[1] == ["of which stored water at the end, per day",
+                     f"{m['baseline_storage_value'] / 7:+,.2f} EUR", f"{m['best_storage_value'] / 7:+,.2f} EUR"]
+    assert md[2] == ["day 1 energy cost", f"{_fmt(m['baseline_daily_cost'][0])} EUR", f"{_fmt(m['best_daily_cost'][0])} EUR"]
+    assert len(md) == 2 + m["days"] + len(m["drift_m_per_day"])
     assert f"<h3>Tank levels over {run['multiday']['days']} consecutive days" in dom
     # the costs are storage-fair, and the page says so with the energy bills beside them
     st = _table_rows(dom, "storage")

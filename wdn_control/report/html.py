@@ -353,8 +353,13 @@ def _multiday(run: RunRecord) -> str:
     cur, base = run.currency, md.get("baseline_label", run.baseline.label)
     bd, od = md.get("baseline_drift_m_per_day") or {}, md.get("drift_m_per_day") or {}
     rows = [["mean daily cost", f"{_fmt(md.get('baseline_mean_cost'))} {cur}", f"{_fmt(md.get('best_mean_cost'))} {cur}"]]
+    days = md.get("days") or 1
+    sb, so = md.get("baseline_storage_value"), md.get("best_storage_value")
+    if sb is not None and so is not None and (sb or so):
+        rows.append(["of which stored water at the end, per day", f"{_signed(sb / days)} {cur}",
+                     f"{_signed(so / days)} {cur}"])
     for d, (b, o) in enumerate(zip(md.get("baseline_daily_cost") or (), md.get("best_daily_cost") or ()), 1):
-        rows.append([f"day {d} cost", f"{_fmt(b)} {cur}", f"{_fmt(o)} {cur}"])
+        rows.append([f"day {d} energy cost", f"{_fmt(b)} {cur}", f"{_fmt(o)} {cur}"])
     for tank in od:
         rows.append([f"tank {tank} drift", f"{_signed(bd.get(tank), 3)} m/day", f"{_signed(od[tank], 3)} m/day"])
     conv = md.get("controls_converted_to_clocktime") or 0
@@ -363,7 +368,9 @@ def _multiday(run: RunRecord) -> str:
     return (f"<h2>Multi-day check ({md.get('days')} days, tanks carried over)</h2>" + _table(
         ["", base, "optimised"], rows, "multiday",
         f"Both controls run for {md.get('days')} consecutive days (the scenarios in turn) without resetting "
-        "the tanks; drift is the least-squares slope of each tank's level at the start of every day.") + note)
+        "the tanks; the mean daily cost is the days' energy plus the water the tanks end the week short of "
+        "their start (storage-fair); drift is the least-squares slope of each tank's level at the start of "
+        "every day.") + note)
 
 
 _NUMBER = re.compile(r"^[-+−≥≤]?\s?[\d,.]+( [a-zA-Z/³%]+)?$")
