@@ -495,15 +495,8 @@ def _feasibility(r: _Reader) -> Feasibility:
     r.check_keys({"service_pressure_m", "calibrate", "pressure_allowance_m",
                   "tank_end_tolerance_m", "tank_min_margin_m", "max_starts_per_day",
                   "warning_window_minutes", "tanks", "tank_end_reference"})
-    tr = r.sub("tanks")
-    tanks = []
-    for tid in tr.table:
-        t = tr.sub(tid)
-        if not t.table:
-            raise tr.fail(tid, "expected a table {min_margin_m, end_tolerance_m}")
-        t.check_keys({"min_margin_m", "end_tolerance_m"})
-        tanks.append(TankLimits(tid, t.number("min_margin_m", None, lo=0.0),
-                                t.number("end_tolerance_m", None, lo=0.0)))
+    tanks = [TankLimits(tid, t.number("min_margin_m", None, lo=0.0), t.number("end_tolerance_m", None, lo=0.0))
+             for tid, t in _per_tank(r, ("min_margin_m", "end_tolerance_m"))]
     return Feasibility(
         service_pressure_m=r.number("service_pressure_m", 20.0, lo=0.0),
         calibrate=r.get("calibrate", bool, True),
@@ -517,15 +510,23 @@ def _feasibility(r: _Reader) -> Feasibility:
     )
 
 
-def _storage(r: _Reader) -> StorageSettings:
-    r.check_keys({"value", "price_per_kwh", "tanks"})
+def _per_tank(r: _Reader, keys: tuple[str, ...]) -> list[tuple[str, _Reader]]:
+    """The ``tanks.ID`` sub-tables of a table, each checked to hold only ``keys``."""
     tr = r.sub("tanks")
-    tanks = []
+    out = []
     for tid in tr.table:
         t = tr.sub(tid)
         if not t.table:
-            raise tr.fail(tid, "expected a table {pumps, value_per_m3}")
-        t.check_keys({"pumps", "value_per_m3"})
+            raise tr.fail(tid, f"expected a table {{{', '.join(keys)}}}")
+        t.check_keys(set(keys))
+        out.append((tid, t))
+    return out
+
+
+def _storage(r: _Reader) -> StorageSettings:
+    r.check_keys({"value", "price_per_kwh", "tanks"})
+    tanks = []
+    for tid, t in _per_tank(r, ("pumps", "value_per_m3")):
         pumps = t.get("pumps", list, None, what="a list of pump ids")
         if pumps is not None and (not pumps or not all(isinstance(x, str) for x in pumps)):
             raise t.fail("pumps", f"expected a non-empty list of pump ids (strings), got {pumps!r}")

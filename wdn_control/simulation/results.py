@@ -193,23 +193,20 @@ class EvaluationResult:
     def completed(self) -> bool:
         return all(s.run.completed for s in self.per_scenario)
 
-    @property
-    def cost(self) -> float:
-        """The objective over scenarios (nan when a simulation failed)."""
+    def _objective(self, costs: list[float]) -> float:
         if not self.completed:
             return float("nan")
-        costs = np.array([s.cost for s in self.per_scenario])
-        weights = np.array([s.weight for s in self.per_scenario])
-        return aggregate(costs, weights, self.objective)
+        return aggregate(np.array(costs), np.array([s.weight for s in self.per_scenario]), self.objective)
+
+    @property
+    def cost(self) -> float:
+        """The objective over scenarios of the storage-fair cost (nan when a simulation failed)."""
+        return self._objective([s.cost for s in self.per_scenario])
 
     @property
     def energy_cost(self) -> float:
         """The objective over scenarios of the energy cost alone (no storage value)."""
-        if not self.completed:
-            return float("nan")
-        costs = np.array([s.energy_cost for s in self.per_scenario])
-        weights = np.array([s.weight for s in self.per_scenario])
-        return aggregate(costs, weights, self.objective)
+        return self._objective([s.energy_cost for s in self.per_scenario])
 
     @property
     def energy_kwh(self) -> float:
