@@ -15,6 +15,10 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 
 ``--local-points N`` adds our local search (N neighbours of the best feasible evaluations,
 tried when focus search finds no candidate predicted feasible) to the paper's method.
+The constrained method's parts can be switched for an A/B run (each run's row records
+them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-min``,
+``--perturb``, ``--trust-points``, ``--no-trust-region``. ``--logs DIR`` keeps each run's
+evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ import numpy as np
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.execution import SerialExecutor
-from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
+from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
@@ -50,6 +54,8 @@ PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
 TRUST: TrustRegion | None = TrustRegion()  # the default method's; --no-trust-region: None
+FEASIBILITY = Feasibility()  # the default method's; --rule, --gamma, --p-min
+LOGS: Path | None = None  # --logs: keep the runs' journals there
 
 
 class _Counter:
@@ -77,7 +83,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     if acq == "random":
         opt = RandomSearch(space, design, init)
     elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
-        opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST)
+        opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST,
+                              feasibility=FEASIBILITY)
     else:
         opt = SMBO(space, acq, design, init, focus=FocusSearch(),
                    local=LocalSearch(points=LOCAL_POINTS))
@@ -187,7 +194,7 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
         elif method.startswith("skopt"):
             trials = run_skopt(ev, design, penalty=2 * base)
         else:
-            log = tmp / f"{site_name}-{method}-{design}.jsonl"
+            log = (LOGS or tmp) / f"{site_name}-{method}-{design}.jsonl"
             log.unlink(missing_ok=True)
             trials = run_ours(ev, method, design, log)
         wall = time.perf_counter() - t0
@@ -198,7 +205,15 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
             "evaluations": len(trials), "wall_s": wall,
             "sim_s": sum(t.wall_s for t in trials),
             **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt")
-               else {"local_points": LOCAL_POINTS})}
+               else {"local_points": LOCAL_POINTS}),
+            **({"variant": variant()} if method.startswith("c") else {})}
+
+
+def variant() -> dict:
+    """The constrained method's settings of this run."""
+    from dataclasses import asdict
+
+    return {"feasibility": asdict(FEASIBILITY), "trust": None if TRUST is None else asdict(TRUST)}
 
 
 def run(args: argparse.Namespace) -> None:
@@ -330,7 +345,7 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    global BUDGET, LOCAL_POINTS
+    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
     ap.add_argument("--designs", type=int, default=10, help="designs 0 .. N-1")
@@ -343,7 +358,21 @@ def main() -> None:
                     help="local-search candidates of our SMBO (default 0: the paper's focus search alone)")
     ap.add_argument("--compare", type=Path, default=None,
                     help="with --report: results of the same designs to compare our methods with")
+    ap.add_argument("--rule", default=Feasibility.rule, help="constrained: product, threshold or svm")
+    ap.add_argument("--gamma", type=float, default=Feasibility.gamma, help="constrained: a P^gamma")
+    ap.add_argument("--p-min", type=float, default=Feasibility.p_min, help="constrained: threshold on P")
+    ap.add_argument("--perturb", type=float, default=TrustRegion.perturb,
+                    help="constrained: coordinates changed per trust-region candidate")
+    ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
+                    help="constrained: trust-region candidates per ask")
+    ap.add_argument("--no-trust-region", action="store_true", help="constrained: focus search alone")
+    ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
     args = ap.parse_args()
+    FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
+    TRUST = None if args.no_trust_region else TrustRegion(perturb=args.perturb, points=args.trust_points)
+    LOGS = args.logs
+    if LOGS:
+        LOGS.mkdir(parents=True, exist_ok=True)
     args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
     BUDGET, LOCAL_POINTS = args.budget, args.local_points
     meta = {"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}

@@ -105,8 +105,12 @@ def test_box_candidates_are_valid_and_near_the_incumbent(discrete):
     assert moved.sum(axis=1).mean() < 0.5 * sp.dim  # a few coordinates per candidate
 
 
-@pytest.mark.parametrize("acq", ["ei", "aei", "lcb"])
-def test_same_seed_same_run_and_resume_is_exact(acq):
+@pytest.mark.parametrize("acq,rule,gamma", [("ei", "product", 1.0), ("aei", "product", 1.0),
+                                            ("lcb", "product", 1.0), ("ei", "product", 0.25),
+                                            ("ei", "threshold", 1.0), ("ei", "svm", 1.0)])
+def test_same_seed_same_run_and_resume_is_exact(acq, rule, gamma):
+    from wdn_control.optimize.constrained import Feasibility
+
     sp = space_of(2, True, DEFAULT_PERIODS)
 
     def f(x):
@@ -116,7 +120,7 @@ def test_same_seed_same_run_and_resume_is_exact(acq):
     def run(n, told=()):
         init = sp.lhs(5, np.random.default_rng([7, 10**6]))
         opt = ConstrainedSMBO(sp, acq, 7, list(init), n_trees=20, focus=FocusSearch(100, 2, 1),
-                              trust=TrustRegion(points=100))
+                              trust=TrustRegion(points=100), feasibility=Feasibility(rule, gamma))
         for t in told:
             opt.tell(t)
         out = list(told)
@@ -154,3 +158,92 @@ def test_branch_and_bound_finds_the_full_arg_max():
         got = best_constrained(C, a, log_pf, seen)
         assert int(np.argmax(got)) == int(np.argmax(full))
         assert got.max() == pytest.approx(full.max())
+
+
+def test_gamma_and_threshold_by_hand():
+    """Three candidates, EI 3, 2, 1 and P 0.3, 0.6, 0.9 (computed by hand):
+    EI x P = 0.9, 1.2, 0.9 ranks the second first; EI x P^0.25 = 2.22, 1.76, 0.97 ranks the
+    first; the threshold P >= 0.5 keeps the second and third and ranks the second (EI 2)."""
+    from wdn_control.optimize.constrained import best_constrained
+    from wdn_control.optimize.optimizer import _Seen
+
+    C = np.array([[0.0], [1.0], [2.0]])
+    a = np.array([3.0, 2.0, 1.0])
+    P = np.array([0.3, 0.6, 0.9])
+    log_pf = lambda X: np.log(P[X[:, 0].astype(int)])  # noqa: E731
+    seen = _Seen(np.empty((0, 1)))
+    v1 = best_constrained(C, a, log_pf, seen, 1.0)
+    assert int(np.argmax(v1)) == 1 and np.exp(v1.max()) == pytest.approx(1.2)
+    v4 = best_constrained(C, a, log_pf, seen, 0.25)
+    assert int(np.argmax(v4)) == 0 and np.exp(v4.max()) == pytest.approx(3 * 0.3 ** 0.25)
+    floor = math.log(0.5)
+    t = seen.first_new(C, a, lambda X: log_pf(X) - floor)
+    assert int(np.argmax(t)) == 1 and t.max() == 2.0
+    seen2 = _Seen(C[1:2])  # the second already evaluated: the third is the one left
+    assert int(np.argmax(seen2.first_new(C, a, lambda X: log_pf(X) - floor))) == 2
+
+
+def test_feasibility_settings_are_checked():
+    from wdn_control.optimize.constrained import Feasibility
+
+    with pytest.raises(ValueError, match="unknown feasibility rule 'svn'"):
+        Feasibility("svn")
+    with pytest.raises(ValueError, match="0 < p_min < 1"):
+        Feasibility("threshold", p_min=1.0)
+    with pytest.raises(ValueError, match="gamma >= 0"):
+        Feasibility(gamma=-1.0)
+
+
+def _boundary_opt(feasibility, n=16, seed=3):
+    """The 2-D problem of the boundary test (feasible where off_above >= 6 m), told ``n``
+    uniform points with their margins."""
+    sp = space_of()
+    X = sp.uniform(n, np.random.default_rng(0))
+    opt = ConstrainedSMBO(sp, "ei", seed, [], n_trees=50, focus=FocusSearch(200, 2, 1),
+                          feasibility=feasibility)
+    for x in X:
+        margin = x[1] - 6.0
+        opt.tell(Trial(tuple(x), float(x[0] + 10 - x[1]), bool(margin >= 0), "initial",
+                       margin=float(margin)))
+    return sp, opt
+
+
+@pytest.mark.parametrize("rule", ["threshold", "svm"])
+def test_hard_rules_propose_inside_the_predicted_feasible_region(rule):
+    from wdn_control.optimize.constrained import Feasibility, MarginModel
+
+    sp, opt = _boundary_opt(Feasibility(rule, p_min=0.5))
+    for _ in range(3):
+        p = opt.ask()
+        assert p.phase == "smbo" and sp.valid(p.x)
+        X, _, feas = opt.history.arrays()
+        if rule == "svm":
+            from wdn_control.optimize.feasible_region import FeasibleRegion
+
+            region = FeasibleRegion(sp.space.lower_bounds, sp.space.upper_bounds).fit(X, feas)
+            assert region.score(p.x[None, :])[0] > 0
+        else:  # P >= 0.5 under a margin forest fitted as ask fits it
+            Xm, m = opt._margins()
+            seed = int(opt._rng().integers(2**31 - 1, size=2)[0])
+            assert MarginModel(50, seed).fit(Xm, m).log_p_feasible(p.x[None, :])[0] >= math.log(0.5) - 1e-9
+        assert p.x[1] >= 5.5, p.x
+        opt.tell(Trial(tuple(p.x), float(p.x[0] + 10 - p.x[1]), bool(p.x[1] >= 6), "smbo",
+                       margin=float(p.x[1] - 6)))
+
+
+def test_threshold_with_nothing_likely_enough_takes_the_most_likely_feasible_point():
+    """One feasible point with margin 0, every other margin -1 m: the forest's mean is <= 0
+    everywhere, so P <= 0.5 and no candidate reaches p_min = 0.6. The proposal then
+    maximises P instead (phase "explore"), and is a new point."""
+    from wdn_control.optimize.constrained import Feasibility
+
+    sp = space_of()
+    X = sp.uniform(12, np.random.default_rng(1))
+    opt = ConstrainedSMBO(sp, "ei", 5, [], n_trees=30, focus=FocusSearch(200, 2, 1),
+                          trust=TrustRegion(points=100), feasibility=Feasibility("threshold", p_min=0.6))
+    for i, x in enumerate(X):
+        opt.tell(Trial(tuple(x), 5.0 + i, i == 0, "initial", margin=0.0 if i == 0 else -1.0))
+    p = opt.ask()
+    assert p.phase == "explore" and "most likely feasible" in p.note
+    assert sp.valid(p.x) and not any(np.allclose(p.x, x) for x in X)
+    assert p.acquisition <= math.log(0.5) + 1e-12  # the log P it maximised

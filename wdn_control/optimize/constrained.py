@@ -12,7 +12,11 @@ evaluations (metres, < 0 infeasible; :mod:`wdn_control.simulation.margins`), and
 from the trees' mean and spread. The acquisition is weighted by it (constrained EI,
 Gardner et al. 2014; Gelbart et al. 2014): ``EI(x) P(x)``, ``AEI(x) P(x)``, and for LCB
 the improvement of the bound over the incumbent, ``max(0, y* - (mu - beta sigma)) P(x)``.
-Until a feasible point is known the next point maximises ``P(x)``.
+Until a feasible point is known the next point maximises ``P(x)``. How ``P`` enters is a
+:class:`Feasibility` rule: the product ``a P^gamma`` (``gamma = 1`` is constrained EI), a
+hard threshold (the acquisition among candidates with ``P >= p_min``, as the paper's SVM
+region filters, else the most likely feasible candidate), or the paper's SVM region itself
+(no margin model: the trust region's ablation).
 
 Candidates come from two places and the best constrained value wins: focus search over
 the whole space (the paper's maximiser), and a trust region (TuRBO, Eriksson et al.
@@ -37,8 +41,9 @@ from wdn_control.optimize.acquisition import (
     Acquisition,
     LowerConfidenceBound,
 )
+from wdn_control.optimize.feasible_region import FeasibleRegion
 from wdn_control.optimize.maximizer import FocusSearch
-from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen
+from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen, novelty
 from wdn_control.optimize.space import Region, SearchSpace
 from wdn_control.optimize.surrogate import ForestSurrogate
 
@@ -151,10 +156,12 @@ def constrained_value(a: np.ndarray, log_p: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(np.asarray(a, float), 1e-300)) + np.asarray(log_p, float)
 
 
-def best_constrained(C: np.ndarray, a: np.ndarray, log_pf, seen: _Seen) -> np.ndarray:
-    """:func:`constrained_value` where it can decide the arg-max, ``-inf`` elsewhere.
+def best_constrained(C: np.ndarray, a: np.ndarray, log_pf, seen: _Seen,
+                     gamma: float = 1.0) -> np.ndarray:
+    """``log a + gamma log P`` where it can decide the arg-max, ``-inf`` elsewhere.
 
-    Since ``P <= 1``, ``log a`` bounds ``log(a P)`` from above: candidates are visited in
+    Since ``P <= 1`` and ``gamma >= 0``, ``log a`` bounds ``log(a P^gamma)`` from above:
+    candidates are visited in
     decreasing ``a``, a chunk at a time, and the margin forest is asked only until the best
     new candidate's value beats the next bound. The arg-max (and its value) is that of the
     full computation; evaluated points are excluded as everywhere else.
@@ -168,11 +175,40 @@ def best_constrained(C: np.ndarray, a: np.ndarray, log_pf, seen: _Seen) -> np.nd
         new = np.array([np.round(r, 9).tobytes() not in seen.keys for r in C[idx]])
         if new.any():
             idx = idx[new]
-            v = la[idx] + log_pf(C[idx])
+            v = la[idx] + gamma * log_pf(C[idx])
             out[idx] = v
             best = max(best, float(v.max()))
         start, size = start + size, 2 * size
     return out
+
+
+RULES = ("product", "threshold", "svm")
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """How feasibility enters the acquisition ``a`` (EI, AEI or LCB's improvement).
+
+    ``rule``:
+
+    - ``"product"``: ``a P^gamma`` with ``P`` from the margin forest; ``gamma = 1`` is
+      constrained EI, ``gamma < 1`` discounts less where the optimum sits on the
+      boundary (``P`` about 0.5 there).
+    - ``"threshold"``: ``a`` among the candidates with ``P >= p_min``; when none is, the
+      candidate with the largest ``P``.
+    - ``"svm"``: the paper's SVM region as that filter, no margin model (with the trust
+      region: the trust region's share of the method alone).
+    """
+
+    rule: str = "product"
+    gamma: float = 1.0
+    p_min: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise ValueError(f"unknown feasibility rule {self.rule!r}; expected one of {', '.join(RULES)}")
+        if not (self.gamma >= 0.0 and 0.0 < self.p_min < 1.0):
+            raise ValueError(f"need gamma >= 0 and 0 < p_min < 1, got {self.gamma}, {self.p_min}")
 
 
 class MarginModel:
@@ -204,15 +240,18 @@ class ConstrainedSMBO(_AskTell):
     initial : the initial design (LHS, plus warm-start points such as today's control).
     n_trees, lcb_beta, aei_noise, focus : as for :class:`~wdn_control.optimize.optimizer.SMBO`.
     trust : the trust region's settings; ``None`` searches with focus search alone.
+    feasibility : how the probability of feasibility weighs the acquisition.
     """
 
     def __init__(self, space: SearchSpace, acquisition: str | Acquisition, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
-                 trust: TrustRegion | None = TrustRegion()) -> None:
+                 trust: TrustRegion | None = TrustRegion(),
+                 feasibility: Feasibility = Feasibility()) -> None:
         super().__init__(space, seed, initial)
         self._model_settings(acquisition, n_trees, lcb_beta, aei_noise, focus)
         self.trust = trust
+        self.feasibility = feasibility
 
     def _margins(self) -> tuple[np.ndarray, np.ndarray]:
         """Points and margins the margin model learns from (lies and unknowns left out)."""
@@ -228,15 +267,25 @@ class ConstrainedSMBO(_AskTell):
         rng = self._rng()
         X, y, feas = self.history.arrays()
         seen = _Seen(X)
-        Xm, m = self._margins()
+        rule = self.feasibility.rule
         seeds = rng.integers(2**31 - 1, size=2)
-        # until an infeasible point is seen, every point counts as feasible (log P = 0)
-        log_pf = (MarginModel(self.n_trees, int(seeds[0])).fit(Xm, m).log_p_feasible
-                  if len(m) and (m < 0).any() else (lambda C: np.zeros(len(C))))
+        if rule == "svm":
+            region = FeasibleRegion(self.space.space.lower_bounds,
+                                    self.space.space.upper_bounds).fit(X, feas)
+            log_pf = None
+        else:
+            Xm, m = self._margins()
+            # until an infeasible point is seen, every point counts as feasible (log P = 0)
+            log_pf = (MarginModel(self.n_trees, int(seeds[0])).fit(Xm, m).log_p_feasible
+                      if len(m) and (m < 0).any() else (lambda C: np.zeros(len(C))))
         if not feas.any():
-            note = "no feasible evaluation yet: maximising the probability of feasibility"
+            if log_pf is None:
+                note = "no feasible evaluation yet: exploring far from the infeasible ones"
+                f = lambda C: seen.first_new(C, novelty(self.space, C, X))  # noqa: E731
+            else:
+                note = "no feasible evaluation yet: maximising the probability of feasibility"
+                f = lambda C: seen.first_new(C, log_pf(C))  # noqa: E731
             log.info(note)
-            f = lambda C: seen.first_new(C, log_pf(C))  # noqa: E731
             x, v = self._maximize(f, rng, None)
             return Proposal(x, "explore", v, note)
         model = ForestSurrogate(self.n_trees, seed=int(seeds[1])).fit(X[feas], y[feas])
@@ -244,6 +293,12 @@ class ConstrainedSMBO(_AskTell):
         ref = self.acquisition.reference(mu_f, sd_f, y[feas])
         best = float(y[feas].min())
         lcb = isinstance(self.acquisition, LowerConfidenceBound)
+        if rule == "svm":
+            score = region.score
+        elif rule == "threshold":
+            floor = math.log(self.feasibility.p_min) - 1e-12
+            score = lambda C: log_pf(C) - floor  # noqa: E731
+        gamma = self.feasibility.gamma
 
         def f(C: np.ndarray) -> np.ndarray:
             mu, sd = model.predict(C)
@@ -251,11 +306,20 @@ class ConstrainedSMBO(_AskTell):
                 a = np.maximum(0.0, best - (mu - self.acquisition.beta * sd))
             else:
                 a = self.acquisition(mu, sd, ref)
-            return best_constrained(C, a, log_pf, seen)
+            if rule == "product":
+                return best_constrained(C, a, log_pf, seen, gamma)
+            return seen.first_new(C, a, score)
 
         state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
         x, v = self._maximize(f, rng, state)
-        return Proposal(x, "smbo", v, "" if state is None else f"trust region {state.length:.3g}")
+        note = "" if state is None else f"trust region {state.length:.3g}"
+        if not np.isfinite(v):  # a hard rule with no candidate passing it
+            note = "no candidate predicted feasible: taking the most likely feasible one"
+            log.info(note)
+            g = score if log_pf is None else log_pf
+            x, v = self._maximize(lambda C: seen.first_new(C, g(C)), rng, state)
+            return Proposal(x, "explore", v, note)
+        return Proposal(x, "smbo", v, note)
 
     def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
         """The best of focus search (global) and the trust region's candidates."""

@@ -213,10 +213,14 @@ class SMBO(_AskTell):
         return self.acquisition.reference(mu, sd, yf)
 
     def _novelty(self, C: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """Distance (in the unit box) to the nearest evaluated point."""
-        lo, hi = self.space.space.lower_bounds, self.space.space.upper_bounds
-        span = np.where(hi > lo, hi - lo, 1.0)
-        return cdist((C - lo) / span, (X - lo) / span).min(axis=1)
+        return novelty(self.space, C, X)
+
+
+def novelty(space: SearchSpace, C: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Distance (in the unit box) from each candidate to the nearest evaluated point."""
+    lo, hi = space.space.lower_bounds, space.space.upper_bounds
+    span = np.where(hi > lo, hi - lo, 1.0)
+    return cdist((C - lo) / span, (X - lo) / span).min(axis=1)
 
 
 class _Seen:
