@@ -312,7 +312,8 @@ class ConstrainedSMBO(_AskTell):
 
         state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
         x, v = self._maximize(f, rng, state)
-        note = "" if state is None else f"trust region {state.length:.3g}"
+        note = ("" if state is None else f"trust region {state.length:.3g}"
+                + (", from the box" if self._from_box else ", from focus search"))
         if not np.isfinite(v):  # a hard rule with no candidate passing it
             note = "no candidate predicted feasible: taking the most likely feasible one"
             log.info(note)
@@ -322,7 +323,9 @@ class ConstrainedSMBO(_AskTell):
         return Proposal(x, "smbo", v, note)
 
     def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
-        """The best of focus search (global) and the trust region's candidates."""
+        """The best of focus search (global) and the trust region's candidates (which of
+        the two won is left in ``_from_box`` for the proposal's note)."""
+        self._from_box = False
         x, v = self.focus.maximize(f, self.space, rng)
         if state is not None and state.center is not None:
             C = box_candidates(self.space, state.center, state.length, self.trust.points,
@@ -331,4 +334,5 @@ class ConstrainedSMBO(_AskTell):
             i = int(np.argmax(a))
             if a[i] > v:
                 x, v = C[i].copy(), float(a[i])
+                self._from_box = True
         return x, v
