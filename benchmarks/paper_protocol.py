@@ -344,6 +344,40 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
     print(f"wrote {md}")
 
 
+def summary(paths: list[Path]) -> None:
+    """One row per results file and method: final best per design, mean, median, the median
+    evaluations to within 1 % of each run's final best, and to within 1 % of the best final
+    of all the rows (a common target; runs that never reach it count as their length)."""
+    groups = []
+    for path in paths:
+        by: dict[str, dict[int, dict]] = {}
+        for line in path.read_text().splitlines():
+            d = json.loads(line)
+            by.setdefault(d["method"], {})[d["design"]] = d
+        groups += [(path.stem, m, runs) for m, runs in by.items()]
+    target = min(r["best_seen"][-1] for _, _, runs in groups for r in runs.values()
+                 if r["best_seen"][-1] is not None) * 1.01
+
+    def reach(bs: list[float | None]) -> int:
+        return next((i + 1 for i, v in enumerate(bs) if v is not None and v <= target), len(bs))
+
+    print("| results | method | designs | final best per design | mean | median | "
+          "evaluations to within 1 % of the run's final (median) | "
+          f"evaluations to {target:.2f} (median; runs reaching it) | wall s per run |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    for stem, m, runs in groups:
+        ds = sorted(runs)
+        bs = [runs[d]["best_seen"] for d in ds]
+        fin = [b[-1] for b in bs]
+        ok = [f for f in fin if f is not None]
+        print(f"| {stem} | {m} | {len(ds)} | "
+              + " ".join("-" if f is None else f"{f:.2f}" for f in fin)
+              + f" | {np.mean(ok):.2f} | {np.median(ok):.2f} | "
+              f"{np.median([within(b, 0.01) for b in bs]):.0f} | "
+              f"{np.median([reach(b) for b in bs]):.0f} ({sum(f is not None and f <= target for f in fin)}) | "
+              f"{np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
+
+
 def main() -> None:
     global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -366,8 +400,13 @@ def main() -> None:
     ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
                     help="constrained: trust-region candidates per ask")
     ap.add_argument("--no-trust-region", action="store_true", help="constrained: focus search alone")
+    ap.add_argument("--summary", type=Path, nargs="+", default=None,
+                    help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
     args = ap.parse_args()
+    if args.summary:
+        summary(args.summary)
+        return
     FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
     TRUST = None if args.no_trust_region else TrustRegion(perturb=args.perturb, points=args.trust_points)
     LOGS = args.logs
