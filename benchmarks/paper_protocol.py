@@ -17,13 +17,15 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 tried when focus search finds no candidate predicted feasible) to the paper's method.
 The constrained method's parts can be switched for an A/B run (each run's row records
 them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-min``,
-``--perturb``, ``--trust-points``, ``--no-trust-region``. ``--logs DIR`` keeps each run's
+``--perturb``, ``--trust-points``, ``--trust-region`` / ``--no-trust-region`` (defaults:
+the method's own). ``--logs DIR`` keeps each run's
 evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import platform
@@ -53,8 +55,9 @@ NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb"
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
-TRUST: TrustRegion | None = TrustRegion()  # the default method's; --no-trust-region: None
-FEASIBILITY = Feasibility()  # the default method's; --rule, --gamma, --p-min
+DEFAULT_TRUST = inspect.signature(ConstrainedSMBO).parameters["trust"].default
+TRUST: TrustRegion | None = DEFAULT_TRUST  # --trust-region / --no-trust-region
+FEASIBILITY: Feasibility = inspect.signature(ConstrainedSMBO).parameters["feasibility"].default
 LOGS: Path | None = None  # --logs: keep the runs' journals there
 
 
@@ -392,14 +395,17 @@ def main() -> None:
                     help="local-search candidates of our SMBO (default 0: the paper's focus search alone)")
     ap.add_argument("--compare", type=Path, default=None,
                     help="with --report: results of the same designs to compare our methods with")
-    ap.add_argument("--rule", default=Feasibility.rule, help="constrained: product, threshold or svm")
-    ap.add_argument("--gamma", type=float, default=Feasibility.gamma, help="constrained: a P^gamma")
-    ap.add_argument("--p-min", type=float, default=Feasibility.p_min, help="constrained: threshold on P")
+    ap.add_argument("--rule", default=FEASIBILITY.rule, help="constrained: product, threshold or svm")
+    ap.add_argument("--gamma", type=float, default=FEASIBILITY.gamma, help="constrained: a P^gamma")
+    ap.add_argument("--p-min", type=float, default=FEASIBILITY.p_min, help="constrained: threshold on P")
     ap.add_argument("--perturb", type=float, default=TrustRegion.perturb,
                     help="constrained: coordinates changed per trust-region candidate")
     ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
                     help="constrained: trust-region candidates per ask")
-    ap.add_argument("--no-trust-region", action="store_true", help="constrained: focus search alone")
+    ap.add_argument("--trust-region", dest="trust_region", action="store_true", default=None,
+                    help="constrained: a trust region beside focus search")
+    ap.add_argument("--no-trust-region", dest="trust_region", action="store_false",
+                    help="constrained: focus search alone")
     ap.add_argument("--summary", type=Path, nargs="+", default=None,
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
@@ -408,7 +414,8 @@ def main() -> None:
         summary(args.summary)
         return
     FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
-    TRUST = None if args.no_trust_region else TrustRegion(perturb=args.perturb, points=args.trust_points)
+    on = DEFAULT_TRUST is not None if args.trust_region is None else args.trust_region
+    TRUST = TrustRegion(perturb=args.perturb, points=args.trust_points) if on else None
     LOGS = args.logs
     if LOGS:
         LOGS.mkdir(parents=True, exist_ok=True)

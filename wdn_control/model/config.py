@@ -151,7 +151,7 @@ class OptimizerSettings:
     # "constrained": margins learned by a forest, P(feasible) in the acquisition, a trust
     # region beside focus search
     method: str = "paper"
-    trust_region: bool = True
+    trust_region: bool = False  # the constrained method's trust region (off: docs/benchmarks.md)
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
 
 

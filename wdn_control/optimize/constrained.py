@@ -1,31 +1,37 @@
-"""Constraint-aware RF-SMBO: a forest learns the margins, a trust region searches near
-the incumbent.
+"""Constraint-aware RF-SMBO: a forest learns the margins of the feasibility checks.
 
 The paper's method learns feasibility as yes/no (an SVM) and only ever maximises the
-acquisition where the classifier says "feasible"; in 40-50 dimensions that region is thin
-and uniform candidates rarely land in it. Here every evaluation teaches *how far* it was
-from feasible: a random forest is fitted on the worst check margin of all completed
+acquisition where the classifier says "feasible". Here every evaluation teaches *how far*
+it was from feasible: a random forest is fitted on the worst check margin of all completed
 evaluations (metres, < 0 infeasible; :mod:`wdn_control.simulation.margins`), and
 
     P(feasible | x) = Phi(mu_m(x) / sigma_m(x))
 
-from the trees' mean and spread. The acquisition is weighted by it (constrained EI,
-Gardner et al. 2014; Gelbart et al. 2014): ``EI(x) P(x)``, ``AEI(x) P(x)``, and for LCB
-the improvement of the bound over the incumbent, ``max(0, y* - (mu - beta sigma)) P(x)``.
-Until a feasible point is known the next point maximises ``P(x)``. How ``P`` enters is a
-:class:`Feasibility` rule: the product ``a P^gamma`` (``gamma = 1`` is constrained EI), a
-hard threshold (the acquisition among candidates with ``P >= p_min``, as the paper's SVM
-region filters, else the most likely feasible candidate), or the paper's SVM region itself
-(no margin model: the trust region's ablation).
+from the trees' mean and spread. Until a feasible point is known the next point maximises
+``P``. How ``P`` enters the acquisition ``a`` (EI, AEI, or for LCB the improvement of the
+bound over the incumbent, ``max(0, y* - (mu - beta sigma))``) is a :class:`Feasibility`
+rule:
 
-Candidates come from two places and the best constrained value wins: focus search over
-the whole space (the paper's maximiser), and a trust region (TuRBO, Eriksson et al.
-2019) around the best feasible evaluation: a box of side ``length`` x each coordinate's
-range, in which each candidate changes about ``perturb`` coordinates of the incumbent.
-The box doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
+- ``threshold`` (the default): ``a`` among the candidates with ``P >= p_min``, else the
+  most likely feasible candidate. At ``p_min = 0.5`` this is "the margin forest predicts a
+  margin >= 0": the paper's hard feasible region, learned from margins instead of labels.
+- ``product``: ``a P^gamma`` (``gamma = 1``: constrained EI, Gardner et al. 2014; Gelbart
+  et al. 2014), compared in logs so that a region far from feasible still ranks. On Net3
+  it stayed on the safe side (about 95 % of its evaluations feasible) and stalled in 3 of
+  10 designs (docs/benchmarks.md).
+- ``svm``: the paper's SVM region as the filter, no margin model (the trust region's
+  ablation).
+
+Candidates come from focus search over the whole space (the paper's maximiser) and,
+optionally, a trust region (TuRBO, Eriksson et al. 2019) around the best feasible
+evaluation: a box of side ``length`` x each coordinate's range, in which each candidate
+changes about ``perturb`` coordinates of the incumbent; the best value wins. The box
+doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
 evaluations without one, and restarts at ``length_init`` when it falls below
 ``length_min``. Its state is a function of the history alone, so a resumed run proposes
-what the uninterrupted one would have.
+what the uninterrupted one would have. It is off by default: on Net3's piecewise-constant
+cost (a threshold moved by a grid level often changes no switch) it spent most of the
+budget on neighbours of the incumbent that cost exactly the same.
 """
 
 from __future__ import annotations
@@ -230,7 +236,7 @@ class MarginModel:
 
 
 class ConstrainedSMBO(_AskTell):
-    """RF-SMBO with a learned margin model and a trust region (the default method).
+    """RF-SMBO with a learned margin model (``[optimizer] method = "constrained"``).
 
     Parameters
     ----------
@@ -239,15 +245,15 @@ class ConstrainedSMBO(_AskTell):
     seed : the run's seed.
     initial : the initial design (LHS, plus warm-start points such as today's control).
     n_trees, lcb_beta, aei_noise, focus : as for :class:`~wdn_control.optimize.optimizer.SMBO`.
-    trust : the trust region's settings; ``None`` searches with focus search alone.
+    trust : the trust region's settings; ``None`` (the default) searches with focus search alone.
     feasibility : how the probability of feasibility weighs the acquisition.
     """
 
     def __init__(self, space: SearchSpace, acquisition: str | Acquisition, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
-                 trust: TrustRegion | None = TrustRegion(),
-                 feasibility: Feasibility = Feasibility()) -> None:
+                 trust: TrustRegion | None = None,
+                 feasibility: Feasibility = Feasibility("threshold", p_min=0.5)) -> None:
         super().__init__(space, seed, initial)
         self._model_settings(acquisition, n_trees, lcb_beta, aei_noise, focus)
         self.trust = trust
