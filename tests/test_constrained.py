@@ -247,3 +247,19 @@ def test_threshold_with_nothing_likely_enough_takes_the_most_likely_feasible_poi
     assert p.phase == "explore" and "most likely feasible" in p.note
     assert sp.valid(p.x) and not any(np.allclose(p.x, x) for x in X)
     assert p.acquisition <= math.log(0.5) + 1e-12  # the log P it maximised
+
+
+def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_only():
+    from wdn_control.optimize.constrained import Feasibility
+    from wdn_control.optimize.methods import make_optimizer
+    from wdn_control.optimize.optimizer import SMBO
+
+    sp = space_of(2, True, DEFAULT_PERIODS)
+    c = make_optimizer(sp, "ei", 1, 4, method="constrained", feasibility=Feasibility("svm"),
+                       trust=TrustRegion(points=50))
+    assert isinstance(c, ConstrainedSMBO) and c.feasibility.rule == "svm" and c.trust.points == 50
+    d = make_optimizer(sp, "ei", 1, 4, method="constrained")
+    assert d.feasibility == Feasibility("threshold", p_min=0.5) and d.trust is None
+    p = make_optimizer(sp, "ei", 1, 4, method="paper", feasibility=Feasibility("svm"),
+                       trust=TrustRegion())
+    assert isinstance(p, SMBO)

@@ -146,10 +146,10 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "paper": forest + SVM region + focus search, as published (the default: the
-    # constrained method has not yet beaten it in the protocol, docs/benchmarks.md);
-    # "constrained": margins learned by a forest, P(feasible) in the acquisition, a trust
-    # region beside focus search
+    # "paper": forest + SVM region + focus search, as published (the default: on Net3 the
+    # constrained method is better on the mean but ties on the median, docs/benchmarks.md);
+    # "constrained": margins learned by a forest, the acquisition among the candidates it
+    # predicts feasible (optionally a trust region beside focus search)
     method: str = "paper"
     trust_region: bool = False  # the constrained method's trust region (off: docs/benchmarks.md)
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))

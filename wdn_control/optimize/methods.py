@@ -1,5 +1,5 @@
-"""The optimizer of a run, by name: the default constraint-aware SMBO, the paper's SMBO,
-or random search, all from the same initial design."""
+"""The optimizer of a run, by name: the paper's SMBO (the default), the constraint-aware
+SMBO, or random search, all from the same initial design."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
+from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.optimizer import SMBO, Optimizer, RandomSearch, initial_design
 from wdn_control.optimize.space import SearchSpace
 
@@ -24,7 +24,8 @@ def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: i
     n_initial : LHS points of the initial design; ``warm`` points come first.
     method : ``constrained`` (:class:`ConstrainedSMBO`) or ``paper`` (:class:`SMBO`).
     knobs : the method's settings (``n_trees``, ``lcb_beta``, ``aei_noise``, ``focus``, and
-        ``local`` for the paper's method or ``trust`` for the constrained one).
+        ``local`` for the paper's method or ``trust`` and ``feasibility`` for the
+        constrained one).
     """
     init = initial_design(space, n_initial, seed, warm)
     if acquisition == "random":
@@ -34,8 +35,9 @@ def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: i
         return ConstrainedSMBO(space, acquisition, seed, init, **knobs)
     if method == "paper":
         knobs.pop("trust", None)
+        knobs.pop("feasibility", None)
         return SMBO(space, acquisition, seed, init, **knobs)
     raise ValueError(f"unknown method {method!r}; expected constrained or paper")
 
 
-__all__ = ["make_optimizer", "TrustRegion"]
+__all__ = ["make_optimizer", "Feasibility", "TrustRegion"]
