@@ -29,9 +29,10 @@ changes about ``perturb`` coordinates of the incumbent; the best value wins. The
 doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
 evaluations without one, and restarts at ``length_init`` when it falls below
 ``length_min``. Its state is a function of the history alone, so a resumed run proposes
-what the uninterrupted one would have. It is off by default: on Net3's piecewise-constant
-cost (a threshold moved by a grid level often changes no switch) it spent most of the
-budget on neighbours of the incumbent that cost exactly the same.
+what the uninterrupted one would have. It is off by default: on Net3 it took about half
+the proposals, a fifth of those cost exactly what the incumbent cost (the cost is
+piecewise constant: a threshold moved by a grid level often changes no switch), and with
+the margin rules it reached the best cost later and stalled once (docs/benchmarks.md).
 """
 
 from __future__ import annotations
