@@ -366,19 +366,21 @@ def summary(paths: list[Path]) -> None:
 
     print("| results | method | designs | final best per design | mean | median | "
           "evaluations to within 1 % of the run's final (median) | "
-          f"evaluations to {target:.2f} (median; runs reaching it) | wall s per run |")
-    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+          f"evaluations to {target:.2f} (median; runs reaching it) | feasible share | wall s per run |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for stem, m, runs in groups:
         ds = sorted(runs)
         bs = [runs[d]["best_seen"] for d in ds]
         fin = [b[-1] for b in bs]
         ok = [f for f in fin if f is not None]
-        print(f"| {stem} | {m} | {len(ds)} | "
+        names = f"{ds[0]}–{ds[-1]}" if ds == list(range(ds[0], ds[-1] + 1)) else ",".join(map(str, ds))
+        feas = sum(runs[d]["feasible"] for d in ds) / sum(runs[d]["evaluations"] for d in ds)
+        print(f"| {stem} | {m} | {names} | "
               + " ".join("-" if f is None else f"{f:.2f}" for f in fin)
               + f" | {np.mean(ok):.2f} | {np.median(ok):.2f} | "
               f"{np.median([within(b, 0.01) for b in bs]):.0f} | "
               f"{np.median([reach(b) for b in bs]):.0f} ({sum(f is not None and f <= target for f in fin)}) | "
-              f"{np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
+              f"{100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
 
 
 def main() -> None:
