@@ -32,7 +32,8 @@ evaluations without one, and restarts at ``length_init`` when it falls below
 what the uninterrupted one would have. It is off by default: on Net3 it took about half
 the proposals, a fifth of those cost exactly what the incumbent cost (the cost is
 piecewise constant: a threshold moved by a grid level often changes no switch), and with
-the margin rules it reached the best cost later and stalled once (docs/benchmarks.md).
+the margin rules it reached the best cost later and stalled more often; with the ``svm``
+rule it helped (docs/benchmarks.md).
 """
 
 from __future__ import annotations
