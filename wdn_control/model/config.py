@@ -147,7 +147,8 @@ class OptimizerSettings:
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
     # "paper": forest + SVM region + focus search, as published (the default: on Net3 the
-    # constrained method is better on the mean but ties on the median, docs/benchmarks.md);
+    # constrained method is better on the mean but ties on the median, on Net6 it is
+    # worse; docs/benchmarks.md);
     # "constrained": margins learned by a forest, the acquisition among the candidates it
     # predicts feasible (optionally a trust region beside focus search)
     method: str = "paper"
