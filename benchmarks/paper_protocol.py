@@ -15,11 +15,17 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 
 ``--local-points N`` adds our local search (N neighbours of the best feasible evaluations,
 tried when focus search finds no candidate predicted feasible) to the paper's method.
+The constrained method's parts can be switched for an A/B run (each run's row records
+them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-min``,
+``--perturb``, ``--trust-points``, ``--trust-region`` / ``--no-trust-region`` (defaults:
+the method's own). ``--logs DIR`` keeps each run's
+evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import platform
@@ -31,7 +37,7 @@ import numpy as np
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.execution import SerialExecutor
-from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
+from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
@@ -49,7 +55,10 @@ NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb"
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
-TRUST: TrustRegion | None = TrustRegion()  # the default method's; --no-trust-region: None
+DEFAULT_TRUST = inspect.signature(ConstrainedSMBO).parameters["trust"].default
+TRUST: TrustRegion | None = DEFAULT_TRUST  # --trust-region / --no-trust-region
+FEASIBILITY: Feasibility = inspect.signature(ConstrainedSMBO).parameters["feasibility"].default
+LOGS: Path | None = None  # --logs: keep the runs' journals there
 
 
 class _Counter:
@@ -77,7 +86,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     if acq == "random":
         opt = RandomSearch(space, design, init)
     elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
-        opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST)
+        opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST,
+                              feasibility=FEASIBILITY)
     else:
         opt = SMBO(space, acq, design, init, focus=FocusSearch(),
                    local=LocalSearch(points=LOCAL_POINTS))
@@ -187,7 +197,7 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
         elif method.startswith("skopt"):
             trials = run_skopt(ev, design, penalty=2 * base)
         else:
-            log = tmp / f"{site_name}-{method}-{design}.jsonl"
+            log = (LOGS or tmp) / f"{site_name}-{method}-{design}.jsonl"
             log.unlink(missing_ok=True)
             trials = run_ours(ev, method, design, log)
         wall = time.perf_counter() - t0
@@ -198,7 +208,15 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
             "evaluations": len(trials), "wall_s": wall,
             "sim_s": sum(t.wall_s for t in trials),
             **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt")
-               else {"local_points": LOCAL_POINTS})}
+               else {"local_points": LOCAL_POINTS}),
+            **({"variant": variant()} if method.startswith("c") else {})}
+
+
+def variant() -> dict:
+    """The constrained method's settings of this run."""
+    from dataclasses import asdict
+
+    return {"feasibility": asdict(FEASIBILITY), "trust": None if TRUST is None else asdict(TRUST)}
 
 
 def run(args: argparse.Namespace) -> None:
@@ -329,8 +347,44 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
     print(f"wrote {md}")
 
 
+def summary(paths: list[Path]) -> None:
+    """One row per results file and method: final best per design, mean, median, the median
+    evaluations to within 1 % of each run's final best, and to within 1 % of the best final
+    of all the rows (a common target; runs that never reach it count as their length)."""
+    groups = []
+    for path in paths:
+        by: dict[str, dict[int, dict]] = {}
+        for line in path.read_text().splitlines():
+            d = json.loads(line)
+            by.setdefault(d["method"], {})[d["design"]] = d
+        groups += [(path.stem, m, runs) for m, runs in by.items()]
+    target = min(r["best_seen"][-1] for _, _, runs in groups for r in runs.values()
+                 if r["best_seen"][-1] is not None) * 1.01
+
+    def reach(bs: list[float | None]) -> int:
+        return next((i + 1 for i, v in enumerate(bs) if v is not None and v <= target), len(bs))
+
+    print("| results | method | designs | final best per design | mean | median | "
+          "evaluations to within 1 % of the run's final (median) | "
+          f"evaluations to {target:.2f} (median; runs reaching it) | feasible share | wall s per run |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for stem, m, runs in groups:
+        ds = sorted(runs)
+        bs = [runs[d]["best_seen"] for d in ds]
+        fin = [b[-1] for b in bs]
+        ok = [f for f in fin if f is not None]
+        names = f"{ds[0]}–{ds[-1]}" if ds == list(range(ds[0], ds[-1] + 1)) else ",".join(map(str, ds))
+        feas = sum(runs[d]["feasible"] for d in ds) / sum(runs[d]["evaluations"] for d in ds)
+        print(f"| {stem} | {m} | {names} | "
+              + " ".join("-" if f is None else f"{f:.2f}" for f in fin)
+              + f" | {np.mean(ok):.2f} | {np.median(ok):.2f} | "
+              f"{np.median([within(b, 0.01) for b in bs]):.0f} | "
+              f"{np.median([reach(b) for b in bs]):.0f} ({sum(f is not None and f <= target for f in fin)}) | "
+              f"{100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
+
+
 def main() -> None:
-    global BUDGET, LOCAL_POINTS
+    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
     ap.add_argument("--designs", type=int, default=10, help="designs 0 .. N-1")
@@ -343,7 +397,30 @@ def main() -> None:
                     help="local-search candidates of our SMBO (default 0: the paper's focus search alone)")
     ap.add_argument("--compare", type=Path, default=None,
                     help="with --report: results of the same designs to compare our methods with")
+    ap.add_argument("--rule", default=FEASIBILITY.rule, help="constrained: product, threshold or svm")
+    ap.add_argument("--gamma", type=float, default=FEASIBILITY.gamma, help="constrained: a P^gamma")
+    ap.add_argument("--p-min", type=float, default=FEASIBILITY.p_min, help="constrained: threshold on P")
+    ap.add_argument("--perturb", type=float, default=TrustRegion.perturb,
+                    help="constrained: coordinates changed per trust-region candidate")
+    ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
+                    help="constrained: trust-region candidates per ask")
+    ap.add_argument("--trust-region", dest="trust_region", action="store_true", default=None,
+                    help="constrained: a trust region beside focus search")
+    ap.add_argument("--no-trust-region", dest="trust_region", action="store_false",
+                    help="constrained: focus search alone")
+    ap.add_argument("--summary", type=Path, nargs="+", default=None,
+                    help="print the A/B table of these results files and stop")
+    ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
     args = ap.parse_args()
+    if args.summary:
+        summary(args.summary)
+        return
+    FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
+    on = DEFAULT_TRUST is not None if args.trust_region is None else args.trust_region
+    TRUST = TrustRegion(perturb=args.perturb, points=args.trust_points) if on else None
+    LOGS = args.logs
+    if LOGS:
+        LOGS.mkdir(parents=True, exist_ok=True)
     args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
     BUDGET, LOCAL_POINTS = args.budget, args.local_points
     meta = {"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}
