@@ -59,7 +59,11 @@ def check_run_folder(site, out):
         tr = ev.evaluate(x, trace=True).per_scenario[0].run.trace
     log = epanet_status_log(out / "rules.inp")
     for q in {t["pump"] for t in run["best"]["thresholds"]}:
-        assert switches_from_epanet(log, q) == switches_from_trace(tr, q), q
+        a, b = switches_from_epanet(log, q), switches_from_trace(tr, q)
+        # the same switches; the SCADA file's thresholds are rounded to 0.1 mm, which on a
+        # filling tank moves a switch by a second or two of the 1-s rule step
+        assert [s for _, s in a] == [s for _, s in b], q
+        assert np.abs(np.array([t for t, _ in a]) - np.array([t for t, _ in b])).max(initial=0) <= 5, q
     return run
 
 
