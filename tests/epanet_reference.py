@@ -3,7 +3,7 @@
 This path shares nothing with the evaluator's in-memory loop: it is EPANET's own
 ``ENrunproject`` through the ``owa-epanet`` SWIG wrapper, and the cost is EPANET's own
 *Energy Usage* report ("Total Cost"). EPANET 2.2's report under-counts when a rule
-closes a pump (DESIGN §5), so the reference is 2.3.
+closes a pump (docs/design.md §5), so the reference is 2.3.
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ def report_warnings(report: str) -> list[tuple[int, int]]:
 
 
 def wntr_feasible(cand: dict, base: dict, s: Feasibility) -> bool:
-    """The verdict of DESIGN §2 computed from WNTR results at report steps."""
+    """The verdict of docs/design.md §2 computed from WNTR results at report steps."""
     window = 60.0 * s.warning_window_minutes if s.calibrate else -1.0
     for t, code in cand["warnings"]:  # today's own warnings (same code, near) are tolerated
         if not any(c == code and abs(t - b) <= window for b, c in base["warnings"]):
