@@ -57,5 +57,6 @@ def test_improved_by_hand():
                          best, None)
     cases = [run(100, True, 99), run(100, True, 100), run(100, True, 100.01),
              run(100, False, 120), run(100, True, None), run(100, False, None)]
-    assert [gate(r, 0.0).passed for r in cases] == [True, True, False, True, False, False]
+    # a tie (100 against 100) does not beat today's control: nothing is exported as optimised
+    assert [gate(r, 0.0).passed for r in cases] == [True, False, False, True, False, False]
     assert not gate(run(100, True, 99.5), 0.01).passed and gate(run(100, True, 99), 0.01).passed

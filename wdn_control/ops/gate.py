@@ -34,7 +34,7 @@ def gate(run: RunRecord, margin: float, run_id: int | None = None,
                                 f"scenarios and the new rules are safe on all {n}; "
                                 f"{best.cost:.2f} {cur}/day", run_id)
     need = base.cost * (1.0 - margin)
-    if best.cost <= need:
+    if best.cost <= need and best.cost < base.cost:  # a tie is no improvement, at any margin
         return GateRecord(True, f"published: {best.cost:.2f} {cur}/day against {base.cost:.2f} for "
                                 f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day, "
                                 f"{100 * (base.cost - best.cost) / base.cost:.1f} %), safe on all "
