@@ -49,6 +49,26 @@ from wdn_control.simulation.evaluator import Evaluator
 ROOT = Path(__file__).resolve().parents[1]
 SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
          "net6": ROOT / "deployments" / "net6" / "site.toml"}
+
+
+def onboarded(name: str, folder: Path) -> Path:
+    """The site that ``wdn-control init`` writes for WNTR's network ``name`` (its library
+    or its test networks), unedited, as in benchmarks/onboarding.py."""
+    from onboarding import candidates
+
+    from wdn_control.onboard.init import init_site
+
+    hits = [(p, why) for n, p, why in candidates() if n == name]
+    if not hits:
+        raise SystemExit(f"--network {name}: not an INP shipped with WNTR")
+    path, why = hits[0]
+    if why:
+        raise SystemExit(f"--network {name}: {why}")
+    out = folder / name / "site.toml"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        init_site(path, out)
+    return out
 OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]  # the paper's
 # the default method: margins learned by a forest (constrained acquisition) + trust region
 NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
@@ -387,6 +407,8 @@ def main() -> None:
     global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
+    ap.add_argument("--network", default=None,
+                    help="instead of --site: a network shipped with WNTR (e.g. Net1), onboarded by init")
     ap.add_argument("--designs", type=int, default=10, help="designs 0 .. N-1")
     ap.add_argument("--first-design", type=int, default=0, help="start at this design (split a run)")
     ap.add_argument("--methods", default="", help="comma-separated subset (default: all)")
@@ -412,6 +434,11 @@ def main() -> None:
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
     args = ap.parse_args()
+    if args.network:  # the site init writes, kept beside the results
+        import tempfile
+
+        SITES[args.network] = onboarded(args.network, Path(tempfile.gettempdir()) / "wdn-proto-sites")
+        args.site = args.network
     if args.summary:
         summary(args.summary)
         return

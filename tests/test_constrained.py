@@ -263,3 +263,21 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
     p = make_optimizer(sp, "ei", 1, 4, method="paper", feasibility=Feasibility("svm"),
                        trust=TrustRegion())
     assert isinstance(p, SMBO)
+
+
+def test_the_site_config_chooses_the_constrained_rule_and_trust_region(tmp_path):
+    """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
+    a run builds (the paper's method ignores them)."""
+    from dataclasses import replace
+
+    from wdn_control.model.config import OptimizerSettings
+    from wdn_control.ops.jobs import _optimizer
+    from wdn_control.optimize.constrained import Feasibility
+
+    sp = space_of(2, True, DEFAULT_PERIODS)
+    o = replace(OptimizerSettings(), method="constrained", feasibility_rule="svm", p_min=0.3,
+                trust_region=True)
+    c = _optimizer(sp, o, [])
+    assert isinstance(c, ConstrainedSMBO)
+    assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
+    assert _optimizer(sp, OptimizerSettings(), []).__class__.__name__ == "SMBO"

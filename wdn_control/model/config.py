@@ -22,6 +22,7 @@ from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 METHODS = ("constrained", "paper")
+FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 
@@ -186,6 +187,11 @@ class OptimizerSettings:
     method: str = "paper"
     trust_region: bool = False  # the constrained method's trust region (off: docs/benchmarks.md)
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
+    # how the constrained method's P(feasible) enters the acquisition: among P >= p_min
+    # ("threshold"), a x P^gamma ("product"), or the paper's SVM region ("svm")
+    feasibility_rule: str = "threshold"
+    p_min: float = 0.5
+    gamma: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -540,6 +546,8 @@ def _storage(r: _Reader) -> StorageSettings:
 def _optimizer(r: _Reader) -> OptimizerSettings:
     d = OptimizerSettings()
     r.check_keys(set(d.__dataclass_fields__))
+    if r.number("p_min", d.p_min) >= 1.0:  # P >= 1 is never predicted
+        raise r.fail("p_min", f"expected a number < 1, got {r.number('p_min', d.p_min)}")
     return OptimizerSettings(
         initial_design=r.integer("initial_design", d.initial_design, lo=2),
         budget=r.integer("budget", d.budget, lo=0),
@@ -557,6 +565,9 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         method=r.choice("method", METHODS, d.method),
         trust_region=r.get("trust_region", bool, d.trust_region),
         trust_failure_tol=r.integer("trust_failure_tol", d.trust_failure_tol, lo=0),
+        feasibility_rule=r.choice("feasibility_rule", FEASIBILITY_RULES, d.feasibility_rule),
+        p_min=r.number("p_min", d.p_min, lo=0.0, strict_lo=True),
+        gamma=r.number("gamma", d.gamma, lo=0.0),
     )
 
 

@@ -37,7 +37,7 @@ from wdn_control.optimize.loop import (
     run_loop,
 )
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.methods import TrustRegion, make_optimizer
+from wdn_control.optimize.methods import Feasibility, TrustRegion, make_optimizer
 from wdn_control.optimize.optimizer import Optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.records.resume import check_resume
@@ -202,7 +202,8 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
         knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
                      focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
                      local=LocalSearch(o.local_anchors, o.local_points),
-                     trust=TrustRegion(failure_tol=o.trust_failure_tol) if o.trust_region else None)
+                     trust=TrustRegion(failure_tol=o.trust_failure_tol) if o.trust_region else None,
+                     feasibility=Feasibility(o.feasibility_rule, o.gamma, o.p_min))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
                           method=o.method, **knobs)
 
