@@ -4,7 +4,8 @@ The paper's method: an ``ask`` fits the random forest (feasible points), fits th
 the feasible region, and maximises the acquisition by focus search (3 restarts x 5
 iterations x 1000 points). The constrained method (its defaults) fits a second forest on
 the margins of all points instead of the SVM and filters focus search's candidates by it
-(P >= 0.5); with ``--trust-region`` it adds 1000 trust-region candidates. Both methods are
+(P >= 0.5); with ``--trust-region`` it adds 1000 trust-region candidates, and ``--rule svm`` filters
+by the paper's SVM region instead of the margin forest. Both methods are
 timed side by side, alternating, in one run.
 The space is a Net6-like site with 9, 12 and 13 pumps x day/night (36, 48, 52 dimensions);
 costs and verdicts come from a cheap analytic stand-in so that only the optimizer is timed.
@@ -25,7 +26,7 @@ import numpy as np
 
 from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.optimize.constrained import ConstrainedSMBO, TrustRegion
+from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.optimizer import SMBO, Trial
 from wdn_control.optimize.space import SearchSpace
 
@@ -47,7 +48,8 @@ def stand_in(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (X ** 2).sum(axis=1) / 100 + (1 / gap).sum(axis=1), margin > 0, margin
 
 
-def bench(n_pumps: int, discrete: bool, acq: str, reps: int, trust: bool = False) -> list[dict]:
+def bench(n_pumps: int, discrete: bool, acq: str, reps: int, trust: bool = False,
+          rule: str = "threshold") -> list[dict]:
     sp = space_of(n_pumps, discrete)
     rng = np.random.default_rng(0)
     X = sp.uniform(210, rng)
@@ -58,7 +60,8 @@ def bench(n_pumps: int, discrete: bool, acq: str, reps: int, trust: bool = False
         for method in order:
             opt = (SMBO(sp, acq, seed=r, initial=[]) if method == "paper"
                    else ConstrainedSMBO(sp, acq, seed=r, initial=[],
-                                        trust=TrustRegion() if trust else None))
+                                        trust=TrustRegion() if trust else None,
+                                        feasibility=Feasibility(rule)))
             for x, c, ok, mg in zip(X, y, f, m):
                 opt.tell(Trial(tuple(x), float(c), bool(ok), "initial", margin=float(mg)))
             t0 = time.perf_counter()
@@ -76,18 +79,21 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench_overhead.json")
     ap.add_argument("--trust-region", action="store_true", help="the constrained method with its trust region")
+    ap.add_argument("--rule", default="threshold", help="the constrained method's feasibility rule")
     args = ap.parse_args()
     rows = []
     for n in (9, 12, 13):
         for discrete in (True, False):
             for acq in ("ei", "aei", "lcb"):
-                for r in bench(n, discrete, acq, args.reps, args.trust_region):
+                for r in bench(n, discrete, acq, args.reps, args.trust_region, args.rule):
                     rows.append(r)
                     print(f"{r['dims']:3d} dims {r['mode']:8s} {acq:3s} {r['method']:11s}: median "
                           f"{r['median_s']:.3f} s, max {r['max_s']:.3f} s", flush=True)
     args.out.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "machine": platform.platform(),
                                     "command": "python benchmarks/overhead.py"
-                                    + (" --trust-region" if args.trust_region else ""), "rows": rows}, indent=2))
+                                    + (" --trust-region" if args.trust_region else "")
+                                    + (f" --rule {args.rule}" if args.rule != "threshold" else ""),
+                                    "rows": rows}, indent=2))
 
 
 if __name__ == "__main__":

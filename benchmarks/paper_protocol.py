@@ -17,7 +17,8 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 tried when focus search finds no candidate predicted feasible) to the paper's method.
 The constrained method's parts can be switched for an A/B run (each run's row records
 them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-min``,
-``--perturb``, ``--trust-points``, ``--trust-region`` / ``--no-trust-region`` (defaults:
+``--perturb``, ``--trust-points``, ``--trust-region`` / ``--no-trust-region``,
+``--trust-alone`` (the box without focus search once it has a centre; defaults:
 the method's own). ``--logs DIR`` keeps each run's
 evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).
 """
@@ -132,9 +133,12 @@ def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[
     space = SearchSpace(ev.space, True)
     names = [n.replace("/", "__") for n in ev.space.names]
     cs = ConfigurationSpace(seed=design)
-    hps = [OrdinalHyperparameter(n, [float(v) for v in lv]) for n, lv in zip(names, _levels(space))]
-    cs.add(hps)
     tau = space.tau
+    # defaults: the lowest lower and the highest upper threshold, so that the default
+    # configuration passes c2 where both grids start at the same level (Net6)
+    hps = [OrdinalHyperparameter(n, [float(v) for v in lv], default_value=float(lv[0] if i < tau else lv[-1]))
+           for i, (n, lv) in enumerate(zip(names, _levels(space)))]
+    cs.add(hps)
     for j in range(tau):  # c2 as forbidden relations: lower >= upper is never proposed
         cs.add(ForbiddenOrConjunction(ForbiddenGreaterThanRelation(hps[j], hps[j + tau]),
                                       ForbiddenEqualsRelation(hps[j], hps[j + tau])))
@@ -430,6 +434,8 @@ def main() -> None:
                     help="constrained: a trust region beside focus search")
     ap.add_argument("--no-trust-region", dest="trust_region", action="store_false",
                     help="constrained: focus search alone")
+    ap.add_argument("--trust-alone", action="store_true",
+                    help="constrained: the trust region alone once it has a centre (TuRBO-1)")
     ap.add_argument("--summary", type=Path, nargs="+", default=None,
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
@@ -444,7 +450,8 @@ def main() -> None:
         return
     FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
     on = DEFAULT_TRUST is not None if args.trust_region is None else args.trust_region
-    TRUST = TrustRegion(perturb=args.perturb, points=args.trust_points) if on else None
+    TRUST = (TrustRegion(perturb=args.perturb, points=args.trust_points,
+                         global_search=not args.trust_alone) if on else None)
     LOGS = args.logs
     if LOGS:
         LOGS.mkdir(parents=True, exist_ok=True)

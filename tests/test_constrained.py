@@ -281,3 +281,30 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region(tmp_path)
     assert isinstance(c, ConstrainedSMBO)
     assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
     assert _optimizer(sp, OptimizerSettings(), []).__class__.__name__ == "SMBO"
+
+
+@pytest.mark.parametrize("rule", ["svm", "threshold"])
+def test_box_alone_proposes_inside_the_box_once_a_feasible_point_is_known(rule):
+    """``TrustRegion(global_search=False)`` (TuRBO-1): with a feasible incumbent every
+    proposal comes from the box around it; before one, focus search explores."""
+    from wdn_control.optimize.constrained import Feasibility, box
+
+    sp = space_of(3, True, DEFAULT_PERIODS)
+    rng = np.random.default_rng(7)
+    X = sp.uniform(12, rng)
+    tr = TrustRegion(global_search=False, length_init=0.2, points=200)
+    opt = ConstrainedSMBO(sp, "ei", 3, [], n_trees=20, trust=tr, feasibility=Feasibility(rule))
+    for i, x in enumerate(X):  # a bowl, feasible where the first coordinate is low
+        ok = x[0] < 6.0
+        opt.tell(Trial(tuple(x), float(((x - 5.0) ** 2).sum()), ok, "initial",
+                       margin=6.0 - float(x[0])))
+    p = opt.ask()
+    state = trust_state(opt.history.trials, tr, sp.dim)
+    r = box(sp, state.center, state.length)
+    assert "from the box" in p.note
+    assert np.all(p.x >= r.lo - 0.5 - 1e-9) and np.all(p.x <= r.hi + 0.5 + 1e-9)  # c2's repair: one level
+    mixed = ConstrainedSMBO(sp, "ei", 3, [], n_trees=20, trust=TrustRegion(length_init=0.2, points=200),
+                            feasibility=Feasibility(rule))
+    for t in opt.history.trials:
+        mixed.tell(t)
+    assert mixed.ask().note.startswith("trust region")  # the mixed search runs too

@@ -76,6 +76,7 @@ class TrustRegion:
     perturb: float = 20.0  # coordinates changed per candidate (TuRBO: min(1, 20/d) each)
     points: int = 1000  # candidates drawn in the box per ask
     improvement: float = 1e-3  # a relative gain below this is not a success
+    global_search: bool = True  # focus search over the whole space beside the box (False: TuRBO-1)
 
     def tolerance(self, dim: int) -> int:
         return self.failure_tol or max(4, math.ceil(dim / 4))
@@ -334,13 +335,17 @@ class ConstrainedSMBO(_AskTell):
         """The best of focus search (global) and the trust region's candidates (which of
         the two won is left in ``_from_box`` for the proposal's note)."""
         self._from_box = False
-        x, v = self.focus.maximize(f, self.space, rng)
-        if state is not None and state.center is not None:
+        boxed = state is not None and state.center is not None
+        if boxed and not self.trust.global_search:  # the box alone, once it has a centre
+            x, v = None, -np.inf
+        else:
+            x, v = self.focus.maximize(f, self.space, rng)
+        if boxed:
             C = box_candidates(self.space, state.center, state.length, self.trust.points,
                                self.trust.perturb, rng)
             a = f(C)
             i = int(np.argmax(a))
-            if a[i] > v:
+            if a[i] > v or x is None:
                 x, v = C[i].copy(), float(a[i])
                 self._from_box = True
         return x, v
