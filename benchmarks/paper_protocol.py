@@ -371,6 +371,12 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
     print(f"wrote {md}")
 
 
+def moved(bs: list[float | None]) -> bool:
+    """Whether a run ended below the best of its initial design."""
+    start = bs[N_INIT - 1]
+    return bs[-1] is not None and (start is None or bs[-1] < start)
+
+
 def summary(paths: list[Path]) -> None:
     """One row per results file and method: final best per design, mean, median, the median
     evaluations to within 1 % of each run's final best, and to within 1 % of the best final
@@ -390,8 +396,9 @@ def summary(paths: list[Path]) -> None:
 
     print("| results | method | designs | final best per design | mean | median | "
           "evaluations to within 1 % of the run's final (median) | "
-          f"evaluations to {target:.2f} (median; runs reaching it) | feasible share | wall s per run |")
-    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+          f"evaluations to {target:.2f} (median; runs reaching it) | runs better than their "
+          "initial design | feasible share | wall s per run |")
+    print("| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for stem, m, runs in groups:
         ds = sorted(runs)
         bs = [runs[d]["best_seen"] for d in ds]
@@ -404,7 +411,7 @@ def summary(paths: list[Path]) -> None:
               + f" | {np.mean(ok):.2f} | {np.median(ok):.2f} | "
               f"{np.median([within(b, 0.01) for b in bs]):.0f} | "
               f"{np.median([reach(b) for b in bs]):.0f} ({sum(f is not None and f <= target for f in fin)}) | "
-              f"{100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
+              f"{sum(moved(b) for b in bs)} of {len(bs)} | {100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
 
 
 def main() -> None:

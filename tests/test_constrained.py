@@ -1,4 +1,4 @@
-"""The default optimizer: constrained acquisition, margin model, trust region, determinism."""
+"""The constrained optimizer: constrained acquisition, margin model, trust region, determinism."""
 
 from __future__ import annotations
 
