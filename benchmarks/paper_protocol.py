@@ -118,14 +118,7 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
 
 # -- peers ------------------------------------------------------------------------------------
 def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[Trial]:
-    from ConfigSpace import (
-        Configuration,
-        ConfigurationSpace,
-        ForbiddenEqualsRelation,
-        ForbiddenGreaterThanRelation,
-        ForbiddenOrConjunction,
-        OrdinalHyperparameter,
-    )
+    from ConfigSpace import Configuration, ConfigurationSpace, OrdinalHyperparameter
     from smac import HyperparameterOptimizationFacade, Scenario
     from smac.runhistory.dataclasses import TrialValue
     from smac.runhistory.enumerations import StatusType
@@ -133,15 +126,11 @@ def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[
     space = SearchSpace(ev.space, True)
     names = [n.replace("/", "__") for n in ev.space.names]
     cs = ConfigurationSpace(seed=design)
-    tau = space.tau
-    # defaults: the lowest lower and the highest upper threshold, so that the default
-    # configuration passes c2 where both grids start at the same level (Net6)
-    hps = [OrdinalHyperparameter(n, [float(v) for v in lv], default_value=float(lv[0] if i < tau else lv[-1]))
-           for i, (n, lv) in enumerate(zip(names, _levels(space)))]
-    cs.add(hps)
-    for j in range(tau):  # c2 as forbidden relations: lower >= upper is never proposed
-        cs.add(ForbiddenOrConjunction(ForbiddenGreaterThanRelation(hps[j], hps[j + tau]),
-                                      ForbiddenEqualsRelation(hps[j], hps[j + tau])))
+    # no forbidden clauses for c2: ConfigSpace samples by rejection, and with 24 pairs on
+    # the same grid (Net6) almost no random configuration passes them all, so SMAC's
+    # random search never returns; like TPE and scikit-optimize, SMAC's proposal is
+    # repaired onto c2 (as a user would) and the cost of the repaired point is told
+    cs.add([OrdinalHyperparameter(n, [float(v) for v in lv]) for n, lv in zip(names, _levels(space))])
     scen = Scenario(cs, deterministic=True, n_trials=N_INIT + BUDGET, seed=design,
                     crash_cost=penalty, output_directory=workdir / f"smac-{design}")
     init = [Configuration(cs, values=dict(zip(names, map(float, x))))
@@ -154,7 +143,7 @@ def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[
     for _ in range(N_INIT + BUDGET):
         info = smac.ask()
         x = np.array([info.config[n] for n in names], dtype=float)
-        c, ok = f(x)
+        c, ok = f(space.repair(x))
         if ok:
             smac.tell(info, TrialValue(cost=c))
         else:
