@@ -70,8 +70,10 @@ def onboarded(name: str, folder: Path) -> Path:
         out.parent.mkdir(parents=True, exist_ok=True)
         init_site(path, out)
     return out
+
+
 OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]  # the paper's
-# the default method: margins learned by a forest (constrained acquisition) + trust region
+# the constrained method: margins learned by a forest (constrained acquisition)
 NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
 N_INIT, BUDGET = 10, 200

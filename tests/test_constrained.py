@@ -265,7 +265,7 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
     assert isinstance(p, SMBO)
 
 
-def test_the_site_config_chooses_the_constrained_rule_and_trust_region(tmp_path):
+def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
     a run builds (the paper's method ignores them)."""
     from dataclasses import replace
@@ -294,7 +294,7 @@ def test_box_alone_proposes_inside_the_box_once_a_feasible_point_is_known(rule):
     X = sp.uniform(12, rng)
     tr = TrustRegion(global_search=False, length_init=0.2, points=200)
     opt = ConstrainedSMBO(sp, "ei", 3, [], n_trees=20, trust=tr, feasibility=Feasibility(rule))
-    for i, x in enumerate(X):  # a bowl, feasible where the first coordinate is low
+    for x in X:  # a bowl, feasible where the first coordinate is low
         ok = x[0] < 6.0
         opt.tell(Trial(tuple(x), float(((x - 5.0) ** 2).sum()), ok, "initial",
                        margin=6.0 - float(x[0])))
@@ -308,3 +308,8 @@ def test_box_alone_proposes_inside_the_box_once_a_feasible_point_is_known(rule):
     for t in opt.history.trials:
         mixed.tell(t)
     assert mixed.ask().note.startswith("trust region")  # the mixed search runs too
+    blind = ConstrainedSMBO(sp, "ei", 3, [], n_trees=20, trust=tr, feasibility=Feasibility(rule))
+    for t in opt.history.trials:  # nothing feasible yet: no box, focus search explores
+        blind.tell(Trial(t.x, t.cost, False, "initial", margin=-1.0))
+    q = blind.ask()
+    assert q.phase == "explore" and q.note.startswith("no feasible evaluation yet")
