@@ -4,9 +4,9 @@ The paper's method: an ``ask`` fits the random forest (feasible points), fits th
 the feasible region, and maximises the acquisition by focus search (3 restarts x 5
 iterations x 1000 points). The constrained method (its defaults) fits a second forest on
 the margins of all points instead of the SVM and filters focus search's candidates by it
-(P >= 0.5); with ``--trust-region`` it adds 1000 trust-region candidates, and ``--rule svm`` filters
-by the paper's SVM region instead of the margin forest. Both methods are
-timed side by side, alternating, in one run.
+(P >= 0.5); with ``--trust-region`` it adds 1000 trust-region candidates, and with
+``--rule svm`` the paper's SVM region filters instead of the margin forest. Both methods
+are timed side by side, alternating, in one run.
 The space is a Net6-like site with 9, 12 and 13 pumps x day/night (36, 48, 52 dimensions);
 costs and verdicts come from a cheap analytic stand-in so that only the optimizer is timed.
 

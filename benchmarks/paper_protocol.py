@@ -52,9 +52,12 @@ SITES = {"demo": ROOT / "deployments" / "demo" / "site.toml",
          "net6": ROOT / "deployments" / "net6" / "site.toml"}
 
 
-def onboarded(name: str, folder: Path) -> Path:
+def onboarded(name: str) -> Path:
     """The site that ``wdn-control init`` writes for WNTR's network ``name`` (its library
-    or its test networks), unedited, as in benchmarks/onboarding.py."""
+    or its test networks), unedited, as in benchmarks/onboarding.py; written afresh into a
+    temporary folder, so it always names the installed WNTR's INP."""
+    import tempfile
+
     from onboarding import candidates
 
     from wdn_control.onboard.init import init_site
@@ -65,10 +68,8 @@ def onboarded(name: str, folder: Path) -> Path:
     path, why = hits[0]
     if why:
         raise SystemExit(f"--network {name}: {why}")
-    out = folder / name / "site.toml"
-    if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        init_site(path, out)
+    out = Path(tempfile.mkdtemp(prefix=f"wdn-proto-{name}-")) / "site.toml"
+    init_site(path, out)
     return out
 
 
@@ -438,10 +439,8 @@ def main() -> None:
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
     args = ap.parse_args()
-    if args.network:  # the site init writes, kept beside the results
-        import tempfile
-
-        SITES[args.network] = onboarded(args.network, Path(tempfile.gettempdir()) / "wdn-proto-sites")
+    if args.network:
+        SITES[args.network] = onboarded(args.network)
         args.site = args.network
     if args.summary:
         summary(args.summary)

@@ -31,23 +31,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def one(site_path: Path, method: str, seed: int, budget: int) -> dict:
     from wdn_control.model.config import ExecutionSettings
-    from wdn_control.model.problem import ThresholdSpace
     from wdn_control.model.site import load_site
     from wdn_control.ops.jobs import optimize_folder, plan_of
-    from wdn_control.optimize.journal import JsonlJournal
 
     site = load_site(site_path)
     site = replace(site, cfg=replace(site.cfg, execution=ExecutionSettings("serial"),
                                      optimizer=replace(site.cfg.optimizer, method=method)))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wdn-robust-") as tmp:
-        out = optimize_folder(site, Path(tmp) / "run", plan_of(site, budget=budget, seed=seed))
-        trials = [r.trial for r in JsonlJournal(Path(tmp) / "run" / "evaluations.jsonl",
-                                                ThresholdSpace(site.cfg.pumps).names).replay()]
-    run = out.run
+        run = optimize_folder(site, Path(tmp) / "run", plan_of(site, budget=budget, seed=seed)).run
     base = run.baseline.cost
-    first = next((i + 1 for i, t in enumerate(trials) if t.feasible), None)
-    cheaper = next((i + 1 for i, t in enumerate(trials) if t.feasible and t.cost < base), None)
+    # the running best after each evaluation: None until the first feasible one
+    first = next((i + 1 for i, b in enumerate(run.best_seen) if b is not None), None)
+    cheaper = next((i + 1 for i, b in enumerate(run.best_seen) if b is not None and b < base), None)
     return {"site": site.cfg.name, "method": method, "seed": seed, "budget": budget,
             "scenarios": len(run.scenarios),
             "baseline": base, "baseline_feasible": run.baseline.feasible,

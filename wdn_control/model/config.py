@@ -179,9 +179,9 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "paper": forest + SVM region + focus search, as published (the default: on Net3 the
-    # constrained method is better on the mean but ties on the median, on Net6 it is
-    # worse; docs/benchmarks.md);
+    # "paper": forest + SVM region + focus search, as published (the default: the
+    # constrained method wins on Net1 but not on Net3's storage-fair cost, and finds
+    # nothing feasible in Net6's robust case; docs/benchmarks.md);
     # "constrained": margins learned by a forest, the acquisition among the candidates it
     # predicts feasible (optionally a trust region beside focus search)
     method: str = "paper"
@@ -546,8 +546,9 @@ def _storage(r: _Reader) -> StorageSettings:
 def _optimizer(r: _Reader) -> OptimizerSettings:
     d = OptimizerSettings()
     r.check_keys(set(d.__dataclass_fields__))
-    if r.number("p_min", d.p_min) >= 1.0:  # P >= 1 is never predicted
-        raise r.fail("p_min", f"expected a number < 1, got {r.number('p_min', d.p_min)}")
+    p_min = r.number("p_min", d.p_min, lo=0.0, strict_lo=True)
+    if p_min >= 1.0:  # P >= 1 is never predicted
+        raise r.fail("p_min", f"expected a number < 1, got {p_min}")
     return OptimizerSettings(
         initial_design=r.integer("initial_design", d.initial_design, lo=2),
         budget=r.integer("budget", d.budget, lo=0),
@@ -566,7 +567,7 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         trust_region=r.get("trust_region", bool, d.trust_region),
         trust_failure_tol=r.integer("trust_failure_tol", d.trust_failure_tol, lo=0),
         feasibility_rule=r.choice("feasibility_rule", FEASIBILITY_RULES, d.feasibility_rule),
-        p_min=r.number("p_min", d.p_min, lo=0.0, strict_lo=True),
+        p_min=p_min,
         gamma=r.number("gamma", d.gamma, lo=0.0),
     )
 
