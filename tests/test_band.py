@@ -69,6 +69,22 @@ def test_samples_repairs_and_neighbours_keep_the_band(seed, discrete, a, b):
         assert bands_kept(space.space, x, (a, b)) and space.valid(x), (x, a, b)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), a=band_a, b=band_b,
+       flags=st.sampled_from([True, False, (True, False, False, True)]))
+def test_repair_rows_is_repair_row_by_row(seed, a, b, flags):
+    """The vectorised repair (trust-region candidates) gives, row for row, the point that
+    the one-point repair gives, including pairs that only fit at the top of the grid."""
+    space = SearchSpace(banded_space(a, b), flags)
+    rng = np.random.default_rng(seed)
+    lo, hi = space.space.lower_bounds, space.space.upper_bounds
+    raw = lo - 1.0 + rng.random((200, 8)) * (hi - lo + 2.0)  # some outside the box
+    raw[:50, 4:] = raw[:50, :4] - rng.random((50, 4))  # upper below lower: c2 broken
+    rows = space.repair_rows(raw)
+    np.testing.assert_array_equal(rows, np.array([space.repair(x) for x in raw]))
+    assert all(space.valid(x) for x in rows)
+
+
 def test_satisfies_c2_is_the_band():
     sp = banded_space(1.0, 0.5)
     x = np.array([4.0, 4.0, 12.0, 12.0, 5.0, 5.0, 12.5, 12.5])

@@ -210,6 +210,35 @@ class ThresholdSpace:
         x = np.array([lv[len(lv) // 2] for lv in self.levels])
         return self.repair(x, discrete=True)
 
+    def repair_rows(self, X: np.ndarray, discrete: bool) -> np.ndarray:
+        """:meth:`repair` of every row of ``X`` (n, d) at once: the same points, without a
+        Python loop over the rows (the trust region repairs 1,000 candidates per ask)."""
+        X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), self.lower_bounds, self.upper_bounds)
+        if discrete:
+            for i, lv in enumerate(self.levels):
+                X[:, i] = lv[np.abs(lv[None, :] - X[:, i:i + 1]).argmin(axis=1)]
+        tau = self.tau
+        for j in range(tau):
+            lo, gap = X[:, j], self.gaps[j]
+            bad = np.flatnonzero(X[:, j + tau] - lo < gap - GAP_TOL_M)
+            if bad.size == 0:
+                continue
+            up_lv, lo_lv = self.levels[j + tau], self.levels[j]
+            if discrete:  # levels ascend: the first level a band above, else the top pair
+                at = np.searchsorted(up_lv, lo[bad] + gap - GAP_TOL_M, side="left")
+                fits = at < up_lv.size
+                X[bad[fits], j + tau] = up_lv[at[fits]]
+                top = bad[~fits]
+                X[top, j] = lo_lv[lo_lv <= up_lv[-1] - gap + GAP_TOL_M][-1]
+                X[top, j + tau] = up_lv[-1]
+            else:
+                fits = lo[bad] + gap <= self.upper_bounds[j + tau]
+                X[bad[fits], j + tau] = lo[bad[fits]] + gap
+                top = bad[~fits]
+                X[top, j + tau] = self.upper_bounds[j + tau]
+                X[top, j] = X[top, j + tau] - gap
+        return X
+
     def repair(self, x: np.ndarray, discrete: bool) -> np.ndarray:
         """Map a point of the box onto the grid (discrete) and make it satisfy c2.
 

@@ -150,7 +150,7 @@ def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int
     none = keep.all(axis=1)
     keep[np.flatnonzero(none), rng.integers(space.dim, size=int(none.sum()))] = False
     X = np.where(keep, center[None, :], X)
-    return np.array([space.repair(x) for x in X])
+    return space.repair_rows(X)
 
 
 def log_p_feasible(mu_m: np.ndarray, sigma_m: np.ndarray) -> np.ndarray:

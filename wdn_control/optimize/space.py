@@ -142,6 +142,12 @@ class SearchSpace:
         free = self.space.repair(x, discrete=False)
         return np.where(self.coord_discrete, on_grid, free)
 
+    def repair_rows(self, X: np.ndarray) -> np.ndarray:
+        """:meth:`repair` of every row of ``X`` (n, d), vectorised."""
+        on_grid = self.space.repair_rows(X, discrete=True)
+        free = self.space.repair_rows(X, discrete=False)
+        return np.where(self.coord_discrete[None, :], on_grid, free)
+
     def valid(self, x: np.ndarray) -> bool:
         x = np.asarray(x, dtype=float)
         ok = self.space.satisfies_c2(x) and self.space.in_bounds(x)
