@@ -2,13 +2,14 @@
 constrained one, a few seeds, a short budget (what a nightly run can afford).
 
 Each run is ``wdn-control optimize`` on the site as configured (its scenarios, its warm
-start from today's control, its feasibility limits), with only ``[optimizer] method`` and
-``seed`` changed and the evaluations run serially (one core per run). Recorded per run:
-the first feasible evaluation, the first feasible one cheaper than today's control, the
-final best cost after the budget, the feasible count and the wall time.
+start from today's control, its feasibility limits), with only ``[optimizer] method``
+(and, for ``svm-tr``, ``feasibility_rule`` and ``trust_region``) and ``seed`` changed
+and the evaluations run serially (one core per run). Recorded per run: the first
+feasible evaluation, the first feasible one cheaper than today's control, the final best
+cost after the budget, the feasible count and the wall time.
 
     python benchmarks/robust.py [--site deployments/net6/site.toml] [--seeds 3]
-        [--budget 60] [--methods paper,constrained] [--results docs/robust_net6.jsonl]
+        [--budget 60] [--methods paper,constrained,svm-tr] [--results docs/robust_net6.jsonl]
     python benchmarks/robust.py --table docs/robust_net6.jsonl
 
 Results are appended run by run, so an interrupted benchmark resumes where it stopped.
@@ -27,6 +28,10 @@ from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# what each name in --methods changes in the site's [optimizer] table
+VARIANTS = {"paper": {"method": "paper"},
+            "constrained": {"method": "constrained"},
+            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
 
 
 def one(site_path: Path, method: str, seed: int, budget: int) -> dict:
@@ -36,7 +41,7 @@ def one(site_path: Path, method: str, seed: int, budget: int) -> dict:
 
     site = load_site(site_path)
     site = replace(site, cfg=replace(site.cfg, execution=ExecutionSettings("serial"),
-                                     optimizer=replace(site.cfg.optimizer, method=method)))
+                                     optimizer=replace(site.cfg.optimizer, **VARIANTS[method])))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wdn-robust-") as tmp:
         run = optimize_folder(site, Path(tmp) / "run", plan_of(site, budget=budget, seed=seed)).run
@@ -74,19 +79,24 @@ def main() -> None:
     ap.add_argument("--site", type=Path, default=ROOT / "deployments" / "net6" / "site.toml")
     ap.add_argument("--seeds", type=int, default=3, help="seeds 1 .. N")
     ap.add_argument("--budget", type=int, default=60, help="evaluations after the initial design")
-    ap.add_argument("--methods", default="paper,constrained")
+    ap.add_argument("--methods", default="paper,constrained",
+                    help=f"comma-separated, of {', '.join(VARIANTS)} (svm-tr: the constrained method "
+                         "with the paper's SVM region and the trust region)")
     ap.add_argument("--results", type=Path, default=ROOT / "docs" / "robust_net6.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="print the table of these results and stop")
     args = ap.parse_args()
     if args.table:
         print(table([json.loads(s) for s in args.table.read_text().splitlines() if s.strip()]))
         return
+    methods = args.methods.split(",")
+    if unknown := [m for m in methods if m not in VARIANTS]:
+        raise SystemExit(f"--methods: unknown {', '.join(unknown)}; expected some of {', '.join(VARIANTS)}")
     done = set()
     if args.results.exists():
         done = {(d["method"], d["seed"]) for d in map(json.loads, args.results.read_text().splitlines())}
     print(json.dumps({"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}), flush=True)
     for seed in range(1, args.seeds + 1):
-        for m in args.methods.split(","):
+        for m in methods:
             if (m, seed) in done:
                 continue
             r = one(args.site, m, seed, args.budget)
