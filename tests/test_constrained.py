@@ -267,7 +267,9 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
 
 def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
-    a run builds (the paper's method ignores them)."""
+    a run builds (the paper's method ignores them); the default is the constrained
+    method with the paper's SVM region and the trust region, ``method = "paper"`` the
+    published one."""
     from dataclasses import replace
 
     from wdn_control.model.config import OptimizerSettings
@@ -275,12 +277,16 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     from wdn_control.optimize.constrained import Feasibility
 
     sp = space_of(2, True, DEFAULT_PERIODS)
-    o = replace(OptimizerSettings(), method="constrained", feasibility_rule="svm", p_min=0.3,
-                trust_region=True)
+    o = replace(OptimizerSettings(), method="constrained", feasibility_rule="threshold", p_min=0.3,
+                trust_region=False)
     c = _optimizer(sp, o, [])
     assert isinstance(c, ConstrainedSMBO)
-    assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
-    assert _optimizer(sp, OptimizerSettings(), []).__class__.__name__ == "SMBO"
+    assert c.feasibility == Feasibility("threshold", 1.0, 0.3) and c.trust is None
+    d = _optimizer(sp, OptimizerSettings(), [])
+    assert isinstance(d, ConstrainedSMBO)
+    assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
+    p = _optimizer(sp, replace(OptimizerSettings(), method="paper"), [])
+    assert p.__class__.__name__ == "SMBO"
 
 
 @pytest.mark.parametrize("rule", ["svm", "threshold"])

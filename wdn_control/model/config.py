@@ -179,17 +179,19 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "paper": forest + SVM region + focus search, as published (the default: the
-    # constrained method wins on Net1 but not on Net3's storage-fair cost, and finds
-    # nothing feasible in Net6's robust case; docs/benchmarks.md);
-    # "constrained": margins learned by a forest, the acquisition among the candidates it
-    # predicts feasible (optionally a trust region beside focus search)
-    method: str = "paper"
-    trust_region: bool = False  # the constrained method's trust region (off: docs/benchmarks.md)
+    # "constrained" (the default): the constraint-aware SMBO of optimize/constrained.py;
+    # with its defaults the paper's SVM region as the filter and a trust region around
+    # the best feasible evaluation beside focus search (chosen on the paper's protocol on
+    # Net3 and Net6 and on Net6's robust case against the paper's method and the peers:
+    # docs/benchmarks.md);
+    # "paper": forest + SVM region + focus search, as published
+    method: str = "constrained"
+    trust_region: bool = True  # the constrained method's trust region (docs/benchmarks.md)
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
-    # how the constrained method's P(feasible) enters the acquisition: among P >= p_min
-    # ("threshold"), a x P^gamma ("product"), or the paper's SVM region ("svm")
-    feasibility_rule: str = "threshold"
+    # how the constrained method's feasibility enters the acquisition: the paper's SVM
+    # region ("svm", the default), or from a forest on the check margins, among
+    # P >= p_min ("threshold") or a x P^gamma ("product")
+    feasibility_rule: str = "svm"
     p_min: float = 0.5
     gamma: float = 1.0
 
