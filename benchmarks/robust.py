@@ -29,7 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # what each name in --methods changes in the site's [optimizer] table
-VARIANTS = {"paper": {"method": "paper"},
+VARIANTS = {"auto": {"method": "auto"},
+            "paper": {"method": "paper"},
             "constrained": {"method": "constrained"},
             "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
 
@@ -64,7 +65,8 @@ def table(rows: list[dict]) -> str:
            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in sorted(rows, key=lambda r: (r["method"], r["seed"])):
         best = r["best"]
-        save = "-" if best is None else f"{100 * (1 - best / r['baseline']):.1f} %"
+        save = ("-" if best is None else "none" if best >= r["baseline"]
+                else f"{100 * (1 - best / r['baseline']):.1f} %")
         out.append(f"| {r['method']} | {r['seed']} | {r['baseline']:.2f} | {r['first_feasible'] or '-'} | "
                    f"{r['first_cheaper'] or 'none'} | {'-' if best is None else f'{best:.2f}'} | {save} | "
                    f"{r['feasible']} / {r['evaluations']} | {r['wall_s']:.0f} s |")
@@ -81,7 +83,8 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=60, help="evaluations after the initial design")
     ap.add_argument("--methods", default="paper,constrained",
                     help=f"comma-separated, of {', '.join(VARIANTS)} (svm-tr: the constrained method "
-                         "with the paper's SVM region and the trust region)")
+                         "with the paper's SVM region and the trust region, what auto is above "
+                         "20 thresholds)")
     ap.add_argument("--results", type=Path, default=ROOT / "docs" / "robust_net6.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="print the table of these results and stop")
     args = ap.parse_args()

@@ -267,26 +267,34 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
 
 def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
-    a run builds (the paper's method ignores them); the default is the constrained
-    method with the paper's SVM region and the trust region, ``method = "paper"`` the
-    published one."""
+    a run builds (the paper's method ignores them). The default, ``method = "auto"``, is
+    the paper's method up to 20 coordinates and the constrained method with the paper's
+    SVM region and the trust region above."""
     from dataclasses import replace
 
-    from wdn_control.model.config import OptimizerSettings
+    from wdn_control.model.config import AUTO_TRUST_DIM, OptimizerSettings
     from wdn_control.ops.jobs import _optimizer
     from wdn_control.optimize.constrained import Feasibility
 
-    sp = space_of(2, True, DEFAULT_PERIODS)
-    o = replace(OptimizerSettings(), method="constrained", feasibility_rule="threshold", p_min=0.3,
-                trust_region=False)
+    sp = space_of(2, True, DEFAULT_PERIODS)  # 2 pumps x 2 periods x (on, off): 8 coordinates
+    o = replace(OptimizerSettings(), method="constrained", feasibility_rule="svm", p_min=0.3,
+                trust_region=True)
     c = _optimizer(sp, o, [])
     assert isinstance(c, ConstrainedSMBO)
-    assert c.feasibility == Feasibility("threshold", 1.0, 0.3) and c.trust is None
-    d = _optimizer(sp, OptimizerSettings(), [])
-    assert isinstance(d, ConstrainedSMBO)
-    assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
-    p = _optimizer(sp, replace(OptimizerSettings(), method="paper"), [])
-    assert p.__class__.__name__ == "SMBO"
+    assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
+    assert OptimizerSettings().method == "auto" and AUTO_TRUST_DIM == 20
+    assert _optimizer(sp, OptimizerSettings(), []).__class__.__name__ == "SMBO"
+    for pumps, dims in ((5, 20), (6, 24)):  # the switch, either side of it
+        big = space_of(pumps, True, DEFAULT_PERIODS)
+        assert big.dim == dims
+        d = _optimizer(big, OptimizerSettings(), [])
+        if dims <= AUTO_TRUST_DIM:
+            assert d.__class__.__name__ == "SMBO"
+        else:
+            assert isinstance(d, ConstrainedSMBO)
+            assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
+    # an explicit method is taken as it is, whatever the size
+    assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 
 
 @pytest.mark.parametrize("rule", ["svm", "threshold"])

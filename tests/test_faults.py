@@ -34,15 +34,8 @@ SERIAL = ('executor = "processes"', 'executor = "serial"')
 
 
 def make_site(tmp_path: Path, budget: int = 4, margin: float = 0.01, name: str = "demo",
-              store: Path | None = None, executor: str = "serial", cfg: str = "site.toml",
-              method: str | None = None) -> Path:
-    """A small nightly demo site. ``method = "paper"`` where the night must deploy: in the
-    4 evaluations after this site's initial design the paper's method finds a day cheaper
-    than today's, while the default's trust region stays near the design's best and the
-    gate keeps today's control (docs/benchmarks.md, "short budgets")."""
+              store: Path | None = None, executor: str = "serial", cfg: str = "site.toml") -> Path:
     rep = []
-    if method:
-        rep.append(('mode = "discrete"', f'mode = "discrete"\nmethod = "{method}"'))
     if executor == "serial":
         rep.append(SERIAL)
     if name != "demo":
@@ -129,7 +122,7 @@ def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase):
 # -- F3, F8: a kill in the publication window ---------------------------------------------------
 @pytest.mark.parametrize("phase", ["start", "publishing", "publish-files", "published", "deployed", "latest"])
 def test_kill_while_publishing_is_finished_on_the_next_start(tmp_path, phase):
-    cfg = make_site(tmp_path, method="paper")
+    cfg = make_site(tmp_path)
     r = night(cfg, fault=phase)
     assert r.returncode == -signal.SIGKILL, r.stderr
     if phase == "publish-files":  # the half folder is there, under its temporary name
@@ -254,7 +247,7 @@ def test_full_outbox_keeps_the_night_resumable(tmp_path):
     """A 1 MB file-size limit (RLIMIT_FSIZE, SIGXFSZ ignored): the report cannot be
     written (EFBIG). The night's evaluations stay stored, nothing half is left, and the
     next start publishes without evaluating again."""
-    cfg = make_site(tmp_path, method="paper")
+    cfg = make_site(tmp_path)
 
     def limit():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)

@@ -21,8 +21,12 @@ from wdn_control.errors import ConfigError
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
-METHODS = ("constrained", "paper")
-FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
+METHODS = ("auto", "constrained", "paper")
+FEASIBILITY_RULES = ("threshold", "product", "svm")
+# above this many coordinates method = "auto" adds the trust region: TuRBO redraws about
+# 20 coordinates per candidate, so up to 20 its box is a plain box around the incumbent,
+# and there the paper's global search did as well or better (docs/benchmarks.md)
+AUTO_TRUST_DIM = 20  # the constrained method's (optimize/constrained.py)
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 
@@ -179,19 +183,20 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "constrained" (the default): the constraint-aware SMBO of optimize/constrained.py;
-    # with its defaults the paper's SVM region as the filter and a trust region around
-    # the best feasible evaluation beside focus search (chosen on the paper's protocol on
-    # Net3 and Net6 and on Net6's robust case against the paper's method and the peers:
-    # docs/benchmarks.md);
-    # "paper": forest + SVM region + focus search, as published
-    method: str = "constrained"
-    trust_region: bool = True  # the constrained method's trust region (docs/benchmarks.md)
+    # "auto" (the default): by the size of the space, what measured best on the paper's
+    # protocol and the nightly budgets (docs/benchmarks.md): the paper's method up to
+    # AUTO_TRUST_DIM coordinates, above them the constrained method with the paper's SVM
+    # region and the trust region (its own feasibility_rule and trust_region settings
+    # apply only with method = "constrained");
+    # "paper": forest + SVM region + focus search, as published;
+    # "constrained": the constraint-aware SMBO of optimize/constrained.py
+    method: str = "auto"
+    trust_region: bool = False  # the constrained method's trust region
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
-    # how the constrained method's feasibility enters the acquisition: the paper's SVM
-    # region ("svm", the default), or from a forest on the check margins, among
-    # P >= p_min ("threshold") or a x P^gamma ("product")
-    feasibility_rule: str = "svm"
+    # how the constrained method's feasibility enters the acquisition: from a forest on
+    # the check margins, among P >= p_min ("threshold") or a x P^gamma ("product"), or
+    # the paper's SVM region ("svm")
+    feasibility_rule: str = "threshold"
     p_min: float = 0.5
     gamma: float = 1.0
 

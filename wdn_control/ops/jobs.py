@@ -6,6 +6,7 @@ journal; ``write_run_folder`` (``ops.publish``) writes every file of a run once.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -18,7 +19,7 @@ from wdn_control.errors import InputError
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
-from wdn_control.model.config import OptimizerSettings
+from wdn_control.model.config import AUTO_TRUST_DIM, OptimizerSettings
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
@@ -64,6 +65,8 @@ from wdn_control.simulation.multiday import (
 )
 from wdn_control.simulation.results import EvaluationResult
 from wdn_control.simulation.simulator import Simulator
+
+log = logging.getLogger(__name__)
 
 
 def site_profiles(site: Site):
@@ -196,7 +199,19 @@ class OptimizeOutcome:
     resumed: int
 
 
+def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
+    """The settings with ``method = "auto"`` made concrete for a space of ``dim``
+    coordinates: the paper's method up to ``AUTO_TRUST_DIM``, above it the constrained
+    method with the paper's SVM region and the trust region."""
+    if o.method != "auto":
+        return o
+    if dim <= AUTO_TRUST_DIM:
+        return replace(o, method="paper")
+    return replace(o, method="constrained", feasibility_rule="svm", trust_region=True)
+
+
 def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:
+    o = resolved_method(o, space.dim)
     knobs: dict[str, Any] = {}
     if o.acquisition != "random":
         knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
@@ -204,6 +219,8 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                      local=LocalSearch(o.local_anchors, o.local_points),
                      trust=TrustRegion(failure_tol=o.trust_failure_tol) if o.trust_region else None,
                      feasibility=Feasibility(o.feasibility_rule, o.gamma, o.p_min))
+    log.info("optimizer: %s%s", o.method, "" if o.method == "paper" else
+             f" ({o.feasibility_rule} rule{', trust region' if o.trust_region else ''})")
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
                           method=o.method, **knobs)
 
