@@ -22,11 +22,11 @@ from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 METHODS = ("auto", "constrained", "paper")
-FEASIBILITY_RULES = ("threshold", "product", "svm")
+FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 # above this many coordinates method = "auto" adds the trust region: TuRBO redraws about
 # 20 coordinates per candidate, so up to 20 its box is a plain box around the incumbent,
 # and there the paper's global search did as well or better (docs/benchmarks.md)
-AUTO_TRUST_DIM = 20  # the constrained method's (optimize/constrained.py)
+AUTO_TRUST_DIM = 20
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 

@@ -29,11 +29,12 @@ changes about ``perturb`` coordinates of the incumbent; the best value wins. The
 doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
 evaluations without one, and restarts at ``length_init`` when it falls below
 ``length_min``. Its state is a function of the history alone, so a resumed run proposes
-what the uninterrupted one would have. It is off by default: on Net3 it took about half
-the proposals, a fifth of those cost exactly what the incumbent cost (the cost is
-piecewise constant: a threshold moved by a grid level often changes no switch), and with
-the margin rules it reached the best cost later and stalled more often; with the ``svm``
-rule it helped (docs/benchmarks.md).
+what the uninterrupted one would have. With the margin rules it did not help: on Net3 it
+took about half the proposals, a fifth of those cost exactly what the incumbent cost (the
+cost is piecewise constant: a threshold moved by a grid level often changes no switch),
+and the runs reached the best cost later and stalled more often. With the ``svm`` rule it
+is the site default above 20 thresholds (``method = "auto"``): on Net6 it has the lowest
+mean and median final cost of every method (docs/benchmarks.md).
 """
 
 from __future__ import annotations
