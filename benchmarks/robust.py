@@ -4,12 +4,13 @@ constrained one, a few seeds, a short budget (what a nightly run can afford).
 Each run is ``wdn-control optimize`` on the site as configured (its scenarios, its warm
 start from today's control, its feasibility limits), with only ``[optimizer] method``
 (and, for ``svm-tr``, ``feasibility_rule`` and ``trust_region``) and ``seed`` changed
-and the evaluations run serially (one core per run). Recorded per run: the first
-feasible evaluation, the first feasible one cheaper than today's control, the final best
-cost after the budget, the feasible count and the wall time.
+and the evaluations run serially (one core per run; ``--parallel`` keeps the site's
+executor and its batches, as a night runs). Recorded per run: the first feasible
+evaluation, the first feasible one cheaper than today's control, the final best cost
+after the budget, the feasible count and the wall time.
 
-    python benchmarks/robust.py [--site deployments/net6/site.toml] [--seeds 3]
-        [--budget 60] [--methods paper,constrained,svm-tr] [--results docs/robust_net6.jsonl]
+    python benchmarks/robust.py [--site deployments/net6/site.toml | --network NAME] [--seeds 3]
+        [--budget 60] [--methods paper,constrained,svm-tr] [--parallel] [--results FILE]
     python benchmarks/robust.py --table docs/robust_net6.jsonl
 
 Results are appended run by run, so an interrupted benchmark resumes where it stopped.
@@ -35,13 +36,14 @@ VARIANTS = {"auto": {"method": "auto"},
             "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
 
 
-def one(site_path: Path, method: str, seed: int, budget: int) -> dict:
+def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False) -> dict:
     from wdn_control.model.config import ExecutionSettings
     from wdn_control.model.site import load_site
     from wdn_control.ops.jobs import optimize_folder, plan_of
 
     site = load_site(site_path)
-    site = replace(site, cfg=replace(site.cfg, execution=ExecutionSettings("serial"),
+    execution = site.cfg.execution if parallel else ExecutionSettings("serial")
+    site = replace(site, cfg=replace(site.cfg, execution=execution,
                                      optimizer=replace(site.cfg.optimizer, **VARIANTS[method])))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wdn-robust-") as tmp:
@@ -53,6 +55,7 @@ def one(site_path: Path, method: str, seed: int, budget: int) -> dict:
     return {"site": site.cfg.name, "method": method, "seed": seed, "budget": budget,
             "scenarios": len(run.scenarios),
             "baseline": base, "baseline_feasible": run.baseline.feasible,
+            "executor": site.cfg.execution.executor,
             "evaluations": run.evaluations, "feasible": run.feasible_evaluations,
             "first_feasible": first, "first_cheaper": cheaper,
             "best": run.best.cost if run.best else None, "improved": bool(run.improved),
@@ -79,18 +82,26 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", type=Path, default=ROOT / "deployments" / "net6" / "site.toml")
+    ap.add_argument("--network", default=None,
+                    help="instead of --site: a network WNTR ships, onboarded by init into a temporary folder")
     ap.add_argument("--seeds", type=int, default=3, help="seeds 1 .. N")
     ap.add_argument("--budget", type=int, default=60, help="evaluations after the initial design")
     ap.add_argument("--methods", default="paper,constrained",
                     help=f"comma-separated, of {', '.join(VARIANTS)} (svm-tr: the constrained method "
                          "with the paper's SVM region and the trust region, what auto is above "
                          "20 thresholds)")
+    ap.add_argument("--parallel", action="store_true",
+                    help="keep the site's [execution] (batches of proposals, as a night runs) instead of serial")
     ap.add_argument("--results", type=Path, default=ROOT / "docs" / "robust_net6.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="print the table of these results and stop")
     args = ap.parse_args()
     if args.table:
         print(table([json.loads(s) for s in args.table.read_text().splitlines() if s.strip()]))
         return
+    if args.network:
+        from paper_protocol import onboarded
+
+        args.site = onboarded(args.network)
     methods = args.methods.split(",")
     if unknown := [m for m in methods if m not in VARIANTS]:
         raise SystemExit(f"--methods: unknown {', '.join(unknown)}; expected some of {', '.join(VARIANTS)}")
@@ -102,7 +113,7 @@ def main() -> None:
         for m in methods:
             if (m, seed) in done:
                 continue
-            r = one(args.site, m, seed, args.budget)
+            r = one(args.site, m, seed, args.budget, args.parallel)
             with open(args.results, "a") as fh:
                 fh.write(json.dumps(r) + "\n")
             print(f"{m:12s} seed {seed}: first feasible {r['first_feasible']}, first cheaper "
