@@ -1,5 +1,5 @@
-"""The robust case: a site with several demand scenarios, the paper's method against the
-constrained one, a few seeds, a short budget (what a nightly run can afford).
+"""The robust case: a site with several demand scenarios, the optimizer's methods side by
+side (``--methods``), a few seeds, a short budget (what a nightly run can afford).
 
 Each run is ``wdn-control optimize`` on the site as configured (its scenarios, its warm
 start from today's control, its feasibility limits), with only ``[optimizer] method``

@@ -69,20 +69,31 @@ def test_samples_repairs_and_neighbours_keep_the_band(seed, discrete, a, b):
         assert bands_kept(space.space, x, (a, b)) and space.valid(x), (x, a, b)
 
 
-@settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 10_000), a=band_a, b=band_b,
-       flags=st.sampled_from([True, False, (True, False, False, True)]))
-def test_repair_rows_is_repair_row_by_row(seed, a, b, flags):
-    """The vectorised repair (trust-region candidates) gives, row for row, the point that
-    the one-point repair gives, including pairs that only fit at the top of the grid."""
-    space = SearchSpace(banded_space(a, b), flags)
-    rng = np.random.default_rng(seed)
-    lo, hi = space.space.lower_bounds, space.space.upper_bounds
-    raw = lo - 1.0 + rng.random((200, 8)) * (hi - lo + 2.0)  # some outside the box
-    raw[:50, 4:] = raw[:50, :4] - rng.random((50, 4))  # upper below lower: c2 broken
-    rows = space.repair_rows(raw)
-    np.testing.assert_array_equal(rows, np.array([space.repair(x) for x in raw]))
-    assert all(space.valid(x) for x in rows)
+@pytest.mark.parametrize("discrete", [True, False])
+def test_repair_by_hand(discrete):
+    """Rows repaired at once, against values worked out by hand on A's grids (lower 2-6 m,
+    upper 3-7 m, 0.5-m steps): a pair is put on the grid, then its upper threshold is
+    raised to the band above the lower one, or, when that is above the grid, the pair
+    goes to the top; B's pairs are valid and stay (snapped to B's 0.25-m grid)."""
+    b_ok = [10.0, 10.0, 12.0, 12.0]  # B day/night lower, then upper: 2 m apart
+    rows = np.array([
+        [4.3, 6.0, *b_ok[:2], 4.8, 6.2, *b_ok[2:]],  # A day 4.3/4.8, A night 6.0/6.2
+        [1.0, 2.4, *b_ok[:2], 9.0, 2.0, *b_ok[2:]],  # outside the box: clipped first
+    ])
+    space = SearchSpace(banded_space(1.0, 0.5), discrete)
+    got = space.repair_rows(rows)
+    if discrete:  # 4.3 -> 4.5, 4.8 -> 5.0 -> 5.5 (band 1 m); 6.0/6.2 -> 6.0/6.0 -> 7.0
+        want = [[4.5, 6.0, 10.0, 10.0, 5.5, 7.0, 12.0, 12.0],
+                [2.0, 2.5, 10.0, 10.0, 7.0, 3.5, 12.0, 12.0]]
+    else:  # 4.8 -> 4.3 + 1 = 5.3; 6.2 -> 7.0 (6.0 + 1 is the top)
+        want = [[4.3, 6.0, 10.0, 10.0, 5.3, 7.0, 12.0, 12.0],
+                [2.0, 2.4, 10.0, 10.0, 7.0, 3.4, 12.0, 12.0]]
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    np.testing.assert_array_equal(space.repair(rows[0]), got[0])  # one point: the same
+    # a band that does not fit above the lower threshold: the pair goes to the top
+    wide = SearchSpace(banded_space(2.5, 0.5), discrete)
+    x = wide.repair(np.array([6.0, 2.0, 10.0, 10.0, 6.0, 5.0, 12.0, 12.0]))
+    np.testing.assert_allclose(x[[0, 4]], [4.5, 7.0], atol=1e-9)  # 7.0 - 2.5, on the grid
 
 
 def test_satisfies_c2_is_the_band():

@@ -210,11 +210,21 @@ class ThresholdSpace:
         x = np.array([lv[len(lv) // 2] for lv in self.levels])
         return self.repair(x, discrete=True)
 
+    def repair(self, x: np.ndarray, discrete: bool) -> np.ndarray:
+        """Map a point of the box onto the grid (discrete) and make it satisfy c2.
+
+        A violating pair is moved apart the least: the upper threshold is raised to the
+        first level at least the band above the lower one when it can be, otherwise the
+        lower one is lowered. Config validation guarantees that some valid pair exists for
+        every pump (the lowest ON level plus the band is at most the highest OFF level).
+        """
+        return self.repair_rows(np.asarray(x, dtype=float)[None, :], discrete)[0]
+
     def repair_rows(self, X: np.ndarray, discrete: bool) -> np.ndarray:
-        """:meth:`repair` of every row of ``X`` (n, d) at once: the same points, without a
-        Python loop over the rows (the trust region repairs 1,000 candidates per ask)."""
+        """:meth:`repair` of every row of ``X`` (n, d) at once (the trust region repairs
+        1,000 candidates per ask)."""
         X = np.clip(np.atleast_2d(np.asarray(X, dtype=float)), self.lower_bounds, self.upper_bounds)
-        if discrete:
+        if discrete:  # the nearest level (the first of two as near)
             for i, lv in enumerate(self.levels):
                 X[:, i] = lv[np.abs(lv[None, :] - X[:, i:i + 1]).argmin(axis=1)]
         tau = self.tau
@@ -238,35 +248,3 @@ class ThresholdSpace:
                 X[top, j + tau] = self.upper_bounds[j + tau]
                 X[top, j] = X[top, j + tau] - gap
         return X
-
-    def repair(self, x: np.ndarray, discrete: bool) -> np.ndarray:
-        """Map a point of the box onto the grid (discrete) and make it satisfy c2.
-
-        A violating pair is moved apart the least: the upper threshold is raised to the
-        first level at least the band above the lower one when it can be, otherwise the
-        lower one is lowered. Config validation guarantees that some valid pair exists for
-        every pump (the lowest ON level plus the band is at most the highest OFF level).
-        """
-        x = np.clip(np.asarray(x, dtype=float), self.lower_bounds, self.upper_bounds)
-        if discrete:
-            x = np.array([lv[np.argmin(np.abs(lv - v))] for lv, v in zip(self.levels, x)])
-        tau = self.tau
-        for j in range(tau):
-            lo, hi, gap = x[j], x[j + tau], self.gaps[j]
-            if hi - lo >= gap - GAP_TOL_M:
-                continue
-            up_lv, lo_lv = self.levels[j + tau], self.levels[j]
-            if discrete:
-                above = up_lv[up_lv >= lo + gap - GAP_TOL_M]
-                if above.size:
-                    x[j + tau] = above[0]
-                else:
-                    x[j] = lo_lv[lo_lv <= up_lv[-1] - gap + GAP_TOL_M][-1]
-                    x[j + tau] = up_lv[-1]
-            else:
-                if lo + gap <= self.upper_bounds[j + tau]:
-                    x[j + tau] = lo + gap
-                else:
-                    x[j + tau] = self.upper_bounds[j + tau]
-                    x[j] = x[j + tau] - gap
-        return x

@@ -137,13 +137,10 @@ class SearchSpace:
 
     def repair(self, x: np.ndarray) -> np.ndarray:
         """Any point of the box -> the nearest valid point (grid where discrete, c2)."""
-        x = np.asarray(x, dtype=float)
-        on_grid = self.space.repair(x, discrete=True)
-        free = self.space.repair(x, discrete=False)
-        return np.where(self.coord_discrete, on_grid, free)
+        return self.repair_rows(np.asarray(x, dtype=float)[None, :])[0]
 
     def repair_rows(self, X: np.ndarray) -> np.ndarray:
-        """:meth:`repair` of every row of ``X`` (n, d), vectorised."""
+        """:meth:`repair` of every row of ``X`` (n, d) at once."""
         on_grid = self.space.repair_rows(X, discrete=True)
         free = self.space.repair_rows(X, discrete=False)
         return np.where(self.coord_discrete[None, :], on_grid, free)
