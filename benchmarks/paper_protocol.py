@@ -21,6 +21,11 @@ them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-mi
 ``--trust-alone`` (the box without focus search once it has a centre; defaults:
 the method's own). ``--logs DIR`` keeps each run's
 evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).
+
+``--today`` puts today's control, translated into the site's space, first in every
+method's initial design (11 points, then the budget), as a night starts: for networks
+where a Latin hypercube alone finds nothing feasible. It is refused where today's
+control is not a point of the space.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from wdn_control.model.site import load_site
+from wdn_control.model.today import today_point
 from wdn_control.ops.execution import SerialExecutor
 from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.journal import JsonlJournal
@@ -83,6 +89,7 @@ DEFAULT_TRUST = inspect.signature(ConstrainedSMBO).parameters["trust"].default
 TRUST: TrustRegion | None = DEFAULT_TRUST  # --trust-region / --no-trust-region
 FEASIBILITY: Feasibility = inspect.signature(ConstrainedSMBO).parameters["feasibility"].default
 LOGS: Path | None = None  # --logs: keep the runs' journals there
+TODAY = False  # --today: today's control first in every initial design
 
 
 class _Counter:
@@ -103,10 +110,11 @@ def _levels(space: SearchSpace) -> list[np.ndarray]:
 
 
 # -- our SMBO and random search -------------------------------------------------------------
-def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
+def run_ours(ev: Evaluator, method: str, design: int, log: Path,
+             warm: list[np.ndarray]) -> list[Trial]:
     acq, mode = method.split("-")
     space = SearchSpace(ev.space, mode == "discrete")
-    init = initial_design(space, N_INIT, design)
+    init = initial_design(space, N_INIT, design, warm)
     if acq == "random":
         opt = RandomSearch(space, design, init)
     elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
@@ -115,12 +123,13 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path) -> list[Trial]:
     else:
         opt = SMBO(space, acq, design, init, focus=FocusSearch(),
                    local=LocalSearch(points=LOCAL_POINTS))
-    out = run_loop(opt, SerialExecutor(ev), JsonlJournal(log, ev.space.names), N_INIT + BUDGET)
+    out = run_loop(opt, SerialExecutor(ev), JsonlJournal(log, ev.space.names), len(init) + BUDGET)
     return [r.trial for r in out.records]
 
 
 # -- peers ------------------------------------------------------------------------------------
-def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[Trial]:
+def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float,
+             warm: list[np.ndarray]) -> list[Trial]:
     from ConfigSpace import Configuration, ConfigurationSpace, OrdinalHyperparameter
     from smac import HyperparameterOptimizationFacade, Scenario
     from smac.runhistory.dataclasses import TrialValue
@@ -134,16 +143,16 @@ def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[
     # random search never returns; like TPE and scikit-optimize, SMAC's proposal is
     # repaired onto c2 (as a user would) and the cost of the repaired point is told
     cs.add([OrdinalHyperparameter(n, [float(v) for v in lv]) for n, lv in zip(names, _levels(space))])
-    scen = Scenario(cs, deterministic=True, n_trials=N_INIT + BUDGET, seed=design,
+    points = initial_design(space, N_INIT, design, warm)
+    scen = Scenario(cs, deterministic=True, n_trials=len(points) + BUDGET, seed=design,
                     crash_cost=penalty, output_directory=workdir / f"smac-{design}")
-    init = [Configuration(cs, values=dict(zip(names, map(float, x))))
-            for x in initial_design(space, N_INIT, design)]
+    init = [Configuration(cs, values=dict(zip(names, map(float, x)))) for x in points]
     idesign = HyperparameterOptimizationFacade.get_initial_design(scen, n_configs=0,
                                                                   additional_configs=init)
     smac = HyperparameterOptimizationFacade(scen, lambda config, seed=0: 0.0, initial_design=idesign,
                                             overwrite=True, logging_level=40)
     f = _Counter(ev, space)
-    for _ in range(N_INIT + BUDGET):
+    for _ in range(len(points) + BUDGET):
         info = smac.ask()
         x = np.array([info.config[n] for n in names], dtype=float)
         c, ok = f(space.repair(x))
@@ -154,7 +163,7 @@ def run_smac(ev: Evaluator, design: int, workdir: Path, penalty: float) -> list[
     return f.trials
 
 
-def run_optuna(ev: Evaluator, design: int) -> list[Trial]:
+def run_optuna(ev: Evaluator, design: int, warm: list[np.ndarray]) -> list[Trial]:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.ERROR)
@@ -162,10 +171,11 @@ def run_optuna(ev: Evaluator, design: int) -> list[Trial]:
     names = ev.space.names
     grids = [c.grid for c in ev.space.coordinates]
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=design))
-    for x in initial_design(space, N_INIT, design):
+    points = initial_design(space, N_INIT, design, warm)
+    for x in points:
         study.enqueue_trial(dict(zip(names, map(float, x))))
     f = _Counter(ev, space)
-    for _ in range(N_INIT + BUDGET):
+    for _ in range(len(points) + BUDGET):
         t = study.ask()
         x = np.array([t.suggest_float(n, g.min_m, g.max_m, step=g.step_m) for n, g in zip(names, grids)])
         c, ok = f(space.repair(x))  # TPE has no c2: repair, as a user would
@@ -176,7 +186,7 @@ def run_optuna(ev: Evaluator, design: int) -> list[Trial]:
     return f.trials
 
 
-def run_skopt(ev: Evaluator, design: int, penalty: float) -> list[Trial]:
+def run_skopt(ev: Evaluator, design: int, penalty: float, warm: list[np.ndarray]) -> list[Trial]:
     from skopt import forest_minimize
     from skopt.space import Integer
 
@@ -193,10 +203,10 @@ def run_skopt(ev: Evaluator, design: int, penalty: float) -> list[Trial]:
         return c if ok else penalty  # infeasible: a finite penalty (skopt needs one)
 
     x0 = [[int(np.argmin(np.abs(v - xi))) for v, xi in zip(lv, x)]
-          for x in initial_design(space, N_INIT, design)]
+          for x in initial_design(space, N_INIT, design, warm)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        forest_minimize(obj, dims, x0=x0, n_calls=N_INIT + BUDGET, n_initial_points=0,
+        forest_minimize(obj, dims, x0=x0, n_calls=len(x0) + BUDGET, n_initial_points=0,
                         random_state=design, base_estimator="RF")
     return f.trials
 
@@ -205,21 +215,28 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
     site = load_site(SITES[site_name])
     with Evaluator(site.cfg, site.info) as ev:
         base = ev.baseline().cost
+        warm = []
+        if TODAY:
+            x = today_point(ev.space, site.info.path)
+            if x is None:
+                raise SystemExit(f"--today: today's control on {site_name} is not a point of its space")
+            warm = [x]
         t0 = time.perf_counter()
         if method.startswith("smac"):
-            trials = run_smac(ev, design, tmp, penalty=2 * base)
+            trials = run_smac(ev, design, tmp, penalty=2 * base, warm=warm)
         elif method.startswith("optuna"):
-            trials = run_optuna(ev, design)
+            trials = run_optuna(ev, design, warm)
         elif method.startswith("skopt"):
-            trials = run_skopt(ev, design, penalty=2 * base)
+            trials = run_skopt(ev, design, penalty=2 * base, warm=warm)
         else:
             log = (LOGS or tmp) / f"{site_name}-{method}-{design}.jsonl"
             log.unlink(missing_ok=True)
-            trials = run_ours(ev, method, design, log)
+            trials = run_ours(ev, method, design, log, warm)
         wall = time.perf_counter() - t0
     from wdn_control.optimize.loop import Record
     bs = running_best([Record(i, t) for i, t in enumerate(trials)])
     return {"site": site_name, "method": method, "design": design, "baseline": base,
+            "n_init": N_INIT + len(warm),
             "best_seen": bs, "feasible": sum(t.feasible for t in trials),
             "evaluations": len(trials), "wall_s": wall,
             "sim_s": sum(t.wall_s for t in trials),
@@ -266,9 +283,9 @@ def within(best_seen: list[float | None], share: float) -> int:
     return next(i + 1 for i, v in enumerate(best_seen) if v is not None and v <= final * (1 + share))
 
 
-def stalled(best_seen: list[float | None]) -> bool:
-    """True when the run never improved on its initial design."""
-    start, final = best_seen[N_INIT - 1], best_seen[-1]
+def stalled(best_seen: list[float | None], n_init: int = N_INIT) -> bool:
+    """True when the run never improved on its initial design (``n_init`` points)."""
+    start, final = best_seen[n_init - 1], best_seen[-1]
     return final is None or (start is not None and final >= start)
 
 
@@ -306,7 +323,7 @@ def report(args: argparse.Namespace) -> None:
                       np.nanstd(finals), np.mean([r["feasible"] / r["evaluations"] for r in runs]),
                       np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET),
                       np.median([within(r["best_seen"], 0.01) for r in runs]),
-                      sum(stalled(r["best_seen"]) for r in runs)))
+                      sum(stalled(r["best_seen"], r.get("n_init", N_INIT)) for r in runs)))
     lows = [t[2] for t in table]
     for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
         span = base - min(lows)
@@ -363,9 +380,9 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
     print(f"wrote {md}")
 
 
-def moved(bs: list[float | None]) -> bool:
-    """Whether a run ended below the best of its initial design."""
-    start = bs[N_INIT - 1]
+def moved(bs: list[float | None], n_init: int = N_INIT) -> bool:
+    """Whether a run ended below the best of its initial design (``n_init`` points)."""
+    start = bs[n_init - 1]
     return bs[-1] is not None and (start is None or bs[-1] < start)
 
 
@@ -403,11 +420,11 @@ def summary(paths: list[Path]) -> None:
               + f" | {np.mean(ok):.2f} | {np.median(ok):.2f} | "
               f"{np.median([within(b, 0.01) for b in bs]):.0f} | "
               f"{np.median([reach(b) for b in bs]):.0f} ({sum(f is not None and f <= target for f in fin)}) | "
-              f"{sum(moved(b) for b in bs)} of {len(bs)} | {100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
+              f"{sum(moved(runs[d]['best_seen'], runs[d].get('n_init', N_INIT)) for d in ds)} of {len(bs)} | {100 * feas:.0f} % | {np.mean([runs[d]['wall_s'] for d in ds]):.0f} |")
 
 
 def main() -> None:
-    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS
+    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS, TODAY
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
     ap.add_argument("--network", default=None,
@@ -438,6 +455,8 @@ def main() -> None:
     ap.add_argument("--summary", type=Path, nargs="+", default=None,
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
+    ap.add_argument("--today", action="store_true",
+                    help="today's control first in every method's initial design")
     args = ap.parse_args()
     if args.network:
         SITES[args.network] = onboarded(args.network)
@@ -449,7 +468,7 @@ def main() -> None:
     on = DEFAULT_TRUST is not None if args.trust_region is None else args.trust_region
     TRUST = (TrustRegion(perturb=args.perturb, points=args.trust_points,
                          global_search=not args.trust_alone) if on else None)
-    LOGS = args.logs
+    LOGS, TODAY = args.logs, args.today
     if LOGS:
         LOGS.mkdir(parents=True, exist_ok=True)
     args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
