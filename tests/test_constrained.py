@@ -268,8 +268,9 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
 def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
     a run builds (the paper's method ignores them). The default, ``method = "auto"``, is
-    the paper's method up to 20 coordinates and the constrained method with the paper's
-    SVM region and the trust region above."""
+    the constrained method with its margin rule and no trust region up to 20 coordinates,
+    and with the paper's SVM region and the trust region above, whatever the site's own
+    ``feasibility_rule`` and ``trust_region`` say."""
     from dataclasses import replace
 
     from wdn_control.model.config import AUTO_TRUST_DIM, OptimizerSettings
@@ -283,16 +284,17 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     assert isinstance(c, ConstrainedSMBO)
     assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
     assert OptimizerSettings().method == "auto" and AUTO_TRUST_DIM == 20
-    assert _optimizer(sp, OptimizerSettings(), []).__class__.__name__ == "SMBO"
-    for pumps, dims in ((5, 20), (6, 24)):  # the switch, either side of it
+    odd = replace(OptimizerSettings(), feasibility_rule="product", trust_region=True)
+    for pumps, dims in ((2, 8), (5, 20), (6, 24)):  # small, and either side of the switch
         big = space_of(pumps, True, DEFAULT_PERIODS)
         assert big.dim == dims
-        d = _optimizer(big, OptimizerSettings(), [])
-        if dims <= AUTO_TRUST_DIM:
-            assert d.__class__.__name__ == "SMBO"
-        else:
+        for settings in (OptimizerSettings(), odd):
+            d = _optimizer(big, settings, [])
             assert isinstance(d, ConstrainedSMBO)
-            assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
+            if dims <= AUTO_TRUST_DIM:
+                assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
+            else:
+                assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
     # an explicit method is taken as it is, whatever the size
     assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 

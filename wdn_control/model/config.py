@@ -25,7 +25,7 @@ METHODS = ("auto", "constrained", "paper")
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 # above this many coordinates method = "auto" adds the trust region: TuRBO redraws about
 # 20 coordinates per candidate, so up to 20 its box is a plain box around the incumbent,
-# and there the paper's global search did as well or better (docs/benchmarks.md)
+# and there global search alone did as well or better (docs/benchmarks.md)
 AUTO_TRUST_DIM = 20
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
@@ -184,10 +184,10 @@ class OptimizerSettings:
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
     # "auto" (the default): by the size of the space, what measured best on the paper's
-    # protocol and the nightly budgets (docs/benchmarks.md): the paper's method up to
-    # AUTO_TRUST_DIM coordinates, above them the constrained method with the paper's SVM
-    # region and the trust region (its own feasibility_rule and trust_region settings
-    # apply only with method = "constrained");
+    # protocol and the nightly budgets (docs/benchmarks.md): up to AUTO_TRUST_DIM
+    # coordinates the constrained method with its margin rule, above them the
+    # constrained method with the paper's SVM region and the trust region (the site's
+    # feasibility_rule and trust_region settings apply only with method = "constrained");
     # "paper": forest + SVM region + focus search, as published;
     # "constrained": the constraint-aware SMBO of optimize/constrained.py
     method: str = "auto"

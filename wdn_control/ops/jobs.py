@@ -201,12 +201,13 @@ class OptimizeOutcome:
 
 def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
     """The settings with ``method = "auto"`` made concrete for a space of ``dim``
-    coordinates: the paper's method up to ``AUTO_TRUST_DIM``, above it the constrained
-    method with the paper's SVM region and the trust region."""
+    coordinates: up to ``AUTO_TRUST_DIM``, the constrained method with its margin rule
+    (``threshold``) and no trust region; above it, the constrained method with the
+    paper's SVM region and the trust region."""
     if o.method != "auto":
         return o
     if dim <= AUTO_TRUST_DIM:
-        return replace(o, method="paper")
+        return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
     return replace(o, method="constrained", feasibility_rule="svm", trust_region=True)
 
 

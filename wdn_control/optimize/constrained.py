@@ -34,7 +34,8 @@ took about half the proposals, a fifth of those cost exactly what the incumbent 
 cost is piecewise constant: a threshold moved by a grid level often changes no switch),
 and the runs reached the best cost later and stalled more often. With the ``svm`` rule it
 is the site default above 20 thresholds (``method = "auto"``): on Net6 it has the lowest
-mean and median final cost of every method (docs/benchmarks.md).
+mean and median final cost of every method. Up to 20 thresholds the default is the
+``threshold`` rule without it (docs/benchmarks.md).
 """
 
 from __future__ import annotations
