@@ -442,8 +442,10 @@ def main() -> None:
     ap.add_argument("--rule", default=FEASIBILITY.rule, help="constrained: product, threshold or svm")
     ap.add_argument("--gamma", type=float, default=FEASIBILITY.gamma, help="constrained: a P^gamma")
     ap.add_argument("--p-min", type=float, default=FEASIBILITY.p_min, help="constrained: threshold on P")
-    ap.add_argument("--perturb", type=float, default=TrustRegion.perturb,
-                    help="constrained: coordinates changed per trust-region candidate")
+    ap.add_argument("--perturb", type=lambda v: tuple(float(p) for p in v.split(",")),
+                    default=TrustRegion.perturb,
+                    help="constrained: coordinates changed per trust-region candidate "
+                         "(comma-separated: the candidates split between the values)")
     ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
                     help="constrained: trust-region candidates per ask")
     ap.add_argument("--trust-region", dest="trust_region", action="store_true", default=None,

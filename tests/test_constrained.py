@@ -105,6 +105,21 @@ def test_box_candidates_are_valid_and_near_the_incumbent(discrete):
     assert moved.sum(axis=1).mean() < 0.5 * sp.dim  # a few coordinates per candidate
 
 
+def test_box_candidates_split_between_several_perturb_values():
+    """With ``perturb = (dim, 2)`` the even rows redraw every coordinate and the odd rows
+    about two (c2's repair may move a partner too); a single value is the old draw."""
+    sp = space_of(6, False, DEFAULT_PERIODS)  # 24 continuous coordinates
+    c = sp.uniform(1, np.random.default_rng(4))[0]
+    C = box_candidates(sp, c, 0.5, 400, (float(sp.dim), 2.0), np.random.default_rng(5))
+    assert all(sp.valid(x) for x in C)
+    moved = (np.abs(C - c) > 1e-9).sum(axis=1)
+    assert moved[0::2].mean() > 0.9 * sp.dim
+    assert 1.0 <= moved[1::2].mean() <= 4.0 and moved[1::2].min() >= 1
+    one = box_candidates(sp, c, 0.5, 400, 2.0, np.random.default_rng(5))
+    assert np.array_equal(one, box_candidates(sp, c, 0.5, 400, (2.0,), np.random.default_rng(5)))
+    assert (np.abs(one - c) > 1e-9).sum(axis=1).mean() <= 4.0
+
+
 @pytest.mark.parametrize("acq,rule,gamma", [("ei", "product", 1.0), ("aei", "product", 1.0),
                                             ("lcb", "product", 1.0), ("ei", "product", 0.25),
                                             ("ei", "threshold", 1.0), ("ei", "svm", 1.0)])

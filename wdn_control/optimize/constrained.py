@@ -75,7 +75,9 @@ class TrustRegion:
     length_max: float = 1.6
     success_tol: int = 3
     failure_tol: int = 0
-    perturb: float = 20.0  # coordinates changed per candidate (TuRBO: min(1, 20/d) each)
+    # coordinates changed per candidate (TuRBO: min(1, 20/d) each); several values split
+    # the candidates between them in turn (benchmarks/paper_protocol.py --perturb 20,4)
+    perturb: float | tuple[float, ...] = 20.0
     points: int = 1000  # candidates drawn in the box per ask
     improvement: float = 1e-3  # a relative gain below this is not a success
     global_search: bool = True  # focus search over the whole space beside the box (False: TuRBO-1)
@@ -144,11 +146,14 @@ def box(space: SearchSpace, center: np.ndarray, length: float) -> Region:
 
 
 def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int,
-                   perturb: float, rng: np.random.Generator) -> np.ndarray:
+                   perturb: float | tuple[float, ...], rng: np.random.Generator) -> np.ndarray:
     """``n`` valid points in the box: the incumbent with about ``perturb`` coordinates
-    redrawn (at least one), then repaired onto the grid and c2."""
+    redrawn (at least one), then repaired onto the grid and c2. With several values of
+    ``perturb``, row ``i`` takes the ``i``-th in turn."""
     X = space.lhs(n, rng, box(space, center, length))
-    keep = rng.random(X.shape) >= min(1.0, perturb / space.dim)
+    ps = np.atleast_1d(np.asarray(perturb, float))
+    share = np.minimum(1.0, ps[np.arange(n) % ps.size] / space.dim)
+    keep = rng.random(X.shape) >= share[:, None]
     none = keep.all(axis=1)
     keep[np.flatnonzero(none), rng.integers(space.dim, size=int(none.sum()))] = False
     X = np.where(keep, center[None, :], X)
