@@ -283,12 +283,6 @@ def within(best_seen: list[float | None], share: float) -> int:
     return next(i + 1 for i, v in enumerate(best_seen) if v is not None and v <= final * (1 + share))
 
 
-def stalled(best_seen: list[float | None], n_init: int = N_INIT) -> bool:
-    """True when the run never improved on its initial design (``n_init`` points)."""
-    start, final = best_seen[n_init - 1], best_seen[-1]
-    return final is None or (start is not None and final >= start)
-
-
 def report(args: argparse.Namespace) -> None:
     import matplotlib
 
@@ -323,7 +317,7 @@ def report(args: argparse.Namespace) -> None:
                       np.nanstd(finals), np.mean([r["feasible"] / r["evaluations"] for r in runs]),
                       np.mean([r["wall_s"] - r["sim_s"] for r in runs]) / (N_INIT + BUDGET),
                       np.median([within(r["best_seen"], 0.01) for r in runs]),
-                      sum(stalled(r["best_seen"], r.get("n_init", N_INIT)) for r in runs)))
+                      sum(not moved(r["best_seen"], r.get("n_init", N_INIT)) for r in runs)))
     lows = [t[2] for t in table]
     for ax, title in zip(axes, ("discrete grid (c1) and peers", "relaxed (continuous)")):
         span = base - min(lows)
@@ -369,8 +363,7 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
         if not pairs:
             continue
         fin = lambda r: r["best_seen"][-1]
-        beat = lambda r: r["best_seen"][-1] is not None and (
-            r["best_seen"][N_INIT - 1] is None or r["best_seen"][-1] < r["best_seen"][N_INIT - 1])
+        beat = lambda r: moved(r["best_seen"], r.get("n_init", N_INIT))
         lines.append(f"| {m} | {len(pairs)} | {np.mean([fin(a) for a, _ in pairs]):.2f} | "
                      f"{np.mean([fin(b) for _, b in pairs]):.2f} | "
                      f"{sum(map(beat, (a for a, _ in pairs)))} / {sum(map(beat, (b for _, b in pairs)))} |")

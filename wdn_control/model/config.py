@@ -23,9 +23,10 @@ from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 METHODS = ("auto", "constrained", "paper")
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
-# above this many coordinates method = "auto" adds the trust region: TuRBO redraws about
-# 20 coordinates per candidate, so up to 20 its box is a plain box around the incumbent,
-# and there global search alone did as well or better (docs/benchmarks.md)
+# above this many coordinates method = "auto" takes the paper's SVM region with the trust
+# region, up to it the margin rule without one: TuRBO redraws about 20 coordinates per
+# candidate, so up to 20 its box is a plain box around the incumbent, and there global
+# search alone did as well or better (docs/benchmarks.md)
 AUTO_TRUST_DIM = 20
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
