@@ -439,6 +439,8 @@ def main() -> None:
                     default=TrustRegion.perturb,
                     help="constrained: coordinates changed per trust-region candidate "
                          "(comma-separated: the candidates split between the values)")
+    ap.add_argument("--perturb-target", type=float, default=TrustRegion.perturb_target,
+                    help="constrained: feasible share the perturb count is steered to (0: fixed)")
     ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
                     help="constrained: trust-region candidates per ask")
     ap.add_argument("--trust-region", dest="trust_region", action="store_true", default=None,
@@ -462,6 +464,7 @@ def main() -> None:
     FEASIBILITY = Feasibility(args.rule, args.gamma, args.p_min)
     on = DEFAULT_TRUST is not None if args.trust_region is None else args.trust_region
     TRUST = (TrustRegion(perturb=args.perturb, points=args.trust_points,
+                         perturb_target=args.perturb_target,
                          global_search=not args.trust_alone) if on else None)
     LOGS, TODAY = args.logs, args.today
     if LOGS:

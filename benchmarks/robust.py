@@ -33,7 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {"auto": {"method": "auto"},
             "paper": {"method": "paper"},
             "constrained": {"method": "constrained"},
-            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
+            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True},
+            "svm-tr-a": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True,
+                         "trust_perturb_target": 0.25}}
 
 
 def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False) -> dict:

@@ -194,6 +194,9 @@ class OptimizerSettings:
     method: str = "auto"
     trust_region: bool = False  # the constrained method's trust region
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
+    # the feasible share the trust region's perturbed-coordinate count is steered to
+    # (0: a fixed count)
+    trust_perturb_target: float = 0.0
     # how the constrained method's feasibility enters the acquisition: from a forest on
     # the check margins, among P >= p_min ("threshold") or a x P^gamma ("product"), or
     # the paper's SVM region ("svm")
@@ -574,6 +577,8 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         method=r.choice("method", METHODS, d.method),
         trust_region=r.get("trust_region", bool, d.trust_region),
         trust_failure_tol=r.integer("trust_failure_tol", d.trust_failure_tol, lo=0),
+        trust_perturb_target=r.number("trust_perturb_target", d.trust_perturb_target,
+                                      lo=0.0, hi=0.9),
         feasibility_rule=r.choice("feasibility_rule", FEASIBILITY_RULES, d.feasibility_rule),
         p_min=p_min,
         gamma=r.number("gamma", d.gamma, lo=0.0),

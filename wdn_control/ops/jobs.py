@@ -218,7 +218,9 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
         knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
                      focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
                      local=LocalSearch(o.local_anchors, o.local_points),
-                     trust=TrustRegion(failure_tol=o.trust_failure_tol) if o.trust_region else None,
+                     trust=(TrustRegion(failure_tol=o.trust_failure_tol,
+                                        perturb_target=o.trust_perturb_target)
+                            if o.trust_region else None),
                      feasibility=Feasibility(o.feasibility_rule, o.gamma, o.p_min))
     log.info("optimizer: %s%s", o.method, "" if o.method == "paper" else
              f" ({o.feasibility_rule} rule{', trust region' if o.trust_region else ''})")

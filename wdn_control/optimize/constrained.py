@@ -78,6 +78,13 @@ class TrustRegion:
     # coordinates changed per candidate (TuRBO: min(1, 20/d) each); several values split
     # the candidates between them in turn (benchmarks/paper_protocol.py --perturb 20,4)
     perturb: float | tuple[float, ...] = 20.0
+    # feasible share of the evaluations that ``perturb`` is steered to (0: fixed). Where a
+    # thin feasible region makes most redraws infeasible, fewer coordinates change: the
+    # count is multiplied by ``perturb_step`` after a feasible evaluation and divided by
+    # ``perturb_step ** (target / (1 - target))`` after an infeasible one (Rechenberg's
+    # one-fifth rule with feasibility as the success), between 1 and ``perturb``.
+    perturb_target: float = 0.0
+    perturb_step: float = 1.2
     points: int = 1000  # candidates drawn in the box per ask
     improvement: float = 1e-3  # a relative gain below this is not a success
     global_search: bool = True  # focus search over the whole space beside the box (False: TuRBO-1)
@@ -96,6 +103,13 @@ class TrustState:
     successes: int
     failures: int
     restarts: int
+    scale: float = 1.0  # the share of ``perturb`` the box's candidates change now
+
+    def perturb(self, tr: TrustRegion) -> float | tuple[float, ...]:
+        """The coordinates each candidate changes now (``tr.perturb`` scaled, at least 1)."""
+        if isinstance(tr.perturb, tuple):
+            return tuple(max(1.0, p * self.scale) for p in tr.perturb)
+        return max(1.0, tr.perturb * self.scale)
 
 
 def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
@@ -103,6 +117,10 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
     center, best = None, math.inf
     length, succ, fail, restarts = tr.length_init, 0, 0, 0
     tol = tr.tolerance(dim)
+    q = tr.perturb_target
+    up, down = (tr.perturb_step, tr.perturb_step ** (-q / (1.0 - q))) if q > 0 else (1.0, 1.0)
+    lowest = 1.0 / max(np.max(tr.perturb), 1.0)  # the scale at which one coordinate changes
+    scale = 1.0
     for t in trials:
         if t.phase == "lie":
             continue
@@ -110,6 +128,7 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
             if t.feasible:
                 center, best = np.asarray(t.x, float), t.cost
             continue
+        scale = min(1.0, max(lowest, scale * (up if t.feasible else down)))
         better = t.feasible and t.cost < best - tr.improvement * abs(best)
         if t.feasible and t.cost < best:
             center, best = np.asarray(t.x, float), t.cost
@@ -123,7 +142,7 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
             length, fail = length / 2.0, 0
             if length < tr.length_min:
                 length, restarts = tr.length_init, restarts + 1
-    return TrustState(center, best, length, succ, fail, restarts)
+    return TrustState(center, best, length, succ, fail, restarts, scale)
 
 
 def box(space: SearchSpace, center: np.ndarray, length: float) -> Region:
@@ -329,6 +348,7 @@ class ConstrainedSMBO(_AskTell):
         state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
         x, v = self._maximize(f, rng, state)
         note = ("" if state is None else f"trust region {state.length:.3g}"
+                + ("" if state.scale == 1.0 else f", {state.scale:.2g} of its perturb")
                 + (", from the box" if self._from_box else ", from focus search"))
         if not np.isfinite(v):  # a hard rule with no candidate passing it
             note = "no candidate predicted feasible: taking the most likely feasible one"
@@ -349,7 +369,7 @@ class ConstrainedSMBO(_AskTell):
             x, v = self.focus.maximize(f, self.space, rng)
         if boxed:
             C = box_candidates(self.space, state.center, state.length, self.trust.points,
-                               self.trust.perturb, rng)
+                               state.perturb(self.trust), rng)
             a = f(C)
             i = int(np.argmax(a))
             if a[i] > v or x is None:
