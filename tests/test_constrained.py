@@ -89,6 +89,33 @@ def test_trust_region_grows_shrinks_and_restarts():
     assert TrustRegion().tolerance(48) == 12 and TrustRegion().tolerance(8) == 4
 
 
+def test_perturb_count_shrinks_only_where_few_proposals_are_feasible():
+    """With ``perturb_target`` the count is divided by ``perturb_step`` after each proposal
+    that leaves fewer than the target of the last ``perturb_window`` feasible, and
+    multiplied back otherwise; between one coordinate and ``perturb``. The initial design
+    and a batch's lies do not count, and where the share holds nothing changes."""
+    tr = TrustRegion(perturb=8.0, perturb_target=0.5, perturb_step=2.0, perturb_window=2)
+    bad, good = _t(11.0, feasible=False), _t(11.0)
+    n = lambda trials: trust_state(trials, tr, 2).perturb(tr)  # noqa: E731
+    assert n([bad, _t(10.0), bad]) == 8.0  # the window is not full yet
+    assert n([_t(10.0), bad, bad]) == 4.0
+    assert n([_t(10.0)] + [bad] * 4) == 1.0  # 8 / 2^3
+    assert n([_t(10.0)] + [bad] * 6) == 1.0  # never below one coordinate
+    s = trust_state([_t(10.0)] + [bad] * 5 + [good], tr, 2)  # half feasible: back up
+    assert s.scale == 0.25 and s.perturb(tr) == 2.0
+    assert n([_t(10.0)] + [bad, bad, good, good, good, good]) == 8.0  # capped at perturb
+    assert n([_t(10.0)] + [bad, good] * 5) == 8.0  # the share holds: the count never moves
+    design = [Trial((1.0, 2.0), 11.0, False, "initial")] * 4
+    assert n([_t(10.0)] + design) == 8.0  # the initial design is not the optimizer's
+    lies = [Trial((1.0, 2.0), 10.0, False, "lie")] * 4
+    assert n([_t(10.0)] + lies) == 8.0
+    pair = TrustRegion(perturb=(20.0, 4.0), perturb_target=0.5, perturb_step=2.0,
+                       perturb_window=2)
+    assert trust_state([_t(10.0)] + [bad] * 3, pair, 2).perturb(pair) == (5.0, 1.0)
+    fixed = TrustRegion(perturb=8.0, perturb_window=2)  # target 0: a fixed count
+    assert trust_state([_t(10.0)] + [bad] * 9, fixed, 2).perturb(fixed) == 8.0
+
+
 @pytest.mark.parametrize("discrete", [True, False])
 def test_box_candidates_are_valid_and_near_the_incumbent(discrete):
     sp = space_of(6, discrete, DEFAULT_PERIODS)

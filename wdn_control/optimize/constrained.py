@@ -78,13 +78,14 @@ class TrustRegion:
     # coordinates changed per candidate (TuRBO: min(1, 20/d) each); several values split
     # the candidates between them in turn (benchmarks/paper_protocol.py --perturb 20,4)
     perturb: float | tuple[float, ...] = 20.0
-    # feasible share of the evaluations that ``perturb`` is steered to (0: fixed). Where a
-    # thin feasible region makes most redraws infeasible, fewer coordinates change: the
-    # count is multiplied by ``perturb_step`` after a feasible evaluation and divided by
-    # ``perturb_step ** (target / (1 - target))`` after an infeasible one (Rechenberg's
-    # one-fifth rule with feasibility as the success), between 1 and ``perturb``.
+    # where a thin feasible region makes most redraws infeasible, fewer coordinates change:
+    # after each proposal, when fewer than ``perturb_target`` of the last ``perturb_window``
+    # proposals were feasible the count is divided by ``perturb_step``, otherwise it is
+    # multiplied by it back up to ``perturb`` (at least one coordinate; 0: a fixed count).
+    # Where most proposals are feasible nothing changes.
     perturb_target: float = 0.0
     perturb_step: float = 1.2
+    perturb_window: int = 10
     points: int = 1000  # candidates drawn in the box per ask
     improvement: float = 1e-3  # a relative gain below this is not a success
     global_search: bool = True  # focus search over the whole space beside the box (False: TuRBO-1)
@@ -117,10 +118,8 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
     center, best = None, math.inf
     length, succ, fail, restarts = tr.length_init, 0, 0, 0
     tol = tr.tolerance(dim)
-    q = tr.perturb_target
-    up, down = (tr.perturb_step, tr.perturb_step ** (-q / (1.0 - q))) if q > 0 else (1.0, 1.0)
     lowest = 1.0 / max(np.max(tr.perturb), 1.0)  # the scale at which one coordinate changes
-    scale = 1.0
+    scale, recent = 1.0, []
     for t in trials:
         if t.phase == "lie":
             continue
@@ -128,7 +127,11 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
             if t.feasible:
                 center, best = np.asarray(t.x, float), t.cost
             continue
-        scale = min(1.0, max(lowest, scale * (up if t.feasible else down)))
+        if tr.perturb_target > 0 and t.phase != "initial":  # the optimizer's own proposals
+            recent = (recent + [t.feasible])[-tr.perturb_window:]
+            thin = len(recent) == tr.perturb_window and np.mean(recent) < tr.perturb_target
+            scale = (max(lowest, scale / tr.perturb_step) if thin
+                     else min(1.0, scale * tr.perturb_step))
         better = t.feasible and t.cost < best - tr.improvement * abs(best)
         if t.feasible and t.cost < best:
             center, best = np.asarray(t.x, float), t.cost
