@@ -10,7 +10,8 @@ evaluation, the first feasible one cheaper than today's control, the final best 
 after the budget, the feasible count and the wall time.
 
     python benchmarks/robust.py [--site deployments/net6/site.toml | --network NAME] [--seeds 3]
-        [--budget 60] [--methods paper,constrained,svm-tr] [--parallel] [--results FILE]
+        [--budget 60] [--methods paper,constrained,svm-tr] [--perturb-target X] [--parallel]
+        [--results FILE]
     python benchmarks/robust.py --table docs/robust_net6.jsonl
 
 Results are appended run by run, so an interrupted benchmark resumes where it stopped.
@@ -33,20 +34,22 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {"auto": {"method": "auto"},
             "paper": {"method": "paper"},
             "constrained": {"method": "constrained"},
-            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True},
-            "svm-tr-a": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True,
-                         "trust_perturb_target": 0.25}}
+            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
 
 
-def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False) -> dict:
+def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False,
+        perturb_target: float | None = None) -> dict:
     from wdn_control.model.config import ExecutionSettings
     from wdn_control.model.site import load_site
     from wdn_control.ops.jobs import optimize_folder, plan_of
 
     site = load_site(site_path)
     execution = site.cfg.execution if parallel else ExecutionSettings("serial")
+    change = dict(VARIANTS[method])
+    if perturb_target is not None:
+        change["trust_perturb_target"] = perturb_target
     site = replace(site, cfg=replace(site.cfg, execution=execution,
-                                     optimizer=replace(site.cfg.optimizer, **VARIANTS[method])))
+                                     optimizer=replace(site.cfg.optimizer, **change)))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="wdn-robust-") as tmp:
         run = optimize_folder(site, Path(tmp) / "run", plan_of(site, budget=budget, seed=seed)).run
@@ -61,7 +64,8 @@ def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = F
             "evaluations": run.evaluations, "feasible": run.feasible_evaluations,
             "first_feasible": first, "first_cheaper": cheaper,
             "best": run.best.cost if run.best else None, "improved": bool(run.improved),
-            "wall_s": round(time.perf_counter() - t0, 1)}
+            "wall_s": round(time.perf_counter() - t0, 1),
+            **({} if perturb_target is None else {"perturb_target": perturb_target})}
 
 
 def table(rows: list[dict]) -> str:
@@ -94,6 +98,8 @@ def main() -> None:
                          "20 thresholds)")
     ap.add_argument("--parallel", action="store_true",
                     help="keep the site's [execution] (batches of proposals, as a night runs) instead of serial")
+    ap.add_argument("--perturb-target", type=float, default=None,
+                    help="with constrained or svm-tr: [optimizer] trust_perturb_target (default: the site's)")
     ap.add_argument("--results", type=Path, default=ROOT / "docs" / "robust_net6.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="print the table of these results and stop")
     args = ap.parse_args()
@@ -115,7 +121,7 @@ def main() -> None:
         for m in methods:
             if (m, seed) in done:
                 continue
-            r = one(args.site, m, seed, args.budget, args.parallel)
+            r = one(args.site, m, seed, args.budget, args.parallel, args.perturb_target)
             with open(args.results, "a") as fh:
                 fh.write(json.dumps(r) + "\n")
             print(f"{m:12s} seed {seed}: first feasible {r['first_feasible']}, first cheaper "
