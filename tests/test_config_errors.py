@@ -30,6 +30,8 @@ BAD = [
     ("bad_rule", (("seed = 1", 'seed = 1\nfeasibility_rule = "maybe"'),), "[optimizer] feasibility_rule",
      "one of threshold, product, svm"),
     ("bad_p_min", (("seed = 1", "seed = 1\np_min = 1.0"),), "[optimizer] p_min", "expected a number < 1"),
+    ("bad_perturb_target", (("seed = 1", "seed = 1\ntrust_perturb_target = 1.5"),),
+     "[optimizer] trust_perturb_target", "expected a number <= 1.0"),
     ("bad_step", (("step = 0.1 }\n\n# Pump 335", "step = 0.3 }\n\n# Pump 335"),), "[[pumps]][1] upper.step",
      "divides max - min"),
     ("tariff_gap", (('{ start = "19:00", end = "23:00", price = 0.16 },\n', ''),), "[tariff] blocks",

@@ -147,22 +147,27 @@ def test_box_candidates_split_between_several_perturb_values():
     assert (np.abs(one - c) > 1e-9).sum(axis=1).mean() <= 4.0
 
 
-@pytest.mark.parametrize("acq,rule,gamma", [("ei", "product", 1.0), ("aei", "product", 1.0),
-                                            ("lcb", "product", 1.0), ("ei", "product", 0.25),
-                                            ("ei", "threshold", 1.0), ("ei", "svm", 1.0)])
-def test_same_seed_same_run_and_resume_is_exact(acq, rule, gamma):
+@pytest.mark.parametrize("acq,rule,gamma,target", [
+    ("ei", "product", 1.0, 0.0), ("aei", "product", 1.0, 0.0), ("lcb", "product", 1.0, 0.0),
+    ("ei", "product", 0.25, 0.0), ("ei", "threshold", 1.0, 0.0), ("ei", "svm", 1.0, 0.0),
+    ("ei", "svm", 1.0, 1.0)])  # the box's perturb count moved by every infeasible proposal
+def test_same_seed_same_run_and_resume_is_exact(acq, rule, gamma, target):
     from wdn_control.optimize.constrained import Feasibility
 
     sp = space_of(2, True, DEFAULT_PERIODS)
+    tr = TrustRegion(points=100, perturb=4.0 if target else 20.0, perturb_target=target,
+                     perturb_window=2)
 
     def f(x):
         m = float(x[4] - 5.0)  # feasible when one off-threshold is high enough
+        if target:  # about a third feasible wherever the search goes
+            m = 1.0 if round(float(np.sum(x)) * 10) % 3 == 0 else -1.0
         return float(np.sum((x - 4.0) ** 2)), m >= 0, m
 
     def run(n, told=()):
         init = sp.lhs(5, np.random.default_rng([7, 10**6]))
         opt = ConstrainedSMBO(sp, acq, 7, list(init), n_trees=20, focus=FocusSearch(100, 2, 1),
-                              trust=TrustRegion(points=100), feasibility=Feasibility(rule, gamma))
+                              trust=tr, feasibility=Feasibility(rule, gamma))
         for t in told:
             opt.tell(t)
         out = list(told)
@@ -180,6 +185,9 @@ def test_same_seed_same_run_and_resume_is_exact(acq, rule, gamma):
     assert [t.x for t in resumed] == [t.x for t in a]
     assert len({t.x for t in a}) == len(a)  # never the same point twice
     assert all(math.isfinite(t.cost) for t in a)
+    if target:  # the count did move during the run (so the resume above replayed it)
+        scales = {trust_state(a[:k], tr, sp.dim).scale for k in range(6, len(a) + 1)}
+        assert min(scales) < 1.0, scales
 
 
 def test_branch_and_bound_finds_the_full_arg_max():
@@ -315,7 +323,7 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     ``feasibility_rule`` and ``trust_region`` say."""
     from dataclasses import replace
 
-    from wdn_control.model.config import AUTO_TRUST_DIM, OptimizerSettings
+    from wdn_control.model.config import AUTO_PERTURB_TARGET, AUTO_TRUST_DIM, OptimizerSettings
     from wdn_control.ops.jobs import _optimizer
     from wdn_control.optimize.constrained import Feasibility
 
@@ -325,6 +333,8 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     c = _optimizer(sp, o, [])
     assert isinstance(c, ConstrainedSMBO)
     assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
+    c = _optimizer(sp, replace(o, trust_perturb_target=0.4), [])
+    assert c.trust == TrustRegion(perturb_target=0.4)
     assert OptimizerSettings().method == "auto" and AUTO_TRUST_DIM == 20
     odd = replace(OptimizerSettings(), feasibility_rule="product", trust_region=True)
     for pumps, dims in ((2, 8), (5, 20), (6, 24)):  # small, and either side of the switch
@@ -336,7 +346,8 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
             if dims <= AUTO_TRUST_DIM:
                 assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
             else:
-                assert d.feasibility.rule == "svm" and d.trust == TrustRegion()
+                assert d.feasibility.rule == "svm"
+                assert d.trust == TrustRegion(perturb_target=AUTO_PERTURB_TARGET) and AUTO_PERTURB_TARGET == 0.25
     # an explicit method is taken as it is, whatever the size
     assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 

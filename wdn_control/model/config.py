@@ -28,6 +28,10 @@ FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's 
 # candidate, so up to 20 its box is a plain box around the incumbent, and there global
 # search alone did as well or better (docs/benchmarks.md)
 AUTO_TRUST_DIM = 20
+# and there its box changes fewer coordinates per candidate while fewer than this share of
+# the last 10 proposals were feasible (a thin feasible region, as around today's control
+# on Net6_plus; where most are feasible, as on Net6, nothing changes)
+AUTO_PERTURB_TARGET = 0.25
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 
@@ -187,15 +191,16 @@ class OptimizerSettings:
     # "auto" (the default): by the size of the space, what measured best on the paper's
     # protocol and the nightly budgets (docs/benchmarks.md): up to AUTO_TRUST_DIM
     # coordinates the constrained method with its margin rule, above them the
-    # constrained method with the paper's SVM region and the trust region (the site's
-    # feasibility_rule and trust_region settings apply only with method = "constrained");
+    # constrained method with the paper's SVM region and the trust region, its count of
+    # changed coordinates adapted (AUTO_PERTURB_TARGET; the site's feasibility_rule,
+    # trust_region and trust_perturb_target apply only with method = "constrained");
     # "paper": forest + SVM region + focus search, as published;
     # "constrained": the constraint-aware SMBO of optimize/constrained.py
     method: str = "auto"
     trust_region: bool = False  # the constrained method's trust region
     trust_failure_tol: int = 0  # 0: max(4, ceil(dim / 4))
-    # the feasible share the trust region's perturbed-coordinate count is steered to
-    # (0: a fixed count)
+    # the trust region's candidates change fewer coordinates while fewer than this share
+    # of the last 10 proposals were feasible (0: a fixed count)
     trust_perturb_target: float = 0.0
     # how the constrained method's feasibility enters the acquisition: from a forest on
     # the check margins, among P >= p_min ("threshold") or a x P^gamma ("product"), or
@@ -578,7 +583,7 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
         trust_region=r.get("trust_region", bool, d.trust_region),
         trust_failure_tol=r.integer("trust_failure_tol", d.trust_failure_tol, lo=0),
         trust_perturb_target=r.number("trust_perturb_target", d.trust_perturb_target,
-                                      lo=0.0, hi=0.9),
+                                      lo=0.0, hi=1.0),
         feasibility_rule=r.choice("feasibility_rule", FEASIBILITY_RULES, d.feasibility_rule),
         p_min=p_min,
         gamma=r.number("gamma", d.gamma, lo=0.0),

@@ -19,7 +19,7 @@ from wdn_control.errors import InputError
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
-from wdn_control.model.config import AUTO_TRUST_DIM, OptimizerSettings
+from wdn_control.model.config import AUTO_PERTURB_TARGET, AUTO_TRUST_DIM, OptimizerSettings
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
@@ -203,12 +203,14 @@ def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
     """The settings with ``method = "auto"`` made concrete for a space of ``dim``
     coordinates: up to ``AUTO_TRUST_DIM``, the constrained method with its margin rule
     (``threshold``) and no trust region; above it, the constrained method with the
-    paper's SVM region and the trust region."""
+    paper's SVM region and the trust region, whose candidates change fewer coordinates
+    where few proposals are feasible (``AUTO_PERTURB_TARGET``)."""
     if o.method != "auto":
         return o
     if dim <= AUTO_TRUST_DIM:
         return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
-    return replace(o, method="constrained", feasibility_rule="svm", trust_region=True)
+    return replace(o, method="constrained", feasibility_rule="svm", trust_region=True,
+                   trust_perturb_target=AUTO_PERTURB_TARGET)
 
 
 def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:

@@ -28,8 +28,11 @@ evaluation: a box of side ``length`` x each coordinate's range, in which each ca
 changes about ``perturb`` coordinates of the incumbent; the best value wins. The box
 doubles after ``success_tol`` improvements in a row, halves after ``failure_tol``
 evaluations without one, and restarts at ``length_init`` when it falls below
-``length_min``. Its state is a function of the history alone, so a resumed run proposes
-what the uninterrupted one would have. With the margin rules it did not help: on Net3 it
+``length_min``. Where few of the optimizer's proposals are feasible (fewer than
+``perturb_target`` of the last ``perturb_window``), each candidate changes fewer
+coordinates, down to one, and the count grows back as soon as the share recovers; where
+most are feasible it never moves. Its state is a function of the history alone, so a
+resumed run proposes what the uninterrupted one would have. With the margin rules it did not help: on Net3 it
 took about half the proposals, a fifth of those cost exactly what the incumbent cost (the
 cost is piecewise constant: a threshold moved by a grid level often changes no switch),
 and the runs reached the best cost later and stalled more often. With the ``svm`` rule it
@@ -129,7 +132,8 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
             continue
         if tr.perturb_target > 0 and t.phase != "initial":  # the optimizer's own proposals
             recent = (recent + [t.feasible])[-tr.perturb_window:]
-            thin = len(recent) == tr.perturb_window and np.mean(recent) < tr.perturb_target
+            thin = (len(recent) == tr.perturb_window
+                    and sum(recent) < tr.perturb_target * tr.perturb_window)
             scale = (max(lowest, scale / tr.perturb_step) if thin
                      else min(1.0, scale * tr.perturb_step))
         better = t.feasible and t.cost < best - tr.improvement * abs(best)
