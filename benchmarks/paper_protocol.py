@@ -440,7 +440,8 @@ def main() -> None:
                     help="constrained: coordinates changed per trust-region candidate "
                          "(comma-separated: the candidates split between the values)")
     ap.add_argument("--perturb-target", type=float, default=TrustRegion.perturb_target,
-                    help="constrained: feasible share the perturb count is steered to (0: fixed)")
+                    help="constrained: fewer coordinates per box candidate while fewer than this "
+                         "share of the last 10 proposals were feasible (0: a fixed count)")
     ap.add_argument("--trust-points", type=int, default=TrustRegion.points,
                     help="constrained: trust-region candidates per ask")
     ap.add_argument("--trust-region", dest="trust_region", action="store_true", default=None,

@@ -347,7 +347,8 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
                 assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
             else:
                 assert d.feasibility.rule == "svm"
-                assert d.trust == TrustRegion(perturb_target=AUTO_PERTURB_TARGET) and AUTO_PERTURB_TARGET == 0.25
+                assert d.trust == TrustRegion(perturb_target=AUTO_PERTURB_TARGET)
+                assert AUTO_PERTURB_TARGET == 0.25
     # an explicit method is taken as it is, whatever the size
     assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 

@@ -32,13 +32,14 @@ evaluations without one, and restarts at ``length_init`` when it falls below
 ``perturb_target`` of the last ``perturb_window``), each candidate changes fewer
 coordinates, down to one, and the count grows back as soon as the share recovers; where
 most are feasible it never moves. Its state is a function of the history alone, so a
-resumed run proposes what the uninterrupted one would have. With the margin rules it did not help: on Net3 it
-took about half the proposals, a fifth of those cost exactly what the incumbent cost (the
-cost is piecewise constant: a threshold moved by a grid level often changes no switch),
-and the runs reached the best cost later and stalled more often. With the ``svm`` rule it
-is the site default above 20 thresholds (``method = "auto"``): on Net6 it has the lowest
-mean and median final cost of every method. Up to 20 thresholds the default is the
-``threshold`` rule without it (docs/benchmarks.md).
+resumed run proposes what the uninterrupted one would have. With the margin rules it did
+not help: on Net3 it took about half the proposals, a fifth of those cost exactly what the
+incumbent cost (the cost is piecewise constant: a threshold moved by a grid level often
+changes no switch), and the runs reached the best cost later and stalled more often. With
+the ``svm`` rule and ``perturb_target = 0.25`` it is the site default above 20 thresholds
+(``method = "auto"``): on Net6 and Net6_plus it has the lowest mean and median final cost
+of every method. Up to 20 thresholds the default is the ``threshold`` rule without it
+(docs/benchmarks.md).
 """
 
 from __future__ import annotations
