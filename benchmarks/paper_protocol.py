@@ -17,7 +17,8 @@ evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
 tried when focus search finds no candidate predicted feasible) to the paper's method.
 The constrained method's parts can be switched for an A/B run (each run's row records
 them under ``variant``): ``--rule product|threshold|svm``, ``--gamma``, ``--p-min``,
-``--perturb``, ``--trust-points``, ``--trust-region`` / ``--no-trust-region``,
+``--perturb``, ``--perturb-target``, ``--trust-points``, ``--trust-region`` /
+``--no-trust-region``,
 ``--trust-alone`` (the box without focus search once it has a centre; defaults:
 the method's own). ``--logs DIR`` keeps each run's
 evaluation journal (``DIR/SITE-METHOD-DESIGN.jsonl``, with margins and notes).

@@ -3,7 +3,8 @@ side (``--methods``), a few seeds, a short budget (what a nightly run can afford
 
 Each run is ``wdn-control optimize`` on the site as configured (its scenarios, its warm
 start from today's control, its feasibility limits), with only ``[optimizer] method``
-(and, for ``svm-tr``, ``feasibility_rule`` and ``trust_region``) and ``seed`` changed
+(and, for ``svm-tr``, ``feasibility_rule`` and ``trust_region``; with
+``--perturb-target``, ``trust_perturb_target``) and ``seed`` changed
 and the evaluations run serially (one core per run; ``--parallel`` keeps the site's
 executor and its batches, as a night runs). Recorded per run: the first feasible
 evaluation, the first feasible one cheaper than today's control, the final best cost
