@@ -1,22 +1,33 @@
-"""Evaluator speed: median time per 24-h evaluation, side by side in one run.
+"""Evaluator speed against EPANET's own floor, side by side in one run.
 
-(a) the evaluator (thresholds set in memory, 24 h of hydraulics, every value read at
+Per network, on the same candidates (random thresholds of the site's space, repaired onto
+its grid and band), four timings, alternating candidate by candidate:
+
+(a) the evaluator: ``Evaluator.evaluate`` on every scenario of the site (thresholds as
+    simple controls set in memory, periods enabled at their edges, every value read at
     every hydraulic step, cost integrated, feasibility checked);
-(b) the floor: the raw EPANET hydraulic loop (ENinitH, ENrunH, ENnextH) on the same
-    already-open project with the same thresholds, no reads;
-(c) WNTR's ``EpanetSimulator`` round trip on the same INP (write INP, run, read results).
+(b) EPANET running today's control: the network's own INP opened once, its own controls
+    and options (a 24-h duration), the raw hydraulic loop (ENinitH, ENrunH, ENnextH) with
+    no reads: the floor per hydraulic step;
+(b2) EPANET's own whole hydraulic run of today's control (``ENsolveH``: its C loop,
+    writing every step to its hydraulics file), on the same project;
+(c) the same candidate's controls in the raw loop on every scenario (no reads, no
+    checks; periods not enabled, so with periods the hydraulics differ a little): what
+    the evaluator adds to EPANET on the same hydraulics;
+(d) the previous semantics: the candidate as rules with a 1-s rule step, run and read by
+    the same Simulator (what the evaluator did before simple controls).
 
-(a) and (b) alternate, candidate by candidate, in alternating order; (c) runs next in
-a block of its own (it writes files and builds pandas frames, which would evict the
-others' caches). (c) runs the INP of the first candidate every time.
+Times are per evaluation (all scenarios) and per hydraulic step (time / steps). The
+ratios of (a) to (b) and (c) are per step; (d) to (a) per evaluation.
 
-    python benchmarks/evaluator.py [--reps N] [--out docs/benchmarks_evaluator.json]
+    python benchmarks/evaluator.py [--reps N] [--networks Net3,ky10,Net6,Anytown_multipointcurves]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import platform
 import statistics
 import tempfile
@@ -26,32 +37,27 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.formats.inpfile import write_inp
-from wdn_control.formats.rules import threshold_to_inp
-from wdn_control.model.config import load_config
-from wdn_control.model.network import check_config, describe, load_model
-from wdn_control.simulation.evaluator import Evaluator
+from wdn_control import epanet
+from wdn_control.formats.inpfile import RULES, InpText, write_inp
+from wdn_control.formats.rules import rules_block, threshold_to_inp
+from wdn_control.model.site import load_site
+from wdn_control.onboard.init import init_site
+from wdn_control.ops.jobs import make_evaluator
 from wdn_control.simulation.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
-LIB = Path(wntr.__file__).parent / "library" / "networks"
-
-KY10_SITE = """
-[site]
-name = "ky10-bench"
-network = "{inp}"
-[tariff]
-blocks = [{{ start = "00:00", end = "07:00", price = 0.10 }}, {{ start = "07:00", end = "24:00", price = 0.2 }}]
-[[pumps]]
-id = "~@Pump-13"
-lower = {{ min = 20.0, max = 30.0, step = 0.5 }}
-upper = {{ min = 25.0, max = 40.0, step = 0.5 }}
-"""
+WNTR = Path(wntr.__file__).parent
+NETWORKS = {
+    "Net3": ROOT / "deployments" / "demo" / "site.toml",  # the demo site: 7 scenarios
+    "Net6": ROOT / "deployments" / "net6" / "site.toml",
+    "ky10": WNTR / "library" / "networks" / "ky10.inp",  # init's site, the INP's day
+    # no controls: the three pumps run 24 h today (60-s hydraulic step)
+    "Anytown_multipointcurves": WNTR / "tests" / "networks_for_testing" / "Anytown_multipointcurves.inp",
+}
 
 
-def raw_hydraulics(sim: Simulator) -> int:
-    """The floor: run the day's hydraulics with no reads at all. Returns the step count."""
-    p = sim.p
+def raw_loop(p: epanet.Project) -> int:
+    """The floor: one run of the hydraulics with no reads at all. Returns the step count."""
     p.init_hydraulics()
     n = 0
     while True:
@@ -62,78 +68,151 @@ def raw_hydraulics(sim: Simulator) -> int:
             return n
 
 
+def solve_h(p: epanet.Project) -> None:
+    """EPANET's own hydraulic run (``ENsolveH`` opens, runs and closes hydraulics)."""
+    p._check(epanet._LIB.EN_solveH(p._h))
+
+
 def _site(name: str, tmp: Path):
-    if name == "ky10":
-        p = tmp / "ky10.toml"
-        p.write_text(KY10_SITE.format(inp=LIB / "ky10.inp"))
-    else:
-        p = ROOT / "deployments" / ("demo" if name == "Net3" else "net6") / "site.toml"
-    cfg = load_config(p)
-    info = describe(load_model(cfg.network), cfg.network)
-    return check_config(cfg, info), info
+    src = NETWORKS[name]
+    if src.suffix == ".inp":
+        out = tmp / f"{name}.toml"
+        init_site(src, out)
+        src = out
+    return load_site(src)
 
 
-def bench(name: str, reps: int, tmp: Path) -> dict:
-    cfg, info = _site(name, tmp)
-    ev = Evaluator(cfg, info)
-    ev.baseline()
+def _today_project(site, tmp: Path) -> epanet.Project:
+    """The network's own INP (its controls, its options) set to one day."""
+    p = epanet.Project(site.info.path)
+    p.set_time_param(epanet.DURATION, 86400)
+    p.open_hydraulics()
+    return p
+
+
+def _old_semantics(site, ev, x0):
+    """A Simulator on the rules form with a 1-s rule step, and a setter of its premises."""
+    sp = ev.space
+    inp = write_inp(site.cfg, site.info, space=sp, thresholds=sp.to_set(x0), form=RULES)
+    text = re.sub(r"^RULE TIMESTEP.*$", "RULE TIMESTEP        00:00:01", inp.text, flags=re.M)
+    sim = Simulator(InpText(text), site.info, ev.sensors)
+    _, slots = rules_block(sp, sp.to_set(x0), site.info.flow_units)
+    index = {sim.p.rule_id(k): k for k in range(1, sim.p.count(epanet.RULECOUNT) + 1)}
+
+    def run(x) -> tuple[float, int]:
+        fu = site.info.flow_units
+        for s in slots:
+            sim.p.set_premise_value(index[s.rule_id], s.premise,
+                                    threshold_to_inp(x[s.coordinate], fu, sp.coord_is_tank[s.coordinate]))
+        t0, n = time.perf_counter(), 0
+        for sc in ev.scenarios:
+            sim.set_patterns(sc.patterns)
+            sim.set_initial_status(ev.start_status(x, sc))
+            n += sim.run().n_steps
+        return time.perf_counter() - t0, n
+    return sim, run
+
+
+def bench(name: str, reps: int, tmp: Path, old: bool) -> dict:
+    site = _site(name, tmp)
+    ev = make_evaluator(site)
+    base_steps = sum(s.run.n_steps for s in ev.baseline().per_scenario)
     sp = ev.space
     rng = np.random.default_rng(0)
     xs = [sp.repair(rng.uniform(sp.lower_bounds, sp.upper_bounds), True) for _ in range(reps)]
+    today = _today_project(site, tmp)
+    own = epanet.Project(site.info.path)
+    own.set_time_param(epanet.DURATION, 86400)
     sim = ev._rules_sim()
-    inp = tmp / f"{name}.inp"
-    inp.write_text(write_inp(cfg, info, space=sp, thresholds=sp.to_set(xs[0])).text)
-    wn = wntr.network.WaterNetworkModel(str(inp))
-    ta, tb, tc, steps = [], [], [], []
-    def run_a(i: int) -> None:
-        t0 = time.perf_counter()
-        r = ev.evaluate(xs[i])
-        ta.append(time.perf_counter() - t0)
-        steps.append(r.per_scenario[0].run.n_steps)
+    old_sim, old_run = _old_semantics(site, ev, xs[0]) if old else (None, None)
+    a, b, b2, c, d = [], [], [], [], []  # (seconds, steps) per evaluation
+    fu = site.info.flow_units
+    for i, x in enumerate(xs):
+        def run_a():
+            t0 = time.perf_counter()
+            r = ev.evaluate(x)
+            a.append((time.perf_counter() - t0, sum(s.run.n_steps or ev._rules_sim().last_steps
+                                                    for s in r.per_scenario)))
 
-    def run_b(i: int) -> None:
-        sim.set_premises([threshold_to_inp(v, info.flow_units, t)
-                          for v, t in zip(xs[i], sp.coord_is_tank)])
-        t0 = time.perf_counter()
-        raw_hydraulics(sim)
-        tb.append(time.perf_counter() - t0)
+        def run_b():
+            t0 = time.perf_counter()
+            n = raw_loop(today)
+            b.append((time.perf_counter() - t0, n))
 
-    def run_c(i: int) -> None:
-        t0 = time.perf_counter()
-        wntr.sim.EpanetSimulator(wn).run_sim(file_prefix=str(tmp / f"w{name}"))
-        tc.append(time.perf_counter() - t0)
+        def run_b2():
+            t0 = time.perf_counter()
+            solve_h(own)
+            b2.append((time.perf_counter() - t0, b[-1][1] if b else 1))
 
-    # (a) and (b) alternate on the same candidate; (c) -- which writes files and loads
-    # pandas -- runs in its own block so that it does not evict the others' caches.
-    for i in range(reps):
-        for f in ((run_a, run_b) if i % 2 == 0 else (run_b, run_a)):
-            f(i)
-    for i in range(reps):
-        run_c(i)
+        def run_c():  # the evaluator's own project, every scenario, nothing read
+            sim.set_thresholds([threshold_to_inp(v, fu, t) for v, t in zip(x, sp.coord_is_tank)])
+            dt = n = 0
+            for sc in ev.scenarios:
+                sim.set_initial_status(ev.start_status(x, sc))
+                sim.set_patterns(sc.patterns)
+                t0 = time.perf_counter()
+                n += raw_loop(sim.p)
+                dt += time.perf_counter() - t0
+            c.append((dt, n))
+
+        def run_d():
+            d.append(old_run(x))
+
+        order = [run_a, run_b, run_b2, run_c] + ([run_d] if old else [])
+        for f in (order if i % 2 == 0 else order[::-1]):
+            f()
+    today.close()
+    own.close()
     ev.close()
-    a, b, c = (statistics.median(t) * 1e3 for t in (ta, tb, tc))
-    return {"network": name, "junctions": len(info.junctions), "pumps": len(info.pumps),
-            "reps": reps, "mean_steps": statistics.mean(steps),
-            "evaluator_ms": a, "raw_loop_ms": b, "wntr_ms": c,
-            "a_over_b": a / b, "c_over_a": c / a}
+    if old_sim is not None:
+        old_sim.close()
+
+    def per_eval(v):
+        return statistics.median(t for t, _ in v) * 1e3
+
+    def per_step(v):  # total time over total steps: every candidate weighs by its steps
+        return sum(t for t, _ in v) / max(1, sum(n for _, n in v)) * 1e6
+
+    row = {"network": name, "junctions": len(site.info.junctions), "pumps": len(site.info.pumps),
+           "thresholds": sp.dim, "scenarios": len(ev.scenarios), "reps": reps,
+           "steps_per_eval": statistics.mean(n for _, n in a),
+           # the most steps a candidate took, as a multiple of today's on the same days
+           # (what STEP_LIMIT must leave room for)
+           "max_steps_over_today": max(n for _, n in a) / base_steps,
+           "today_steps_per_day": statistics.mean(n for _, n in b),
+           "evaluator_ms": per_eval(a), "evaluator_us_per_step": per_step(a),
+           "today_raw_us_per_step": per_step(b), "today_solveh_us_per_step": per_step(b2),
+           "candidate_raw_us_per_step": per_step(c),
+           "a_over_solveh_per_step": per_step(a) / per_step(b2),
+           "a_over_today_per_step": per_step(a) / per_step(b),
+           "a_over_candidate_raw_per_step": per_step(a) / per_step(c)}
+    if old:
+        row.update({"old_1s_ms": per_eval(d), "old_steps_per_eval": statistics.mean(n for _, n in d),
+                    "old_over_a": per_eval(d) / per_eval(a)})
+    return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--reps", type=int, default=30)
-    ap.add_argument("--networks", default="Net3,ky10,Net6")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench_evaluator.json")
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--networks", default="Net3,ky10,Net6,Anytown_multipointcurves")
+    ap.add_argument("--no-old", action="store_true", help="skip (d), the 1-s rule step")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "evaluator.json")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="wdn-bench-") as tmp:
         for name in args.networks.split(","):
-            reps = args.reps if name != "Net6" else max(5, args.reps // 3)
-            rows.append(bench(name, reps, Path(tmp)))
+            reps = args.reps if name != "Net6" else max(4, args.reps // 4)
+            rows.append(bench(name, reps, Path(tmp), not args.no_old))
             r = rows[-1]
-            print(f"{name:5s} steps {r['mean_steps']:6.1f}  (a) {r['evaluator_ms']:8.2f} ms  "
-                  f"(b) {r['raw_loop_ms']:8.2f} ms  (c) {r['wntr_ms']:8.2f} ms  "
-                  f"a/b {r['a_over_b']:.2f}  c/a {r['c_over_a']:.1f}", flush=True)
-    meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.platform(),
+            line = (f"{name:24s} steps/eval {r['steps_per_eval']:7.1f} (today {r['today_steps_per_day']:6.1f}/day)  "
+                    f"(a) {r['evaluator_ms']:8.2f} ms {r['evaluator_us_per_step']:7.1f} us/step  "
+                    f"(b) {r['today_raw_us_per_step']:7.1f}  (b2) {r['today_solveh_us_per_step']:7.1f}  (c) {r['candidate_raw_us_per_step']:7.1f} us/step  "
+                    f"max/today {r['max_steps_over_today']:.1f}  a/b {r['a_over_today_per_step']:.2f}  a/b2 {r['a_over_solveh_per_step']:.2f}  a/c {r['a_over_candidate_raw_per_step']:.2f}")
+            if "old_1s_ms" in r:
+                line += f"  (d) {r['old_1s_ms']:9.1f} ms  d/a {r['old_over_a']:.1f}"
+            print(line, flush=True)
+    meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": platform.platform(),
             "cpu": platform.processor() or platform.machine(), "python": platform.python_version(),
             "command": "python benchmarks/evaluator.py", "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)

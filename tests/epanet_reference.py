@@ -18,12 +18,14 @@ from epanet import toolkit as tk
 
 @dataclass(frozen=True)
 class EnergyReport:
-    """EPANET's energy report: cost per pump per day, demand charge and total."""
+    """EPANET's energy report: cost per pump per day, demand charge and total, and each
+    pump's hours on (its usage factor, % of the run's duration)."""
 
     pump_cost: dict[str, float]
     demand_charge: float
     total_cost: float
     version: str
+    pump_hours: dict[str, float]
 
 
 def run_file(inp_text: str) -> str:
@@ -44,26 +46,28 @@ def epanet_energy_report(inp: str | Path) -> EnergyReport:
     return parse_energy_report(run_file(Path(inp).read_text()))
 
 
-def parse_energy_report(text: str) -> EnergyReport:
-    """Parse the *Energy Usage* section of an EPANET report."""
+def parse_energy_report(text: str, duration_h: float = 24.0) -> EnergyReport:
+    """Parse the *Energy Usage* section of an EPANET report of a ``duration_h`` run."""
     ver = re.search(r"Version\s+([\d.]+)", text)
     start = text.find("Energy Usage")
     if start < 0:
         raise ValueError("no Energy Usage section in the EPANET report (is ENERGY YES set?)")
     sect = text[start:]
     pumps: dict[str, float] = {}
+    hours: dict[str, float] = {}
     for line in sect.splitlines()[5:]:
         if line.strip().startswith("---"):
             break
         parts = line.split()
         if len(parts) >= 7:
             pumps[parts[0]] = float(parts[-1])
+            hours[parts[0]] = float(parts[1]) / 100.0 * duration_h  # "Usage Factor", %
     dc = re.search(r"Demand Charge:\s+([-\d.]+)", sect)
     tot = re.search(r"Total Cost:\s+([-\d.]+)", sect)
     if tot is None:
         raise ValueError("no Total Cost in the EPANET energy report")
     return EnergyReport(pumps, float(dc.group(1)) if dc else 0.0, float(tot.group(1)),
-                        ver.group(1) if ver else "?")
+                        ver.group(1) if ver else "?", hours)
 
 
 @dataclass(frozen=True)

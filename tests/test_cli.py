@@ -61,8 +61,9 @@ def test_evaluate_thresholds_csv(tmp_path):
     d = json.loads(r.stdout)
     assert {t["pump"] for t in d["thresholds"]} == {"10", "335"}
     assert epanet_energy_report(out).total_cost == pytest.approx(d["exported_inp_cost"], rel=1e-3)
-    # the INP holds the reference (first) scenario's demand; the cost is the robust mean
-    assert d["per_scenario"][0]["energy_cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-6)
+    # the INP holds the reference (first) scenario's demand (its rules switch within a
+    # second of the evaluator's controls); the cost is the robust mean
+    assert d["per_scenario"][0]["energy_cost"] == pytest.approx(d["exported_inp_cost"], rel=1e-4)
     w = [s["weight"] for s in d["per_scenario"]]
     c = [s["cost"] for s in d["per_scenario"]]
     assert len(w) == 7 and d["cost"] == pytest.approx(sum(a * b for a, b in zip(w, c)) / sum(w), rel=1e-6)
@@ -98,3 +99,36 @@ def test_python_m_and_script_agree():
     assert exe.exists(), "the console script is installed beside the interpreter"
     r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == _cli("--version").stdout.strip()
+
+
+def test_progress_eta_is_this_runs_time_per_evaluation(demo_eval):
+    """The ETA is the evaluations left times the measured interval between evaluations
+    finished here; evaluations resumed from a log (no result) take no time and are not
+    counted."""
+    import io
+    import time
+
+    import numpy as np
+    from rich.console import Console
+
+    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.optimize.journal import Record
+    from wdn_control.optimize.loop import trial_of
+
+    res = demo_eval.evaluate(demo_eval.space.midpoint())
+    rec = Record(0, trial_of(res, "initial", None))
+    con = Console(file=io.StringIO(), width=120)
+    with OptimizeProgress(con, 10, "EUR") as prog:
+        prog.update(rec, None)  # resumed: no time measured
+        assert prog.seconds_per_evaluation() == 0.0
+        t0 = time.monotonic()
+        prog.update(rec, res)  # the first evaluated here: its own time
+        assert prog.seconds_per_evaluation() == pytest.approx(res.wall_s)
+        time.sleep(0.05)
+        prog.update(rec, res)
+        dt = prog.seconds_per_evaluation()
+        assert 0.05 <= dt <= time.monotonic() - t0
+        eta = prog.progress.tasks[0].fields["eta"]
+        left = 10 - 3
+        h, m, s = (int(v) for v in eta.split(":"))
+        assert h * 3600 + m * 60 + s == int(np.round(left * dt))

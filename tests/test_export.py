@@ -45,9 +45,10 @@ def check_run_folder(site, out):
     rep = epanet_energy_report(out / "rules.inp")
     assert rep.version.startswith("2.3")
     assert rep.total_cost == pytest.approx(run["best"]["exported_inp_cost"], rel=1e-3)
-    # the INP holds the first scenario's demand
+    # the INP holds the first scenario's demand; its rules switch within 2 s of the
+    # evaluator's controls
     day = run["best"]["per_scenario"][0]
-    assert run["best"]["exported_inp_cost"] == pytest.approx(day["energy_cost"], rel=1e-6)
+    assert run["best"]["exported_inp_cost"] == pytest.approx(day["energy_cost"], rel=1e-3)
     # the figure every comparison uses is the energy cost plus the stored water's value
     assert day["cost"] == pytest.approx(day["energy_cost"] + day["storage_value"], abs=1e-5)
     text = (out / "rules.inp").read_text()
@@ -61,7 +62,7 @@ def check_run_folder(site, out):
     for q in {t["pump"] for t in run["best"]["thresholds"]}:
         a, b = switches_from_epanet(log, q), switches_from_trace(tr, q)
         # the same switches; the SCADA file's thresholds are rounded to 0.1 mm, which on a
-        # filling tank moves a switch by a second or two of the 1-s rule step
+        # filling tank moves a switch by a second or two, and rules are checked every 2 s
         assert [s for _, s in a] == [s for _, s in b], q
         assert np.abs(np.array([t for t, _ in a]) - np.array([t for t, _ in b])).max(initial=0) <= 5, q
     return run

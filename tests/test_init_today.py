@@ -123,29 +123,33 @@ def test_net6_todays_point_is_feasible_on_the_default_site(tmp_path):
     assert allowance == pytest.approx(np.ceil(max(short, 0.0) / 0.01 - 1e-9) * 0.01, abs=1e-9)
 
 
-def test_a_translation_that_is_not_todays_control_is_a_warning(tmp_path):
-    """ky4: pump ~@Pump-1 on tank T-3 (BELOW 90.75 / ABOVE 105.75 ft) is a threshold pair,
-    but as rules (checked each second) EPANET keeps tank T-2, which starts at its minimum,
-    empty all day, where today's controls fill it: init and check say so (a warning, not a
-    silent start), and EPANET run by WNTR on both exported INPs shows the same."""
+def test_kys4_translation_is_todays_control(tmp_path):
+    """ky4: pump ~@Pump-1 on tank T-3 (BELOW 90.75 / ABOVE 105.75 ft) is a threshold pair.
+    As rules checked every second it once kept tank T-2 empty all day (796.99 against
+    395.61 EUR/day); as the evaluator's controls it is today's control: the same cost and
+    pump hours, no warning from init or check, and EPANET run by WNTR on both exported
+    INPs fills T-2 alike."""
     from wdn_control.onboard.check import check_site
 
     ky4 = NET6.with_name("ky4.inp")
     res = init_site(ky4, tmp_path / "site.toml")
-    (w,) = [f for f in res.proposal.diagnosis.findings if f.code == "today_point_infeasible"]
-    assert w.severity == "warning" and "T-3" in w.where
+    assert not [f for f in res.proposal.diagnosis.findings if f.code == "today_point_infeasible"]
     site = load_site(res.path)
-    assert [f.code for f in check_site(site).findings].count("today_point_infeasible") == 1
+    assert "today_point_infeasible" not in [f.code for f in check_site(site).findings]
     with Evaluator(site.cfg, site.info) as ev:
         x = today_point(ev.space, ky4)
+        base, r = ev.baseline(), ev.evaluate(x)
         inps = {"today": ev.inp_text(None).text, "rules": ev.inp_text(x).text}
+    assert r.energy_cost == pytest.approx(base.energy_cost, rel=1e-3)
+    for a, b in zip(r.per_scenario[0].run.pumps, base.per_scenario[0].run.pumps):
+        assert a.hours_on == pytest.approx(b.hours_on, abs=0.1), a.pump
     t2 = {}
     for k, text in inps.items():
         p = tmp_path / f"{k}.inp"
         p.write_text(text)
-        r = wntr.sim.EpanetSimulator(wntr.network.WaterNetworkModel(str(p))).run_sim(
+        out = wntr.sim.EpanetSimulator(wntr.network.WaterNetworkModel(str(p))).run_sim(
             file_prefix=str(tmp_path / k))
-        t2[k] = float(r.node["pressure"]["T-2"].max())  # a tank's "pressure" is its level
+        t2[k] = float(out.node["pressure"]["T-2"].max())  # a tank's "pressure" is its level
     start = next(t.init_level_m for t in site.info.tanks if t.id == "T-2")
-    assert t2["rules"] == pytest.approx(start, abs=0.01)  # never rises above its start
     assert t2["today"] > start + 1.0
+    assert t2["rules"] == pytest.approx(t2["today"], abs=0.01)

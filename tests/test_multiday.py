@@ -33,7 +33,8 @@ def week(demo_site, demo_report):
     sp = ThresholdSpace(demo_site.cfg.pumps)
     x = sp.vector_of(RunRecord.from_json(run).best.named_thresholds())
     with Evaluator(demo_site.cfg, demo_site.info, sc) as ev:  # the INP as the evaluator runs it
-        return sc, sp, x, multiday_check(demo_site.cfg, demo_site.info, sp, sc, x, inp_text=ev.inp_text), ev.inp_text
+        check = multiday_check(demo_site.cfg, demo_site.info, sp, sc, x, inp_text=ev.engine_text)
+        return sc, sp, x, check, ev.inp_text  # and as EPANET runs it alone
 
 
 def test_clock_controls():
@@ -63,7 +64,8 @@ def test_week_matches_epanet_and_its_first_day(week, demo_site, demo_report):
     ends = {t["tank"]: t["end_m"] for t in run["best"]["per_scenario"][0]["tanks"]}
     for tank, levels in check.best.day_levels_m.items():
         assert levels[1] == pytest.approx(ends[tank], abs=2e-3)  # the day's end is the next day's start
-    # the whole week, run by EPANET as a file: its energy report's cost per day is the mean
+    # the whole week, run by EPANET as a standalone file (rules checked every 2 s):
+    # its energy report's cost per day is the mean
     for xx, res in ((None, check.baseline), (x, check.best)):
         one_day = inp_text(xx)
         text, _ = week_text(one_day.text, demo_site.info, sc)

@@ -34,8 +34,10 @@ def _check(site, ev, x, tmp_path, base_day):
     report = epanet_energy_report(inp)
     assert report.version.startswith("2.3")
     assert report.total_cost == pytest.approx(res.energy_cost, rel=1e-3)
-    # the file opened on its own gives the in-memory cost (solver start differs only)
-    assert inp_cost(site, ev.inp_text(np.array(x))) == pytest.approx(res.energy_cost, rel=1e-6)
+    for p in res.per_scenario[0].run.pumps:  # the same switching: the same hours per pump
+        assert report.pump_hours[p.pump] == pytest.approx(p.hours_on, abs=0.01), p.pump
+    # the evaluator's own form opened on its own gives the in-memory cost
+    assert inp_cost(site, ev.engine_text(np.array(x))) == pytest.approx(res.energy_cost, rel=1e-6)
     cand = wntr_day(inp)
     assert wntr_feasible(cand, base_day, site.cfg.feasibility) == res.feasible, res.reasons
     return res
@@ -84,10 +86,18 @@ def test_demand_charge_against_epanet(demo_site, tmp_path):
 
     from wdn_control.model.site import Site
     from wdn_control.simulation.evaluator import Evaluator
+    from wdn_control.model.config import Period
+    from wdn_control.model.tariff import DAY_S
     dc = 2.5
-    cfg = replace(demo_site.cfg, tariff=replace(demo_site.cfg.tariff, demand_charge=dc))
+    # one whole-day period: the standalone INP is the evaluator's own controls, so the peak
+    # is the same instant's (rules checked every 2 s would add 2-s overlaps)
+    day = (Period("day", 0, DAY_S),)
+    cfg = replace(demo_site.cfg, tariff=replace(demo_site.cfg.tariff, demand_charge=dc),
+                  pumps=tuple(replace(p, periods=day) for p in demo_site.cfg.pumps))
     with Evaluator(cfg, demo_site.info) as ev:
-        x = np.array(NET3_CASES[0])
+        c = NET3_CASES[0]  # its day thresholds
+        x = np.array([c[0], c[2], c[4], c[6]])
+        assert ev.inp_text(x).text == ev.engine_text(x).text
         res = ev.evaluate(x)
         inp = write_atomic(tmp_path / "dc.inp", ev.inp_text(x).text)
         rep = epanet_energy_report(inp)

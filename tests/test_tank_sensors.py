@@ -61,13 +61,17 @@ def test_tank_level_rules_switch_where_the_evaluator_says(demo_site, tmp_path):
         res = ev.evaluate(x, trace=True)
         text = ev.inp_text(x).text
     inp = write_atomic(tmp_path / "tank.inp", text)
-    assert f"AND TANK 1 LEVEL < {5.0 / FT:.6g}" in text
-    assert f"AND TANK 1 LEVEL > {6.1 / FT:.6g}" in text
+    # feet, less (ON) or plus (OFF) EPANET's 0.001 premise tolerance: switched at the level
+    assert f"AND TANK 1 LEVEL < {5.0 / FT - 0.001:.6g}" in text
+    assert f"AND TANK 1 LEVEL > {6.1 / FT + 0.001:.6g}" in text
     tr = res.per_scenario[0].run.trace
     got = switches_from_epanet(epanet_status_log(inp), "335")
     # switched by the level (04:37 off above 6.1 m, 22:21 on below 5.0 m), not the clock
     assert len(got) >= 2 and not {t for t, _ in got} & {6 * 3600, 23 * 3600}, got
-    assert switches_from_trace(tr, "335") == got
+    # the rules are checked every 2 s; the evaluator's controls switch at the crossing
+    mine = switches_from_trace(tr, "335")
+    assert [s for _, s in mine] == [s for _, s in got]
+    assert all(abs(a - b) <= 2 for (a, _), (b, _) in zip(mine, got)), (mine, got)
     assert epanet_energy_report(inp).total_cost == pytest.approx(res.energy_cost, rel=1e-3)
     # the sensor's trace is the tank's level (head - elevation, m), as WNTR computes it
     level = wntr_day(inp)["levels"]["1"]
@@ -96,7 +100,9 @@ def test_rules_decide_the_status_at_00_00(demo_site, tmp_path):
             assert bool(tr.pump_on[0, tr.pump_ids.index("335")]) is want
             inp = write_atomic(tmp_path / f"s{want}.inp", ev.inp_text(x).text)
             log = switches_from_epanet(epanet_status_log(inp), "335")
-            assert switches_from_trace(tr, "335") == log
+            mine = switches_from_trace(tr, "335")  # the same switches, within a rule step
+            assert [s for _, s in mine] == [s for _, s in log]
+            assert all(abs(a - b) <= 2 for (a, _), (b, _) in zip(mine, log)), (mine, log)
             wn = wntr.network.WaterNetworkModel(str(inp))
             assert (str(wn.get_link("335").initial_status) == "Open") is want
 
@@ -116,9 +122,7 @@ def test_start_status_hand_cases():
 
 def test_todays_level_control_is_a_point_of_the_space(demo_site):
     """Net3's pump 335 runs on tank 1's level today (17.1 / 19.1 ft): translated, it
-    evaluates as today's control does (EPANET checks rules every second and compares
-    premises with a 0.001 tolerance, while it times level controls exactly: a few
-    seconds of pump time apart)."""
+    evaluates as today's control does (the evaluator runs it as the same level controls)."""
     wn = wntr.network.WaterNetworkModel(str(demo_site.info.path))
     t = today_thresholds(wn, "335")
     assert (t.sensor, t.sensor_is_tank) == ("1", True)
@@ -130,10 +134,10 @@ def test_todays_level_control_is_a_point_of_the_space(demo_site):
         assert x.tolist() == pytest.approx([17.1 * FT] * 2 + [19.1 * FT] * 2)
         base, res = ev.baseline(), ev.evaluate(x)
     assert res.feasible
-    assert res.cost == pytest.approx(base.cost, rel=3e-4)
+    assert res.cost == pytest.approx(base.cost, rel=1e-6)
     b, r = base.per_scenario[0].run, res.per_scenario[0].run
     for pb, pr in zip(b.pumps, r.pumps):
-        assert pb.starts == pr.starts and pb.hours_on == pytest.approx(pr.hours_on, abs=0.01)
+        assert pb.starts == pr.starts and pb.hours_on == pytest.approx(pr.hours_on, abs=1e-3)
     # a site whose sensor is not the one today's control reads has no today's point
     assert today_point(ThresholdSpace(demo_site.cfg.pumps), wn) is None
 

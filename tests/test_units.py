@@ -37,17 +37,19 @@ def test_same_thresholds_same_behaviour(si_site, demo_eval, x):
         assert a.feasible == b.feasible
         assert a.cost == pytest.approx(b.cost, rel=2e-3)
         ta, tb = a.per_scenario[0].run.trace, b.per_scenario[0].run.trace
-        # pumps switch at the same times (rule steps of 6 min)
+        # pumps switch at the same times
         sw_a = ta.times_s[1:][(ta.pump_on[1:] != ta.pump_on[:-1]).any(axis=1)]
         sw_b = tb.times_s[1:][(tb.pump_on[1:] != tb.pump_on[:-1]).any(axis=1)]
         np.testing.assert_array_equal(sw_a, sw_b)
         for sa, sb in zip(a.per_scenario[0].run.tanks, b.per_scenario[0].run.tanks):
             assert sa.end_m == pytest.approx(sb.end_m, abs=0.01)
-        # rules are written in each file's own pressure unit
-        txt_us = demo_eval.inp_text(np.array(x)).text
-        txt_si = si.inp_text(np.array(x)).text
-        assert f"PRESSURE < {from_metres(x[0], 'psi'):.6g}" in txt_us
-        assert f"PRESSURE < {x[0]:.6g}" in txt_si
+        # thresholds are written in each file's own pressure unit: the evaluator's
+        # controls as they are, the standalone rules less EPANET's 0.001 tolerance
+        us, si_ = demo_eval.engine_text(np.array(x)).text, si.engine_text(np.array(x)).text
+        assert f"BELOW {from_metres(x[0], 'psi'):.6g}" in us
+        assert f"BELOW {x[0]:.6g}" in si_
+        assert f"PRESSURE < {from_metres(x[0], 'psi') - 0.001:.6g}" in demo_eval.inp_text(np.array(x)).text
+        assert f"PRESSURE < {x[0] - 0.001:.6g}" in si.inp_text(np.array(x)).text
 
 
 def test_pressure_units_round_trip():

@@ -36,6 +36,7 @@ ELEVATION, PRESSURE, HEAD, DEMAND, BASEDEMAND = (
 MINLEVEL, MAXLEVEL, TANKLEVEL, TANKVOLUME = _tk.MINLEVEL, _tk.MAXLEVEL, _tk.TANKLEVEL, _tk.TANKVOLUME
 FLOW, STATUS, ENERGY, PUMP_STATE = _tk.FLOW, _tk.STATUS, _tk.ENERGY, _tk.PUMP_STATE
 INITSTATUS, INITSETTING = _tk.INITSTATUS, _tk.INITSETTING
+LOWLEVEL, HILEVEL = _tk.LOWLEVEL, _tk.HILEVEL
 DURATION, HYDSTEP, PATTERNSTEP, PATTERNSTART = (
     _tk.DURATION, _tk.HYDSTEP, _tk.PATTERNSTEP, _tk.PATTERNSTART)
 RULESTEP, REPORTSTEP, STARTTIME = _tk.RULESTEP, _tk.REPORTSTEP, _tk.STARTTIME
@@ -84,11 +85,15 @@ def _load() -> ctypes.CDLL:
         "EN_getruleID": [p, i, c],
         "EN_getrule": [p, i, pi, pi, pi, pd],
         "EN_setpremisevalue": [p, i, i, d],
+        "EN_getcontrol": [p, i, pi, pi, pd, pi, pd],
+        "EN_setcontrol": [p, i, i, i, d, i, d],
+        "EN_setcontrolenabled": [p, i, i],
         "EN_openH": [p],
         "EN_initH": [p, i],
         "EN_runH": [p, pl],
         "EN_nextH": [p, pl],
         "EN_closeH": [p],
+        "EN_solveH": [p],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -221,6 +226,26 @@ class Project:
 
     def set_premise_value(self, rule: int, premise: int, value: float) -> None:
         self._check(_LIB.EN_setpremisevalue(self._h, rule, premise, float(value)))
+
+    def control(self, index: int) -> tuple[int, int, float, int, float]:
+        """A simple control (1-based): ``(type, link, setting, node, level)``; the level
+        in the INP's units (pressure at a junction, level above the bottom at a tank)."""
+        t, lk, nd = ctypes.c_int(), ctypes.c_int(), ctypes.c_int()
+        st, lv = ctypes.c_double(), ctypes.c_double()
+        self._check(_LIB.EN_getcontrol(self._h, index, ctypes.byref(t), ctypes.byref(lk),
+                                       ctypes.byref(st), ctypes.byref(nd), ctypes.byref(lv)))
+        return t.value, lk.value, st.value, nd.value, lv.value
+
+    def set_control(self, index: int, kind: int, link: int, setting: float, node: int,
+                    level: float) -> None:
+        self._check(_LIB.EN_setcontrol(self._h, index, kind, link, float(setting), node,
+                                       float(level)))
+
+    def set_control_enabled(self, index: int, enabled: bool) -> None:
+        self._check(_LIB.EN_setcontrolenabled(self._h, index, 1 if enabled else 0))
+
+    def set_time_param(self, what: int, value: int) -> None:
+        self._check(_LIB.EN_settimeparam(self._h, what, int(value)))
 
     # -- hydraulics -------------------------------------------------------------------
     def open_hydraulics(self) -> None:

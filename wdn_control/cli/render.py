@@ -6,6 +6,7 @@ it is, never read as a style tag. Styles are given as :class:`rich.text.Text` sp
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,12 @@ def render_evaluation(con: Console, site: Site, outcome: EvaluateOutcome) -> Non
 
 
 class OptimizeProgress:
-    """A rich progress bar: evaluations done, best seen, share feasible, ETA."""
+    """A rich progress bar: evaluations done, best seen, share feasible, ETA.
+
+    The ETA is the evaluations left times this run's measured time per evaluation (the
+    mean interval between evaluations finished here, so batches and workers count; the
+    first one's own time before there is an interval); evaluations resumed from a log
+    take no time and do not count."""
 
     def __init__(self, con: Console, total: int, currency: str) -> None:
         from rich.progress import (
@@ -85,7 +91,6 @@ class OptimizeProgress:
             Progress,
             TextColumn,
             TimeElapsedColumn,
-            TimeRemainingColumn,
         )
 
         self.currency = currency
@@ -95,8 +100,10 @@ class OptimizeProgress:
             TextColumn("optimising", style="bold", markup=False), BarColumn(), MofNCompleteColumn(),
             TextColumn("best {task.fields[best]}", markup=False),
             TextColumn("feasible {task.fields[share]}", markup=False),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=con)
-        self.task = self.progress.add_task("opt", total=total, best="-", share="-")
+            TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}", markup=False), console=con)
+        self.task = self.progress.add_task("opt", total=total, best="-", share="-", eta="-:--:--")
+        self._done: list[float] = []  # monotonic times at which evaluations of this run ended
+        self._first_s = 0.0
 
     def __enter__(self) -> "OptimizeProgress":
         self.progress.start()
@@ -114,8 +121,22 @@ class OptimizeProgress:
         best = f"{self.best:.2f} {self.currency}" if self.best < float("inf") else "-"
         # warm starts (today's control, deployed rules) join the design: the total follows
         total = max(self.progress.tasks[0].total or 0, self.n)
+        if res is not None:  # evaluated here, not read back from a log
+            self._done.append(time.monotonic())
+            self._first_s = self._first_s or float(res.wall_s)
         self.progress.update(self.task, advance=1, best=best, total=total,
-                             share=f"{100 * self.feasible / self.n:.0f}%")
+                             share=f"{100 * self.feasible / self.n:.0f}%",
+                             eta=_hms(max(0, total - self.n) * self.seconds_per_evaluation()))
+
+    def seconds_per_evaluation(self) -> float:
+        """This run's measured wall time per evaluation (s); 0 before the first."""
+        d = self._done
+        return (d[-1] - d[0]) / (len(d) - 1) if len(d) > 1 else self._first_s
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
 def _split(r: Any) -> str:

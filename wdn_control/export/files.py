@@ -13,8 +13,7 @@ import numpy as np
 from wdn_control.errors import InputError
 from wdn_control.export.scada import scada_csv
 from wdn_control.fileio import write_atomic
-from wdn_control.formats.inpfile import InpText
-from wdn_control.formats.rules import rules_block
+from wdn_control.formats.inpfile import InpText, standalone_form, threshold_block
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
@@ -50,9 +49,10 @@ def render(site: Site, run: RunRecord, fmt: str, unit: str | None = None) -> str
     """The text of one export of a run."""
     space = ThresholdSpace(site.cfg.pumps)
     x = best_vector(run, space)
-    if fmt == "rules":
-        text, _ = rules_block(space, space.to_set(x), site.info.flow_units)
-        return "[RULES]\n" + text + "\n"
+    if fmt == "rules":  # the threshold lines of rules.inp, under their section's header
+        head, text, _ = threshold_block(space, space.to_set(x), site.info.flow_units,
+                                     standalone_form(space))
+        return head + "\n" + text + "\n"
     if fmt == "inp":
         return rules_inp_text(site, run, x).text
     unit = unit or site.cfg.export.scada_pressure_unit

@@ -4,8 +4,11 @@ Both come from the site's INP through WNTR (the model and writer), set to a 24-h
 with the tariff in ``[ENERGY]`` (price 1 per kWh times a price pattern holding the
 tariff), ``ENERGY YES`` in ``[REPORT]``, and per-pump prices removed so that the site
 tariff applies to every pump. For threshold control, the controls and rules acting on
-the controlled pumps are removed (all others kept) and the wdn-control rules are put at
-the head of ``[RULES]``.
+the controlled pumps are removed (all others kept) and the thresholds written in one of
+two forms (:mod:`wdn_control.formats.rules`): simple controls at the head of
+``[CONTROLS]`` (what the evaluator runs, periods enabled by it; standalone where every
+period is the whole day), or rules at the head of ``[RULES]`` with a 2-s rule step (the
+standalone form of periods). The INP's own rule time step is kept otherwise.
 """
 
 from __future__ import annotations
@@ -18,25 +21,57 @@ from pathlib import Path
 import wntr
 from wntr.network.base import LinkStatus
 
-from wdn_control.formats.rules import RuleSlot, rules_block
+from wdn_control.formats.rules import (
+    STANDALONE_RULE_STEP_S,
+    ControlSlot,
+    controls_block,
+    level_to_inp,
+    rules_block,
+    tank_controls,
+)
 from wdn_control.model.config import SiteConfig
 from wdn_control.model.network import NetworkInfo, control_actions
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
 
 TARIFF_PATTERN = "WDN_TARIFF"
-# Rules are checked every RULE_STEP_S seconds between hydraulic steps (EPANET's default
-# is a tenth of the hydraulic step): a PLC reads its sensor continuously, and a tank-level
-# rule then switches when a level control would (EPANET times those exactly).
-RULE_STEP_S = 1
+CONTROLS, RULES = "controls", "rules"  # the two forms of threshold control
 
 
 @dataclass(frozen=True)
 class InpText:
-    """An INP file's text and, for threshold control, where each threshold sits."""
+    """An INP file's text and, for threshold control as simple controls, where each
+    threshold sits (empty for the current control and for the rules form)."""
 
     text: str
-    slots: tuple[RuleSlot, ...] = ()
+    slots: tuple[ControlSlot, ...] = ()
+
+
+def pressure_step(cfg: SiteConfig, info: NetworkInfo) -> int | None:
+    """The hydraulic step (s) the site's INPs are written with where a threshold reads a
+    junction's pressure and ``[simulation] pressure_step_s`` is shorter than the INP's
+    own; None: the INP's step."""
+    s = cfg.simulation.pressure_step_s
+    if s and any(not p.sensor_is_tank for p in cfg.pumps) and s < info.hydraulic_step_s:
+        return int(s)
+    return None
+
+
+def standalone_form(space: ThresholdSpace) -> str:
+    """The form of an INP that EPANET runs alone as the evaluator runs it: controls where
+    every period is the whole day, rules (clock windows) otherwise."""
+    return CONTROLS if all(q.period.whole_day for q in space.pairs) else RULES
+
+
+def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, flow_units: str,
+                    form: str) -> tuple[str, str, tuple[ControlSlot, ...]]:
+    """The section header and the threshold lines of ``form`` (what heads that section
+    in the INP, and ``rules.txt``), and for controls where each threshold sits."""
+    if form == RULES:
+        return "[RULES]", rules_block(space, thresholds, flow_units, exact=True)[0], ()
+    if form == CONTROLS:
+        return ("[CONTROLS]", *controls_block(space, thresholds, flow_units))
+    raise ValueError(f"unknown form {form!r}")
 
 
 def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) -> list[str]:
@@ -49,7 +84,8 @@ def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) 
 def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
               space: ThresholdSpace | None = None, thresholds: ThresholdSet | None = None,
               patterns: Mapping[str, Sequence[float]] | None = None,
-              initial_status: Mapping[str, bool] | None = None) -> InpText:
+              initial_status: Mapping[str, bool] | None = None,
+              form: str = CONTROLS) -> InpText:
     """The INP text of one day under the current control or under ``thresholds``.
 
     Parameters
@@ -61,9 +97,14 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     initial_status : link id -> open at 00:00 (the learned rules' start,
         :meth:`~wdn_control.model.problem.ThresholdSpace.start_status`); an opened pump
         runs at speed 1 unless the INP sets another.
+    form : ``controls`` (the evaluator's; with periods it needs the evaluator to enable
+        them) or ``rules`` (standalone with periods); see :func:`standalone_form`.
     """
     wn = wntr.network.WaterNetworkModel(str(info.path))
     wn.options.time.duration = DAY_S
+    step = pressure_step(cfg, info)
+    if step:  # a junction's pressure is recomputed at least this often
+        wn.options.time.hydraulic_timestep = step
     if patterns:
         for pid, mult in patterns.items():
             wn.get_pattern(pid).multipliers = list(mult)
@@ -75,7 +116,6 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     wn.options.energy.global_pattern = TARIFF_PATTERN
     wn.options.energy.demand_charge = cfg.tariff.demand_charge
     wn.options.report.status = "NO"  # a status log of every switch is not needed
-    wn.options.time.rule_timestep = RULE_STEP_S
     for p in wn.pump_name_list:
         pump = wn.get_link(p)
         pump.energy_price = None
@@ -85,20 +125,72 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
         link.initial_status = LinkStatus.Open if on else LinkStatus.Closed
         if on and link.link_type == "Pump" and not link.initial_setting:
             link.initial_setting = 1.0
-    slots: tuple[RuleSlot, ...] = ()
+    slots: tuple[ControlSlot, ...] = ()
     block = ""
     if space is not None:
         if thresholds is None:
             raise ValueError("threshold control needs thresholds")
         for name in controls_replaced(wn, [x for q in space.pairs for x in (q.pump, *q.bypass)]):
             wn.remove_control(name)
-        block, slots = rules_block(space, thresholds, info.flow_units)
+        _, block, slots = threshold_block(space, thresholds, info.flow_units, form)
+        if form == RULES:
+            wn.options.time.rule_timestep = STANDALONE_RULE_STEP_S
+    text = _written(wn, info)
+    if form == RULES and space is not None:
+        text, block = _tank_controls_with_rules(wn, info, space, text, block)
+    if block:
+        head = "[RULES]\n" if form == RULES else "[CONTROLS]\n"
+        if head not in text:
+            raise ValueError(f"WNTR wrote no {head.strip()} section")
+        text = text.replace(head, head + block + "\n", 1)
+    return InpText(_title(_energy_report_on(text), cfg, space is not None), slots)
+
+
+def _written(wn: wntr.network.WaterNetworkModel, info: NetworkInfo) -> str:
     with tempfile.TemporaryDirectory(prefix="wdn-inp-") as tmp:
         out = Path(tmp) / "model.inp"
         wntr.network.write_inpfile(wn, str(out), units=info.flow_units)
-        text = out.read_text()
-    text = text.replace("[RULES]\n", "[RULES]\n" + block + "\n", 1) if block else text
-    return InpText(_title(_energy_report_on(text), cfg, space is not None), slots)
+        return out.read_text()
+
+
+def _tank_controls_with_rules(wn: wntr.network.WaterNetworkModel, info: NetworkInfo,
+                              space: ThresholdSpace, text: str, block: str) -> tuple[str, str]:
+    """The INP's other level controls on a threshold tank, moved into ``[RULES]``.
+
+    EPANET times a control to the second but checks rules every rule step: a threshold
+    equal to another pump's level on the same tank (a lead/lag station) would switch a
+    second apart and the second switch might never come. As rules, both are checked on
+    the same clock, as the evaluator's controls are. A rule does not act at 00:00, where
+    a control does: the link's status at 00:00 is set to what its control gives there.
+    """
+    tanks = {q.sensor for q in space.pairs if q.sensor_is_tank}
+    head, sep, rest = text.partition("[CONTROLS]\n")
+    if not tanks or not sep:
+        return text, block
+    body = rest.partition("\n[")[0]
+    moved = tank_controls(body, tanks)
+    if not moved:
+        return text, block
+    changed = False
+    for c in moved:  # EPANET applies a control at 00:00: the rule cannot, the status does
+        lvl = level_to_inp(wn.get_node(c.tank).init_level, info.flow_units)
+        opens = c.opens()
+        link = wn.get_link(c.link)
+        if c.holds(lvl) and opens is not None and (link.initial_status == LinkStatus.Open) != opens:
+            link.initial_status = LinkStatus.Open if opens else LinkStatus.Closed
+            if opens and link.link_type == "Pump" and not link.initial_setting:
+                link.initial_setting = 1.0
+            changed = True
+    if changed:
+        text = _written(wn, info)
+        head, sep, rest = text.partition("[CONTROLS]\n")
+        body = rest.partition("\n[")[0]
+    drop = {c.line for c in tank_controls(body, tanks)}
+    kept = "\n".join(ln for ln in body.splitlines() if ln not in drop)
+    text = head + sep + kept + rest[len(body):]
+    rules = ["; the INP's own level controls on the threshold tanks, as rules (one clock)"]
+    rules += [c.rule(k + 1) for k, c in enumerate(moved)]
+    return text, block + "\n" + "\n".join(rules)
 
 
 def _energy_report_on(text: str) -> str:

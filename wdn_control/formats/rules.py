@@ -1,6 +1,20 @@
-"""EPANET ``[RULES]`` text for threshold control, in the INP's own units.
+"""EPANET text for threshold control, in the INP's own units: simple controls and rules.
 
-Per pump and period two rules carry the paper's hysteresis::
+**Simple controls** (:func:`controls_block`) are what the evaluator runs. Per pump and
+period two controls carry the paper's hysteresis::
+
+    LINK 335 OPEN IF NODE 40 BELOW 12.8
+    LINK 335 CLOSED IF NODE 40 ABOVE 14.5
+
+EPANET times a control on a tank level exactly (it cuts the hydraulic step at the second
+the level reaches the threshold) and applies one on a junction's pressure at every
+hydraulic solution. A control has no clock window, so with more than one period the
+evaluator enables the period's controls at its start (``EN_setcontrolenabled``) and cuts
+the hydraulic step there; each :class:`ControlSlot` says which period a control belongs
+to. Where every pump has one whole-day period the controls alone are the standalone INP.
+
+**Rules** (:func:`rules_block`) are the standalone form of periods, for EPANET alone (it
+can enable a control only through the toolkit). Per pump and period two rules::
 
     RULE 335_578394_DAY_ON
     IF SYSTEM CLOCKTIME >= 6:00 AM
@@ -14,8 +28,9 @@ With a tank as sensor the premise is ``TANK T1 LEVEL < 2.1`` (feet in US-unit fi
 A window across midnight is written ``IF CLOCKTIME >= 11 PM OR CLOCKTIME < 6 AM AND ...``:
 EPANET folds premises left to right, so the OR rescues only the first premise and the
 AND premises that follow apply to the window as a whole (proved by a test). Either way
-the pressure premise has the same index in every rule, which lets the evaluator change
-thresholds in memory with ``EN_setpremisevalue``.
+the pressure premise has the same index in every rule. Rules are checked every rule
+time step; written with a 2-s step (:data:`STANDALONE_RULE_STEP_S`) they switch within two
+seconds of the controls' exact time.
 """
 
 from __future__ import annotations
@@ -31,6 +46,13 @@ from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
 
 MAX_ID = 31  # EPANET's MAXID
+# The rule time step of a standalone INP whose thresholds change with the clock (rules),
+# s: a rule switches within this of the exact crossing. Not 1 s: EPANET 2.3 updates tank
+# levels at every rule step and snaps a tank that is filling to empty when it is within
+# one second's inflow of empty (tanklevels: V - q <= Vmin), so under 1-s steps a tank at
+# its minimum never fills (ky4's T-2: 22.5 pump hours instead of today's 12.3).
+STANDALONE_RULE_STEP_S = 2
+RULE_TOL = 1e-3  # EPANET's tolerance on a rule premise's value, in the INP's units
 
 
 @dataclass(frozen=True)
@@ -40,6 +62,16 @@ class RuleSlot:
     coordinate: int
     rule_id: str
     premise: int
+
+
+@dataclass(frozen=True)
+class ControlSlot:
+    """One simple control of threshold control: which coordinate sets its level, where it
+    is (1-based index in ``[CONTROLS]``) and the period it acts in (``None``: all day)."""
+
+    coordinate: int
+    control: int
+    period: Period | None
 
 
 def clock_text(s: int) -> str:
@@ -117,7 +149,8 @@ def _window(period: Period) -> list[str]:
     return [f"SYSTEM CLOCKTIME >= {a}", f"AND SYSTEM CLOCKTIME < {b}"]
 
 
-def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tuple[str, tuple[RuleSlot, ...]]:
+def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
+                exact: bool = False) -> tuple[str, tuple[RuleSlot, ...]]:
     """The rules for a candidate, and where each coordinate sits.
 
     Parameters
@@ -125,6 +158,9 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
     space : the site's search space.
     ts : thresholds, metres.
     flow_units : the INP's flow units (``GPM``, ``LPS``...), which fix the pressure unit.
+    exact : write each premise value less (``<``) or plus (``>``) EPANET's tolerance
+        :data:`RULE_TOL`, which EPANET adds to them: the standalone form, which switches
+        at the thresholds themselves, as the evaluator's controls do.
 
     Returns
     -------
@@ -134,6 +170,9 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
     us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
     lines: list[str] = ["; wdn-control threshold rules: pressure values in "
                         + ("psi, tank levels in ft" if us else "m, tank levels in m")]
+    if exact:
+        lines.append(f"; each value is its threshold less (ON) or plus (OFF) {RULE_TOL:g}, EPANET's "
+                     "premise tolerance, so that a rule switches at the threshold itself")
     slots: list[RuleSlot] = []
     tau = space.tau
     for j, q in enumerate(space.pairs):
@@ -146,8 +185,10 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
             prem = list(window)
             joiner = "AND" if prem else "IF"
             what = f"TANK {q.sensor} LEVEL" if q.sensor_is_tank else f"JUNCTION {q.sensor} PRESSURE"
-            prem.append(f"{joiner} {what} {op} "
-                        f"{threshold_to_inp(value, flow_units, q.sensor_is_tank):.6g}")
+            v = threshold_to_inp(value, flow_units, q.sensor_is_tank)
+            if exact:  # EPANET holds "< v" up to v + 0.001: the premise at v - 0.001 holds below v
+                v = v - RULE_TOL if op == "<" else v + RULE_TOL
+            prem.append(f"{joiner} {what} {op} {v:.6g}")
             slots.append(RuleSlot(coord, rid, len(prem)))
             prem.append(f"AND PUMP {q.pump} STATUS = {status}")
             if not prem[0].startswith("IF"):
@@ -163,3 +204,94 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str) -> tup
         dup = sorted({i for i in ids if ids.count(i) > 1})
         raise ValueError(f"rule ids collide: {', '.join(dup)}")
     return "\n".join(lines), tuple(sorted(slots, key=lambda s: s.coordinate))
+
+
+def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
+                   first: int = 1) -> tuple[str, tuple[ControlSlot, ...]]:
+    """The simple controls of a candidate, and where each sits.
+
+    Per pump and period: ``LINK pump OPEN IF NODE sensor BELOW on`` and ``LINK pump
+    CLOSED IF NODE sensor ABOVE off``; a bypass gets the opposite action on the same
+    condition (closed while its pump runs). The block goes at the head of ``[CONTROLS]``.
+
+    Parameters
+    ----------
+    space : the site's search space.
+    ts : thresholds, metres.
+    flow_units : the INP's flow units, which fix the pressure and length units.
+    first : the index EPANET gives the first control of the block (1 at the head).
+
+    Returns
+    -------
+    text, slots
+        ``text`` has no ``[CONTROLS]`` header; one slot per control line, in order.
+    """
+    us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
+    lines = ["; wdn-control threshold controls: pressure values in "
+             + ("psi, tank levels in ft" if us else "m, tank levels in m")]
+    slots: list[ControlSlot] = []
+    tau = space.tau
+    for j, q in enumerate(space.pairs):
+        t = ts.get(q.pump, q.period.name)
+        gate = None if q.period.whole_day else q.period
+        if gate is not None:
+            lines.append(f"; pump {q.pump}, period {q.period.name} "
+                         f"({clock_text(q.period.start_s)} to {clock_text(q.period.end_s)}): "
+                         "enabled by the evaluator in that window only")
+        for coord, value, word, pump_action, bypass_action in (
+                (j, t.on_below_m, "BELOW", "OPEN", "CLOSED"),
+                (j + tau, t.off_above_m, "ABOVE", "CLOSED", "OPEN")):
+            v = f"{threshold_to_inp(value, flow_units, q.sensor_is_tank):.6g}"
+            for link, action in ((q.pump, pump_action), *((b, bypass_action) for b in q.bypass)):
+                lines.append(f"LINK {link} {action} IF NODE {q.sensor} {word} {v}")
+                slots.append(ControlSlot(coord, first + len(slots), gate))
+    return "\n".join(lines), tuple(slots)
+
+
+_TANK_CONTROL = re.compile(
+    r"^\s*(?P<kind>\w+)\s+(?P<link>\S+)\s+(?P<action>\S+)\s+IF\s+(?:NODE|TANK)\s+(?P<tank>\S+)\s+"
+    r"(?P<rel>ABOVE|BELOW)\s+(?P<level>[-+0-9.eE]+)\s*(?:;.*)?$", re.I)
+
+
+@dataclass(frozen=True)
+class TankControl:
+    """A simple control of the INP on a tank's level (``LINK l OPEN IF TANK t BELOW v``)."""
+
+    line: str
+    kind: str  # the link's keyword as written: Pump, Pipe, Valve, Link
+    link: str
+    action: str  # OPEN, CLOSED or a setting
+    tank: str
+    below: bool
+    level: float  # INP length units
+
+    def holds(self, level: float) -> bool:
+        """Whether EPANET's control acts at this level (INP units)."""
+        return level <= self.level if self.below else level >= self.level
+
+    def opens(self) -> bool | None:
+        """True for OPEN, False for CLOSED, None for a setting."""
+        a = self.action.upper()
+        return True if a == "OPEN" else False if a == "CLOSED" else None
+
+    def rule(self, k: int) -> str:
+        """The control as a rule that switches where it does, in the standalone form."""
+        v = self.level - RULE_TOL if self.below else self.level + RULE_TOL
+        obj = self.kind.upper() if self.kind.upper() in ("PUMP", "PIPE", "VALVE") else "LINK"
+        a = self.action.upper()
+        act = f"STATUS = {a}" if a in ("OPEN", "CLOSED") else f"SETTING = {self.action}"
+        return "\n".join([f"RULE WDN_TANK_CONTROL_{k}",
+                          f"IF TANK {self.tank} LEVEL {'<' if self.below else '>'} {v:.6g}",
+                          f"THEN {obj} {self.link} {act}", ""])
+
+
+def tank_controls(controls_text: str, tanks: set[str]) -> tuple[TankControl, ...]:
+    """The lines of a ``[CONTROLS]`` body that act on the level of one of ``tanks``."""
+    out = []
+    for line in controls_text.splitlines():
+        m = _TANK_CONTROL.match(line)
+        if m and m.group("tank") in tanks:
+            out.append(TankControl(line, m.group("kind"), m.group("link"), m.group("action"),
+                                   m.group("tank"), m.group("rel").upper() == "BELOW",
+                                   float(m.group("level"))))
+    return tuple(out)

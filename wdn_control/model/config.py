@@ -211,6 +211,16 @@ class OptimizerSettings:
 
 
 @dataclass(frozen=True)
+class SimulationSettings:
+    """How the evaluator runs EPANET."""
+
+    # the longest hydraulic step (s) while a threshold reads a junction's pressure: EPANET
+    # recomputes a pressure only at a solution (a tank's level it times exactly); 0: the
+    # INP's own step (docs/design.md, "Switching")
+    pressure_step_s: int = 300
+
+
+@dataclass(frozen=True)
 class ExportSettings:
     """How exports speak to the plant."""
 
@@ -304,6 +314,7 @@ class SiteConfig:
     nightly: NightlySettings | None = None
     execution: ExecutionSettings = field(default_factory=ExecutionSettings)
     storage: StorageSettings = field(default_factory=StorageSettings)
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
 
 
 # --- parsing helpers ----------------------------------------------------------------
@@ -736,7 +747,7 @@ def _check_sections(path: Path, data: dict[str, Any]) -> None:
 
 
 SECTIONS = {"site", "tariff", "feasibility", "pumps", "optimizer", "export", "demand", "nightly",
-            "execution", "storage"}
+            "execution", "storage", "simulation"}
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -803,6 +814,9 @@ def load_config(path: str | Path) -> SiteConfig:
     nightly = _nightly(root.sub("nightly"), path.parent)
     execution = _execution(root.sub("execution"))
     storage = _storage(root.sub("storage"))
+    sim = root.sub("simulation")
+    sim.check_keys({"pressure_step_s"})
+    simulation = SimulationSettings(sim.integer("pressure_step_s", 300, lo=0))
     digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest, demand, nightly, execution, storage)
+                      opt, export, digest, demand, nightly, execution, storage, simulation)

@@ -2,12 +2,12 @@
 
 Where every controlled pump is switched today by one ON-below/OFF-above pair on its
 sensor, that pair is a point of the site's space (:func:`wdn_control.model.today.today_point`)
-and the optimizer starts from it. It should evaluate as today's control does, but not to
-the millimetre: EPANET times a level control exactly, while it checks rules every rule
-step (1 s here) with a 0.001 premise tolerance, so each switch moves by a few seconds and,
-on a large network, a junction's lowest pressure by millimetres (Net6: 3.5 mm at one
-junction, 7 junctions below today's minimum). A junction below the service pressure
-today is held to today's minimum with ``pressure_allowance_m`` of slack, 0 by default;
+and the optimizer starts from it. It evaluates as today's control does: the evaluator
+runs thresholds as EPANET simple controls, as today's level controls are (with periods,
+enabled at their edges; docs/design.md, section 6). Where a junction's lowest pressure
+still moves (a grid that cannot hold today's value, a period edge inside a step), a
+junction below the service pressure today is held to today's minimum with
+``pressure_allowance_m`` of slack, 0 by default;
 ``init`` sets the allowance to that shortfall rounded up to the centimetre, at most
 :data:`MAX_ALLOWANCE_M`. A larger shortfall, or any other failed check, is not a timing
 difference: it is reported (:func:`finding`), never absorbed.

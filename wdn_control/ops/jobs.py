@@ -248,7 +248,7 @@ def _week_checked(site: Site, ev: Evaluator, records: Sequence[Record], base: Ev
         if k and base.feasible and r.trial.cost >= base.cost:
             break  # no cheaper candidate left to try
         check = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, np.array(r.trial.x),
-                               plan.baseline_x, base.label, inp_text=ev.inp_text,
+                               plan.baseline_x, base.label, inp_text=ev.engine_text,
                                storage=ev.storage(ev.scenarios[0]), baseline_run=week)
         week = check.baseline
         md = {**check.to_json(), "candidate_rank": k + 1}

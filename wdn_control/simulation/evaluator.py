@@ -2,10 +2,16 @@
 
 Two EPANET projects are opened once per process and re-run for every evaluation: the
 site under its current control (the baseline, which also calibrates the pressure
-floors) and the site under threshold rules, whose premise values are changed in memory.
-Scenarios change the demand patterns in memory too; nothing is re-opened per scenario.
-The controlled pumps' status at 00:00 is set from the thresholds before every run
-(:meth:`ThresholdSpace.start_status`), in memory and in exported INPs alike.
+floors) and the site under threshold control, simple controls whose levels are changed
+in memory (formats/rules.py). Scenarios change the demand patterns in memory too;
+nothing is re-opened per scenario. The controlled pumps' status at 00:00 is set from the
+thresholds before every run (:meth:`ThresholdSpace.start_status`), in memory and in
+exported INPs alike.
+
+A candidate whose day needs more than :data:`STEP_LIMIT` times the hydraulic steps of
+today's control on that day (a pump chattering on a noisy sensor, a tank filled in
+seconds) is stopped there and is infeasible with that reason: one candidate cannot eat
+the night.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from wdn_control.formats.inpfile import InpText, write_inp
+from wdn_control.formats.inpfile import CONTROLS, InpText, standalone_form, write_inp
 from wdn_control.formats.rules import threshold_to_inp
 from wdn_control.model.config import SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
@@ -25,7 +31,7 @@ from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.margins import day_margin
 from wdn_control.simulation.results import DayRun, EvaluationResult, ScenarioResult
-from wdn_control.simulation.simulator import Simulator
+from wdn_control.simulation.simulator import STEP_LIMIT, Simulator
 from wdn_control.simulation.storage import NO_STORAGE, StoragePrices, storage_prices
 
 
@@ -57,6 +63,7 @@ class Evaluator:
         # per scenario, today's state at 00:00: sensor values (m) and pump statuses
         self._start: dict[str, tuple[dict[str, float], dict[str, bool]]] = {}
         self._baseline: EvaluationResult | None = None
+        self._base_steps: dict[str, int] = {}  # per scenario, today's hydraulic steps
 
     # -- engines (opened on first use, once) -----------------------------------------------
     def _rules_sim(self) -> Simulator:
@@ -108,6 +115,7 @@ class Evaluator:
             run = sim.run(trace=True)  # the flows and volumes price the stored water
             lim = feasibility.calibrate(run, self.info.demand_junctions, self.cfg.feasibility)
             self._limits[sc.name] = lim
+            self._base_steps[sc.name] = max(run.n_steps, sim.last_steps)
             self._start[sc.name] = self._today_start(run)
             self._storage[sc.name] = (storage_prices(run, self.cfg.storage, float(min(sim.prices)))
                                       if len(sim.prices) else NO_STORAGE)
@@ -146,26 +154,44 @@ class Evaluator:
         t0 = time.perf_counter()
         sim = self._rules_sim()
         fu = self.info.flow_units
-        sim.set_premises([threshold_to_inp(v, fu, tank)
-                          for v, tank in zip(x, self.space.coord_is_tank)])
+        sim.set_thresholds([threshold_to_inp(v, fu, tank)
+                            for v, tank in zip(x, self.space.coord_is_tank)])
         per = []
         for sc in self.scenarios:
             sim.set_patterns(sc.patterns)
             sim.set_initial_status(self.start_status(x, sc))
-            run = sim.run(trace=trace)
+            m = self.step_limit(sc)
+            run = sim.run(trace=trace, max_steps=m,
+                          slow_reason=f", today's control takes {m // STEP_LIMIT} on this day")
             per.append(_scenario_result(sc, run, self._limits[sc.name], self._storage[sc.name]))
         return EvaluationResult(label, tuple(float(v) for v in x), tuple(per), self.objective,
                                 time.perf_counter() - t0)
 
+    def step_limit(self, scenario: DemandScenario) -> int:
+        """The most hydraulic steps a candidate's day may take on ``scenario``."""
+        if scenario.name not in self._base_steps:
+            self.baseline()
+        return STEP_LIMIT * max(1, self._base_steps[scenario.name])
+
     def inp_text(self, x: np.ndarray | ThresholdSet | None,
-                 scenario: DemandScenario | None = None) -> InpText:
-        """The standalone INP of exactly what :meth:`evaluate` runs (``None``: baseline)."""
+                 scenario: DemandScenario | None = None, form: str | None = None) -> InpText:
+        """The INP of exactly what :meth:`evaluate` runs (``None``: the current control).
+
+        ``form`` None gives the standalone INP that EPANET runs alone (what is exported:
+        :func:`~wdn_control.formats.inpfile.standalone_form`); ``controls`` the
+        evaluator's own, whose periods a :class:`Simulator` enables."""
         sc = scenario or self.scenarios[0]
         if x is None:
             return write_inp(self.cfg, self.info, patterns=sc.patterns)
         v = self.space.to_vector(x) if isinstance(x, ThresholdSet) else np.asarray(x, dtype=float)
         return write_inp(self.cfg, self.info, space=self.space, thresholds=self.space.to_set(v),
-                         patterns=sc.patterns, initial_status=self.start_status(v, sc))
+                         patterns=sc.patterns, initial_status=self.start_status(v, sc),
+                         form=form or standalone_form(self.space))
+
+    def engine_text(self, x: np.ndarray | ThresholdSet | None,
+                    scenario: DemandScenario | None = None) -> InpText:
+        """:meth:`inp_text` in the evaluator's own form (the multi-day check runs it)."""
+        return self.inp_text(x, scenario, CONTROLS)
 
 
 def _scenario_result(sc: DemandScenario, run: DayRun, lim: feasibility.Limits,

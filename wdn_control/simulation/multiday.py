@@ -11,7 +11,8 @@ text; the tariff pattern and the patterns no scenario maps repeat as EPANET repe
 Controls written ``AT TIME t`` (elapsed time: they fire once) would act on the first day
 only, so they are converted to ``AT CLOCKTIME`` (start clock + t, modulo 24 h), which
 fires every day; identical converted lines are kept once (Net3's week-long pump 10
-schedule becomes its daily schedule). The learned rules use ``SYSTEM CLOCKTIME`` already.
+schedule becomes its daily schedule). The learned thresholds follow the clock already
+(their periods are enabled by clock time, every day).
 
 The drift of a tank is the least-squares slope (m/day) of its level at the start and at
 the end of every day (``days + 1`` points); the mean daily cost is the energy cost over
@@ -35,7 +36,7 @@ from wdn_control.model.demand import DemandScenario
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.tariff import DAY_S
-from wdn_control.simulation.simulator import Simulator
+from wdn_control.simulation.simulator import STEP_LIMIT, Simulator
 from wdn_control.simulation.storage import NO_STORAGE, StoragePrices
 
 DAYS = 7
@@ -143,6 +144,7 @@ class MultiDayRun:
     drift_m_per_day: Mapping[str, float] = field(default_factory=dict)
     converted_controls: int = 0
     storage_value: float = 0.0  # the run's end-minus-start stored water, valued (currency)
+    n_steps: int = 0  # hydraulic steps of the run
 
 
 def drift(levels: Sequence[float]) -> float:
@@ -206,7 +208,7 @@ def week_text(text: str, info: NetworkInfo, scenarios: Sequence[DemandScenario],
 
 def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario], label: str,
              demand_charge: float = 0.0, days: int = DAYS,
-             storage: StoragePrices = NO_STORAGE) -> MultiDayRun:
+             storage: StoragePrices = NO_STORAGE, max_steps: int | None = None) -> MultiDayRun:
     """Run one control (its one-day INP text) for ``days`` consecutive days.
 
     Parameters
@@ -218,13 +220,16 @@ def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario
     demand_charge : currency per kW of each day's peak pump power.
     days : how many days.
     storage : the price of each tank's stored water (currency/m³).
+    max_steps : stop a run that takes more hydraulic steps (failed, too slow).
     """
     text, converted = week_text(inp.text, info, scenarios, days)
     with Simulator(InpText(text, inp.slots), info) as sim:
-        run = sim.run(trace=True)
+        run = sim.run(trace=True, max_steps=max_steps,
+                      slow_reason=f", the control it is checked against takes {(max_steps or 0) // STEP_LIMIT}")
     if not run.completed or run.trace is None:
         why = run.error.text if run.error else "no trace"
-        return MultiDayRun(label, False, why, float("nan"), (), converted_controls=converted)
+        return MultiDayRun(label, False, why, float("nan"), (), converted_controls=converted,
+                           n_steps=sim.last_steps)
     tr = run.trace
     t = tr.times_s.astype(float)
     kw = tr.pump_kw.sum(axis=1)
@@ -244,7 +249,8 @@ def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario
     sv = storage.value(run)
     return MultiDayRun(label, True, "", float(np.mean(costs)) + sv / days, tuple(costs),
                        tuple(hours.tolist()), tanks, day_levels,
-                       {tid: round(drift(v), 6) for tid, v in day_levels.items()}, converted, sv)
+                       {tid: round(drift(v), 6) for tid, v in day_levels.items()}, converted, sv,
+                       run.n_steps)
 
 
 @dataclass(frozen=True)
@@ -315,7 +321,9 @@ def multiday_check(cfg: SiteConfig, info: NetworkInfo, space: ThresholdSpace, sc
 
     dc = cfg.tariff.demand_charge
     base = baseline_run or run_days(inp(baseline_x), info, scenarios, baseline_label, dc, days, storage)
-    return MultiDayCheck(days, base, run_days(inp(best_x), info, scenarios, "optimised", dc, days, storage))
+    limit = STEP_LIMIT * base.n_steps if base.n_steps else None
+    return MultiDayCheck(days, base, run_days(inp(best_x), info, scenarios, "optimised", dc, days,
+                                              storage, limit))
 
 
 __all__ += ["multiday_check", "drift_refusal", "MAX_DRIFT_M_PER_DAY"]

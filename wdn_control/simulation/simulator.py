@@ -1,5 +1,14 @@
 """Run 24-h hydraulics on an EPANET project opened once, and integrate the energy bill.
 
+Threshold control runs as EPANET simple controls (formats/rules.py): their levels are set
+in memory for every candidate, and where a control belongs to a period, the run gives it
+its threshold while the clock is in that period and a level it can never reach outside
+it, cutting the hydraulic step at every period edge (``EN_setcontrol``, and
+``EN_HYDSTEP`` for that one step). EPANET 2.3.5's ``EN_setcontrolenabled`` does not
+reach controls on junctions (its pressure switch ignores the flag: measured), so levels
+are used. The switching is EPANET's own: exact to the second on a tank level, at every
+hydraulic solution on a pressure.
+
 Cost is integrated over EPANET's actual hydraulic steps (docs/design.md §5): after each
 solution at time ``t`` the pump power that EPANET reports (``EN_ENERGY``, kW) is held
 for the step ``dt`` that ``EN_nextH`` returns and priced with the price pattern in
@@ -10,6 +19,7 @@ charge is the charge per kW times the peak of the summed pump power, as EPANET d
 
 from __future__ import annotations
 
+import bisect
 import ctypes
 import os
 import re
@@ -25,6 +35,7 @@ from wntr.epanet.util import FlowUnits, HydParam, to_si
 from wdn_control import epanet
 from wdn_control.formats.inpfile import TARIFF_PATTERN, InpText
 from wdn_control.model.network import NetworkInfo
+from wdn_control.model.tariff import DAY_S
 from wdn_control.simulation.results import (
     DayRun,
     PumpStats,
@@ -32,6 +43,11 @@ from wdn_control.simulation.results import (
     TankStats,
     Trace,
 )
+
+# A candidate's day may take this many times the hydraulic steps of the control it is
+# compared with (today's) on the same day before it is stopped as too slow; measured in
+# docs/benchmarks.md ("Evaluator speed").
+STEP_LIMIT = 20
 
 TEMP_ROOT: str | None = None
 """Where simulators put their INP copies; None: the system's temp folder. A process pool
@@ -89,6 +105,7 @@ class Simulator:
     def __init__(self, inp: InpText, info: NetworkInfo, sensors: Sequence[str] = ()) -> None:
         self.info = info
         self.slots = inp.slots
+        self.last_steps = 0  # hydraulic steps of the last run, also of one stopped early
         self._dir = temp_dir()
         path = Path(self._dir) / "model.inp"
         path.write_text(inp.text)
@@ -116,9 +133,14 @@ class Simulator:
         self._sensor_tank = np.array([self.tank_ids.index(s) if s in self.tank_ids else -1
                                       for s in self.sensor_ids], dtype=int)
         self._link_index: dict[str, tuple[int, bool, float]] = {}  # id -> index, pump?, speed
-        self.rule_index = {p.rule_id(k): k for k in range(1, p.count(epanet.RULECOUNT) + 1)}
-        self._slot_rules = np.array([self.rule_index[s.rule_id] for s in self.slots], dtype=int)
+        # per slot: the control's (type, link, setting, node), which EN_setcontrol repeats
+        read = [p.control(s.control) for s in self.slots]
+        self._controls = [c[:4] for c in read]
         self.duration = p.time_param(epanet.DURATION)
+        self.hstep = p.time_param(epanet.HYDSTEP)
+        self.start_clock = p.time_param(epanet.STARTTIME)
+        self._gates = _Gates(self.slots, self._controls)
+        self._gates.levels = [c[4] for c in read]  # the file's own, until set_thresholds
         self.pstep = p.time_param(epanet.PATTERNSTEP)
         self.pstart = p.time_param(epanet.PATTERNSTART)
         self.prices = p.pattern_values(p.pattern_index(TARIFF_PATTERN))
@@ -126,11 +148,12 @@ class Simulator:
         self.patterns = {p.pattern_id(k): k for k in range(1, p.count(epanet.PATCOUNT) + 1)}
         self._original = {pid: p.pattern_values(k) for pid, k in self.patterns.items()}
         self._current_patterns: frozenset[str] = frozenset()
-        # tank levels are head - elevation (in US-unit files a tank's EN_PRESSURE is psi,
-        # its level feet: the psi -> m factor would be off by 0.03 %), so heads are read
-        self._need_head = True
-        self._rows(256)
         p.open_hydraulics()
+        # tank levels are head - elevation, which EPANET's pressure is times one constant
+        # (in US-unit files psi per foot: WNTR's psi -> m factor is off by 0.03 %); the
+        # constant is read from a solution, so levels come from the pressures already read
+        self._lvl_per_p = self._level_per_pressure()
+        self._rows(256)
 
     def close(self) -> None:
         self.p.close()
@@ -143,17 +166,23 @@ class Simulator:
         self.close()
 
     # -- inputs -----------------------------------------------------------------------
-    def set_premises(self, values_inp_units: Sequence[float]) -> None:
-        """Threshold values in the INP's pressure unit, one per rule slot."""
-        for k, slot, v in zip(self._slot_rules, self.slots, values_inp_units):
-            self.p.set_premise_value(int(k), slot.premise, float(v))
+    def set_thresholds(self, values_inp_units: Sequence[float]) -> None:
+        """Threshold values in the INP's units (pressure, or a tank's level), one per
+        coordinate of the decision vector; every control of a coordinate gets its value
+        (a control of a period when the run enters that period)."""
+        levels = [float(values_inp_units[s.coordinate]) for s in self.slots]
+        for slot, ctl, v in zip(self.slots, self._controls, levels):
+            if slot.period is None:
+                self.p.set_control(slot.control, *ctl, v)
+        self._gates.levels = levels
 
     def set_initial_status(self, status: Mapping[str, bool]) -> None:
         """Links' status at 00:00 (True: open), in memory; EPANET resets to it every run.
 
         A pump closed in the INP has speed setting 0, and ``EN_INITSTATUS`` alone would
         open it at speed 0 (it runs, drawing no power): an opened pump gets its INP speed,
-        or 1 (as :func:`~wdn_control.formats.inpfile.write_inp` writes it).
+        or 1 (as :func:`~wdn_control.formats.inpfile.write_inp` writes it), and a closed
+        one setting 0 (a run never depends on the one before).
         """
         for lid, on in status.items():
             if lid not in self._link_index:
@@ -163,8 +192,9 @@ class Simulator:
                 self._link_index[lid] = (k, pump, speed if speed > 0 else 1.0)
             k, pump, speed = self._link_index[lid]
             self.p.set_link_value(k, epanet.INITSTATUS, 1.0 if on else 0.0)
-            if pump and on:
-                self.p.set_link_value(k, epanet.INITSETTING, speed)
+            if pump:  # a closed pump's setting is 0, as EPANET reads one from an INP: a
+                # control that opens it compares settings, and would see 1 as open already
+                self.p.set_link_value(k, epanet.INITSETTING, speed if on else 0.0)
 
     def set_patterns(self, patterns: Mapping[str, Sequence[float]] | None) -> None:
         """Demand multipliers for a scenario; patterns not named return to the INP's."""
@@ -176,21 +206,47 @@ class Simulator:
         self._current_patterns = frozenset(patterns)
 
     # -- the run ----------------------------------------------------------------------
+    def _level_per_pressure(self) -> float | None:
+        """Head above elevation per unit of EPANET's pressure (INP units), read from the
+        first solution; None where no node has a pressure to read it from (heads are
+        then read at every step)."""
+        p = self.p
+        try:
+            p.init_hydraulics()
+            p.run_hydraulics()
+        except epanet.EpanetError:
+            return None
+        P = np.empty(self.n_nodes)
+        H = np.empty(self.n_nodes)
+        epanet._LIB.EN_getnodevalues(p._h, epanet.PRESSURE, P.ctypes.data)
+        epanet._LIB.EN_getnodevalues(p._h, epanet.HEAD, H.ctypes.data)
+        el = np.array([p.node_value(i + 1, epanet.ELEVATION) for i in range(self.n_nodes)])
+        ok = np.abs(P) > 1e-3
+        return float(np.median((H[ok] - el[ok]) / P[ok])) if ok.any() else None
+
     def _rows(self, n: int) -> None:
         """(Re)allocate the per-step buffers EPANET writes into, ``n`` steps long."""
         self._P = np.empty((n, self.n_nodes))  # EN_PRESSURE of every node
         self._E = np.empty((n, self.n_links))  # EN_ENERGY of every link (kW; 0 when off)
         self._Q = np.empty((n, self.n_links))  # EN_FLOW of every link (INP flow unit)
         self._V = np.empty((n, self.n_nodes))  # EN_TANKVOLUME (INP volume unit; 0 off tanks)
-        self._H = np.empty((n, self.n_nodes)) if self._need_head else None
+        self._H = np.empty((n, self.n_nodes)) if self._lvl_per_p is None else None
         self._cap = n
 
-    def run(self, trace: bool = False) -> DayRun:
+    def run(self, trace: bool = False, max_steps: int | None = None,
+            slow_reason: str = "") -> DayRun:
         """Run the day. EPANET errors become a failed :class:`DayRun`, never an exception.
 
         The loop only calls EPANET: each step's pressures and pump powers are written by
         ``EN_getnodevalues`` / ``EN_getlinkvalues`` straight into a row of a preallocated
         array; every statistic is computed afterwards, vectorised.
+
+        Parameters
+        ----------
+        trace : keep every step's values.
+        max_steps : stop a run that needs more hydraulic steps (a control that chatters):
+            a failed day, ``simulation too slow: N steps`` followed by ``slow_reason``
+            (its failure time says how far it got).
         """
         t0 = time.perf_counter()
         p = self.p
@@ -205,6 +261,12 @@ class Simulator:
                                        lib.EN_runH, lib.EN_nextH)
         PRESSURE, ENERGY, HEAD = epanet.PRESSURE, epanet.ENERGY, epanet.HEAD
         FLOW, VOLUME = epanet.FLOW, epanet.TANKVOLUME
+        gates = self._gates
+        gated = gates.active
+        edge = -1  # the next period edge (s from the start), where the enabled set changes
+        now = 0  # the time of the solution about to be computed
+        hstep = self.hstep
+        limit = max_steps if max_steps else -1
         try:
             p.init_hydraulics()
             k = 0
@@ -213,25 +275,37 @@ class Simulator:
             sp, se = self._P.strides[0], self._E.strides[0]
             if self._H is not None:
                 rh = self._H.ctypes.data
+            cap = self._cap
             while True:
+                if gated and now >= edge:  # the step about to be solved starts a period
+                    edge = gates.apply(p, now + self.start_clock, start=not k) - self.start_clock
                 code = run_h(h, by_t)
                 t = t_c.value
                 if code:
                     p._check(code)
                     warnings.append(SimMessage(t, code, epanet.WARNINGS.get(code, epanet.error_text(code))))
-                if k == self._cap:
+                if k == cap:
                     self._grow()
+                    cap = self._cap
                     rp, re_ = self._P.ctypes.data, self._E.ctypes.data
                     rq, rv = self._Q.ctypes.data, self._V.ctypes.data
                     if self._H is not None:
                         rh = self._H.ctypes.data
                 get_n(h, PRESSURE, rp + k * sp)
                 get_l(h, ENERGY, re_ + k * se)
-                get_l(h, FLOW, rq + k * se)
-                get_n(h, VOLUME, rv + k * sp)
+                if trace:  # flows and volumes price stored water: today's traced runs
+                    get_l(h, FLOW, rq + k * se)
+                    get_n(h, VOLUME, rv + k * sp)
+                elif not k:  # untraced, the volumes at the start and the end do
+                    get_n(h, VOLUME, rv + k * sp)
                 if rh:
                     get_n(h, HEAD, rh + k * sp)
+                cut = gated and 0 < edge - t < hstep
+                if cut:  # end this step at the period edge
+                    p.set_time_param(epanet.HYDSTEP, edge - t)
                 code = next_h(h, by_dt)
+                if cut:
+                    p.set_time_param(epanet.HYDSTEP, hstep)
                 if code:
                     p._check(code)
                     warnings.append(SimMessage(t, code, epanet.WARNINGS.get(code, epanet.error_text(code))))
@@ -240,10 +314,19 @@ class Simulator:
                 k += 1
                 if dt_c.value <= 0:
                     break
+                now = t + dt_c.value
+                if k == limit:
+                    self.last_steps = k
+                    err = SimMessage(int(t), 0, f"simulation too slow: {k} steps{slow_reason}")
+                    return self._failed(err, tuple(warnings), time.perf_counter() - t0)
         except epanet.EpanetError as exc:
+            self.last_steps = k
             err = SimMessage(int(t), exc.code, str(exc))
             self._reset_hydraulics()
             return self._failed(err, tuple(warnings), time.perf_counter() - t0)
+        self.last_steps = k
+        if not trace and k > 1:  # the state at the end is still EPANET's
+            get_n(h, VOLUME, rv + (k - 1) * sp)
         if t < self.duration:
             # EPANET halts a run it cannot balance ("UNBALANCED STOP"): a failed day.
             why = warnings[-1].text if warnings else "stopped early"
@@ -267,14 +350,18 @@ class Simulator:
         kw = self._E[:n][:, self.pump_idx]
         on = kw > 0.0  # an open pump draws power; a closed one (or one at shut-off head) none
         pj = P[:, self.junc_idx] * self._pf
-        levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
-        volumes = self._V[:n][:, self.tank_idx] * self._vf
-        # a pump's flow is positive while it runs; a closed one reports ~0
-        flow = np.maximum(self._Q[:n][:, self.pump_idx], 0.0) * self._qf
-        sens = P[:, self.sensor_idx] * self._pf
+        if self._H is None:
+            levels = P[:, self.tank_idx] * (self._lvl_per_p * self._hf)
+        else:
+            levels = (self._H[:n][:, self.tank_idx] - self.tank_elev) * self._hf
+        volumes = self._V[:n][:, self.tank_idx] * self._vf  # untraced: rows 0 and -1 only
+        # a pump's flow is positive while it runs; a closed one reports ~0 (read when traced)
+        flow = np.maximum(self._Q[:n][:, self.pump_idx], 0.0) * self._qf if trace else None
+        rows = slice(None) if trace else slice(0, 1)  # untraced, the start is what is used
+        sens = P[rows, self.sensor_idx] * self._pf
         is_tank = self._sensor_tank >= 0
         if is_tank.any():
-            sens[:, is_tank] = levels[:, self._sensor_tank[is_tank]]
+            sens[:, is_tank] = levels[rows, self._sensor_tank[is_tank]]
         # the loop ends on the state at 24:00, which lasts no time: rows [:-1] carry energy
         hours = dts[:-1] / 3600.0
         price = self.prices[((times[:-1] + self.pstart) // self.pstep) % len(self.prices)]
@@ -288,7 +375,7 @@ class Simulator:
             peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
         starts = (on[1:] > on[:-1]).sum(axis=0)
         on_h = hours @ on[:-1]
-        pumped = (3600.0 * hours) @ flow[:-1]
+        pumped = (3600.0 * hours) @ flow[:-1] if trace else np.full(kw.shape[1], np.nan)
         n_j = pj.shape[1]
         if n_j:
             kmin = pj.argmin(axis=0)
@@ -334,6 +421,44 @@ class Simulator:
         nan = float("nan")
         return DayRun(False, err, warnings, nan, nan, (), (), nan, "", 0,
                       np.array([]), np.array([]), 0, wall, None)
+
+
+# A control level no head reaches (INP length or pressure units): the control of a
+# period out of force, ON never below it and OFF never above it.
+_NEVER = 1e9
+
+
+class _Gates:
+    """When the threshold controls of periods hold their thresholds: a control of a
+    period holds it while the clock is in the period, and an unreachable level outside."""
+
+    def __init__(self, slots: Sequence[object], controls: Sequence[tuple]) -> None:
+        gated = [(i, s, ctl) for i, (s, ctl) in enumerate(zip(slots, controls)) if s.period is not None]
+        self.active = bool(gated)
+        self._slot = [i for i, _, _ in gated]
+        self._args = [(s.control, *ctl) for _, s, ctl in gated]
+        self._never = [-_NEVER if ctl[0] == epanet.LOWLEVEL else _NEVER for _, _, ctl in gated]
+        self._edges = sorted({e % DAY_S for _, s, _ in gated for e in (s.period.start_s, s.period.end_s)})
+        # per segment between edges (from edge k), which gated controls are in force
+        self._masks = [tuple(s.period.contains(e) for _, s, _ in gated) for e in self._edges]
+        self._mask: tuple[bool, ...] | None = None
+        self.levels: list[float] = []  # per slot, the candidate's threshold
+
+    def apply(self, p: epanet.Project, clock_s: int, start: bool = False) -> int:
+        """Give the controls of the periods in force at ``clock_s`` (s after the first
+        midnight) their thresholds, the others a level never reached (every control at
+        the ``start`` of a run, else those whose period began or ended); return the
+        clock of the next edge (same origin)."""
+        c = clock_s % DAY_S
+        k = bisect.bisect_right(self._edges, c) - 1  # -1: before the first edge, the last segment
+        mask = self._masks[k]
+        old = None if start else self._mask
+        for j, on in enumerate(mask):
+            if old is None or old[j] != on:
+                p.set_control(*self._args[j], self.levels[self._slot[j]] if on else self._never[j])
+        self._mask = mask
+        nxt = self._edges[k + 1] if k + 1 < len(self._edges) else self._edges[0] + DAY_S
+        return clock_s - c + nxt
 
 
 def _demand_charge(text: str) -> float:
