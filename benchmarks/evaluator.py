@@ -32,15 +32,17 @@ import platform
 import statistics
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import wntr
 
 from wdn_control import epanet
-from wdn_control.formats.inpfile import RULES, InpText, write_inp
+from wdn_control.formats.inpfile import RULES, InpText, pressure_step, write_inp
 from wdn_control.formats.rules import rules_block, threshold_to_inp
-from wdn_control.model.site import load_site
+from wdn_control.model.config import SimulationSettings
+from wdn_control.model.site import Site, load_site
 from wdn_control.onboard.init import init_site
 from wdn_control.ops.jobs import make_evaluator
 from wdn_control.simulation.simulator import Simulator
@@ -113,8 +115,10 @@ def _old_semantics(site, ev, x0):
     return sim, run
 
 
-def bench(name: str, reps: int, tmp: Path, old: bool) -> dict:
+def bench(name: str, reps: int, tmp: Path, old: bool, pressure_step: int | None = None) -> dict:
     site = _site(name, tmp)
+    if pressure_step is not None:  # [simulation] pressure_step_s of every site
+        site = Site(replace(site.cfg, simulation=SimulationSettings(pressure_step)), site.info)
     ev = make_evaluator(site)
     base_steps = sum(s.run.n_steps for s in ev.baseline().per_scenario)
     sp = ev.space
@@ -173,7 +177,7 @@ def bench(name: str, reps: int, tmp: Path, old: bool) -> dict:
     def per_step(v):  # total time over total steps: every candidate weighs by its steps
         return sum(t for t, _ in v) / max(1, sum(n for _, n in v)) * 1e6
 
-    row = {"network": name, "junctions": len(site.info.junctions), "pumps": len(site.info.pumps),
+    row = {"network": name, "pressure_step_s": pressure_step_s(site), "junctions": len(site.info.junctions), "pumps": len(site.info.pumps),
            "thresholds": sp.dim, "scenarios": len(ev.scenarios), "reps": reps,
            "steps_per_eval": statistics.mean(n for _, n in a),
            # the most steps a candidate took, as a multiple of today's on the same days
@@ -192,20 +196,27 @@ def bench(name: str, reps: int, tmp: Path, old: bool) -> dict:
     return row
 
 
+def pressure_step_s(site) -> int:
+    """The hydraulic step the evaluator runs the site at (s)."""
+    return pressure_step(site.cfg, site.info) or site.info.hydraulic_step_s
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--networks", default="Net3,ky10,Net6,Anytown_multipointcurves")
     ap.add_argument("--no-old", action="store_true", help="skip (d), the 1-s rule step")
+    ap.add_argument("--pressure-step-s", type=int, default=None,
+                    help="[simulation] pressure_step_s for every site (default: the site's)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "evaluator.json")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="wdn-bench-") as tmp:
         for name in args.networks.split(","):
             reps = args.reps if name != "Net6" else max(4, args.reps // 4)
-            rows.append(bench(name, reps, Path(tmp), not args.no_old))
+            rows.append(bench(name, reps, Path(tmp), not args.no_old, args.pressure_step_s))
             r = rows[-1]
-            line = (f"{name:24s} steps/eval {r['steps_per_eval']:7.1f} (today {r['today_steps_per_day']:6.1f}/day)  "
+            line = (f"{name:24s} step {r['pressure_step_s']:5d} s  steps/eval {r['steps_per_eval']:7.1f} (today {r['today_steps_per_day']:6.1f}/day)  "
                     f"(a) {r['evaluator_ms']:8.2f} ms {r['evaluator_us_per_step']:7.1f} us/step  "
                     f"(b) {r['today_raw_us_per_step']:7.1f}  (b2) {r['today_solveh_us_per_step']:7.1f}  (c) {r['candidate_raw_us_per_step']:7.1f} us/step  "
                     f"max/today {r['max_steps_over_today']:.1f}  a/b {r['a_over_today_per_step']:.2f}  a/b2 {r['a_over_solveh_per_step']:.2f}  a/c {r['a_over_candidate_raw_per_step']:.2f}")

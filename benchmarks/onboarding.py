@@ -73,8 +73,13 @@ def candidates() -> list[tuple[str, Path, str]]:
     return out
 
 
-def run_one(name: str, path: Path, budget: int, sensors: str = "auto") -> dict:
-    """init, check, evaluate, optimize on one network."""
+METHODS = {"default": "auto", "local": "local", "paper": "paper"}  # --methods -> [optimizer] method
+
+
+def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
+            methods: tuple[str, ...] = (), seeds: tuple[int, ...] = (1,)) -> dict:
+    """init, check, evaluate, optimize on one network (with ``methods``: each method and
+    seed from the same site and today's control, in ``row["runs"]``)."""
     from wdn_control.model.config import ExecutionSettings
     from wdn_control.model.site import load_site
     from wdn_control.onboard.check import check_site
@@ -114,6 +119,25 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto") -> dict:
             warm = [read_thresholds_csv(res.today_csv, ThresholdSpace(site.cfg.pumps))]
         row["warm_today"] = warm is not None
         plan = replace(plan_of(site, budget=budget), warm=tuple(warm or ()))
+        if methods:
+            row["runs"] = []
+            for m in methods:
+                for s in seeds:
+                    t2 = time.perf_counter()
+                    p = replace(plan, optimizer=replace(plan.optimizer, method=METHODS[m], seed=s))
+                    run = optimize_folder(site, Path(tmp) / f"run-{m}-{s}", p).run
+                    row["today"] = run.baseline.cost
+                    row["runs"].append({
+                        "method": m, "seed": s, "optimizer": run.optimizer,
+                        "best": run.best.cost if run.best else None, "improved": run.improved,
+                        "evaluations": run.evaluations, "feasible_evaluations": run.feasible_evaluations,
+                        "sources": dict(run.proposal_sources),
+                        "optimize_s": round(time.perf_counter() - t2, 1)})
+                    print(f"  {m} seed {s}: {row['runs'][-1]['best']} ({run.optimizer}; "
+                          f"{run.feasible_evaluations}/{run.evaluations} feasible; "
+                          f"{row['runs'][-1]['optimize_s']} s)", flush=True)
+            row["wall_s"] = round(time.perf_counter() - t0, 1)
+            return row
         run = optimize_folder(site, Path(tmp) / "run", plan).run
         row["today"] = run.baseline.cost
         row["today_feasible"] = run.baseline.feasible
@@ -131,6 +155,39 @@ def _few(items: list[str], n: int = 4) -> str:
     if not items:
         return "-"
     return ", ".join(items[:n]) + (f", ... ({len(items)} in all)" if len(items) > n else "")
+
+
+def methods_table(rows: list[dict], methods: tuple[str, ...], seeds: tuple[int, ...]) -> str:
+    """Each method's best per seed side by side (storage-fair EUR/day; today's where no
+    candidate beat it, marked "="), and whether the default is at most local search's."""
+    head = " | ".join(f"{m} (seed {', '.join(map(str, seeds))})" for m in methods)
+    L = [f"| network | today EUR/day | {head} | default ≤ local |",
+         "| --- | ---: | " + " | ".join("---:" for _ in methods) + " | --- |"]
+    for r in rows:
+        if "runs" not in r:
+            why = "; ".join(r["check"].get("fatal") or []) or "-"
+            L.append(f"| {r['network']} | - | " + " | ".join("-" for _ in methods)
+                     + f" | not run: {why.replace('|', '/')} |")
+            continue
+        today = r["today"]
+
+        def final(run: dict) -> float:  # what the run leaves: its best, or today's control
+            b = run["best"]
+            return b if b is not None and b < today else today
+
+        cells, fin = [], {}
+        for m in methods:
+            vals = [final(x) for x in r["runs"] if x["method"] == m]
+            fin[m] = vals
+            cells.append(" / ".join(f"{v:.2f}" + ("=" if v == today else "") for v in vals))
+        verdict = "-"
+        if "default" in fin and "local" in fin:
+            pairs = list(zip(fin["default"], fin["local"]))
+            le = all(d <= loc + 1e-6 for d, loc in pairs)
+            lt = sum(d < loc - 1e-6 for d, loc in pairs)
+            verdict = ("yes" if le else "**no**") + (f", lower in {lt} of {len(pairs)}" if lt else "")
+        L.append(f"| {r['network']} | {today:.2f} | " + " | ".join(cells) + f" | {verdict} |")
+    return "\n".join(L) + "\n"
 
 
 def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
@@ -186,7 +243,12 @@ def main() -> None:
     ap.add_argument("--sensors", choices=("junction", "auto"), default="auto",
                     help="init's sensor choice (auto, init's default: the tank today's control "
                          "reads; junction: the junction beside it)")
+    ap.add_argument("--methods", default="",
+                    help="compare methods, e.g. default,local,paper (each seed of --seeds)")
+    ap.add_argument("--seeds", default="1", help="seeds of --methods, e.g. 1,2")
     a = ap.parse_args()
+    methods = tuple(m for m in a.methods.split(",") if m)
+    seeds = tuple(int(s) for s in a.seeds.split(","))
     warnings.filterwarnings("ignore")
     cands = candidates()
     left_out = [(n, why) for n, _, why in cands if why]
@@ -201,7 +263,7 @@ def main() -> None:
                 continue
             budget = min(a.budget, SLOW.get(name, a.budget))
             print(f"{name} (budget {budget}) ...", flush=True)
-            row = run_one(name, path, budget, a.sensors)
+            row = run_one(name, path, budget, a.sensors, methods, seeds)
             row["date"] = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
             row["machine"] = f"{platform.machine()} {_cpu()}, Python {platform.python_version()}"
             done[name] = row
@@ -212,9 +274,10 @@ def main() -> None:
     text = a.doc.read_text() if a.doc.exists() else ""
     head, mark, rest = text.partition("<!-- table -->")
     _, end, tail = rest.partition("<!-- end table -->")
+    body = (methods_table([done[n] for n in order], methods, seeds) if methods
+            else table([done[n] for n in order], left_out))
     a.doc.write_text((head + mark if mark else "<!-- table -->") + "\n"
-                   + table([done[n] for n in order], left_out) + "\n<!-- end table -->"
-                   + (tail if end else "\n"))
+                   + body + "\n<!-- end table -->" + (tail if end else "\n"))
 
 
 if __name__ == "__main__":

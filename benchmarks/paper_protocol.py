@@ -47,6 +47,7 @@ from wdn_control.model.today import today_point
 from wdn_control.ops.execution import SerialExecutor
 from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
 from wdn_control.optimize.journal import JsonlJournal
+from wdn_control.optimize.local import CompassSearch
 from wdn_control.optimize.loop import best_seen as running_best
 from wdn_control.optimize.loop import run_loop
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
@@ -83,7 +84,8 @@ def onboarded(name: str) -> Path:
 OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]  # the paper's
 # the constrained method: margins learned by a forest (constrained acquisition)
 NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
-PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete"]
+PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete",
+         "local-discrete"]  # local: compass search from today's control (optimize/local.py)
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
 DEFAULT_TRUST = inspect.signature(ConstrainedSMBO).parameters["trust"].default
@@ -118,6 +120,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path,
     init = initial_design(space, N_INIT, design, warm)
     if acq == "random":
         opt = RandomSearch(space, design, init)
+    elif acq == "local":  # from today's control where given: the design's points go to moves
+        opt = CompassSearch(space, design, init[:len(warm)] if warm else init)
     elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
         opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST,
                               feasibility=FEASIBILITY)
@@ -241,7 +245,7 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
             "best_seen": bs, "feasible": sum(t.feasible for t in trials),
             "evaluations": len(trials), "wall_s": wall,
             "sim_s": sum(t.wall_s for t in trials),
-            **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt")
+            **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt", "local")
                else {"local_points": LOCAL_POINTS}),
             **({"variant": variant()} if method.startswith("c") else {})}
 

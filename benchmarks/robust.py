@@ -35,7 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {"auto": {"method": "auto"},
             "paper": {"method": "paper"},
             "constrained": {"method": "constrained"},
-            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True}}
+            "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True},
+            "local": {"method": "local"}}
 
 
 def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False,

@@ -281,22 +281,81 @@ def test_hard_rules_propose_inside_the_predicted_feasible_region(rule):
                        margin=float(p.x[1] - 6)))
 
 
-def test_threshold_with_nothing_likely_enough_takes_the_most_likely_feasible_point():
-    """One feasible point with margin 0, every other margin -1 m: the forest's mean is <= 0
-    everywhere, so P <= 0.5 and no candidate reaches p_min = 0.6. The proposal then
-    maximises P instead (phase "explore"), and is a new point."""
+def test_threshold_with_nothing_likely_enough_moves_around_the_feasible_point():
+    """One feasible point with margin 0, every other margin -1 m: P is 0.5 at the feasible
+    point and below elsewhere, so no candidate reaches p_min = 0.6 and the model fails its
+    own feasible point. The proposal is then a local move around that point (phase
+    "fallback"), a new valid point one or two grid levels from it in one or two
+    thresholds; the earlier behaviour ("global") maximised P over the whole space."""
     from wdn_control.optimize.constrained import Feasibility
 
-    sp = space_of()
+    sp = space_of(discrete=True)
     X = sp.uniform(12, np.random.default_rng(1))
-    opt = ConstrainedSMBO(sp, "ei", 5, [], n_trees=30, focus=FocusSearch(200, 2, 1),
-                          trust=TrustRegion(points=100), feasibility=Feasibility("threshold", p_min=0.6))
-    for i, x in enumerate(X):
-        opt.tell(Trial(tuple(x), 5.0 + i, i == 0, "initial", margin=0.0 if i == 0 else -1.0))
-    p = opt.ask()
-    assert p.phase == "explore" and "most likely feasible" in p.note
-    assert sp.valid(p.x) and not any(np.allclose(p.x, x) for x in X)
-    assert p.acquisition <= math.log(0.5) + 1e-12  # the log P it maximised
+    for fallback in ("local", "global"):
+        opt = ConstrainedSMBO(sp, "ei", 5, [], n_trees=30, focus=FocusSearch(200, 2, 1),
+                              trust=TrustRegion(points=100),
+                              feasibility=Feasibility("threshold", p_min=0.6), fallback=fallback)
+        for i, x in enumerate(X):
+            opt.tell(Trial(tuple(x), 5.0 + i, i == 0, "initial", margin=0.0 if i == 0 else -1.0))
+        p = opt.ask()
+        assert sp.valid(p.x) and not any(np.allclose(p.x, x) for x in X)
+        if fallback == "local":
+            assert p.phase == "fallback" and "best feasible point infeasible" in p.note
+            moved = np.abs(p.x - X[0]) / 0.5  # grid levels per threshold
+            assert 1 <= (moved > 1e-9).sum() <= 2 and moved.max() <= 4 + 1e-9
+        else:
+            assert p.phase == "explore" and "most likely feasible" in p.note
+
+
+def test_margin_model_calls_its_feasible_points_feasible():
+    """At an evaluated feasible point every tree predicts that point's own margin, so
+    P >= 0.5 there however infeasible its neighbours (with bootstrap samples a third of
+    the trees leave it out and follow the neighbours)."""
+    from wdn_control.optimize.constrained import MarginModel
+
+    rng = np.random.default_rng(3)
+    X = rng.uniform(0, 10, (60, 4))
+    m = np.where(np.arange(60) % 7 == 0, rng.uniform(0.0, 0.02, 60), rng.uniform(-5.0, -0.5, 60))
+    lp = MarginModel(50, 1).fit(X, m).log_p_feasible(X)
+    assert np.all(lp[m >= 0] >= math.log(0.5) - 1e-12)
+    assert np.all(lp[m < 0] < math.log(0.5))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_not(seed):
+    """Ten pumps (20 thresholds on 0.1-m grids) whose safe region is every threshold within
+    two grid levels of today's control, cheaper as the ON thresholds rise; today's is the
+    only known safe point and the 10 design points miss the region. Within 30 evaluations
+    the default (the local fallback) finds cheaper safe points, most of its proposals
+    safe; the earlier global fallback ("most likely feasible" over the whole space, the
+    bootstrapped margin forest) finds none. In two dimensions the whole space is near
+    today's point and both find the way: the collapse needs dimensions."""
+    from wdn_control.optimize.constrained import Feasibility
+    from wdn_control.optimize.optimizer import initial_design
+
+    pumps = tuple(PumpControl(f"P{i}", f"S{i}", DEFAULT_PERIODS[:1], Grid(0.0, 6.0, 0.1),
+                              Grid(0.5, 9.0, 0.1)) for i in range(10))
+    sp = SearchSpace(ThresholdSpace(pumps), True)
+    today = np.array([3.0] * 10 + [6.0] * 10)
+
+    def run(fallback: str) -> tuple[float, int]:
+        opt = ConstrainedSMBO(sp, "ei", seed, initial_design(sp, 10, seed, [today]), n_trees=50,
+                              focus=FocusSearch(300, 3, 2), fallback=fallback,
+                              feasibility=Feasibility("threshold", p_min=0.5))
+        best, safe = math.inf, 0
+        for _ in range(41):
+            x = opt.ask().x
+            margin = 0.2 - float(np.abs(x - today).max())
+            ok = margin >= -1e-9
+            cost = 100.0 - float(x[:10].sum())
+            opt.tell(Trial(tuple(x), cost, ok, "smbo", margin=margin))
+            if ok:
+                best, safe = min(best, cost), safe + 1
+        return best, safe
+
+    new, old = run("local"), run("global")
+    assert new[0] < 70.0 - 0.5 and new[1] >= 15  # today's is 70.0; 30 proposals after the design
+    assert old == (pytest.approx(70.0), 1)
 
 
 def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_only():

@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from wdn_control.optimize.sources import describe_sources
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.site import Site
 from wdn_control.ops.jobs import EvaluateOutcome, OptimizeOutcome
@@ -153,6 +154,8 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     con.print(f"run folder: {folder}  ({run.evaluations} evaluations, "
               f"{run.feasible_evaluations} feasible; stopped: {outcome.stopped}"
               + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
+    if run.proposal_sources:
+        con.print(f"proposals: {describe_sources(run.proposal_sources)}")
     con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
     con.print(f"report: {folder / 'report.html'}")
     if run.best is None or run.savings is None:

@@ -21,7 +21,7 @@ from wdn_control.errors import ConfigError
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
-METHODS = ("auto", "constrained", "paper")
+METHODS = ("auto", "constrained", "paper", "local")  # local: compass search (optimize/local.py)
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 # above this many coordinates method = "auto" takes the paper's SVM region with the trust
 # region, up to it the margin rule without one: TuRBO redraws about 20 coordinates per

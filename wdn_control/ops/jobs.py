@@ -30,6 +30,7 @@ from wdn_control.onboard.init import propose
 from wdn_control.ops.execution import make_executor
 from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
+from wdn_control.optimize.sources import count_sources
 from wdn_control.optimize.journal import Journal, JsonlJournal, Record
 from wdn_control.optimize.loop import (
     Progress,
@@ -213,6 +214,16 @@ def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
                    trust_perturb_target=AUTO_PERTURB_TARGET)
 
 
+def method_label(o: OptimizerSettings, dim: int) -> str:
+    """The method a run uses, in words: ``constrained (threshold rule, trust region)``."""
+    r = resolved_method(o, dim)
+    if o.acquisition == "random" and r.method != "local":
+        return "random search"
+    if r.method != "constrained":
+        return r.method
+    return f"constrained ({r.feasibility_rule} rule{', trust region' if r.trust_region else ''})"
+
+
 def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:
     o = resolved_method(o, space.dim)
     knobs: dict[str, Any] = {}
@@ -224,8 +235,7 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                                         perturb_target=o.trust_perturb_target)
                             if o.trust_region else None),
                      feasibility=Feasibility(o.feasibility_rule, o.gamma, o.p_min))
-    log.info("optimizer: %s%s", o.method, "" if o.method == "paper" else
-             f" ({o.feasibility_rule} rule{', trust region' if o.trust_region else ''})")
+    log.info("optimizer: %s", method_label(o, space.dim))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
                           method=o.method, **knobs)
 
@@ -288,7 +298,9 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         if today is not None and not any(np.allclose(today, w) for w in warm):
             warm.append(today)
         opt = _optimizer(space, o, warm)
-        n_init = len(opt.initial)
+        # the design's size, also for a method that skips its random points (local search
+        # from today's control spends them on moves): every method gets the same budget
+        n_init = len(warm) + o.initial_design
         deadline = time.monotonic() + plan.deadline_s if plan.deadline_s else None
         ex = site.cfg.execution
         executor = make_executor(ex.executor, ev, ex.n_workers(), ex.scheduler)
@@ -317,6 +329,8 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             initial_design=n_init, budget=o.budget, stopped=loop.stopped,
             resumed_evaluations=loop.resumed,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
+            proposal_sources=count_sources(r.trial.phase for r in loop.records),
+            optimizer=method_label(o, space.dim),
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size()},
             coordinates=ev.space.names,

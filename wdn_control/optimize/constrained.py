@@ -56,6 +56,7 @@ from wdn_control.optimize.acquisition import (
     LowerConfidenceBound,
 )
 from wdn_control.optimize.feasible_region import FeasibleRegion
+from wdn_control.optimize.local import coordinate_moves
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen, novelty
 from wdn_control.optimize.space import Region, SearchSpace
@@ -64,6 +65,15 @@ from wdn_control.optimize.surrogate import ForestSurrogate
 log = logging.getLogger(__name__)
 
 SIGMA_MIN_M = 1e-3  # trees that agree exactly still leave this much doubt, m
+# the margin forest learns asinh(margin / MARGIN_SCALE_M): the sign is the verdict's, small
+# margins keep their resolution, and a failed day's -5 m weighs as about -4.6, not 50
+# times a 0.1-m shortfall, in the trees' means
+MARGIN_SCALE_M = 0.1
+# where the feasibility model fails its own data, or passes no candidate: moves of one
+# threshold by these many grid levels around the incumbent (optimize/local.py), and of
+# two, FALLBACK_POINTS of them
+FALLBACK_STEPS = (1, 2, 4)
+FALLBACK_POINTS = 256
 
 
 @dataclass(frozen=True)
@@ -187,10 +197,10 @@ def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int
     return space.repair_rows(X)
 
 
-def log_p_feasible(mu_m: np.ndarray, sigma_m: np.ndarray) -> np.ndarray:
-    """log P(margin >= 0) for a margin ~ N(mu_m, sigma_m) (m); the floor on sigma keeps
-    agreeing trees from claiming certainty."""
-    return norm.logcdf(np.asarray(mu_m, float) / np.maximum(np.asarray(sigma_m, float), SIGMA_MIN_M))
+def log_p_feasible(mu_m: np.ndarray, sigma_m: np.ndarray, sigma_min: float = SIGMA_MIN_M) -> np.ndarray:
+    """log P(margin >= 0) for a margin ~ N(mu_m, sigma_m) (m, or the model's scale); the
+    floor on sigma keeps agreeing trees from claiming certainty."""
+    return norm.logcdf(np.asarray(mu_m, float) / np.maximum(np.asarray(sigma_m, float), sigma_min))
 
 
 def constrained_value(a: np.ndarray, log_p: np.ndarray) -> np.ndarray:
@@ -255,21 +265,33 @@ class Feasibility:
 
 
 class MarginModel:
-    """A random forest on the worst check margin (m) of every completed evaluation (as
-    many trees as the cost forest: with half as many, the first two Net3 designs of the
+    """A random forest on the worst check margin of every completed evaluation (as many
+    trees as the cost forest: with half as many, the first two Net3 designs of the
     paper's protocol ended at 218.98 and 300.09 EUR/day; with as many, design 0 reached
-    205.33, the best any method found)."""
+    205.33, the best any method found).
 
-    def __init__(self, n_trees: int, seed: int) -> None:
-        self.forest = ForestSurrogate(n_trees, seed=seed)
+    Its trees see every evaluation (no bootstrap), so at an evaluated point each predicts
+    that point's margin: a feasible point is predicted feasible (P >= 0.5) whatever its
+    neighbours. With bootstrap samples a third of the trees left it out and predicted
+    its infeasible neighbours: on an 11-pump network today's own point got P = 0.26-0.31
+    and no proposal of 200 passed P >= 0.5. The target is ``asinh(margin / 0.1 m)``.
+    """
+
+    def __init__(self, n_trees: int, seed: int, calibrated: bool = True) -> None:
+        # calibrated=False: the earlier model (bootstrap samples, margins in metres), kept
+        # to compare with (ConstrainedSMBO's fallback="global")
+        self.calibrated = calibrated
+        self.scale = MARGIN_SCALE_M if calibrated else 1.0
+        self.forest = ForestSurrogate(n_trees, seed=seed, bootstrap=not calibrated)
 
     def fit(self, X: np.ndarray, margin: np.ndarray) -> "MarginModel":
-        self.forest.fit(X, margin)
+        m = np.asarray(margin, float)
+        self.forest.fit(X, np.arcsinh(m / self.scale) if self.calibrated else m)
         return self
 
     def log_p_feasible(self, C: np.ndarray) -> np.ndarray:
         """log P(margin >= 0) at each candidate (log: far outside it still ranks)."""
-        return log_p_feasible(*self.forest.predict(C))
+        return log_p_feasible(*self.forest.predict(C), sigma_min=SIGMA_MIN_M / self.scale)
 
 
 class ConstrainedSMBO(_AskTell):
@@ -284,17 +306,26 @@ class ConstrainedSMBO(_AskTell):
     n_trees, lcb_beta, aei_noise, focus : as for :class:`~wdn_control.optimize.optimizer.SMBO`.
     trust : the trust region's settings; ``None`` (the default) searches with focus search alone.
     feasibility : how the probability of feasibility weighs the acquisition.
+    fallback : where the feasibility model passes no candidate, or calls the best feasible
+        point infeasible: ``local`` (the default: a move of one or two thresholds around
+        that point, :meth:`_fallback`) or ``global`` (the earlier behaviour, kept for
+        comparison: the most likely feasible point of the whole space, no check of the
+        model against the incumbent, and the earlier margin model, on bootstrap samples).
     """
 
     def __init__(self, space: SearchSpace, acquisition: str | Acquisition, seed: int,
                  initial: list[np.ndarray], n_trees: int = 100, lcb_beta: float | None = None,
                  aei_noise: float = 1e-6, focus: FocusSearch = FocusSearch(),
                  trust: TrustRegion | None = None,
-                 feasibility: Feasibility = Feasibility("threshold", p_min=0.5)) -> None:
+                 feasibility: Feasibility = Feasibility("threshold", p_min=0.5),
+                 fallback: str = "local") -> None:
         super().__init__(space, seed, initial)
         self._model_settings(acquisition, n_trees, lcb_beta, aei_noise, focus)
         self.trust = trust
         self.feasibility = feasibility
+        if fallback not in ("local", "global"):
+            raise ValueError(f"unknown fallback {fallback!r}; expected local or global")
+        self.fallback = fallback
 
     def _margins(self) -> tuple[np.ndarray, np.ndarray]:
         """Points and margins the margin model learns from (lies and unknowns left out)."""
@@ -319,7 +350,8 @@ class ConstrainedSMBO(_AskTell):
         else:
             Xm, m = self._margins()
             # until an infeasible point is seen, every point counts as feasible (log P = 0)
-            log_pf = (MarginModel(self.n_trees, int(seeds[0])).fit(Xm, m).log_p_feasible
+            log_pf = (MarginModel(self.n_trees, int(seeds[0]), self.fallback == "local")
+                      .fit(Xm, m).log_p_feasible
                       if len(m) and (m < 0).any() else (lambda C: np.zeros(len(C))))
         if not feas.any():
             if log_pf is None:
@@ -335,36 +367,69 @@ class ConstrainedSMBO(_AskTell):
         mu_f, sd_f = model.predict(X[feas])
         ref = self.acquisition.reference(mu_f, sd_f, y[feas])
         best = float(y[feas].min())
+        x_best = X[feas][int(np.argmin(y[feas]))]
         lcb = isinstance(self.acquisition, LowerConfidenceBound)
+        floor = math.log(self.feasibility.p_min) - 1e-12
         if rule == "svm":
             score = region.score
-        elif rule == "threshold":
-            floor = math.log(self.feasibility.p_min) - 1e-12
+        else:  # the threshold rule's filter; for the product rule, only the incumbent's check
             score = lambda C: log_pf(C) - floor  # noqa: E731
         gamma = self.feasibility.gamma
 
-        def f(C: np.ndarray) -> np.ndarray:
+        def acq(C: np.ndarray) -> np.ndarray:
             mu, sd = model.predict(C)
             if lcb:  # the bound's improvement over the incumbent, >= 0 like EI's
-                a = np.maximum(0.0, best - (mu - self.acquisition.beta * sd))
-            else:
-                a = self.acquisition(mu, sd, ref)
+                return np.maximum(0.0, best - (mu - self.acquisition.beta * sd))
+            return self.acquisition(mu, sd, ref)
+
+        def f(C: np.ndarray) -> np.ndarray:
+            a = acq(C)
             if rule == "product":
                 return best_constrained(C, a, log_pf, seen, gamma)
             return seen.first_new(C, a, score)
 
+        local = self.fallback == "local"
+        if local and score(x_best[None, :])[0] <= 0:  # the model calls a feasible evaluation infeasible
+            return self._fallback(x_best, acq, log_pf, seen, rng,
+                                  "fallback: the feasibility model calls the best feasible point infeasible")
         state = trust_state(self.history.trials, self.trust, self.space.dim) if self.trust else None
         x, v = self._maximize(f, rng, state)
         note = ("" if state is None else f"trust region {state.length:.3g}"
                 + ("" if state.scale == 1.0 else f", {state.scale:.2g} of its perturb")
                 + (", from the box" if self._from_box else ", from focus search"))
-        if not np.isfinite(v):  # a hard rule with no candidate passing it
+        if not np.isfinite(v) and local:  # a hard rule with no candidate passing it
+            return self._fallback(x_best, acq, log_pf, seen, rng,
+                                  "fallback: no candidate predicted feasible")
+        if not np.isfinite(v):
             note = "no candidate predicted feasible: taking the most likely feasible one"
             log.info(note)
             g = score if log_pf is None else log_pf
             x, v = self._maximize(lambda C: seen.first_new(C, g(C)), rng, state)
             return Proposal(x, "explore", v, note)
-        return Proposal(x, "smbo", v, note)
+        return Proposal(x, "trust" if self._from_box else "smbo", v, note)
+
+    def _fallback(self, center: np.ndarray, acq, log_pf, seen: _Seen, rng: np.random.Generator,
+                  why: str) -> Proposal:
+        """Where the feasibility model is wrong about its own data or passes nothing: a
+        move of one threshold (1, 2 or 4 grid levels) or two around the best feasible
+        point, the one the cost model values most (its acquisition, times the margin
+        model's P where there is one: its ranking still counts where its level does not).
+        """
+        sp = self.space
+        parts = [coordinate_moves(sp, center, s) for s in FALLBACK_STEPS]
+        parts.append(sp.neighbours(center[None, :], FALLBACK_POINTS, rng, moves=2.0))
+        C = np.vstack([p for p in parts if len(p)])
+        rank = np.log(np.maximum(acq(C), 1e-300))
+        if log_pf is not None:
+            rank = rank + log_pf(C)
+        v = seen.first_new(C, rank)
+        i = int(np.argmax(v))
+        if not np.isfinite(v[i]):  # every move near it is known: the best unknown point
+            x, val = self.focus.maximize(lambda D: seen.first_new(D, acq(D)), sp, rng)
+            log.info("%s; every move near the incumbent is known", why)
+            return Proposal(x, "fallback", val, why + "; every move near the best point is known")
+        log.info(why)
+        return Proposal(C[i].copy(), "fallback", float(v[i]), why + ": a local move")
 
     def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
         """The best of focus search (global) and the trust region's candidates (which of

@@ -1,5 +1,5 @@
-"""The optimizer of a run, by name: the paper's SMBO (the default), the constraint-aware
-SMBO, or random search, all from the same initial design."""
+"""The optimizer of a run, by name: the paper's SMBO, the constraint-aware SMBO, a compass
+search from the best feasible point, or random search, all from the same initial design."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from wdn_control.optimize.constrained import ConstrainedSMBO, Feasibility, TrustRegion
+from wdn_control.optimize.local import CompassSearch
 from wdn_control.optimize.optimizer import SMBO, Optimizer, RandomSearch, initial_design
 from wdn_control.optimize.space import SearchSpace
 
@@ -22,12 +23,16 @@ def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: i
     space, seed : the search space and the run's seed.
     acquisition : ``ei``, ``aei``, ``lcb``, or ``random`` (random search, any method).
     n_initial : LHS points of the initial design; ``warm`` points come first.
-    method : ``constrained`` (:class:`ConstrainedSMBO`) or ``paper`` (:class:`SMBO`).
+    method : ``constrained`` (:class:`ConstrainedSMBO`), ``paper`` (:class:`SMBO`) or
+        ``local`` (:class:`CompassSearch`: the warm points alone where there are any, the
+        initial design otherwise).
     knobs : the method's settings (``n_trees``, ``lcb_beta``, ``aei_noise``, ``focus``, and
         ``local`` for the paper's method or ``trust`` and ``feasibility`` for the
         constrained one).
     """
     init = initial_design(space, n_initial, seed, warm)
+    if method == "local":  # from today's control: no evaluation is spent on random points
+        return CompassSearch(space, seed, init[:len(warm)] if warm else init)
     if acquisition == "random":
         return RandomSearch(space, seed, init)
     if method == "constrained":
@@ -37,7 +42,7 @@ def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: i
         knobs.pop("trust", None)
         knobs.pop("feasibility", None)
         return SMBO(space, acquisition, seed, init, **knobs)
-    raise ValueError(f"unknown method {method!r}; expected constrained or paper")
+    raise ValueError(f"unknown method {method!r}; expected constrained, paper or local")
 
 
 __all__ = ["make_optimizer", "Feasibility", "TrustRegion"]

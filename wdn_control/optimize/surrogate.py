@@ -16,11 +16,15 @@ class ForestSurrogate:
     seed : random state of the forest (bootstrap, feature draws).
     max_features : share of features tried at each split (1/3, R randomForest's
         regression default that mlrMBO inherits).
+    bootstrap : each tree on a bootstrap sample (the cost forest, as SMAC and mlrMBO);
+        without, every tree holds every point, so at an evaluated point every tree
+        predicts its own value (the margin forest: calibrated where it has data).
     """
 
-    def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3) -> None:
+    def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3,
+                 bootstrap: bool = True) -> None:
         self.model = RandomForestRegressor(n_estimators=n_trees, max_features=max_features,
-                                           random_state=seed, n_jobs=1)
+                                           bootstrap=bootstrap, random_state=seed, n_jobs=1)
         self.fitted = False
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> "ForestSurrogate":

@@ -129,6 +129,10 @@ class RunRecord:
     stopped: str = "budget"
     resumed_evaluations: int = 0
     feasible_evaluations: int = 0
+    # where each evaluation's point came from (the optimizer's phase): initial, model,
+    # trust, fallback, explore, local, random -> count (optimize/sources.py)
+    proposal_sources: Mapping[str, int] = field(default_factory=dict)
+    optimizer: str = ""  # the method as run: "constrained (threshold rule)", "paper", "local"
     execution: Mapping[str, Any] = field(default_factory=dict)
     coordinates: tuple[str, ...] = ()
     gate: GateRecord | None = None
@@ -174,6 +178,7 @@ class RunRecord:
             "initial_design": self.initial_design, "budget": self.budget,
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
+            "proposal_sources": dict(self.proposal_sources), "optimizer": self.optimizer,
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
             "improved": self.improved, "improved_reason": self.improved_reason,
             "night": self.night, "limits": dict(self.limits), "tariff": dict(self.tariff),
@@ -221,6 +226,8 @@ class RunRecord:
                 stopped=str(d.get("stopped", "budget")),
                 resumed_evaluations=int(d.get("resumed_evaluations", 0)),
                 feasible_evaluations=int(d.get("feasible_evaluations", 0)),
+                proposal_sources={str(k): int(v) for k, v in (d.get("proposal_sources") or {}).items()},
+                optimizer=str(d.get("optimizer", "")),
                 execution=dict(d.get("execution") or {}),
                 coordinates=tuple(d.get("coordinates") or ()),
                 gate=GateRecord(bool(g["passed"]), str(g["reason"]), g.get("run_id")) if g else None,

@@ -34,6 +34,7 @@ from plotly.offline import get_plotlyjs
 
 from wdn_control.export.scada import scada_frame
 from wdn_control.fileio import write_atomic
+from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.run import (
     GateRecord,
     ResultRecord,
@@ -692,9 +693,12 @@ def _provenance(run: RunRecord) -> str:
             ["scenarios (weight)", sc],
             ["demand data", "synthetic (generated)" if run.synthetic_demand else "the site's history"],
             ["method", ("random search" if run.acquisition == "random"
-                        else f"RF-SMBO, {run.acquisition}") + f", {run.mode}"],
+                        else f"RF-SMBO, {run.acquisition}") + f", {run.mode}"
+             + (f"; {run.optimizer}" if run.optimizer else "")],
             ["evaluations", f"{run.evaluations} ({run.initial_design} initial + budget {run.budget}; "
                             f"{run.feasible_evaluations} feasible)"],
+            ["where the proposals came from", describe_sources(run.proposal_sources)
+             if run.proposal_sources else "-"],
             ["seed", run.seed], ["created", run.created_at], ["software", run.software],
             ["cost of the exported INP (reference day)", _fmt(run.best.exported_inp_cost if run.best else None)]]
     return "<h3>Provenance</h3>" + _table(["item", "value"], rows, "provenance",

@@ -1,0 +1,95 @@
+"""Local search: the moves by hand, the compass search on a known function, its resume,
+and where every proposal came from, counted in ``run.json``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
+from wdn_control.model.problem import ThresholdSpace
+from wdn_control.optimize.local import CompassSearch, coordinate_moves
+from wdn_control.optimize.optimizer import Trial
+from wdn_control.optimize.sources import count_sources, describe_sources
+from wdn_control.optimize.space import SearchSpace
+
+
+def _space(n_pumps: int = 1, band: float = 0.0) -> SearchSpace:
+    pumps = tuple(PumpControl(f"P{i}", f"S{i}", DEFAULT_PERIODS[:1], Grid(0.0, 3.0, 0.5),
+                              Grid(0.5, 4.0, 0.5), min_band_m=band) for i in range(n_pumps))
+    return SearchSpace(ThresholdSpace(pumps), True)
+
+
+def test_coordinate_moves_by_hand():
+    """(1.0, 2.0) on 0.5-m grids, ON 0-3 m and OFF 0.5-4 m: one level down and up in each
+    threshold; at two levels ON 2.0 would reach OFF 2.0 and OFF 1.0 would reach ON 1.0,
+    so c2 repairs OFF to the first level above ON (2.5 and 1.5)."""
+    sp = _space()
+    got = coordinate_moves(sp, np.array([1.0, 2.0]), 1).tolist()
+    assert got == [[0.5, 2.0], [1.5, 2.0], [1.0, 1.5], [1.0, 2.5]]
+    got = coordinate_moves(sp, np.array([1.0, 2.0]), 2).tolist()
+    assert got == [[0.0, 2.0], [2.0, 2.5], [1.0, 1.5], [1.0, 3.0]]
+    assert coordinate_moves(sp, np.array([1.0, 2.0]), 9).tolist() == []
+
+
+def _bowl(x: np.ndarray) -> tuple[float, bool, float]:
+    """Cost (x - (2.5, 3.5))^2 summed; safe where every OFF threshold is at least 1.5."""
+    target = np.array([2.5, 2.5, 3.5, 3.5])
+    margin = float(min(x[2:]) - 1.5)
+    return float(((x - target) ** 2).sum()), margin >= 0, margin
+
+
+def _run(opt, n: int) -> list[Trial]:
+    for _ in range(n):
+        p = opt.ask()
+        c, ok, m = _bowl(p.x)
+        opt.tell(Trial(tuple(p.x), c, ok, p.phase, margin=m))
+    return opt.history.trials
+
+
+def test_compass_search_reaches_the_optimum_from_todays_point_and_resumes_exactly():
+    sp = _space(2)
+    today = np.array([0.5, 1.0, 2.0, 2.5])
+    trials = _run(CompassSearch(sp, 3, [today]), 60)
+    best = min(t.cost for t in trials if t.feasible)
+    assert best == pytest.approx(0.0)  # (2.5, 2.5, 3.5, 3.5) is on the grid
+    assert {t.phase for t in trials[1:]} == {"local"}
+    assert all(sp.valid(np.array(t.x)) for t in trials)
+    assert len({t.x for t in trials}) == len(trials)  # never the same point twice
+    # a resumed search told the first 25 proposes what the uninterrupted one did next
+    again = CompassSearch(sp, 3, [today])
+    for t in trials[:25]:
+        again.tell(t)
+    assert tuple(again.ask().x) == trials[25].x
+
+
+def test_sources_are_counted_and_named():
+    c = count_sources(["initial"] * 11 + ["smbo"] * 3 + ["fallback"] * 1)
+    assert c == {"initial": 11, "smbo": 3, "fallback": 1}
+    assert describe_sources(c) == "cost model 3 (75 %), fallback: local moves 1 (25 %)"
+    assert describe_sources({"initial": 4}) == "no proposal beyond the initial design"
+
+
+@pytest.mark.parametrize("method", ["local", "auto"])
+def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
+    """A short demo run: every evaluation's source is counted in run.json, the counts add
+    up to the evaluations, and the local search spends no evaluation on random points."""
+    from wdn_control.ops.jobs import optimize_folder, plan_of
+
+    plan = plan_of(demo_site, budget=4, seed=1)
+    plan = replace(plan, optimizer=replace(plan.optimizer, method=method, initial_design=5))
+    out = tmp_path / method
+    optimize_folder(demo_site, out, plan)
+    run = json.loads((out / "run.json").read_text())
+    src = run["proposal_sources"]
+    assert sum(src.values()) == run["evaluations"] == 5 + 4
+    if method == "local":
+        # no today's point on the demo (pump 10 runs on a clock): the design, then moves
+        assert run["optimizer"] == "local" and src == {"initial": 5, "local": 4}
+    else:
+        assert run["optimizer"].startswith("constrained") and src["initial"] == 5
+    rows = [json.loads(ln) for ln in (out / "evaluations.jsonl").read_text().splitlines()]
+    assert count_sources(r["phase"] for r in rows) == src
