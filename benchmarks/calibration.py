@@ -47,16 +47,15 @@ def evaluations(name: str, n_design: int, n_moves: int, seed: int = 1):
     with make_evaluator(site) as ev:
         sp = SearchSpace(ev.space, True)
         X, m = [], []
-        for x in initial_design(sp, n_design, seed):
+        today = today_point(ev.space, site.info.path)
+        opt = CompassSearch(sp, seed)
+        for x in ([today] if today is not None else []) + initial_design(sp, n_design, seed):
             r = ev.evaluate(x)
             X.append(x)
             m.append(r.margin)
-        today = today_point(ev.space, site.info.path)
-        start = [today] if today is not None else []
-        opt = CompassSearch(sp, seed, start)
-        for x, mm in zip(X, m):
-            opt.tell(Trial(tuple(x), 0.0, mm >= 0, "initial", margin=mm))
-        for _ in range(n_moves + len(start)):
+            opt.tell(Trial(tuple(x), r.cost if r.completed else float("nan"), r.feasible, "initial",
+                           margin=r.margin))
+        for _ in range(n_moves):
             p = opt.ask()
             r = ev.evaluate(p.x)
             opt.tell(Trial(tuple(p.x), r.cost if r.completed else float("nan"), r.feasible, p.phase,

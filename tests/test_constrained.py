@@ -285,8 +285,9 @@ def test_threshold_with_nothing_likely_enough_moves_around_the_feasible_point():
     """One feasible point with margin 0, every other margin -1 m: P is 0.5 at the feasible
     point and below elsewhere, so no candidate reaches p_min = 0.6 and the model fails its
     own feasible point. The proposal is then a local move around that point (phase
-    "fallback"), a new valid point one or two grid levels from it in one or two
-    thresholds; the earlier behaviour ("global") maximised P over the whole space."""
+    "fallback"), a new valid point that moves one threshold by a compass step (up to 16
+    grid levels) or two by one or two levels; the earlier behaviour ("global") maximised P
+    over the whole space."""
     from wdn_control.optimize.constrained import Feasibility
 
     sp = space_of(discrete=True)
@@ -302,7 +303,8 @@ def test_threshold_with_nothing_likely_enough_moves_around_the_feasible_point():
         if fallback == "local":
             assert p.phase == "fallback" and "best feasible point infeasible" in p.note
             moved = np.abs(p.x - X[0]) / 0.5  # grid levels per threshold
-            assert 1 <= (moved > 1e-9).sum() <= 2 and moved.max() <= 4 + 1e-9
+            n = int((moved > 1e-9).sum())
+            assert (n == 1 and moved.max() <= 16 + 1e-9) or (n == 2 and moved.max() <= 2 + 1e-9)
         else:
             assert p.phase == "explore" and "most likely feasible" in p.note
 
@@ -344,11 +346,12 @@ def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_
                               feasibility=Feasibility("threshold", p_min=0.5))
         best, safe = math.inf, 0
         for _ in range(41):
-            x = opt.ask().x
+            p = opt.ask()  # told with its phase, as the loop does
+            x = p.x
             margin = 0.2 - float(np.abs(x - today).max())
             ok = margin >= -1e-9
             cost = 100.0 - float(x[:10].sum())
-            opt.tell(Trial(tuple(x), cost, ok, "smbo", margin=margin))
+            opt.tell(Trial(tuple(x), cost, ok, p.phase, margin=margin))
             if ok:
                 best, safe = min(best, cost), safe + 1
         return best, safe

@@ -56,7 +56,7 @@ from wdn_control.optimize.acquisition import (
     LowerConfidenceBound,
 )
 from wdn_control.optimize.feasible_region import FeasibleRegion
-from wdn_control.optimize.local import coordinate_moves
+from wdn_control.optimize.local import STEPS, coordinate_moves
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen, novelty
 from wdn_control.optimize.space import Region, SearchSpace
@@ -70,9 +70,12 @@ SIGMA_MIN_M = 1e-3  # trees that agree exactly still leave this much doubt, m
 # times a 0.1-m shortfall, in the trees' means
 MARGIN_SCALE_M = 0.1
 # where the feasibility model fails its own data, or passes no candidate: moves of one
-# threshold by these many grid levels around the incumbent (optimize/local.py), and of
-# two, FALLBACK_POINTS of them
-FALLBACK_STEPS = (1, 2, 4)
+# threshold around the incumbent by the compass's steps (16 to 1 grid levels,
+# optimize/local.py), the largest in play dropping after FALLBACK_PATIENCE fallback
+# proposals in a row that found nothing cheaper (as the compass halves its step), and
+# FALLBACK_POINTS moves of two or so thresholds by one or two levels
+FALLBACK_STEPS = STEPS
+FALLBACK_PATIENCE = 3
 FALLBACK_POINTS = 256
 
 
@@ -411,12 +414,13 @@ class ConstrainedSMBO(_AskTell):
     def _fallback(self, center: np.ndarray, acq, log_pf, seen: _Seen, rng: np.random.Generator,
                   why: str) -> Proposal:
         """Where the feasibility model is wrong about its own data or passes nothing: a
-        move of one threshold (1, 2 or 4 grid levels) or two around the best feasible
-        point, the one the cost model values most (its acquisition, times the margin
-        model's P where there is one: its ranking still counts where its level does not).
+        move of one threshold (by the compass's steps still in play,
+        :meth:`_fallback_step`) or of two around the best feasible point, the one the cost
+        model values most (its acquisition, times the margin model's P where there is
+        one: its ranking still counts where its level does not).
         """
         sp = self.space
-        parts = [coordinate_moves(sp, center, s) for s in FALLBACK_STEPS]
+        parts = [coordinate_moves(sp, center, s) for s in FALLBACK_STEPS[self._fallback_step():]]
         parts.append(sp.neighbours(center[None, :], FALLBACK_POINTS, rng, moves=2.0))
         C = np.vstack([p for p in parts if len(p)])
         rank = np.log(np.maximum(acq(C), 1e-300))
@@ -430,6 +434,23 @@ class ConstrainedSMBO(_AskTell):
             return Proposal(x, "fallback", val, why + "; every move near the best point is known")
         log.info(why)
         return Proposal(C[i].copy(), "fallback", float(v[i]), why + ": a local move")
+
+    def _fallback_step(self) -> int:
+        """Which of :data:`FALLBACK_STEPS` is the largest in play: one further down after
+        every :data:`FALLBACK_PATIENCE` fallback proposals in a row that found nothing
+        cheaper (folded from the history: a resumed run proposes the same)."""
+        best, miss, k = math.inf, 0, 0
+        for t in self.history.trials:
+            if t.phase == "lie":
+                continue
+            better = t.feasible and t.cost < best
+            if t.feasible:
+                best = min(best, t.cost)
+            if t.phase == "fallback":
+                miss = 0 if better else miss + 1
+                if miss == FALLBACK_PATIENCE:
+                    k, miss = min(k + 1, len(FALLBACK_STEPS) - 1), 0
+        return k
 
     def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
         """The best of focus search (global) and the trust region's candidates (which of
