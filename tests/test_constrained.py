@@ -326,12 +326,13 @@ def test_margin_model_calls_its_feasible_points_feasible():
 @pytest.mark.parametrize("seed", [1, 2])
 def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_not(seed):
     """Ten pumps (20 thresholds on 0.1-m grids) whose safe region is every threshold within
-    two grid levels of today's control, cheaper as the ON thresholds rise; today's is the
-    only known safe point and the 10 design points miss the region. Within 30 evaluations
-    the default (the local fallback) finds cheaper safe points, most of its proposals
-    safe; the earlier global fallback ("most likely feasible" over the whole space, the
-    bootstrapped margin forest) finds none. In two dimensions the whole space is near
-    today's point and both find the way: the collapse needs dimensions."""
+    2 m of today's control, cheaper as the ON thresholds rise: a box around today's point
+    that the 10 design points miss (each of 20 coordinates must fall in it), today's the
+    only known safe point. Within 30 evaluations the default (the local fallback: the
+    compass's moves around the best safe point) finds cheaper safe points, most of its
+    proposals safe; the earlier global fallback ("most likely feasible" over the whole
+    space, the bootstrapped margin forest) finds none. In two dimensions the whole space
+    is near today's point and both find the way: the collapse needs dimensions."""
     from wdn_control.optimize.constrained import Feasibility
     from wdn_control.optimize.optimizer import initial_design
 
@@ -348,7 +349,7 @@ def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_
         for _ in range(41):
             p = opt.ask()  # told with its phase, as the loop does
             x = p.x
-            margin = 0.2 - float(np.abs(x - today).max())
+            margin = 2.0 - float(np.abs(x - today).max())
             ok = margin >= -1e-9
             cost = 100.0 - float(x[:10].sum())
             opt.tell(Trial(tuple(x), cost, ok, p.phase, margin=margin))
@@ -357,7 +358,7 @@ def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_
         return best, safe
 
     new, old = run("local"), run("global")
-    assert new[0] < 70.0 - 0.5 and new[1] >= 15  # today's is 70.0; 30 proposals after the design
+    assert new[0] < 70.0 - 2.0 and new[1] >= 15  # today's is 70.0; 30 proposals after the design
     assert old == (pytest.approx(70.0), 1)
 
 

@@ -56,7 +56,7 @@ from wdn_control.optimize.acquisition import (
     LowerConfidenceBound,
 )
 from wdn_control.optimize.feasible_region import FeasibleRegion
-from wdn_control.optimize.local import STEPS, coordinate_moves
+from wdn_control.optimize.local import STEPS, compass_poll
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen, novelty
 from wdn_control.optimize.space import Region, SearchSpace
@@ -69,13 +69,10 @@ SIGMA_MIN_M = 1e-3  # trees that agree exactly still leave this much doubt, m
 # margins keep their resolution, and a failed day's -5 m weighs as about -4.6, not 50
 # times a 0.1-m shortfall, in the trees' means
 MARGIN_SCALE_M = 0.1
-# where the feasibility model fails its own data, or passes no candidate: moves of one
-# threshold around the incumbent by the compass's steps (16 to 1 grid levels,
-# optimize/local.py), the largest in play dropping after FALLBACK_PATIENCE fallback
-# proposals in a row that found nothing cheaper (as the compass halves its step), and
-# FALLBACK_POINTS moves of two or so thresholds by one or two levels
-FALLBACK_STEPS = STEPS
-FALLBACK_PATIENCE = 3
+# where the feasibility model fails its own data, or passes no candidate: the compass
+# search's untried moves of one threshold around the incumbent at the step in play (16 to
+# 1 grid levels, optimize/local.py), the one the models value most; once every single
+# move is known, FALLBACK_POINTS moves of two or so thresholds by one or two levels
 FALLBACK_POINTS = 256
 
 
@@ -413,16 +410,16 @@ class ConstrainedSMBO(_AskTell):
 
     def _fallback(self, center: np.ndarray, acq, log_pf, seen: _Seen, rng: np.random.Generator,
                   why: str) -> Proposal:
-        """Where the feasibility model is wrong about its own data or passes nothing: a
-        move of one threshold (by the compass's steps still in play,
-        :meth:`_fallback_step`) or of two around the best feasible point, the one the cost
-        model values most (its acquisition, times the margin model's P where there is
-        one: its ranking still counts where its level does not).
+        """Where the feasibility model is wrong about its own data or passes nothing: the
+        compass search's next poll around the best feasible point (its untried moves of
+        one threshold at the step in play: :func:`~wdn_control.optimize.local.compass_poll`),
+        the move the cost model values most (its acquisition, times the margin model's P
+        where there is one: its ranking still counts where its level does not); where
+        every single move is known, moves of two or so thresholds.
         """
         sp = self.space
-        parts = [coordinate_moves(sp, center, s) for s in FALLBACK_STEPS[self._fallback_step():]]
-        parts.append(sp.neighbours(center[None, :], FALLBACK_POINTS, rng, moves=2.0))
-        C = np.vstack([p for p in parts if len(p)])
+        poll = compass_poll(sp, self.history.trials, STEPS, range(sp.dim), seen)
+        C = poll[1] if poll is not None else sp.neighbours(center[None, :], FALLBACK_POINTS, rng, moves=2.0)
         rank = np.log(np.maximum(acq(C), 1e-300))
         if log_pf is not None:
             rank = rank + log_pf(C)
@@ -434,23 +431,6 @@ class ConstrainedSMBO(_AskTell):
             return Proposal(x, "fallback", val, why + "; every move near the best point is known")
         log.info(why)
         return Proposal(C[i].copy(), "fallback", float(v[i]), why + ": a local move")
-
-    def _fallback_step(self) -> int:
-        """Which of :data:`FALLBACK_STEPS` is the largest in play: one further down after
-        every :data:`FALLBACK_PATIENCE` fallback proposals in a row that found nothing
-        cheaper (folded from the history: a resumed run proposes the same)."""
-        best, miss, k = math.inf, 0, 0
-        for t in self.history.trials:
-            if t.phase == "lie":
-                continue
-            better = t.feasible and t.cost < best
-            if t.feasible:
-                best = min(best, t.cost)
-            if t.phase == "fallback":
-                miss = 0 if better else miss + 1
-                if miss == FALLBACK_PATIENCE:
-                    k, miss = min(k + 1, len(FALLBACK_STEPS) - 1), 0
-        return k
 
     def _maximize(self, f, rng: np.random.Generator, state: TrustState | None) -> tuple[np.ndarray, float]:
         """The best of focus search (global) and the trust region's candidates (which of

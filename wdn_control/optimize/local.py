@@ -79,6 +79,42 @@ def incumbent(trials: Sequence[Trial]) -> tuple[int, Trial] | None:
     return best
 
 
+def step_index(space: SearchSpace, trials: Sequence[Trial], steps: Sequence[int]) -> int:
+    """Where the compass's schedule stands: the step of the move that found the incumbent
+    (0 for a point of the design, a model's proposal or a move of several thresholds)."""
+    found = incumbent(trials)
+    if found is None:
+        return 0
+    k, t = found
+    prev = incumbent(trials[:k])
+    if prev is None:
+        return 0
+    d = np.abs(np.asarray(t.x) - np.asarray(prev[1].x))
+    lv = np.array([_step_m(space, i) for i in range(space.dim)])
+    moved = d > 1e-9
+    if moved.sum() != 1:
+        return 0
+    levels = int(round(float(d[moved][0] / lv[moved][0])))
+    return list(steps).index(levels) if levels in steps else 0
+
+
+def compass_poll(space: SearchSpace, trials: Sequence[Trial], steps: Sequence[int],
+                 order: Sequence[int], seen: _Seen) -> tuple[int, np.ndarray] | None:
+    """The compass's untried moves now: around the incumbent, at the step in play (the one
+    that found it, or the next smaller once every move at it is known). Returns the step
+    and the moves, or None where every single move at every step is known."""
+    found = incumbent(trials)
+    if found is None:
+        return None
+    center = np.asarray(found[1].x, float)
+    for s in list(steps)[step_index(space, trials, steps):]:
+        C = coordinate_moves(space, center, s, order)
+        new = np.array([c for c in C if np.round(c, 9).tobytes() not in seen.keys])
+        if len(new):
+            return s, new
+    return None
+
+
 class CompassSearch(_AskTell):
     """Compass search on the grid from the best feasible point (the ``local`` peer).
 
@@ -100,21 +136,6 @@ class CompassSearch(_AskTell):
         self.steps = tuple(s for s in steps if s < most) or (1,)
         self.order = np.random.default_rng([seed, 7]).permutation(space.dim)
 
-    def _step_index(self, trials: list[Trial]) -> int:
-        """Where the schedule stands: the step that found the incumbent (0 for a point of
-        the design or a random move)."""
-        found = incumbent(trials)
-        if found is None:
-            return 0
-        k, t = found
-        prev = incumbent(trials[:k])
-        if prev is None:
-            return 0
-        d = np.abs(np.asarray(t.x) - np.asarray(prev[1].x))
-        lv = [_step_m(self.space, i) for i in range(self.space.dim)]
-        levels = int(round(max(d[i] / lv[i] for i in range(self.space.dim) if lv[i] > 0)))
-        return self.steps.index(levels) if levels in self.steps else 0
-
     def ask(self) -> Proposal:
         if (p := self._design_point()) is not None:
             return p
@@ -127,11 +148,10 @@ class CompassSearch(_AskTell):
             x = self.space.uniform(1, rng)[0]
             return Proposal(x, "local", None, "local search: no feasible point yet, a random one")
         center = np.asarray(found[1].x, float)
-        for s in self.steps[self._step_index(trials):]:
-            C = coordinate_moves(self.space, center, s, self.order)
-            new = [c for c in C if np.round(c, 9).tobytes() not in seen.keys]
-            if new:
-                return Proposal(new[0], "local", None, f"local search: {s}-level move of one threshold")
+        poll = compass_poll(self.space, trials, self.steps, self.order, seen)
+        if poll is not None:
+            s, new = poll
+            return Proposal(new[0], "local", None, f"local search: {s}-level move of one threshold")
         for _ in range(20):  # every single move is known: two or three thresholds at once
             C = self.space.neighbours(center[None, :], 64, rng, moves=2.5)
             new = [c for c in C if np.round(c, 9).tobytes() not in seen.keys]
