@@ -381,12 +381,11 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
 def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
     a run builds (the paper's method ignores them). The default, ``method = "auto"``, is
-    the constrained method with its margin rule and no trust region up to 20 coordinates,
-    and with the paper's SVM region and the trust region above, whatever the site's own
-    ``feasibility_rule`` and ``trust_region`` say."""
+    the constrained method with its margin rule, no trust region and the local fallback at
+    every size, whatever the site's own ``feasibility_rule`` and ``trust_region`` say."""
     from dataclasses import replace
 
-    from wdn_control.model.config import AUTO_PERTURB_TARGET, AUTO_TRUST_DIM, OptimizerSettings
+    from wdn_control.model.config import OptimizerSettings
     from wdn_control.ops.jobs import _optimizer
     from wdn_control.optimize.constrained import Feasibility
 
@@ -398,20 +397,15 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     assert c.feasibility == Feasibility("svm", 1.0, 0.3) and c.trust == TrustRegion()
     c = _optimizer(sp, replace(o, trust_perturb_target=0.4), [])
     assert c.trust == TrustRegion(perturb_target=0.4)
-    assert OptimizerSettings().method == "auto" and AUTO_TRUST_DIM == 20
+    assert OptimizerSettings().method == "auto"
     odd = replace(OptimizerSettings(), feasibility_rule="product", trust_region=True)
-    for pumps, dims in ((2, 8), (5, 20), (6, 24)):  # small, and either side of the switch
+    for pumps, dims in ((2, 8), (5, 20), (12, 48)):
         big = space_of(pumps, True, DEFAULT_PERIODS)
         assert big.dim == dims
         for settings in (OptimizerSettings(), odd):
             d = _optimizer(big, settings, [])
-            assert isinstance(d, ConstrainedSMBO)
-            if dims <= AUTO_TRUST_DIM:
-                assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
-            else:
-                assert d.feasibility.rule == "svm"
-                assert d.trust == TrustRegion(perturb_target=AUTO_PERTURB_TARGET)
-                assert AUTO_PERTURB_TARGET == 0.25
+            assert isinstance(d, ConstrainedSMBO) and d.fallback == "local"
+            assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
     # an explicit method is taken as it is, whatever the size
     assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 

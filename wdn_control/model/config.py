@@ -23,15 +23,6 @@ from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 METHODS = ("auto", "constrained", "paper", "local")  # local: compass search (optimize/local.py)
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
-# above this many coordinates method = "auto" takes the paper's SVM region with the trust
-# region, up to it the margin rule without one: TuRBO redraws about 20 coordinates per
-# candidate, so up to 20 its box is a plain box around the incumbent, and there global
-# search alone did as well or better (docs/benchmarks.md)
-AUTO_TRUST_DIM = 20
-# and there its box changes fewer coordinates per candidate while fewer than this share of
-# the last 10 proposals were feasible (a thin feasible region, as around today's control
-# on Net6_plus; where most are feasible, as on Net6, nothing changes)
-AUTO_PERTURB_TARGET = 0.25
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
 
@@ -188,12 +179,10 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "auto" (the default): by the size of the space, what measured best on the paper's
-    # protocol and the nightly budgets (docs/benchmarks.md): up to AUTO_TRUST_DIM
-    # coordinates the constrained method with its margin rule, above them the
-    # constrained method with the paper's SVM region and the trust region, its count of
-    # changed coordinates adapted (AUTO_PERTURB_TARGET; the site's feasibility_rule,
-    # trust_region and trust_perturb_target apply only with method = "constrained");
+    # "auto" (the default): the constrained method with its margin rule and its local
+    # fallback, no trust region, at every size (ops/jobs.py: resolved_method; the site's
+    # feasibility_rule, trust_region and trust_perturb_target apply only with method =
+    # "constrained"); "local": compass search from today's control;
     # "paper": forest + SVM region + focus search, as published;
     # "constrained": the constraint-aware SMBO of optimize/constrained.py
     method: str = "auto"

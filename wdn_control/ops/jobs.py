@@ -19,7 +19,7 @@ from wdn_control.errors import InputError
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
-from wdn_control.model.config import AUTO_PERTURB_TARGET, AUTO_TRUST_DIM, OptimizerSettings
+from wdn_control.model.config import OptimizerSettings
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
@@ -201,17 +201,17 @@ class OptimizeOutcome:
 
 
 def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
-    """The settings with ``method = "auto"`` made concrete for a space of ``dim``
-    coordinates: up to ``AUTO_TRUST_DIM``, the constrained method with its margin rule
-    (``threshold``) and no trust region; above it, the constrained method with the
-    paper's SVM region and the trust region, whose candidates change fewer coordinates
-    where few proposals are feasible (``AUTO_PERTURB_TARGET``)."""
+    """The settings with ``method = "auto"`` made concrete: the constrained method with its
+    margin rule (``threshold``), no trust region, and the local fallback, at every size
+    of space (``dim`` is kept for the day a size decides again). Above 20 thresholds it
+    was the paper's SVM region with a trust region; on Net6 through ``init`` (38
+    thresholds, 10 + 60 evaluations) that had 10-13 of 71 evaluations feasible and
+    ended above local search from today's control (6,962.15 and 6,963.00 against
+    6,932.89 and 6,942.70 EUR/day), the margin rule with the fallback below it (6,910.62
+    and 6,895.01; docs/benchmarks.md)."""
     if o.method != "auto":
         return o
-    if dim <= AUTO_TRUST_DIM:
-        return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
-    return replace(o, method="constrained", feasibility_rule="svm", trust_region=True,
-                   trust_perturb_target=AUTO_PERTURB_TARGET)
+    return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
 
 
 def method_label(o: OptimizerSettings, dim: int) -> str:
