@@ -42,6 +42,14 @@ def _fine_copy(site, fine_s: int, tmp: Path):
     return check_config(replace(site.cfg, network=path), info), info
 
 
+def _shown(path: Path) -> str:
+    """A path as the log shows it: relative to the repository where it lies inside."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return path.name
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", type=Path, default=ROOT / "deployments" / "demo" / "site.toml")
@@ -82,7 +90,8 @@ def main() -> None:
           f"pump hours (largest per candidate) median {summary['median_pump_hours_diff']:.2f} h; "
           f"verdicts agree on {summary['verdicts_agree']}")
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": platform.platform(),
-            "command": f"python benchmarks/junction_sensing.py --site {args.site} --n {args.n} --fine {args.fine}",
+            "command": (f"python benchmarks/junction_sensing.py --site {_shown(args.site)} --n {args.n} "
+                        f"--fine {args.fine}"),
             "fine_step_s": args.fine, "summary": summary, "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(meta, indent=2))
