@@ -87,7 +87,6 @@ def _load() -> ctypes.CDLL:
         "EN_setpremisevalue": [p, i, i, d],
         "EN_getcontrol": [p, i, pi, pi, pd, pi, pd],
         "EN_setcontrol": [p, i, i, i, d, i, d],
-        "EN_setcontrolenabled": [p, i, i],
         "EN_openH": [p],
         "EN_initH": [p, i],
         "EN_runH": [p, pl],
@@ -240,9 +239,6 @@ class Project:
                     level: float) -> None:
         self._check(_LIB.EN_setcontrol(self._h, index, kind, link, float(setting), node,
                                        float(level)))
-
-    def set_control_enabled(self, index: int, enabled: bool) -> None:
-        self._check(_LIB.EN_setcontrolenabled(self._h, index, 1 if enabled else 0))
 
     def set_time_param(self, what: int, value: int) -> None:
         self._check(_LIB.EN_settimeparam(self._h, what, int(value)))

@@ -6,7 +6,7 @@ tariff), ``ENERGY YES`` in ``[REPORT]``, and per-pump prices removed so that the
 tariff applies to every pump. For threshold control, the controls and rules acting on
 the controlled pumps are removed (all others kept) and the thresholds written in one of
 two forms (:mod:`wdn_control.formats.rules`): simple controls at the head of
-``[CONTROLS]`` (what the evaluator runs, periods enabled by it; standalone where every
+``[CONTROLS]`` (what the evaluator runs, periods switched by it; standalone where every
 period is the whole day), or rules at the head of ``[RULES]`` with a 2-s rule step (the
 standalone form of periods). The INP's own rule time step is kept otherwise.
 """

@@ -9,9 +9,9 @@ period two controls carry the paper's hysteresis::
 EPANET times a control on a tank level exactly (it cuts the hydraulic step at the second
 the level reaches the threshold) and applies one on a junction's pressure at every
 hydraulic solution. A control has no clock window, so with more than one period the
-evaluator enables the period's controls at its start (``EN_setcontrolenabled``) and cuts
-the hydraulic step there; each :class:`ControlSlot` says which period a control belongs
-to. Where every pump has one whole-day period the controls alone are the standalone INP.
+evaluator gives a period's controls their thresholds while it is in force (an unreachable
+level outside it) and cuts the hydraulic step at its edges; each :class:`ControlSlot`
+says which period a control belongs to. Where every pump has one whole-day period the controls alone are the standalone INP.
 
 **Rules** (:func:`rules_block`) are the standalone form of periods, for EPANET alone (it
 can enable a control only through the toolkit). Per pump and period two rules::
@@ -206,8 +206,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     return "\n".join(lines), tuple(sorted(slots, key=lambda s: s.coordinate))
 
 
-def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
-                   first: int = 1) -> tuple[str, tuple[ControlSlot, ...]]:
+def controls_block(space: ThresholdSpace, ts: ThresholdSet,
+                   flow_units: str) -> tuple[str, tuple[ControlSlot, ...]]:
     """The simple controls of a candidate, and where each sits.
 
     Per pump and period: ``LINK pump OPEN IF NODE sensor BELOW on`` and ``LINK pump
@@ -219,12 +219,12 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     space : the site's search space.
     ts : thresholds, metres.
     flow_units : the INP's flow units, which fix the pressure and length units.
-    first : the index EPANET gives the first control of the block (1 at the head).
 
     Returns
     -------
     text, slots
-        ``text`` has no ``[CONTROLS]`` header; one slot per control line, in order.
+        ``text`` has no ``[CONTROLS]`` header; one slot per control line, in order
+        (EPANET's index 1 first: the block heads the section).
     """
     us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
     lines = ["; wdn-control threshold controls: pressure values in "
@@ -237,14 +237,14 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
         if gate is not None:
             lines.append(f"; pump {q.pump}, period {q.period.name} "
                          f"({clock_text(q.period.start_s)} to {clock_text(q.period.end_s)}): "
-                         "enabled by the evaluator in that window only")
+                         "in force in that window only (the evaluator switches them)")
         for coord, value, word, pump_action, bypass_action in (
                 (j, t.on_below_m, "BELOW", "OPEN", "CLOSED"),
                 (j + tau, t.off_above_m, "ABOVE", "CLOSED", "OPEN")):
             v = f"{threshold_to_inp(value, flow_units, q.sensor_is_tank):.6g}"
             for link, action in ((q.pump, pump_action), *((b, bypass_action) for b in q.bypass)):
                 lines.append(f"LINK {link} {action} IF NODE {q.sensor} {word} {v}")
-                slots.append(ControlSlot(coord, first + len(slots), gate))
+                slots.append(ControlSlot(coord, 1 + len(slots), gate))
     return "\n".join(lines), tuple(slots)
 
 

@@ -203,7 +203,7 @@ class OptimizeOutcome:
 def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
     """The settings with ``method = "auto"`` made concrete: the constrained method with its
     margin rule (``threshold``), no trust region, and the local fallback, at every size
-    of space (``dim`` is kept for the day a size decides again). Above 20 thresholds it
+    of space ``dim``. Above 20 thresholds it
     was the paper's SVM region with a trust region; on Net6 through ``init`` (38
     thresholds, 10 + 60 evaluations) that had 10-13 of 71 evaluations feasible and
     ended above local search from today's control (6,962.15 and 6,963.00 against
