@@ -73,7 +73,10 @@ def candidates() -> list[tuple[str, Path, str]]:
     return out
 
 
-METHODS = {"default": "auto", "local": "local", "paper": "paper"}  # --methods -> [optimizer] method
+# --methods -> the [optimizer] settings of each; svm-local: the constrained method with
+# the paper's SVM region as its filter, no trust region, the local fallback
+METHODS = {"default": {"method": "auto"}, "local": {"method": "local"}, "paper": {"method": "paper"},
+           "svm-local": {"method": "constrained", "feasibility_rule": "svm", "trust_region": False}}
 
 
 def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
@@ -124,7 +127,7 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
             for m in methods:
                 for s in seeds:
                     t2 = time.perf_counter()
-                    p = replace(plan, optimizer=replace(plan.optimizer, method=METHODS[m], seed=s))
+                    p = replace(plan, optimizer=replace(plan.optimizer, **METHODS[m], seed=s))
                     run = optimize_folder(site, Path(tmp) / f"run-{m}-{s}", p).run
                     row["today"] = run.baseline.cost
                     row["runs"].append({

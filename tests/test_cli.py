@@ -132,3 +132,83 @@ def test_progress_eta_is_this_runs_time_per_evaluation(demo_eval):
         left = 10 - 3
         h, m, s = (int(v) for v in eta.split(":"))
         assert h * 3600 + m * 60 + s == int(np.round(left * dt))
+
+
+def test_help_of_every_command_is_plain_and_whole():
+    """Every command's --help: no placeholder such as `<bool>` on a flag, and bracketed
+    words ([nightly]) kept, not eaten as markup."""
+    import typer.main
+    from typer.testing import CliRunner
+
+    from wdn_control.cli.commands import app
+
+    names = sorted(typer.main.get_command(app).commands)
+    assert {"nightly", "serve", "runs", "deploy", "rollback", "export", "optimize"} <= set(names)
+    runner = CliRunner()
+    for name in names:
+        r = runner.invoke(app, [name, "--help"], env={"COLUMNS": "100"})
+        assert r.exit_code == 0, (name, r.output)
+        assert "<bool>" not in r.output and "(with )" not in r.output, (name, r.output)
+    r = runner.invoke(app, ["nightly", "--help"], env={"COLUMNS": "100"})
+    assert "[nightly]" in r.output
+
+
+def test_no_wntr_warning_reaches_the_operator(tmp_path):
+    """init, check and evaluate on a network with an unused curve (WNTR warns about it
+    when it reads the INP, and about the temporary INPs written from it): stderr is clean."""
+    text = NET3_INP.read_text()
+    inp = tmp_path / "unused.inp"
+    inp.write_text(text.replace("[CURVES]", "[CURVES]\n UNUSED_CURVE  0  100\n UNUSED_CURVE  50  80\n", 1))
+    site = tmp_path / "site.toml"
+    r = _cli("init", str(inp), "--out", str(site))
+    assert r.returncode == 0, r.stderr
+    for args in (("check", "--config", str(site)), ("evaluate", "--config", str(site))):
+        r2 = _cli(*args)
+        assert r2.returncode in (0, 1), r2.stderr
+        for res in (r, r2):
+            assert "Warning" not in res.stderr and "warnings.warn" not in res.stderr, res.stderr
+
+
+def test_json_output_has_no_bare_nan():
+    """What `--json` prints goes through json_text: a NaN or inf (a failed day's number)
+    is null, and the text is strict JSON."""
+    from wdn_control.fileio import json_text
+
+    def refuse(name):
+        raise ValueError(name)
+
+    text = json_text({"cost": float("nan"), "per": [1.0, float("inf"), {"m": -float("inf")}]})
+    assert json.loads(text, parse_constant=refuse) == {"cost": None, "per": [1.0, None, {"m": None}]}
+
+
+def test_no_control_character_of_an_id_reaches_the_terminal(tmp_path):
+    """A pump id with ESC and BEL in it (an INP token may hold them): `info` prints the
+    id with the control characters replaced, and no ESC byte at all."""
+    import re
+
+    bad = "P\x1b[31mX"
+    text = NET3_INP.read_text()
+    inp = tmp_path / "esc.inp"
+    lines, section = [], ""
+    for ln in text.splitlines():  # pump 10 renamed where it is a link (junction 10 stays)
+        if ln.startswith("["):
+            section = ln.strip().upper()
+        if section in ("[PUMPS]", "[STATUS]") and ln.split()[:1] == ["10"]:
+            ln = re.sub(r"^(\s*)10", lambda m: m.group(1) + bad, ln)
+        lines.append(re.sub(r"^Link 10 ", f"Link {bad} ", ln))
+    inp.write_text("\n".join(lines) + "\n")
+    env = {**os.environ, "COLUMNS": "200", "FORCE_COLOR": "1", "TERM": "xterm-256color"}
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "info", str(inp)], capture_output=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr.decode()
+    out = r.stdout.decode()
+    assert "P?[31mX" in out
+    assert "\x1b[31mX" not in out  # (rich's own styles, forced on here, stay)
+
+
+def test_info_prints_control_levels_without_float_noise():
+    """WNTR prints Net3's tank control as 5.821680000000001 m (19.1 ft converted): `info`
+    shows 5.82168."""
+    r = _cli("info", str(NET3_INP))
+    assert r.returncode == 0, r.stderr
+    assert "LEVEL ABOVE 5.82168 " in r.stdout and "5.8216800000" not in r.stdout

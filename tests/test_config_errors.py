@@ -13,7 +13,7 @@ from wdn_control.errors import ConfigError, NetworkError
 from wdn_control.model.site import load_site
 
 BAD = [
-    ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "[site] network", "INP file not found"),
+    ("missing_network", ((str(NET3_INP), "/nonexistent/net.inp"),), "[site] network", "net.inp: not found"),
     ("unknown_pump", (('id = "335"', 'id = "999"'),), "[[pumps]][2] id", "unknown pump '999'"),
     ("unknown_sensor", (('sensor = "40"', 'sensor = "4000"'),), "[[pumps]][2] sensor", "unknown junction '4000'"),
     ("empty_grid", (("lower = { min = 2.0, max = 6.0", "lower = { min = 7.0, max = 6.0"),),
@@ -43,7 +43,7 @@ BAD = [
      "unknown time zone"),
     ("demand_objective", (('objective = "mean"', 'objective = "cvar:1.5"'),), "[demand] objective",
      "cvar:ALPHA"),
-    ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "[demand] history", "history file not found"),
+    ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "[demand] history", "nope.csv: not found"),
 ]
 
 
@@ -83,7 +83,7 @@ def _inp_variant(tmp_path, kind: str):
 
 @pytest.mark.parametrize("kind,expect", [
     ("truncated", "line "), ("malformed", "line 116: Error 203: undefined node NOPE"),
-    ("garbage", "no network found"), ("missing", "INP file not found")])
+    ("garbage", "no network found"), ("missing", "missing.inp: not found")])
 def test_bad_inp(tmp_path, kind, expect):
     p = _inp_variant(tmp_path, kind) if kind != "missing" else tmp_path / "missing.inp"
     cfg = tmp_path / "site.toml"

@@ -124,11 +124,68 @@ def test_night_window_across_midnight(demo_site, tmp_path):
                        "335/night/on_below": 150.0, "335/night/off_above": 160.0}[n] for n in names])
         res = ev.evaluate(x, trace=True)
         inp = write_atomic(tmp_path / "night.inp", ev.inp_text(x).text)
-    assert "IF SYSTEM CLOCKTIME >= 11:30 PM\nOR SYSTEM CLOCKTIME < 2:00 AM" in inp.read_text()
+    text = inp.read_text()
+    assert "IF SYSTEM CLOCKTIME >= 11:30 PM\nAND TANK" in text or "IF SYSTEM CLOCKTIME >= 11:30 PM\nAND JUNCTION" in text
+    assert "IF SYSTEM CLOCKTIME < 2:00 AM\nAND" in text and "\nOR " not in text
     got = switches_from_epanet(epanet_status_log(inp), "335")
     # open at the start (the INP's initial status), closed at 02:00, open again at 23:30
     assert got == [(2 * 3600, "closed"), (23 * 3600 + 1800, "open")]
     assert switches_from_trace(res.per_scenario[0].run.trace, "335") == got
+
+
+def _premises(rule_text):
+    """[(joiner, clause)] of one rule's IF part: joiner '' for the IF line."""
+    out = []
+    for line in rule_text.splitlines():
+        word, _, rest = line.strip().partition(" ")
+        if word in ("IF", "AND", "OR") and not out or word in ("AND", "OR") and out:
+            out.append(("" if word == "IF" else word, rest))
+        elif word == "THEN":
+            break
+    return out
+
+
+def _holds(clause, clock_s, value, status):
+    """A premise on a state: the clock (s), the sensor's value, the pump's status."""
+    import operator
+    ops = {"<": operator.lt, ">": operator.gt, ">=": operator.ge, "<=": operator.le, "=": operator.eq}
+    parts = clause.split()
+    if parts[:2] == ["SYSTEM", "CLOCKTIME"]:
+        h, m = map(int, parts[3].split(":"))
+        t = (h % 12 + (12 if parts[4] == "PM" else 0)) * 3600 + m * 60
+        return ops[parts[2]](clock_s, t)
+    if parts[0] in ("JUNCTION", "TANK"):
+        return ops[parts[3]](value, float(parts[4]))
+    return ops[parts[3]](status, parts[4])
+
+
+def test_rule_text_reads_the_same_under_and_before_or(demo_site, tmp_path):
+    """rules.txt of a site whose night runs across midnight: a PLC that binds AND before
+    OR switches where EPANET's left-to-right reading does, at every clock time, sensor
+    value and pump status."""
+    with Evaluator(demo_site.cfg, demo_site.info) as ev:
+        text = ev.inp_text(ev.space.midpoint()).text
+    rules = [r for r in text.split("RULE ")[1:] if "CLOCKTIME" in r]
+    assert rules and any("11:00 PM" in r for r in rules)
+    for r in rules:
+        prem = _premises(r)
+        value_at = float(prem[-2][1].split()[-1])  # the threshold premise
+        for clock in range(0, 86400, 900):
+            for value in (value_at - 1.0, value_at + 1.0):
+                for status in ("OPEN", "CLOSED"):
+                    truth = [_holds(c, clock, value, status) for _, c in prem]
+                    left = truth[0]
+                    for (j, _), t in zip(prem[1:], truth[1:]):
+                        left = (left and t) if j == "AND" else (left or t)
+                    groups, cur = [], [truth[0]]
+                    for (j, _), t in zip(prem[1:], truth[1:]):
+                        if j == "OR":
+                            groups.append(cur)
+                            cur = [t]
+                        else:
+                            cur.append(t)
+                    strict = any(all(g) for g in groups + [cur])
+                    assert left == strict, (r.splitlines()[0], clock, value, status)
 
 
 @pytest.mark.parametrize("unit", ["m", "bar", "psi"])

@@ -31,7 +31,8 @@ def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
     assert run["improved"] is False and out.run.improved is False
     assert not gate(out.run, 0.0).passed
     names = {f.name for f in (tmp_path / "run").iterdir()}
-    assert names == {"run.json", "evaluations.jsonl", "report.html"}
+    assert names == {"run.json", "evaluations.jsonl", "report.html", "README.txt"}
+    assert (tmp_path / "run" / "README.txt").read_text().splitlines()[2] == "HELD: nothing to load from this folder."
     page = (tmp_path / "run" / "report.html").read_text()
     assert "id='not-improved'" in page and "no rules were exported" in page
 

@@ -62,7 +62,8 @@ def test_distinct_rules_and_exported_inp_costs_what_was_scored(tmp_path, a, b):
             res = ev.evaluate(x)
             text = ev.inp_text(x).text
             ids = re.findall(r"^RULE (\S+)$", text, re.M)
-            assert len(set(ids)) == len(ids) == 2 * len(sp.pairs)
+            # a window across midnight is two rules (test_problem)
+            assert len(set(ids)) == len(ids) == 2 * sum(2 if q.period.wraps else 1 for q in sp.pairs)
             assert all(len(i) <= MAX_ID for i in ids)
             assert f"PUMP {a} STATUS" in text and f"PUMP {b} STATUS" in text
             rep = parse_energy_report(run_file(text))

@@ -65,6 +65,22 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert not out3.gate.passed and latest(tmp_path) == out2.folder
     assert not (out3.folder / "rules.inp").exists() and (out3.folder / "report.html").exists()
     assert "kept the deployed rules" in (out3.folder / "report.html").read_text()
+    # the held night exports nothing loadable: export refuses and names the night in force
+    r = cli("export", "--run", str(out3.folder), "--format", "scada", "--out", str(tmp_path / "held.csv"))
+    assert r.returncode == 2 and not (tmp_path / "held.csv").exists()
+    assert "held by the safety gate" in r.stderr and f"run {out2.run_id}" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli("export", "--run", str(out3.folder), "--format", "scada", "--out",
+            str(tmp_path / "held.csv"), "--force-unapproved")
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "held.csv").read_text()
+    assert text.startswith("# UNAPPROVED: held by the safety gate")
+    from wdn_control.formats.thresholds_csv import read_thresholds_csv
+    from wdn_control.model.problem import ThresholdSpace
+    assert len(read_thresholds_csv(tmp_path / "held.csv", ThresholdSpace(load_site(cfg3).cfg.pumps)))
+    r = cli("export", "--run", str(out3.folder), "--format", "rules", "--out",
+            str(tmp_path / "held.txt"), "--force-unapproved")
+    assert r.returncode == 0 and (tmp_path / "held.txt").read_text().startswith("; UNAPPROVED:")
     r = cli("runs", "--config", str(cfg3))
     assert r.returncode == 0 and "failed" in r.stdout and "passed" in r.stdout and "current" in r.stdout
     # rollback: back to night 1's rules
@@ -74,6 +90,12 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     with Store(tmp_path / "store.sqlite") as st:
         kinds = [d.kind for d in st.deployments("demo")]
     assert kinds == ["gate", "gate", "rollback"]
+    # night 2 was rolled back: its rules are no longer exportable as they were
+    r = cli("export", "--run", str(out2.folder), "--format", "inp", "--out", str(tmp_path / "rb.inp"))
+    assert r.returncode == 2 and "rolled back" in r.stderr and "run 1" in r.stderr, r.stderr
+    from wdn_control.ops.exports import standing
+    from wdn_control.records.run import read_run
+    assert standing(read_run(first)).approved  # the night in force after the rollback
 
 
 def test_manual_approval(tmp_path):

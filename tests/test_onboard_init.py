@@ -252,3 +252,41 @@ def test_one_lead_pump_per_station(tmp_path):
     assert plans[lead].controlled
     other = ({"10", "335"} - {lead}).pop()
     assert not plans[other].controlled and "leads the station" in plans[other].why
+
+
+def test_the_commented_nightly_table_works_once_uncommented(tmp_path):
+    """init writes [nightly] commented out; with the '# ' removed the site loads, the job's
+    paths sit beside the site file, and `runs` answers (no night yet) instead of failing on
+    a missing table."""
+    cfg = tmp_path / "site.toml"
+    init_site(NET1, cfg, sensors="junction")
+    text = cfg.read_text()
+    assert "# [nightly]" in text and "\n[nightly]" not in text
+    block = text.split("# [nightly]", 1)[1].split("\n\n", 1)[0]
+    on = text.replace("# [nightly]" + block, "[nightly]" + block.replace("\n# ", "\n"))
+    cfg.write_text(on)
+    from wdn_control.model.site import load_site
+    n = load_site(cfg).cfg.nightly
+    assert n is not None and n.store == (tmp_path / "runs" / "store.sqlite").resolve()
+    assert n.budget == 60 and n.schedule == "0 2 * * *"
+    r = _cli("runs", "--config", str(cfg))
+    assert "missing table" not in r.stdout + r.stderr and "Traceback" not in r.stderr
+
+
+def test_init_history_reads_a_semicolon_file_as_the_demand_reader_does(tmp_path):
+    """A ;-separated history with decimal commas (a European historian's export): init
+    finds its timestamp and flow column, and the [demand] table it writes reads it."""
+    import pandas as pd
+
+    src = Path(__file__).parent / "corpus" / "histories" / "five_days.csv"
+    hist = tmp_path / "semi.csv"
+    pd.read_csv(src).to_csv(hist, sep=";", index=False, decimal=",")
+    cfg = tmp_path / "site.toml"
+    init_site(NET1, cfg, history=hist, sensors="junction")
+    d = tomllib.loads(cfg.read_text())["demand"]
+    assert d["timestamp"] == "timestamp"
+    assert [c["column"] for c in d["columns"]] == ["residential_gpm"]
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.jobs import site_profiles
+    prof, _ = site_profiles(load_site(cfg))
+    assert len(prof.dates) == 5 and "';'" in prof.report.format

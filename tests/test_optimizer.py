@@ -274,3 +274,44 @@ def test_output_folder_with_a_log_is_not_overwritten(demo_run):
     r = _cli("optimize", "--config", str(DEMO), "--budget", "5", "--out", str(out), timeout=300)
     assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
     assert (out / "evaluations.jsonl").read_text() == before
+
+
+def test_thresholds_csv_with_a_comment_line_and_excel_sep_line(tmp_path):
+    """A comment line above the header (an unapproved export's warning, a historian's
+    note) and Excel's `sep=;` line are skipped; the values are read as written."""
+    sp = toy_space()
+    x0 = sp.midpoint()
+    body = "\n".join(f"{q.pump};{q.period.name};{str(round(x0[j], 2)).replace('.', ',')};"
+                     f"{str(round(x0[j + sp.tau], 2)).replace('.', ',')}" for j, q in enumerate(sp.pairs))
+    p = tmp_path / "t.csv"
+    p.write_text("sep=;\n# exported by hand for a review\npump;period;on_below_m;off_above_m\n" + body + "\n")
+    assert read_thresholds_csv(p, sp) == pytest.approx(np.round(x0, 2))
+
+
+def test_formula_like_ids_round_trip_through_scada_csv(tmp_path):
+    """Pump and period ids that a spreadsheet would run (`=`, `+`, `-`, `@`): scada.csv
+    writes them with a leading ', and the SCADA reader reads the ids back."""
+    from wdn_control.export.scada import scada_csv
+    from wdn_control.records.run import ResultRecord, RunRecord, ThresholdRecord
+
+    ids = ["=HYPERLINK(\"x\")", "@Pump-1", "+P", "-P"]
+    pumps = tuple(PumpControl(i, "J1", (Period("all", 0, 86400),), Grid(1.0, 5.0, 0.5), Grid(2.0, 6.0, 0.5))
+                  for i in ids)
+    sp = ThresholdSpace(pumps)
+    th = tuple(ThresholdRecord(i, "all", "J1", "00:00", "24:00", 2.0 + k * 0.5, 4.0 + k * 0.5)
+               for k, i in enumerate(ids))
+    best = ResultRecord("optimised", 10.0, True, 1.0, "mean", (), th)
+    run = RunRecord("net.inp", "h", "2026-12-20T00:00:00Z", "", "discrete", "ei", 1, "=EUR", (),
+                    "mean", (), replace_label(best, "current"), best, None, site="@site")
+    text = scada_csv(run, "m")
+    cells = [c for line in text.splitlines()[1:] for c in line.split(",")]
+    assert not any(c.startswith(("=", "+", "-", "@")) for c in cells), text
+    p = tmp_path / "scada.csv"
+    p.write_text(text)
+    x = read_thresholds_csv(p, sp)
+    assert list(x[:4]) == [2.0, 2.5, 3.0, 3.5] and list(x[4:]) == [4.0, 4.5, 5.0, 5.5]
+
+
+def replace_label(r, label):
+    from dataclasses import replace
+    return replace(r, label=label)

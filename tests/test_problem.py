@@ -43,7 +43,13 @@ def test_clock_text():
 def test_rules_text_night_window(demo_eval):
     sp = demo_eval.space
     text, slots = rules_block(sp, sp.to_set(sp.midpoint()), "LPS")
-    assert f"RULE {rule_id('335', 'night', 'ON')}\nIF SYSTEM CLOCKTIME >= 11:00 PM\nOR SYSTEM CLOCKTIME < 6:00 AM\n" in text
+    # the night (23:00-06:00) is two rules, neither with an OR
+    assert f"RULE {rule_id('335', 'night', 'ON1')}\nIF SYSTEM CLOCKTIME >= 11:00 PM\nAND JUNCTION" in text
+    assert f"RULE {rule_id('335', 'night', 'ON2')}\nIF SYSTEM CLOCKTIME < 6:00 AM\nAND JUNCTION" in text
+    assert f"RULE {rule_id('335', 'day', 'ON')}\nIF SYSTEM CLOCKTIME >= 6:00 AM\nAND SYSTEM CLOCKTIME < 11:00 PM\n" in text
+    assert "OR " not in text.replace("ABOVE", "").replace("FOR", "")
     assert "AND LINK 330 STATUS = OPEN" in text  # the bypass opens when 335 stops
-    assert [s.coordinate for s in slots] == list(range(sp.dim))
-    assert all(s.premise == 3 for s in slots)
+    assert sorted({s.coordinate for s in slots}) == list(range(sp.dim))
+    night = {s.coordinate for s in slots if "NIGHT" in s.rule_id}
+    assert all(s.premise == (2 if s.coordinate in night else 3) for s in slots)
+    assert all(sum(s.coordinate == c for s in slots) == 2 for c in night)

@@ -58,7 +58,8 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     assert first.lstrip().startswith('<div class="decision ok" id="recommendation"')
     rec = _text(first.split("</div>", 1)[0])
     assert rec.startswith("Recommendation: DEPLOY"), rec
-    assert f"valid from {run['created_at'][:10]}" in rec and "rollback" in rec
+    # a run of optimize deployed nothing itself: the hint is what to load back, no command
+    assert f"valid from {run['created_at'][:10]}" in rec and "go back, load the control" in rec
     # the limits, from the site's own [feasibility] table
     f = demo_site.cfg.feasibility
     limits = _table_rows(dom, "limits")
@@ -107,6 +108,30 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     n = dom.count('class="chart"')
     assert dom.count('role="img" aria-label="') == n and dom.count('class="summary"') == n
     assert dom.count("<caption>") == dom.count("<table")
+
+
+def test_held_night_offers_nothing_to_load(chromium, demo_report, tmp_path):
+    """A night the gate held: no thresholds table "to load", HELD where it would be, the
+    rules in force listed instead, and the candidate's cards shown as held."""
+    from wdn_control.records.run import GateRecord
+
+    _, run = demo_report
+    deployed = RunRecord.from_json(run).best
+    rec = _record(run, gate=GateRecord(False, "7-day check: 232.07 against 229.21 EUR/day", 7),
+                  baseline=replace(RunRecord.from_json(run).baseline, label="deployed rules (run 6)",
+                                   thresholds=deployed.thresholds))
+    page = tmp_path / "held.html"
+    page.write_text(render_report(rec), encoding="utf-8")
+    dom = dump_dom(chromium, page, tmp_path)
+    assert 'id="thresholds"' not in dom and "what the operator loads" not in dom
+    assert "HELD: nothing to load" in _text(dom.split('id="held"', 1)[1].split("</p>", 1)[0] + "</p>") \
+        or "HELD: nothing to load" in _text(dom)
+    kept = _table_rows(dom, "in-force")
+    assert [r[0] for r in kept] == [t.pump for t in deployed.thresholds]
+    assert [float(r[5]) for r in kept] == pytest.approx([t.on_below_m for t in deployed.thresholds], abs=1e-4)
+    cards = _text(dom.split('class="cards"', 1)[1].split("</div></div></div>", 1)[0])
+    assert "Held candidate (not deployed)" in cards and "Saving per day if deployed (held)" in cards
+    assert 'class="v good"' not in dom.split('class="cards"', 1)[1].split("<h2", 1)[0]
 
 
 def test_no_element_offers_sending_to_a_cloud(chromium, demo_report, tmp_path):
@@ -292,3 +317,54 @@ def test_config_keys_co2_and_synthetic(tmp_path):
     p.write_text(site_text(("synthetic = true", 'synthetic = "yes"')))
     with pytest.raises(ConfigError, match=r"synthetic.*true or false"):
         load_config(p)
+
+
+def test_saving_split_by_hand(demo_report):
+    """100 kWh at 0.10 and 100 at 0.20 (30.00) against 150 at 0.10 and 20 at 0.20
+    (19.00): 11.00 saved; 30 kWh fewer at the mean price 0.15 is 4.50, the timing 6.50.
+    The report says it in words computed from the run, not a fixed sentence."""
+    from wdn_control.report.economics import Period, PeriodUse, saving_split
+
+    cheap, dear = Period(0.10, ((0, 7 * 3600),)), Period(0.20, ((7 * 3600, 86400),))
+    s = saving_split([PeriodUse(cheap, 100, 10.0), PeriodUse(dear, 100, 20.0)],
+                     [PeriodUse(cheap, 150, 15.0), PeriodUse(dear, 20, 4.0)])
+    assert (s.saving, s.energy, s.timing) == pytest.approx((11.0, 4.5, 6.5))
+    _, run = demo_report
+    page = render_report(RunRecord.from_json(run))
+    assert "moving pumping into cheaper hours" not in page
+    story = _text(page.split("id='saving-split'>", 1)[1].split("</p>", 1)[0])
+    assert "kWh" in story and ("cheaper hours" in story or "dearer hours" in story or "no gain" in story)
+
+
+PAYLOAD = "<img src=x onerror=\"document.title='pwned'\"><script>document.title='pwned'</script>"
+TEXT_KEYS = {"site", "network", "currency", "label", "name", "reason", "improved_reason",
+             "objective", "optimizer", "message", "subject", "valid_from", "night"}
+
+
+def _poisoned(v, key=""):
+    """Every text field of a run.json with the payload appended (keys left alone)."""
+    if isinstance(v, dict):
+        return {k: _poisoned(x, k) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_poisoned(x, key) for x in v]
+    return v + PAYLOAD if isinstance(v, str) and key in TEXT_KEYS else v
+
+
+def test_a_payload_in_every_text_field_never_runs(chromium, demo_report, tmp_path):
+    """The site, network, currency, labels, scenario names, reasons and messages of a run
+    all carry an <img onerror> and a <script>: in Chromium nothing runs (the title stays,
+    no payload element exists), and the text is shown as text."""
+    from wdn_control.records.run import GateRecord
+
+    _, run = demo_report
+    rec = replace(RunRecord.from_json(_poisoned(run)), gate=GateRecord(False, "held" + PAYLOAD, 3),
+                  trend=({"night": "2026-12-12" + PAYLOAD, "run_id": 2, "baseline_cost": 500.0,
+                          "best_cost": 400.0, "gate_passed": True},))
+    assert PAYLOAD in rec.currency and PAYLOAD in rec.site and PAYLOAD in rec.baseline.label
+    page = tmp_path / "poisoned.html"
+    page.write_text(render_report(rec), encoding="utf-8")
+    dom = dump_dom(chromium, page, tmp_path)
+    title = re.search(r"<title>(.*?)</title>", dom, re.S).group(1)
+    assert "pwned" not in title.replace("document.title='pwned'", "")
+    assert '<img src="x"' not in dom and "<script>document.title" not in dom
+    assert "&lt;img src=x" in dom  # shown as text

@@ -20,9 +20,7 @@ from epanet_reference import epanet_status_log
 from test_export import switches_from_epanet, switches_from_trace
 
 from wdn_control.fileio import write_atomic
-from wdn_control.model.config import Period
 from wdn_control.model.site import load_site
-from wdn_control.model.tariff import DAY_S
 from wdn_control.ops.jobs import inp_cost
 from wdn_control.simulation.evaluator import Evaluator
 
@@ -199,3 +197,31 @@ def test_a_run_with_a_crawling_candidate_finishes(tmp_path):
     slow = [r for r in rows if list(r["x"].values()) == [5.0, 5.01]]
     assert slow and not slow[0]["feasible"]
     assert any("simulation too slow" in why for why in slow[0]["reasons"]), slow[0]["reasons"]
+
+
+def test_evaluate_json_of_a_failing_candidate_is_strict_json(tmp_path):
+    """`evaluate --json` on the crawling candidate: the failed day's cost is null, never a
+    bare NaN that JSON readers refuse."""
+    import json
+    import subprocess
+    import sys
+
+    small = INP.replace("T 40 5 0 10 20 0", "T 40 5 0 10 2 0")
+    (tmp_path / "net.inp").write_text(small.format(on=4.0, off=6.0))
+    (tmp_path / "site.toml").write_text(SITE.format(periods=ALL_DAY).replace(
+        "step = 0.5 }", "step = 0.01 }").replace("[[pumps]]", "[[pumps]]\nmin_band_m = 0.0"))
+    site = load_site(tmp_path / "site.toml")
+    pump = site.cfg.pumps[0].pump
+    (tmp_path / "slow.csv").write_text(f"pump,period,on_below_m,off_above_m\n{pump},all,5.0,5.01\n")
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+                        str(tmp_path / "site.toml"), "--thresholds", str(tmp_path / "slow.csv"),
+                        "--json"], capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in r.stderr, r.stderr
+
+    def refuse(name):
+        raise ValueError(f"bare {name} in JSON")
+
+    d = json.loads(r.stdout, parse_constant=refuse)
+    assert d["feasible"] is False
+    assert any("simulation too slow" in " ".join(map(str, s.get("violations", []))) or
+               s.get("cost") is None for s in d["per_scenario"])

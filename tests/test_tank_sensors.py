@@ -151,12 +151,14 @@ def test_scada_says_level_for_a_tank(demo_site, tmp_path):
     best = ResultRecord("optimised", 1.0, True, None, "mean", ({},), thresholds_of(space, x))
     run = RunRecord("Net3.inp", "abcdef0123", "2026-12-14T02:00:00", "", "discrete", "ei", 1, "EUR",
                     (), "mean", (), best, best, None, site="demo")
-    df = scada_frame(run, "psi")
-    assert set(df["quantity"]) == {"level"} and set(df["unit"]) == {"m"}
-    assert df["switch_on_below"].tolist() == [4.0, 6.5]
+    df = scada_frame(run, "psi")  # beside psi a level is in feet, as the US-unit INP has it
+    assert set(df["quantity"]) == {"level"} and set(df["unit"]) == {"ft"}
+    assert df["switch_on_below"].tolist() == pytest.approx([4.0 / 0.3048, 6.5 / 0.3048], abs=1e-4)
+    assert set(scada_frame(run, "bar")["unit"]) == {"m"}
+    assert scada_frame(run, "bar")["switch_on_below"].tolist() == [4.0, 6.5]
     p = tmp_path / "scada.csv"
     df.to_csv(p, index=False)
-    assert read_thresholds_csv(p, space).tolist() == pytest.approx(x.tolist())
+    assert read_thresholds_csv(p, space).tolist() == pytest.approx(x.tolist(), abs=1e-4)  # 4 decimals of ft
     assert set(pd.read_csv(p)["sensor_id"].astype(str)) == {"1"}
 
 

@@ -3,7 +3,11 @@ text (pandas) with errors that name the file."""
 
 from __future__ import annotations
 
+import errno
+import json
+import math
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -14,6 +18,83 @@ from wdn_control.errors import InputError
 SEPARATORS = (",", ";", "\t", "|")
 
 
+def path_problem(p: Path) -> str | None:
+    """Why ``p`` cannot be read as a file (None: it can): missing, a folder, a symlink
+    loop, a broken link, or no permission to read it."""
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        return "is a symbolic link to nothing" if p.is_symlink() else "not found"
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic link loop"
+        return f"cannot be read: {exc.strerror}"
+    if stat.S_ISDIR(st.st_mode):
+        return "is a folder, expected a file"
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    try:
+        with open(p, "rb"):
+            pass
+    except PermissionError:
+        return "cannot be read: permission denied"
+    except OSError as exc:
+        return f"cannot be read: {exc.strerror}"
+    return None
+
+
+def _finite_json(v: object) -> object:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite_json(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_json(x) for x in v]
+    return v
+
+
+def json_text(obj: object, indent: int | None = 2) -> str:
+    """Strict JSON (RFC 8259): a NaN or an infinity (a failed simulation's cost) is
+    ``null``, never the bare ``NaN`` that JSON readers refuse."""
+    return json.dumps(_finite_json(obj), indent=indent, allow_nan=False)
+
+
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what a spreadsheet runs as a formula
+
+
+def inert_cell(text: str) -> str:
+    """A text cell that a spreadsheet shows and never runs: a leading ``=``, ``+``, ``-``,
+    ``@``, tab or CR gets a leading ``'`` (OWASP's rule against CSV injection);
+    :func:`read_cell` undoes it."""
+    return "'" + text if text.startswith(FORMULA_START) else text
+
+
+def read_cell(text: str) -> str:
+    """A text cell as :func:`inert_cell` wrote it, back to the text itself."""
+    return text[1:] if text.startswith("'") and text[1:].startswith(FORMULA_START) else text
+
+
+def preamble(path: str | Path, limit: int = 20) -> tuple[int, str | None]:
+    """Lines above a CSV's header that are not data: comment lines starting with ``#``
+    (an unapproved export's warning, a historian's notes) and Excel's ``sep=;`` line.
+    Returns how many to skip and the separator a ``sep=`` line names (or None)."""
+    skip, sep = 0, None
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
+            for _, line in zip(range(limit), f):
+                t = line.strip()
+                if t.startswith("#"):
+                    skip += 1
+                elif t.lower().startswith("sep=") and len(t) in (4, 5):
+                    sep = t[4:] or ","
+                    skip += 1
+                else:
+                    break
+    except OSError:
+        pass
+    return skip, sep
+
+
 def detect_delimiter(path: str | Path, sample_lines: int = 50) -> str:
     """The separator of a CSV file, from its header line and the lines after it.
 
@@ -22,9 +103,12 @@ def detect_delimiter(path: str | Path, sample_lines: int = 50) -> str:
     decimal commas of a ``;``-separated file do not count; ``,`` when none does.
     """
     path = Path(path)
+    skip, named = preamble(path)
+    if named is not None:
+        return named
     try:
         with open(path, encoding="utf-8-sig", errors="replace") as f:
-            lines = [ln.rstrip("\r\n") for _, ln in zip(range(sample_lines + 1), f)]
+            lines = [ln.rstrip("\r\n") for _, ln in zip(range(skip + sample_lines + 1), f)][skip:]
     except OSError:
         return ","  # read_csv_text names the problem
     lines = [ln for ln in lines if ln.strip()]
@@ -42,13 +126,18 @@ def detect_delimiter(path: str | Path, sample_lines: int = 50) -> str:
 def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -> pd.DataFrame:
     """A CSV as strings (no NaN guessing), or an :class:`InputError` naming the file.
 
-    ``sep=None`` detects the separator (:func:`detect_delimiter`).
+    ``sep=None`` detects the separator (:func:`detect_delimiter`). Comment lines and an
+    Excel ``sep=`` line above the header are skipped (:func:`preamble`).
     """
     path = Path(path)
+    if (why := path_problem(path)) is not None:
+        raise InputError(f"{path}: {what} {why}")
+    skip, named = preamble(path)
     if sep is None:
-        sep = detect_delimiter(path)
+        sep = named or detect_delimiter(path)
     try:
-        return pd.read_csv(path, dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig")
+        return pd.read_csv(path, dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig",
+                           skiprows=skip)
     except FileNotFoundError:
         raise InputError(f"{path}: {what} not found") from None
     except IsADirectoryError:

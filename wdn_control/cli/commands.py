@@ -7,7 +7,6 @@ id is read as markup) with exit code 2, an interrupt exits 130.
 
 from __future__ import annotations
 
-import json
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,16 +14,17 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
 
 from wdn_control import __version__
 from wdn_control.errors import WdnError
+from wdn_control.fileio import json_text
+from wdn_control.cli.console import PlainConsole
 from wdn_control.model.config import ACQUISITIONS, MODES, PRESSURE_UNITS
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Learn pump ON/OFF pressure thresholds on a network's EPANET model.")
-out = Console(markup=False, highlight=False)
-err = Console(stderr=True, markup=False, highlight=False)
+out = PlainConsole(markup=False, highlight=False)
+err = PlainConsole(stderr=True, markup=False, highlight=False)
 
 
 @contextmanager
@@ -69,7 +69,7 @@ def info(network: Path = typer.Argument(..., help="An EPANET INP file."),
     with _guarded():
         prop = propose(network, sensors)
     if as_json:
-        sys.stdout.write(json.dumps(prop.as_dict(), indent=2) + "\n")
+        sys.stdout.write(json_text(prop.as_dict()) + "\n")
     else:
         render_info(out, prop)
 
@@ -122,7 +122,7 @@ def evaluate(
         site = load_site(config)
         outcome = evaluate_job(site, thresholds, export_inp)
     if as_json:
-        sys.stdout.write(json.dumps(outcome.as_json, indent=2) + "\n")
+        sys.stdout.write(json_text(outcome.as_json) + "\n")
     else:
         render_evaluation(out, site, outcome)
 
@@ -163,12 +163,14 @@ def export(
     fmt: str = typer.Option(..., "--format", help="rules (the [RULES] block), inp or scada."),
     out_path: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: in the run folder)."),
     unit: Optional[str] = typer.Option(None, "--unit", help="SCADA pressure unit: m, bar or psi."),
+    force_unapproved: bool = typer.Option(False, "--force-unapproved",
+                                          help="Export a held, rolled-back or unapproved run's rules for a review (the files say so in their first line)."),
 ) -> None:
     """Export a run's thresholds as EPANET [RULES], a standalone INP, or a SCADA CSV."""
-    from wdn_control.export import export_from_run
+    from wdn_control.ops.exports import export_run
 
     with _guarded():
-        path = export_from_run(run_dir, fmt, out_path, unit)
+        path = export_run(run_dir, fmt, out_path, unit, force_unapproved)
     out.print(f"wrote {path}", markup=False)
 
 

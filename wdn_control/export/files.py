@@ -14,10 +14,11 @@ from wdn_control.errors import InputError
 from wdn_control.export.scada import scada_csv
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText, standalone_form, threshold_block
+from wdn_control.model.config import PRESSURE_UNITS
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
-from wdn_control.model.units import FACTORS_M
+from wdn_control.model.units import inp_pressure_unit
 from wdn_control.records.run import RUN_JSON, RunRecord, read_run
 from wdn_control.simulation.evaluator import Evaluator
 
@@ -46,18 +47,24 @@ def rules_inp_text(site: Site, run: RunRecord, x: np.ndarray) -> InpText:
 
 
 def render(site: Site, run: RunRecord, fmt: str, unit: str | None = None) -> str:
-    """The text of one export of a run."""
+    """The text of one export of a run, pressures in ``unit`` (default: the site's
+    ``[export] unit``, else the INP's); ``rules.inp`` is always in the INP's units, the
+    ones EPANET reads it in."""
+    inp_unit = inp_pressure_unit(site.info.flow_units)
+    if unit is not None and unit not in PRESSURE_UNITS:
+        raise InputError(f"--unit: unknown pressure unit {unit!r}; expected one of {', '.join(PRESSURE_UNITS)}")
+    if fmt == "inp" and unit is not None and unit != inp_unit:
+        raise InputError(f"--unit {unit}: rules.inp is read by EPANET, which takes this INP's "
+                         f"pressures in {inp_unit}; --unit applies to the rules and scada formats")
+    unit = unit or site.cfg.export.unit_for(site.info.flow_units)
     space = ThresholdSpace(site.cfg.pumps)
     x = best_vector(run, space)
     if fmt == "rules":  # the threshold lines of rules.inp, under their section's header
         head, text, _ = threshold_block(space, space.to_set(x), site.info.flow_units,
-                                     standalone_form(space))
+                                        standalone_form(space), None if unit == inp_unit else unit)
         return head + "\n" + text + "\n"
     if fmt == "inp":
         return rules_inp_text(site, run, x).text
-    unit = unit or site.cfg.export.scada_pressure_unit
-    if unit not in FACTORS_M:
-        raise InputError(f"unknown pressure unit {unit!r}; expected one of {', '.join(FACTORS_M)}")
     return scada_csv(run, unit)
 
 
@@ -69,8 +76,10 @@ def write_exports(site: Site, run: RunRecord, folder: Path,
 
 
 def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None,
-                    unit: str | None = None) -> Path:
-    """``wdn-control export``: one export of an existing run folder."""
+                    unit: str | None = None, banner: str | None = None) -> Path:
+    """One export of an existing run folder (``wdn-control export`` goes through
+    :func:`wdn_control.ops.exports.export_run`, which refuses an unapproved run);
+    ``banner``: a first line for the file (an unapproved run's warning)."""
     run_dir = Path(run_dir)
     run = read_run(run_dir)
     if fmt not in FORMATS:
@@ -86,4 +95,5 @@ def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None
         raise InputError(f"{cfg}: the site config or its network changed since this run "
                          f"(hash {site.cfg.config_hash} != {run.config_hash})")
     target = Path(out) if out else run_dir / FORMATS[fmt]
-    return write_atomic(target, render(site, run, fmt, unit))
+    text = render(site, run, fmt, unit)
+    return write_atomic(target, text if banner is None else banner + "\n" + text)

@@ -30,6 +30,7 @@ from wdn_control.formats.rules import (
     tank_controls,
 )
 from wdn_control.model.config import SiteConfig
+from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import NetworkInfo, control_actions
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
@@ -64,13 +65,14 @@ def standalone_form(space: ThresholdSpace) -> str:
 
 
 def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, flow_units: str,
-                    form: str) -> tuple[str, str, tuple[ControlSlot, ...]]:
+                    form: str, unit: str | None = None) -> tuple[str, str, tuple[ControlSlot, ...]]:
     """The section header and the threshold lines of ``form`` (what heads that section
-    in the INP, and ``rules.txt``), and for controls where each threshold sits."""
+    in the INP, and ``rules.txt``), and for controls where each threshold sits;
+    ``unit``: pressures in that unit instead of the INP's (``rules.txt``)."""
     if form == RULES:
-        return "[RULES]", rules_block(space, thresholds, flow_units, exact=True)[0], ()
+        return "[RULES]", rules_block(space, thresholds, flow_units, exact=True, unit=unit)[0], ()
     if form == CONTROLS:
-        return ("[CONTROLS]", *controls_block(space, thresholds, flow_units))
+        return ("[CONTROLS]", *controls_block(space, thresholds, flow_units, unit))
     raise ValueError(f"unknown form {form!r}")
 
 
@@ -100,7 +102,7 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     form : ``controls`` (the evaluator's; with periods it needs the evaluator to enable
         them) or ``rules`` (standalone with periods); see :func:`standalone_form`.
     """
-    wn = wntr.network.WaterNetworkModel(str(info.path))
+    wn = read_network(info.path)
     wn.options.time.duration = DAY_S
     step = pressure_step(cfg, info)
     if step:  # a junction's pressure is recomputed at least this often

@@ -25,11 +25,10 @@ can enable a control only through the toolkit). Per pump and period two rules::
 
 With a tank as sensor the premise is ``TANK T1 LEVEL < 2.1`` (feet in US-unit files).
 
-A window across midnight is written ``IF CLOCKTIME >= 11 PM OR CLOCKTIME < 6 AM AND ...``:
-EPANET folds premises left to right, so the OR rescues only the first premise and the
-AND premises that follow apply to the window as a whole (proved by a test). Either way
-the pressure premise has the same index in every rule. Rules are checked every rule
-time step; written with a 2-s step (:data:`STANDALONE_RULE_STEP_S`) they switch within two
+A window across midnight is two rules, ``..._ON1`` from its start to midnight and
+``..._ON2`` from midnight to its end: no rule mixes OR with AND, so a PLC that binds AND
+before OR reads the text as EPANET does (EPANET folds premises left to right). Rules
+are checked every rule time step; written with a 2-s step (:data:`STANDALONE_RULE_STEP_S`) they switch within two
 seconds of the controls' exact time.
 """
 
@@ -44,6 +43,7 @@ from wntr.epanet.util import FlowUnits, HydParam, from_si
 from wdn_control.model.config import Period
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
+from wdn_control.model.units import from_metres, inp_pressure_unit, length_from_metres, level_unit
 
 MAX_ID = 31  # EPANET's MAXID
 # The rule time step of a standalone INP whose thresholds change with the clock (rules),
@@ -136,21 +136,43 @@ def threshold_to_inp(value_m: float, flow_units: str, tank: bool) -> float:
     return level_to_inp(value_m, flow_units) if tank else pressure_to_inp(value_m, flow_units)
 
 
-def _window(period: Period) -> list[str]:
+def _value(value_m: float, flow_units: str, tank: bool, unit: str | None) -> float:
+    """A threshold as its premise holds it: in the INP's units, or with ``unit`` (m, bar,
+    psi) in that pressure unit and its level unit (ft beside psi)."""
+    if unit is None:
+        return threshold_to_inp(value_m, flow_units, tank)
+    v = length_from_metres(value_m, level_unit(unit)) if tank else from_metres(value_m, unit)
+    return float(f"{v:.6g}")
+
+
+def _unit_line(kind: str, flow_units: str, unit: str | None) -> str:
+    """The header comment that says the block's units (and when they are not the INP's)."""
+    p = unit or inp_pressure_unit(flow_units)
+    line = f"; wdn-control threshold {kind}: pressure values in {p}, tank levels in {level_unit(p)}"
+    if unit is not None and unit != inp_pressure_unit(flow_units):
+        line += (f" (not this INP's {inp_pressure_unit(flow_units)}: for EPANET load rules.inp, "
+                 "which is written in the INP's units)")
+    return line
+
+
+def _windows(period: Period) -> list[list[str]]:
+    """The clock premises of a period, one list per rule: a window across midnight is two
+    rules (from its start to midnight, from midnight to its end), so that no rule mixes
+    OR with AND and the text reads the same under any operator precedence."""
     if period.whole_day:
-        return []
+        return [[]]
     a, b = clock_text(period.start_s), clock_text(period.end_s)
     if period.wraps:
-        return [f"SYSTEM CLOCKTIME >= {a}", f"OR SYSTEM CLOCKTIME < {b}"]
+        return [[f"SYSTEM CLOCKTIME >= {a}"], [f"SYSTEM CLOCKTIME < {b}"]]
     if period.end_s == DAY_S:
-        return [f"SYSTEM CLOCKTIME >= {a}"]
+        return [[f"SYSTEM CLOCKTIME >= {a}"]]
     if period.start_s == 0:
-        return [f"SYSTEM CLOCKTIME < {b}"]
-    return [f"SYSTEM CLOCKTIME >= {a}", f"AND SYSTEM CLOCKTIME < {b}"]
+        return [[f"SYSTEM CLOCKTIME < {b}"]]
+    return [[f"SYSTEM CLOCKTIME >= {a}", f"AND SYSTEM CLOCKTIME < {b}"]]
 
 
 def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
-                exact: bool = False) -> tuple[str, tuple[RuleSlot, ...]]:
+                exact: bool = False, unit: str | None = None) -> tuple[str, tuple[RuleSlot, ...]]:
     """The rules for a candidate, and where each coordinate sits.
 
     Parameters
@@ -161,15 +183,15 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     exact : write each premise value less (``<``) or plus (``>``) EPANET's tolerance
         :data:`RULE_TOL`, which EPANET adds to them: the standalone form, which switches
         at the thresholds themselves, as the evaluator's controls do.
+    unit : write pressures in this unit (m, bar, psi) and levels in its level unit instead
+        of the INP's (``rules.txt`` in the site's export unit; EPANET reads the INP's).
 
     Returns
     -------
     text, slots
-        ``text`` has no ``[RULES]`` header; ``slots[i]`` locates coordinate ``i``.
+        ``text`` has no ``[RULES]`` header; ``slots`` locate each coordinate (a window across midnight: in two rules).
     """
-    us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
-    lines: list[str] = ["; wdn-control threshold rules: pressure values in "
-                        + ("psi, tank levels in ft" if us else "m, tank levels in m")]
+    lines: list[str] = [_unit_line("rules", flow_units, unit)]
     if exact:
         lines.append(f"; each value is its threshold less (ON) or plus (OFF) {RULE_TOL:g}, EPANET's "
                      "premise tolerance, so that a rule switches at the threshold itself")
@@ -177,28 +199,28 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     tau = space.tau
     for j, q in enumerate(space.pairs):
         t = ts.get(q.pump, q.period.name)
-        window = _window(q.period)
+        windows = _windows(q.period)
         for kind, op, value, status, action, coord in (
                 ("ON", "<", t.on_below_m, "CLOSED", "OPEN", j),
                 ("OFF", ">", t.off_above_m, "OPEN", "CLOSED", j + tau)):
-            rid = rule_id(q.pump, q.period.name, kind)
-            prem = list(window)
-            joiner = "AND" if prem else "IF"
             what = f"TANK {q.sensor} LEVEL" if q.sensor_is_tank else f"JUNCTION {q.sensor} PRESSURE"
-            v = threshold_to_inp(value, flow_units, q.sensor_is_tank)
+            v = _value(value, flow_units, q.sensor_is_tank, unit)
             if exact:  # EPANET holds "< v" up to v + 0.001: the premise at v - 0.001 holds below v
                 v = v - RULE_TOL if op == "<" else v + RULE_TOL
-            prem.append(f"{joiner} {what} {op} {v:.6g}")
-            slots.append(RuleSlot(coord, rid, len(prem)))
-            prem.append(f"AND PUMP {q.pump} STATUS = {status}")
-            if not prem[0].startswith("IF"):
-                prem[0] = "IF " + prem[0]
-            lines.append(f"RULE {rid}")
-            lines.extend(prem)
-            lines.append(f"THEN PUMP {q.pump} STATUS = {action}")
-            for b in q.bypass:  # a bypass is closed while its pump runs
-                lines.append(f"AND LINK {b} STATUS = {status}")
-            lines.append("")
+            for k, window in enumerate(windows, 1):
+                rid = rule_id(q.pump, q.period.name, kind if len(windows) == 1 else f"{kind}{k}")
+                prem = list(window)
+                prem.append(f"{'AND' if prem else 'IF'} {what} {op} {v:.6g}")
+                slots.append(RuleSlot(coord, rid, len(prem)))
+                prem.append(f"AND PUMP {q.pump} STATUS = {status}")
+                if not prem[0].startswith("IF"):
+                    prem[0] = "IF " + prem[0]
+                lines.append(f"RULE {rid}")
+                lines.extend(prem)
+                lines.append(f"THEN PUMP {q.pump} STATUS = {action}")
+                for b in q.bypass:  # a bypass is closed while its pump runs
+                    lines.append(f"AND LINK {b} STATUS = {status}")
+                lines.append("")
     ids = [s.rule_id for s in slots]
     if len(set(ids)) != len(ids):  # EPANET would keep one of two same-named rules
         dup = sorted({i for i in ids if ids.count(i) > 1})
@@ -206,8 +228,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     return "\n".join(lines), tuple(sorted(slots, key=lambda s: s.coordinate))
 
 
-def controls_block(space: ThresholdSpace, ts: ThresholdSet,
-                   flow_units: str) -> tuple[str, tuple[ControlSlot, ...]]:
+def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
+                   unit: str | None = None) -> tuple[str, tuple[ControlSlot, ...]]:
     """The simple controls of a candidate, and where each sits.
 
     Per pump and period: ``LINK pump OPEN IF NODE sensor BELOW on`` and ``LINK pump
@@ -219,6 +241,7 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet,
     space : the site's search space.
     ts : thresholds, metres.
     flow_units : the INP's flow units, which fix the pressure and length units.
+    unit : as for :func:`rules_block` (text for an operator, not for EPANET).
 
     Returns
     -------
@@ -226,9 +249,7 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet,
         ``text`` has no ``[CONTROLS]`` header; one slot per control line, in order
         (EPANET's index 1 first: the block heads the section).
     """
-    us = flow_units in ("CFS", "GPM", "MGD", "IMGD", "AFD")
-    lines = ["; wdn-control threshold controls: pressure values in "
-             + ("psi, tank levels in ft" if us else "m, tank levels in m")]
+    lines = [_unit_line("controls", flow_units, unit)]
     slots: list[ControlSlot] = []
     tau = space.tau
     for j, q in enumerate(space.pairs):
@@ -241,7 +262,7 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet,
         for coord, value, word, pump_action, bypass_action in (
                 (j, t.on_below_m, "BELOW", "OPEN", "CLOSED"),
                 (j + tau, t.off_above_m, "ABOVE", "CLOSED", "OPEN")):
-            v = f"{threshold_to_inp(value, flow_units, q.sensor_is_tank):.6g}"
+            v = f"{_value(value, flow_units, q.sensor_is_tank, unit):.6g}"
             for link, action in ((q.pump, pump_action), *((b, bypass_action) for b in q.bypass)):
                 lines.append(f"LINK {link} {action} IF NODE {q.sensor} {word} {v}")
                 slots.append(ControlSlot(coord, 1 + len(slots), gate))

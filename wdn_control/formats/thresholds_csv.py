@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from wdn_control.errors import InputError
-from wdn_control.fileio import read_csv_text
+from wdn_control.fileio import read_cell, read_csv_text
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.model.units import FACTORS_M, to_metres
+from wdn_control.model.units import FACTORS_M, length_to_metres, to_metres
 
 
 def _number(text: str) -> float:
@@ -56,20 +56,21 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
     index = {(q.pump, q.period.name): j for j, q in enumerate(space.pairs)}
     seen: dict[tuple[str, str], int] = {}
     for row, rec in enumerate(df.to_dict("records"), start=1):
-        key = (rec[pump_c].strip(), rec[period_c].strip())
+        key = (read_cell(rec[pump_c].strip()), read_cell(rec[period_c].strip()))
         if key not in index:
             raise InputError(f"{path}: row {row}, columns {pump_c}/{period_c}: {key[0]}/{key[1]} "
                              f"is not a controlled pump/period of this site; expected one of "
                              f"{', '.join(f'{p}/{q}' for p, q in index)}")
-        unit = rec[unit_c].strip() if unit_c else "m"
-        if unit not in FACTORS_M:
+        unit = read_cell(rec[unit_c].strip()) if unit_c else "m"
+        if unit not in FACTORS_M and unit != "ft":
             raise InputError(f"{path}: row {row}, column {unit_c}: unknown unit {unit!r}; "
-                             f"expected one of {', '.join(FACTORS_M)}")
+                             f"expected one of {', '.join(FACTORS_M)}, ft")
         j = index[key]
         pair = []
         for col in (on_c, off_c):
             try:
-                pair.append(to_metres(_number(rec[col]), unit))
+                v = _number(rec[col])
+                pair.append(length_to_metres(v, unit) if unit == "ft" else to_metres(v, unit))
             except ValueError:
                 raise InputError(f"{path}: row {row}, column {col}: expected a number, "
                                  f"got {rec[col]!r}") from None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -18,13 +19,25 @@ from typing import Any
 import numpy as np
 
 from wdn_control.errors import ConfigError
+from wdn_control.fileio import path_problem
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
+from wdn_control.model.units import inp_pressure_unit
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
 METHODS = ("auto", "constrained", "paper", "local")  # local: compass search (optimize/local.py)
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 MODES = ("discrete", "relaxed")
 PRESSURE_UNITS = ("m", "bar", "psi")
+# bounds on what would exhaust the machine's memory or a night's time
+MAX_GRID_LEVELS = 10_000  # levels per threshold grid
+MAX_PRICE = 1e6  # currency per kWh (or per kW): above any tariff in any currency, below
+# what EPANET's energy report can hold (a price of 1e308 overflows it: error 252)
+MAX_EVALUATIONS = 100_000  # initial design, budget: each one 24 h of EPANET per scenario
+LIMIT_WHY = {
+    "initial_design": "each point is a full simulation of every demand day, and the models "
+                      "are refitted on all of them at every step",
+    "budget": "each evaluation is a full simulation of every demand day",
+}
 
 
 @dataclass(frozen=True)
@@ -211,9 +224,14 @@ class SimulationSettings:
 
 @dataclass(frozen=True)
 class ExportSettings:
-    """How exports speak to the plant."""
+    """How exports speak to the plant: one pressure unit for every export (m, bar, psi;
+    tank levels in ft beside psi, else m). ``None``: the INP's own (psi for US units)."""
 
-    scada_pressure_unit: str = "m"
+    unit: str | None = None
+
+    def unit_for(self, flow_units: str) -> str:
+        """The site's export unit for an INP with these flow units."""
+        return self.unit or inp_pressure_unit(flow_units)
 
 
 @dataclass(frozen=True)
@@ -311,6 +329,31 @@ class SiteConfig:
 _TIME = re.compile(r"^(\d{1,2}):(\d{2})$")
 
 
+def _nonfinite(v: Any, key: str = "") -> tuple[str, float] | None:
+    """The dotted key (``pumps[0].lower.max``) of the first NaN or infinity in a parsed
+    TOML document, and the value; None where every number is finite."""
+    if isinstance(v, float):
+        return None if math.isfinite(v) else (key, v)
+    items = (v.items() if isinstance(v, dict) else
+             ((f"[{i}]", x) for i, x in enumerate(v)) if isinstance(v, list) else ())
+    for k, x in items:
+        sub = f"{key}{k}" if k.startswith("[") else (f"{key}.{k}" if key else k)
+        if (bad := _nonfinite(x, sub)) is not None:
+            return bad
+    return None
+
+
+def _finite(v: Any) -> bool:
+    """No NaN or infinity anywhere in a value (a number, or a list or table of them)."""
+    if isinstance(v, float):
+        return math.isfinite(v)
+    if isinstance(v, (list, tuple)):
+        return all(_finite(x) for x in v)
+    if isinstance(v, dict):
+        return all(_finite(x) for x in v.values())
+    return True
+
+
 class _Reader:
     """Typed access to one TOML table, with errors that name file and key."""
 
@@ -339,6 +382,8 @@ class _Reader:
             v = float(v)
         if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
             raise self.fail(k, f"expected {what or _kind_name(kind)}, got {v!r}")
+        if not _finite(v):  # TOML's nan and inf pass every range check: no key takes them
+            raise self.fail(k, f"expected a finite number, got {v!r}")
         return v
 
     def number(self, k: str, default: Any = ..., *, lo: float | None = None,
@@ -352,10 +397,13 @@ class _Reader:
             raise self.fail(k, f"expected a number <= {hi}, got {v}")
         return float(v)
 
-    def integer(self, k: str, default: Any = ..., *, lo: int | None = None) -> int:
+    def integer(self, k: str, default: Any = ..., *, lo: int | None = None,
+                hi: int | None = None) -> int:
         v = self.get(k, int, default, what="an integer")
         if v is not None and lo is not None and v < lo:
             raise self.fail(k, f"expected an integer >= {lo}, got {v}")
+        if v is not None and hi is not None and v > hi:
+            raise self.fail(k, f"expected an integer <= {hi}, got {v}: {LIMIT_WHY.get(k, '')}".rstrip(": "))
         return v
 
     def choice(self, k: str, options: tuple[str, ...], default: Any = ...) -> str:
@@ -411,15 +459,16 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
 
 def _tariff(r: _Reader) -> Tariff:
     r.check_keys({"hourly", "blocks", "demand_charge", "co2_kg_per_kwh"})
-    dc = r.number("demand_charge", 0.0, lo=0.0)
+    dc = r.number("demand_charge", 0.0, lo=0.0, hi=MAX_PRICE)
     co2 = r.number("co2_kg_per_kwh", None, lo=0.0)  # grid emission factor, optional
     if ("hourly" in r.table) == ("blocks" in r.table):
         raise r.fail("hourly", "give exactly one of 'hourly' (24 prices) or 'blocks'")
     if "hourly" in r.table:
         prices = r.get("hourly", list)
         if len(prices) != 24 or not all(isinstance(p, (int, float)) and not isinstance(p, bool)
-                                        and p >= 0 for p in prices):
-            raise r.fail("hourly", f"expected 24 non-negative prices per kWh, got {prices!r}")
+                                        and 0 <= p <= MAX_PRICE for p in prices):
+            raise r.fail("hourly", f"expected 24 non-negative prices per kWh (each at most "
+                                   f"{MAX_PRICE:g}), got {prices!r}")
         return Tariff(Tariff.hourly([float(p) for p in prices]).blocks, dc, co2)
     raw = r.get("blocks", list)
     blocks = []
@@ -432,7 +481,7 @@ def _tariff(r: _Reader) -> Tariff:
         if e <= s:
             raise br.fail("end", f"expected an end after start ({b['start']}); "
                                  "split a block across midnight into two")
-        blocks.append(PriceBlock(s, e, br.number("price", lo=0.0)))
+        blocks.append(PriceBlock(s, e, br.number("price", lo=0.0, hi=MAX_PRICE)))
     blocks.sort(key=lambda b: b.start_s)
     edge = 0
     for b in blocks:
@@ -445,6 +494,14 @@ def _tariff(r: _Reader) -> Tariff:
     return Tariff(tuple(blocks), dc, co2)
 
 
+def _readable(r: _Reader, k: str, p: Path, what: str) -> Path:
+    """The path of key ``k``, resolved, or an error that names the key and the problem."""
+    why = path_problem(p)
+    if why is not None:
+        raise r.fail(k, f"{what} {p}: {why}")
+    return p.resolve()
+
+
 def _grid(r: _Reader, k: str) -> Grid:
     g = r.sub(k, required=True)
     g.check_keys({"min", "max", "step"})
@@ -453,6 +510,11 @@ def _grid(r: _Reader, k: str) -> Grid:
     if hi < lo:
         raise g.fail("max", f"empty grid: max {hi} is below min {lo}")
     n = (hi - lo) / step
+    if n + 1 > MAX_GRID_LEVELS:  # the grid is held and searched level by level
+        raise g.fail("step", f"a step of {step:g} gives {n + 1:.3g} levels between {lo:g} and "
+                             f"{hi:g}; at most {MAX_GRID_LEVELS} levels per threshold (a step of "
+                             f"at least {(hi - lo) / (MAX_GRID_LEVELS - 1):.3g} m): finer than a "
+                             "sensor reads, and the search would hold every level in memory")
     if abs(n - round(n)) > 1e-6:
         raise g.fail("step", f"expected a step that divides max - min ({hi - lo:g}), got {step:g}")
     return Grid(lo, hi, step)
@@ -462,6 +524,9 @@ def _pump(r: _Reader) -> PumpControl:
     r.check_keys({"id", "sensor", "periods", "lower", "upper", "bypass", "min_band_m"})
     pid = r.get("id", str)
     sensor = r.get("sensor", str, None)
+    if sensor is not None and not sensor.strip():
+        raise r.fail("sensor", "empty; leave the key out for the pump's discharge node, or name "
+                               "a junction or a tank")
     bypass = r.get("bypass", list, [], what="a list of link ids")
     if not all(isinstance(b, str) for b in bypass):
         raise r.fail("bypass", f"expected a list of link ids (strings), got {bypass!r}")
@@ -566,8 +631,8 @@ def _optimizer(r: _Reader) -> OptimizerSettings:
     if p_min >= 1.0:  # P >= 1 is never predicted
         raise r.fail("p_min", f"expected a number < 1, got {p_min}")
     return OptimizerSettings(
-        initial_design=r.integer("initial_design", d.initial_design, lo=2),
-        budget=r.integer("budget", d.budget, lo=0),
+        initial_design=r.integer("initial_design", d.initial_design, lo=2, hi=MAX_EVALUATIONS),
+        budget=r.integer("budget", d.budget, lo=0, hi=MAX_EVALUATIONS),
         acquisition=r.choice("acquisition", ACQUISITIONS, d.acquisition),
         seed=r.integer("seed", d.seed, lo=0),
         mode=r.choice("mode", MODES, d.mode),
@@ -610,9 +675,8 @@ def _demand(r: _Reader, base: Path) -> DemandSettings | None:
     r.check_keys({"history", "columns", "timestamp", "timezone", "select", "window_days",
                   "scenarios", "objective", "max_gap_hours", "spike_factor", "delimiter",
                   "decimal", "thousands", "date_format", "dayfirst", "na_values", "synthetic"})
-    hist = (base / r.get("history", str, what="a path to the history CSV, relative to this file")).resolve()
-    if not hist.is_file():
-        raise r.fail("history", f"history file not found: {hist}")
+    hist = _readable(r, "history", base / r.get("history", str, what="a path to the history "
+                                                   "CSV, relative to this file"), "history file")
     tz = _timezone(r, d.timezone)
     raw = r.get("columns", list, what="a list of {column, patterns} tables")
     cols = []
@@ -702,7 +766,7 @@ def _nightly(r: _Reader, base: Path) -> NightlySettings | None:
     return NightlySettings(
         store=store, outbox=path("outbox", "runs/outbox"), workdir=path("workdir", "runs/work"),
         log=path("log", "runs/nightly.log"), schedule=sched, timezone=tz,
-        budget=r.integer("budget", d.budget, lo=0),
+        budget=r.integer("budget", d.budget, lo=0, hi=MAX_EVALUATIONS),
         deadline_minutes=r.number("deadline_minutes", d.deadline_minutes, lo=0.0, strict_lo=True),
         gate_margin=r.number("gate_margin", d.gate_margin, lo=0.0, hi=1.0),
         manual_approval=r.get("manual_approval", bool, d.manual_approval),
@@ -752,18 +816,30 @@ def load_config(path: str | Path) -> SiteConfig:
         on any mistake, naming the file and the key.
     """
     path = Path(path)
+    if (why := path_problem(path)) not in (None, "not found"):  # a folder, a loop, no permission
+        raise ConfigError(path, "-", f"the site config {why}")
     try:
         raw_bytes = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(path, "-", "file not found") from None
     except OSError as exc:
         raise ConfigError(path, "-", f"cannot read: {exc.strerror}") from None
+    if raw_bytes[:2] in (b"\xff\xfe", b"\xfe\xff") or (len(raw_bytes) > 1 and b"\x00" in raw_bytes[:200]):
+        raise ConfigError(path, "-", "the file is UTF-16 text (as some Windows editors save "
+                                     "it); TOML is UTF-8: save it as UTF-8")
     try:
-        data = tomllib.loads(raw_bytes.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        text = raw_bytes.decode("utf-8-sig")  # a BOM, as Notepad writes it, is not TOML's
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "-", f"not UTF-8 text (byte {exc.start}: {raw_bytes[exc.start:exc.start + 1]!r}); "
+                                     "TOML is UTF-8: save the file as UTF-8") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, "-", f"not valid TOML: {exc}") from None
     root = _Reader(path, data, "")
     _check_sections(path, data)
+    if (bad := _nonfinite(data)) is not None:  # nan and inf pass every range check
+        raise ConfigError(path, bad[0], f"expected a finite number, got {bad[1]!r}")
     if "site" not in data:
         raise ConfigError(path, "site", "missing table; expected [site] with name and network "
                                         "(the INP file, relative to this file)")
@@ -771,9 +847,7 @@ def load_config(path: str | Path) -> SiteConfig:
     site.check_keys({"name", "network", "currency"})
     name = site.get("name", str)
     net_rel = site.get("network", str, what="a path to the INP file, relative to this file")
-    network = (path.parent / net_rel).resolve()
-    if not network.is_file():
-        raise site.fail("network", f"INP file not found: {network}")
+    network = _readable(site, "network", path.parent / net_rel, "INP file")
     currency = site.get("currency", str, "EUR")
     tariff = _tariff(root.sub("tariff", required=True))
     feas = _feasibility(root.sub("feasibility"))
@@ -797,8 +871,12 @@ def load_config(path: str | Path) -> SiteConfig:
                                 "the other way, such as a bypass pipe")
     opt = _optimizer(root.sub("optimizer"))
     ex = root.sub("export")
-    ex.check_keys({"scada_pressure_unit"})
-    export = ExportSettings(ex.choice("scada_pressure_unit", PRESSURE_UNITS, "m"))
+    ex.check_keys({"unit", "scada_pressure_unit"})
+    if "unit" in ex.table and "scada_pressure_unit" in ex.table:
+        raise ex.fail("scada_pressure_unit", "give one of unit and scada_pressure_unit (its older "
+                      "name), not both")
+    key = "unit" if "unit" in ex.table or "scada_pressure_unit" not in ex.table else "scada_pressure_unit"
+    export = ExportSettings(ex.choice(key, PRESSURE_UNITS, None) if key in ex.table else None)
     demand = _demand(root.sub("demand"), path.parent)
     nightly = _nightly(root.sub("nightly"), path.parent)
     execution = _execution(root.sub("execution"))

@@ -15,7 +15,9 @@ import wntr
 
 from wdn_control import epanet
 from wdn_control.errors import ConfigError, NetworkError
+from wdn_control.fileio import path_problem
 from wdn_control.model.config import PumpControl, SiteConfig
+from wdn_control.model.inpcompat import inp_text, read_network
 from wdn_control.model.tariff import DAY_S
 
 US_UNITS = {"CFS", "GPM", "MGD", "IMGD", "AFD"}
@@ -124,7 +126,15 @@ def _describe_epanet_errors(path: Path, report: str, exc: epanet.EpanetError) ->
     if not msgs:
         msgs.append(str(exc))
     shown = msgs[:5] + ([f"... and {len(msgs) - 5} more"] if len(msgs) > 5 else [])
-    return f"{path}: EPANET cannot read this INP file:\n  " + "\n  ".join(shown)
+    head = f"{path}: EPANET cannot read this INP file:\n  "
+    raw = path.read_bytes()
+    if raw and not raw.endswith(b"\n") and not raw.rstrip().upper().endswith(b"[END]"):
+        section = next((ln.strip().split("]")[0] + "]" for ln in reversed(lines)
+                        if ln.strip().startswith("[")), "no section")
+        head = (f"{path}: the file ends early: its last line ({len(lines)}, in {section}) stops "
+                "mid-line, with no line break and no [END]: was it cut off while being copied? "
+                "EPANET then reports:\n  ")
+    return head + "\n  ".join(shown)
 
 
 def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
@@ -137,13 +147,40 @@ def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
         truncated or malformed.
     """
     path = Path(path)
-    if not path.is_file():
-        raise NetworkError(f"{path}: INP file not found")
+    if (why := path_problem(path)) is not None:
+        raise NetworkError(f"{path}: INP file {why}")
     _epanet_check(path)
     try:
-        return wntr.network.WaterNetworkModel(str(path))
+        return read_network(path)
+    except NetworkError:
+        raise
     except Exception as exc:  # WNTR raises many types for one bad file
-        raise NetworkError(f"{path}: WNTR cannot read this INP file: {exc}") from None
+        raise NetworkError(f"{path}: {_pump_line_problem(path) or f'WNTR cannot read this INP file: {exc}'}") from None
+
+
+def _pump_line_problem(path: Path) -> str | None:
+    """The first ``[PUMPS]`` line with neither a HEAD curve nor a POWER (which WNTR reports
+    only as "Error 200"), said with its line."""
+    section = ""
+    for n, line in enumerate(inp_text(path).splitlines(), 1):
+        s = line.strip()
+        if s.startswith("["):
+            section = s.split("]")[0].upper() + "]"
+            continue
+        tok = [t.upper() for t in line.split(";", 1)[0].split()]
+        if section == "[PUMPS]" and tok and "HEAD" not in tok and "POWER" not in tok:
+            return (f"line {n}: [PUMPS] pump {line.split()[0]} has neither a HEAD curve nor a "
+                    "POWER; expected `HEAD curve-id` or `POWER kW` after its two nodes")
+    return None
+
+
+_FLOAT = re.compile(r"(?<![\w.])-?\d+\.\d{7,}(?:[eE][-+]?\d+)?(?![\w.])")
+
+
+def tidy_numbers(text: str) -> str:
+    """A control's text as WNTR prints it, with binary-float noise cut to 6 significant
+    digits (``5.821680000000001`` -> ``5.82168``); ids and short numbers untouched."""
+    return _FLOAT.sub(lambda m: f"{float(m.group(0)):.6g}", text)
 
 
 def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInfo:
@@ -162,7 +199,7 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
     for name, ctl in wn.controls():
         targets = tuple(sorted({a.target()[0].name for a in control_actions(ctl)}))
         kind = "rule" if isinstance(ctl, wntr.network.controls.Rule) else "control"
-        controls.append(ControlInfo(name, str(ctl), targets, kind))
+        controls.append(ControlInfo(name, tidy_numbers(str(ctl)), targets, kind))
     t = wn.options.time
     return NetworkInfo(
         path=Path(path), flow_units=wn.options.hydraulic.inpfile_units.upper(),
@@ -203,9 +240,11 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
     out: list[PumpControl] = []
     for i, pc in enumerate(cfg.pumps):
         if pc.pump not in pump_ids:
+            what = (f"{pc.pump!r} is a link of the network, not a pump" if pc.pump in info.links else
+                    f"{pc.pump!r} is a node of the network, not a pump" if pc.pump in nodes or pc.pump in tanks
+                    else f"unknown pump {pc.pump!r} in {info.path.name}")
             raise ConfigError(cfg.path, f"pumps[{i}].id",
-                              f"unknown pump {pc.pump!r} in {info.path.name}; pumps are: "
-                              f"{', '.join(sorted(pump_ids)) or 'none'}")
+                              f"{what}; pumps are: {', '.join(sorted(pump_ids)) or 'none'}")
         sensor = pc.sensor or info.pump(pc.pump).discharge
         if sensor not in nodes and sensor not in tanks:
             raise ConfigError(cfg.path, f"pumps[{i}].sensor",

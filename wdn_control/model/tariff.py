@@ -54,11 +54,14 @@ class Tariff:
         step_s : the network's pattern time step, s.
         start_clock_s : clock time of pattern period 0 (pattern start + start clock), s.
         """
-        n = DAY_S // step_s
+        n = max(1, DAY_S // step_s)
         return np.array([self.price_at(start_clock_s + k * step_s) for k in range(n)])
 
     def representable(self, step_s: int, start_clock_s: int = 0) -> bool:
-        """True when every block edge falls on a pattern period boundary."""
+        """True when every block edge falls on a pattern period boundary (a flat tariff
+        always is: its pattern is one price, whatever the step)."""
+        if len({b.price for b in self.blocks}) == 1:
+            return True
         if DAY_S % step_s:
             return False
         return all((b.start_s - start_clock_s) % step_s == 0 for b in self.blocks)

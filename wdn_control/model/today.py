@@ -15,6 +15,7 @@ import numpy as np
 import wntr
 from wntr.network.controls import Comparison, Control
 
+from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
 from wdn_control.model.problem import ThresholdSpace
 
@@ -83,7 +84,7 @@ def today_point(space: ThresholdSpace,
     are today's in every period, whether or not they fall on the grid.
     """
     if not isinstance(wn, wntr.network.WaterNetworkModel):
-        wn = wntr.network.WaterNetworkModel(str(wn))
+        wn = read_network(wn)
     x = np.empty(space.dim)
     cache: dict[str, TodayThresholds | None] = {}
     for j, q in enumerate(space.pairs):

@@ -25,6 +25,7 @@ import numpy as np
 import wntr
 
 from wdn_control.errors import InputError, WdnError
+from wdn_control.fileio import inert_cell, path_problem, write_atomic
 from wdn_control.model.config import (
     BAND_STEPS,
     DEFAULT_PERIODS,
@@ -373,7 +374,6 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     NetworkError, InputError
         the INP or the history cannot be read.
     """
-    from wdn_control.fileio import write_atomic
 
     if out is not None and Path(out).exists() and not force:
         raise InputError(f"{out}: the file exists; init does not replace a site config "
@@ -381,8 +381,8 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     prop = propose(network, sensors)
     target = Path(out) if out is not None else Path(network).with_name("site.toml")
     hist = Path(history) if history is not None else None
-    if hist is not None and not hist.is_file():
-        raise InputError(f"{hist}: history file not found")
+    if hist is not None and (why := path_problem(hist)) is not None:
+        raise InputError(f"{hist}: --history: history file {why}")
     csv_path = target.with_name(f"{target.stem}_today.csv")
     ctl = [p for p in prop.pumps if p.controlled]
     has_today = bool(ctl) and all(p.today_m for p in ctl)
@@ -403,5 +403,7 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
 
 
 def _csv(text: str) -> str:
-    """A CSV field, quoted when it holds a comma, a quote or a line break."""
+    """A CSV field, inert in a spreadsheet (:func:`inert_cell`) and quoted when it holds a
+    comma, a quote or a line break."""
+    text = inert_cell(text)
     return '"' + text.replace('"', '""') + '"' if re.search(r'[",\r\n]', text) else text

@@ -13,6 +13,7 @@ import re
 from pathlib import Path
 
 from wdn_control.errors import InputError
+from wdn_control.fileio import read_csv_text
 from wdn_control.model.config import BAND_STEPS, DEFAULT_PERIODS, Grid
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
@@ -47,10 +48,19 @@ def _demand(history: Path, out_dir: Path, wn, info: NetworkInfo) -> tuple[list[s
     """The ``[demand]`` table: the timestamp and flow columns found in the CSV's header."""
     import pandas as pd
 
-    try:
-        head = pd.read_csv(history, nrows=200)
-    except Exception as exc:
-        raise InputError(f"{history}: cannot read it as a CSV: {exc}") from None
+    # the [demand] reader's own: its separator (, ; tab |), a comment or Excel sep= line
+    text = read_csv_text(history, "history file", sep=None).head(200)
+    if text.empty:
+        raise InputError(f"{history}: the history has a header and no readings; expected rows "
+                         "of a timestamp and the metered flows under it (--history)")
+
+    def number(col: pd.Series) -> pd.Series:  # decimal commas of a ;-separated file
+        t = col.str.strip()
+        t = t.where(~t.str.fullmatch(r"[-+]?\d+,\d+"), t.str.replace(",", ".", regex=False))
+        return pd.to_numeric(t, errors="coerce")
+
+    head = pd.DataFrame({c: (number(text[c]) if number(text[c]).notna().all() else text[c])
+                         for c in text.columns})
     cols = list(head.columns)
     ts = next((c for c in cols if re.search(r"time|date", str(c), re.I)), None)
     if ts is None:
@@ -198,4 +208,23 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
         L += lines
     L += ["[execution]", 'executor = "processes"  # local worker processes; "serial" for one',
           "workers = 0  # 0: one per CPU core", ""]
+    L += NIGHTLY_COMMENTED
     return "\n".join(L), ch
+
+
+# the nightly job, written commented out: it works as it is once the "# " is removed
+NIGHTLY_COMMENTED = [
+    _c("The nightly job (`wdn-control nightly --once`, or `wdn-control serve` on its"),
+    _c("schedule): remove the '# ' of the lines below to turn it on. Paths are relative"),
+    _c("to this file."),
+    "# [nightly]",
+    '# store = "runs/store.sqlite"      # the nights, their evaluations and deployments',
+    '# outbox = "runs/outbox"           # one folder per night; latest -> the rules in force',
+    '# workdir = "runs/work"',
+    '# log = "runs/nightly.log"',
+    '# schedule = "0 2 * * *"           # cron: at 02:00 every night',
+    '# timezone = "UTC"                 # the site\'s IANA time zone, e.g. Europe/Rome',
+    "# budget = 60                      # evaluations per night after the warm starts",
+    "# gate_margin = 0.01               # new rules must be 1 % cheaper than those in force",
+    "# manual_approval = false          # true: an operator deploys with `wdn-control deploy`",
+    ""]

@@ -16,6 +16,7 @@ import wntr
 
 from wdn_control.formats.inpfile import write_inp
 from wdn_control.model.config import Feasibility, SiteConfig
+from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import NetworkInfo, control_actions
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 from wdn_control.simulation.results import DayRun
@@ -66,7 +67,7 @@ def run_today(info: NetworkInfo, inp_path: Path | None = None) -> TodayRun:
 
 def run_without(info: NetworkInfo, pump: str) -> TodayRun:
     """Today's control with ``pump`` closed all day (its controls and rules removed)."""
-    wn = wntr.network.WaterNetworkModel(str(info.path))
+    wn = read_network(info.path)
     for name, ctl in list(wn.controls()):
         if any(a.target()[0].name == pump for a in control_actions(ctl)):
             wn.remove_control(name)

@@ -19,7 +19,7 @@ from wdn_control.errors import InputError
 from wdn_control.fileio import write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
-from wdn_control.model.config import OptimizerSettings
+from wdn_control.model.config import OptimizerSettings, SiteConfig
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
@@ -97,8 +97,15 @@ def site_scenarios(site: Site, before: str | None = None):
     if before is not None:  # the nightly job learns from the days up to yesterday
         prof = prof.head(sum(1 for x in prof.dates if x < before))
     if not prof.dates:
-        raise InputError(f"{d.history}: no day survived cleaning; see the report of "
-                         "'wdn-control scenarios'")
+        rep = prof.report
+        why: dict[str, int] = {}
+        for n in rep.dropped:
+            why[n.reason] = why.get(n.reason, 0) + 1
+        said = "; ".join(f"{k}: {v} day(s)" for k, v in why.items()) or "no readings"
+        raise InputError(f"{d.history}: no day survived cleaning ({rep.rows} row(s); {said}); "
+                         "a day needs readings across its 24 h with no gap longer than "
+                         "[demand] max_gap_hours"
+                         + ("" if before is None else f", before {before}"))
     sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios,
                          config=site.cfg.path)
     return sc, prof.report, d.objective
@@ -178,6 +185,13 @@ class RunPlan:
     baseline_label: str = "current control"
     before: str | None = None
     deadline_s: float | None = None
+
+
+def site_timezone(cfg: SiteConfig) -> str:
+    """The zone a site's clock times are in: the nightly job's, else the history's, else UTC."""
+    if cfg.nightly is not None:
+        return cfg.nightly.timezone
+    return cfg.demand.timezone if cfg.demand is not None else "UTC"
 
 
 def plan_of(site: Site, *, budget: int | None = None, acquisition: str | None = None,
@@ -326,7 +340,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             baseline=result_record(base, ev.space), best=best,
             savings=savings(base.cost, best.cost if best is not None else None),
             site=site.cfg.name, config_path=str(site.cfg.path), flow_units=site.info.flow_units,
-            initial_design=n_init, budget=o.budget, stopped=loop.stopped,
+            timezone=site_timezone(site.cfg), initial_design=n_init, budget=o.budget, stopped=loop.stopped,
             resumed_evaluations=loop.resumed,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
             proposal_sources=count_sources(r.trial.phase for r in loop.records),
@@ -352,6 +366,9 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
     folder written (run.json, the exports when something feasible was found, report.html)."""
 
     folder = Path(out_dir)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: --out names a file; expected a folder for the run (it is "
+                         "created if missing)")
     journal = JsonlJournal(folder / LOG, ThresholdSpace(site.cfg.pumps).names)
     if not resume and not journal.is_empty():
         raise InputError(f"{journal.path}: an evaluation log is already there; use --resume to "

@@ -15,13 +15,16 @@ from pathlib import Path
 
 from wdn_control.errors import WdnError
 from wdn_control.export.files import write_exports
+from wdn_control.export.readme import readme_text
 from wdn_control.fileio import fsync_path, write_atomic
 from wdn_control.model.site import Site
 from wdn_control.ops.faults import fault
 from wdn_control.records.run import RUN_JSON, RunRecord
+from wdn_control.report.economics import decision
 from wdn_control.report.html import render_report
 
 REPORT = "report.html"
+README = "README.txt"
 PARTIAL = ".partial"
 
 
@@ -33,11 +36,14 @@ def write_run_folder(site: Site, run: RunRecord, folder: Path, *, exports: bool)
     """``run.json``, the exports (when ``exports``) and ``report.html`` into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     write_atomic(folder / RUN_JSON, run.dumps())
+    unit = site.cfg.export.unit_for(site.info.flow_units)
+    d = decision(run)
+    exports = exports and d.deploy  # what the operator loads is what was approved
     if exports:
         write_exports(site, run, folder)
+    write_atomic(folder / README, readme_text(run, unit, exports, d.deploy, d.why))
     fault("publish-files")
-    write_atomic(folder / REPORT, render_report(run, unit=site.cfg.export.scada_pressure_unit,
-                                                gate=run.gate))
+    write_atomic(folder / REPORT, render_report(run, unit=unit, gate=run.gate))
     return folder
 
 

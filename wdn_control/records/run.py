@@ -124,6 +124,7 @@ class RunRecord:
     site: str = ""
     config_path: str = ""
     flow_units: str = ""
+    timezone: str = ""  # the IANA zone the clock times (periods, tariff) are in
     initial_design: int = 0
     budget: int = 0
     stopped: str = "budget"
@@ -175,6 +176,7 @@ class RunRecord:
             "baseline": result_json(self.baseline), "best": result_json(self.best),
             "savings": asdict(self.savings) if self.savings is not None else None,
             "site": self.site, "config_path": self.config_path, "flow_units": self.flow_units,
+            "timezone": self.timezone,
             "initial_design": self.initial_design, "budget": self.budget,
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
@@ -221,7 +223,7 @@ class RunRecord:
                 baseline=_result_of(d["baseline"]), best=_result_of(d["best"]),
                 savings=Savings(**d["savings"]) if d["savings"] is not None else None,
                 site=str(d.get("site", "")), config_path=str(d.get("config_path", "")),
-                flow_units=str(d.get("flow_units", "")),
+                flow_units=str(d.get("flow_units", "")), timezone=str(d.get("timezone", "")),
                 initial_design=int(d.get("initial_design", 0)), budget=int(d.get("budget", 0)),
                 stopped=str(d.get("stopped", "budget")),
                 resumed_evaluations=int(d.get("resumed_evaluations", 0)),

@@ -77,9 +77,12 @@ def decision(run: RunRecord) -> Decision:
                f"{base.label}" if ok else "the best candidate is not safe on every scenario")
         if ok and run.multiday:
             why += f", also over {run.multiday.get('days')} consecutive days with the tanks carried over"
-    if ok:
+    if ok and gate is not None:  # a nightly run: the site has [nightly], rollback runs
         back = (f"to go back, run `wdn-control rollback --config {cfg}` (the previous rules "
                 "are re-published as latest) or load the previous scada.csv")
+    elif ok:  # a run of `optimize`: nothing was deployed by the tool, so nothing to roll back
+        back = ("to go back, load the control that was in force before these rules (the "
+                "previous scada.csv, or the network's own controls)")
     else:
         back = f"nothing changes: the {base.label} stay in force"
     return Decision(ok, why, run.valid_from, back)
@@ -188,6 +191,29 @@ def period_breakdown(trace: Mapping[str, Any], tariff: Mapping[str, Any]) -> tup
 
 
 # -- energy intensity and CO₂ ---------------------------------------------------------------
+@dataclass(frozen=True)
+class SavingSplit:
+    """A day's energy-cost saving split in two (currency): ``energy`` from pumping fewer
+    kWh, priced at the baseline's mean price per kWh, and ``timing`` the rest, from when
+    the pumps run (negative: the new rules pump in dearer hours)."""
+
+    saving: float
+    energy: float
+    timing: float
+    kwh_before: float
+    kwh_after: float
+
+
+def saving_split(before: Sequence[PeriodUse], after: Sequence[PeriodUse]) -> SavingSplit | None:
+    """Where a day's energy-cost saving comes from (None without any pumping before)."""
+    kb, ka = sum(u.kwh for u in before), sum(u.kwh for u in after)
+    cb, ca = sum(u.cost for u in before), sum(u.cost for u in after)
+    if kb <= 0:
+        return None
+    energy = (kb - ka) * cb / kb
+    return SavingSplit(cb - ca, energy, (cb - ca) - energy, kb, ka)
+
+
 def weighted(values: Sequence[float | None], weights: Sequence[float]) -> float | None:
     """Weighted mean of the values that are known (None when none is)."""
     pairs = [(v, w) for v, w in zip(values, weights) if v is not None]

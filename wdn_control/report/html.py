@@ -34,6 +34,7 @@ from plotly.offline import get_plotlyjs
 
 from wdn_control.export.scada import scada_frame
 from wdn_control.fileio import write_atomic
+from wdn_control.model.units import from_metres
 from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.run import (
     GateRecord,
@@ -53,6 +54,7 @@ from wdn_control.report.economics import (
     kwh_per_m3,
     period_breakdown,
     saving_range,
+    saving_split,
     storage_by_tank,
     tightest,
 )
@@ -417,17 +419,40 @@ def _decision(run: RunRecord) -> str:
             f"<span id='rollback'>{html.escape(d.rollback[:1].upper() + d.rollback[1:])}.</span></div>")
 
 
+def _held(run: RunRecord, unit: str) -> str:
+    """Where a deployed night lists the thresholds to load: HELD, nothing to load, and the
+    rules the operator keeps (the deployed ones, or today's own control)."""
+    base = run.baseline
+    head = (f"<h2 id='held'>HELD: nothing to load</h2><p class='decision no'>This night's "
+            f"candidate was refused ({html.escape(decision(run).why)}); no rules were "
+            f"exported. Keep the {html.escape(base.label)} in force")
+    if not base.thresholds:
+        return head + ": the network's own controls, as they are today.</p>"
+    rows = [[t.pump, t.sensor, t.period, t.start, t.end,
+             _fmt(from_metres(t.on_below_m, "m" if t.quantity == "level" else unit), 4),
+             _fmt(from_metres(t.off_above_m, "m" if t.quantity == "level" else unit), 4),
+             "m" if t.quantity == "level" else unit] for t in base.thresholds]
+    return head + ":</p>" + _table(
+        ["pump", "sensor", "period", "start", "end", "switch on below", "switch off above", "unit"],
+        rows, "in-force", "The rules in force, which stay loaded: nothing to change tonight.")
+
+
 def _cards(run: RunRecord) -> str:
-    base, best, cur = run.baseline, run.best, run.currency
+    base, best, cur = run.baseline, run.best, html.escape(run.currency)
     sv, rng = run.savings, saving_range(base, best) if best is not None else None
     assert sv is not None and best is not None
     label = base.label[:1].upper() + base.label[1:]
     e_b, e_o = kwh_per_m3(run, base), kwh_per_m3(run, best)
+    # a held night's candidate is shown as held: not as a saving the site makes
+    held = not decision(run).deploy
+    good = "" if held else "good"
+    if_ = " if deployed (held)" if held else ""
     cards = [(html.escape(label), f"<span id='cost-current'>{_fmt(base.cost)}</span> {cur}/day", "", ""),
-             ("Optimised", f"<span id='cost-optimised'>{_fmt(best.cost)}</span> {cur}/day", "good", ""),
-             ("Saving per day", f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", "good",
+             ("Held candidate (not deployed)" if held else "Optimised",
+              f"<span id='cost-optimised'>{_fmt(best.cost)}</span> {cur}/day", good, ""),
+             ("Saving per day" + if_, f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", good,
               f"<span id='saving-percent'>{_fmt(sv.percent, 1)}</span> % of today's cost"),
-             ("Saving per year", f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", "good",
+             ("Saving per year" + if_, f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", good,
               (f"range <span id='saving-year-range'>{_fmt(rng.low_year, 0)} – {_fmt(rng.high_year, 0)}</span>"
                f" {cur} (every day like the scenario saving least / most; above: weighted mean)")
               if rng else ""),
@@ -464,9 +489,9 @@ def _storage(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
             f"energy bill plus the value of the water the tanks end the day short of their start (a m³ is "
             f"priced at what its filling pumps spend on it today, at the cheapest tariff price; water "
             f"added is a credit). Energy bills alone: <span id='energy-current'>{_fmt(base.energy_cost)}</span>"
-            f" → <span id='energy-optimised'>{_fmt(best.energy_cost)}</span> {cur}/day (saving "
+            f" → <span id='energy-optimised'>{_fmt(best.energy_cost)}</span> {html.escape(cur)}/day (saving "
             f"{_fmt(raw)}); the stored water changes the saving by {_signed(base.storage_value - best.storage_value if best.storage_value is not None and base.storage_value is not None else None)}"
-            f" {cur}/day.</p>" + _table(
+            f" {html.escape(cur)}/day.</p>" + _table(
                 ["tank", f"m³ at day's end vs start, {base.label}", "m³, optimised", f"{cur} per m³",
                  f"value {cur}, {base.label}", f"value {cur}, optimised", "filling pumps"], rows, "storage",
                 "Per tank, weighted over the scenarios: the volume each control leaves in it at the end "
@@ -534,13 +559,22 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
                  _fmt(sum(x.cost for x in ub)), _fmt(sum(x.cost for x in uo)),
                  _fmt(sum(x.cost for x in ub) - sum(x.cost for x in uo))])
     ref = html.escape(str(best.per_scenario[0]["name"]))
-    note = (f"<p><small>Demand charge: {_fmt(run.tariff.get('demand_charge'), 2)} {cur} per kW of the day's "
+    note = (f"<p><small>Demand charge: {_fmt(run.tariff.get('demand_charge'), 2)} {html.escape(cur)} per kW of the day's "
             "peak pump power (not included above).</small></p>" if run.tariff.get("demand_charge") else "")
-    return ("<h2>Energy and cost per tariff period</h2>" + _table(
+    split = saving_split(ub, uo)
+    story = "" if split is None else (
+        f"<p id='saving-split'>On the reference day the energy bill {'falls' if split.saving >= 0 else 'rises'} by "
+        f"{_fmt(abs(split.saving))} {html.escape(cur)}: the pumps use {_fmt(split.kwh_before, 0)} → "
+        f"{_fmt(split.kwh_after, 0)} kWh, which is worth {_signed(split.energy)} {html.escape(cur)} at "
+        f"the {html.escape(base.label)}'s mean price per kWh; when they run is worth "
+        f"{_signed(split.timing)} {html.escape(cur)} "
+        + ("(pumping moved into cheaper hours)." if split.timing > 0.005 else
+           "(pumping moved into dearer hours, outweighed by the energy saved)." if split.timing < -0.005 and split.saving > 0
+           else "(no gain from the timing).") + "</p>")
+    return ("<h2>Energy and cost per tariff period</h2>" + story + _table(
         ["tariff period", f"price {cur}/kWh", f"kWh, {base.label}", "kWh, optimised", f"{cur}, {base.label}",
          f"{cur}, optimised", f"saving {cur}"], rows, "periods",
-        f"Pump energy and energy cost in each tariff period on the reference day ({ref}): the rules save "
-        "money by moving pumping into cheaper hours.") + note)
+        f"Pump energy and energy cost in each tariff period on the reference day ({ref}).") + note)
 
 
 def _trend(run: RunRecord) -> str:
@@ -616,10 +650,13 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
             charts.append(fig_multiday(run))
         parts.append("<h2>How the pumps, pressures and tanks behave</h2>")
         parts += [_chart_html(i, c) for i, c in enumerate(charts)]
-        df = scada_frame(run, unit)
-        parts.append("<h2>Thresholds as exported (what the operator loads)</h2>" + _table(
-            list(df.columns), df.values.tolist(), "thresholds",
-            f"The SCADA export (scada.csv) row for row, pressures in {unit}."))
+        if decision(run).deploy:
+            df = scada_frame(run, unit)
+            parts.append("<h2>Thresholds as exported (what the operator loads)</h2>" + _table(
+                list(df.columns), df.values.tolist(), "thresholds",
+                f"The SCADA export (scada.csv) row for row, pressures in {unit}."))
+        else:
+            parts.append(_held(run, unit))
     parts.append("<section id='appendix'><h2>Appendix: the engineer's details</h2>")
     parts += [_chart_html(len(charts) + i, c) for i, c in enumerate(appendix)]
     if best is not None:

@@ -132,6 +132,9 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
     for c in [timestamp, *columns]:
         if c not in raw.columns:
             raise InputError(_missing_column(path, c, raw.columns, sep, fmt.delimiter is not None))
+    if len(raw) == 0:
+        raise InputError(f"{path}: the history has a header and no readings; expected rows "
+                         f"of {timestamp} and {', '.join(columns)} under it ([demand] history)")
     na = {t.lower() for t in NA_TOKENS} | {t.strip().lower() for t in fmt.na_values}
     texts = {c: raw[c].str.strip() for c in columns}
     dec, th = _number_format(path, texts, na, fmt, sep)
@@ -147,6 +150,15 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
                  + (f", thousands {th!r}" if th else "")
                  + (f", dates {fmt.date_format}" if fmt.date_format
                     else ", dates day first" if fmt.dayfirst else ", dates ISO 8601"))
+    for c in columns:  # a column with no usable flow has no demand shape to learn from
+        v = data[c].dropna()
+        if len(v) and (v == 0).all():
+            raise InputError(f"{path}: column {c!r}: every reading is zero; expected the "
+                             "metered flow (check [demand] columns names the flow column)")
+        if len(v) and (v < 0).all():
+            raise InputError(f"{path}: column {c!r}: every reading is negative ({len(v)} of "
+                             f"{len(v)}); expected flows >= 0 (a sign convention of the "
+                             "historian? export the flow into the network as positive)")
     dup = data.index.duplicated(keep="first")
     data = data[~dup].sort_index()
     data = data.where(data >= 0)
@@ -303,6 +315,10 @@ def _timestamps(path: Path, col: pd.Series, timezone: str,
                                         "set it to the file's format (strftime)")
     elif fmt.dayfirst:
         first = s.iloc[0] if len(s) else ""
+        if re.match(r"^\d{4}-\d{1,2}-\d{1,2}", first):  # year first: ISO, never day first
+            raise InputError(f"{path}: row 1, column {col.name!r}: [demand] dayfirst = true, but "
+                             f"the timestamp {first!r} is ISO 8601 (year, month, day); remove "
+                             "dayfirst, which would read its month as the day")
         form = pd.tseries.api.guess_datetime_format(first, dayfirst=True)
         help_ = ('expected a day-first date such as 29/03/2026 02:00 ([demand] dayfirst = true); '
                  'set [demand] date_format to the file\'s format (strftime)')

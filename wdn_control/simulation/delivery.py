@@ -13,8 +13,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-import wntr
 
+from wdn_control.model.inpcompat import read_network
 from wdn_control.model.tariff import DAY_S
 
 
@@ -32,7 +32,7 @@ def delivered_m3(inp: str | Path, scenarios: Mapping[str, Mapping[str, Sequence[
     dict
         scenario name -> m³ per day.
     """
-    wn = wntr.network.WaterNetworkModel(str(inp))
+    wn = read_network(inp)
     step = int(wn.options.time.pattern_timestep)
     start = int(wn.options.time.pattern_start)
     mult = float(wn.options.hydraulic.demand_multiplier or 1.0)

@@ -1,0 +1,132 @@
+"""INP files as EPANET 2.3 writes them, read into WNTR.
+
+EPANET 2.3 saves sections and options that WNTR's reader does not know, and EPANET
+reads bytes that are not UTF-8. :func:`read_network` reads any of them into a WNTR model
+exactly where the difference cannot change the hydraulics, and refuses, with the line
+and the reason, where it could:
+
+- ``[LEAKAGE]`` (pipe leak area and expansion): dropped when every pipe's values are 0
+  (what EPANET writes for a network without leakage); refused otherwise: WNTR models no
+  leakage, so the tool could not price it.
+- ``BACKFLOW ALLOWED YES`` in ``[OPTIONS]``: EPANET's default, dropped; ``NO`` refused.
+- a pump written ``SPEED 0`` in ``[PUMPS]`` (EPANET's save of an initially closed pump):
+  read as speed 1, closed at the start (its ``[STATUS]`` line, or one added), which is
+  what EPANET runs.
+- a title or comment in Latin-1 (not UTF-8): read as Latin-1, as EPANET takes the bytes.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import wntr
+
+from wdn_control.errors import NetworkError
+
+
+def inp_text(path: Path) -> str:
+    """The INP's text: UTF-8 (a BOM allowed), else Latin-1, the bytes as EPANET reads them."""
+    raw = path.read_bytes()
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
+def _sections(lines: list[str]) -> list[str]:
+    """The section each line is in (upper case, with brackets; '' before the first)."""
+    out, cur = [], ""
+    for ln in lines:
+        s = ln.strip()
+        if s.startswith("["):
+            cur = s.split("]")[0].upper() + "]"
+        out.append(cur)
+    return out
+
+
+def _data(line: str) -> list[str]:
+    """A line's tokens before its comment."""
+    return line.split(";", 1)[0].split()
+
+
+def compatible(path: Path, text: str) -> tuple[str, list[str]]:
+    """The INP's text with EPANET 2.3's additions WNTR cannot read made readable, and what
+    was changed (empty: the file is read as it is).
+
+    Raises
+    ------
+    NetworkError
+        naming the line, where an addition would change the hydraulics (leakage, no
+        backflow).
+    """
+    lines = text.splitlines()
+    where = _sections(lines)
+    out: list[str] = []
+    notes: list[str] = []
+    closed: list[str] = []
+    status_ids = {(_data(ln) or [""])[0] for ln, s in zip(lines, where) if s == "[STATUS]"}
+    for n, (ln, sec) in enumerate(zip(lines, where), 1):
+        tok = _data(ln)
+        if sec == "[LEAKAGE]":
+            if ln.strip().startswith("["):
+                notes.append(f"line {n}: [LEAKAGE] without leakage, dropped")
+            elif tok:
+                try:
+                    values = [float(t) for t in tok[1:]]
+                except ValueError:
+                    values = [1.0]
+                if any(v != 0 for v in values):
+                    raise NetworkError(f"{path}: line {n}: [LEAKAGE] pipe {tok[0]} leaks "
+                                       f"({' '.join(tok[1:])}): EPANET 2.3's pipe leakage is not "
+                                       "modelled by WNTR, so its water and energy could not be "
+                                       "priced; set it to 0 or remove the section")
+            continue
+        if sec == "[OPTIONS]" and [t.upper() for t in tok[:2]] == ["BACKFLOW", "ALLOWED"]:
+            if len(tok) > 2 and tok[2].upper() == "NO":
+                raise NetworkError(f"{path}: line {n}: BACKFLOW ALLOWED NO (EPANET 2.3) is not "
+                                   "modelled by WNTR; remove it (EPANET's default is YES)")
+            notes.append(f"line {n}: BACKFLOW ALLOWED YES, EPANET's default, dropped")
+            continue
+        if sec == "[PUMPS]" and tok and not ln.strip().startswith("["):
+            up = [t.upper() for t in tok]
+            if "SPEED" in up:
+                k = up.index("SPEED")
+                try:
+                    speed = float(tok[k + 1])
+                except (IndexError, ValueError):
+                    speed = None
+                if speed == 0.0:
+                    body = ln.split(";", 1)[0]
+                    ln = re.sub(r"(?i)\bSPEED\s+\S+", "SPEED 1", body, count=1)
+                    if tok[0] not in status_ids:
+                        closed.append(tok[0])
+                    notes.append(f"line {n}: pump {tok[0]} SPEED 0: closed at the start, speed 1")
+        out.append(ln)
+    if closed:  # EPANET's setting 0 is a closed pump: say so where WNTR reads it
+        if "[STATUS]" in where:
+            i = max(k for k, s in enumerate(_sections(out)) if s == "[STATUS]")
+            out[i + 1:i + 1] = [f" {p}\tClosed" for p in closed]
+        else:
+            i = next(k for k, s in enumerate(_sections(out)) if s == "[END]") if "[END]" in where else len(out)
+            out[i:i] = ["[STATUS]"] + [f" {p}\tClosed" for p in closed] + [""]
+    return "\n".join(out) + "\n", notes
+
+
+def read_network(path: str | Path) -> wntr.network.WaterNetworkModel:
+    """A WNTR model of the INP at ``path``, EPANET 2.3's own saves included (see the
+    module's docstring); WNTR's errors are left to the caller."""
+    path = Path(path)
+    text = inp_text(path)
+    fixed, notes = compatible(path, text)
+    if not notes and text.isascii():
+        return wntr.network.WaterNetworkModel(str(path))
+    fd, tmp = tempfile.mkstemp(suffix=".inp", prefix="wdn-compat-")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(fixed)
+        return wntr.network.WaterNetworkModel(tmp)
+    finally:
+        os.unlink(tmp)
