@@ -212,3 +212,50 @@ def test_info_prints_control_levels_without_float_noise():
     r = _cli("info", str(NET3_INP))
     assert r.returncode == 0, r.stderr
     assert "LEVEL ABOVE 5.82168 " in r.stdout and "5.8216800000" not in r.stdout
+
+
+def test_optimize_out_naming_a_file_is_a_clear_error(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("keep me\n")
+    r = _cli("optimize", "--config", str(DEMO), "--out", str(f), "--budget", "1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "--out names a file" in r.stderr and f.read_text() == "keep me\n"
+
+
+def test_path_keys_name_a_loop_and_a_folder(tmp_path):
+    """A symbolic-link loop as the network and a folder as the thresholds file: each
+    refused with its own reason, never "file not found"."""
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    site = DEMO.read_text().replace("../../sample_networks/net3/Net3.inp", str(tmp_path / "a"))
+    (tmp_path / "site.toml").write_text(site)
+    r = _cli("check", "--config", str(tmp_path / "site.toml"))
+    assert r.returncode == 2 and "[site] network" in r.stderr and "symbolic link loop" in r.stderr
+    (tmp_path / "folder.csv").mkdir()
+    r = _cli("evaluate", "--config", str(DEMO), "--thresholds", str(tmp_path / "folder.csv"))
+    assert r.returncode == 2 and "is a folder, expected a file" in r.stderr, r.stderr
+
+
+def test_progress_bar_ends_full_and_is_not_drawn_without_an_evaluation(demo_eval):
+    """A run that ends before its planned total shows n/n at the end (not "70/74"); a
+    night that already ran (no evaluation) draws no bar at all."""
+    import io
+
+    from rich.console import Console
+
+    from wdn_control.cli.render import OptimizeProgress
+    from wdn_control.optimize.journal import Record
+    from wdn_control.optimize.loop import trial_of
+
+    res = demo_eval.evaluate(demo_eval.space.midpoint())
+    rec = Record(0, trial_of(res, "initial", None))
+    buf = io.StringIO()
+    with OptimizeProgress(Console(file=buf, width=120), 74, "EUR") as prog:
+        for _ in range(3):
+            prog.update(rec, res)
+    task = prog.progress.tasks[0]
+    assert task.total == task.completed == 3
+    empty = io.StringIO()
+    with OptimizeProgress(Console(file=empty, width=120), 74, "EUR"):
+        pass
+    assert "optimising" not in empty.getvalue()

@@ -125,3 +125,14 @@ def test_report_decision_uses_the_sites_drift_limit(demo_report):
     loose = replace(strict, limits={**rec.limits, "max_drift_m_per_day": 0.2})
     assert not decision(strict).deploy and "tank 2 -0.150 m/day" in decision(strict).why
     assert decision(loose).deploy
+
+
+def test_gate_blames_the_day_when_the_day_already_lost(demo_report):
+    """The best is dearer than the baseline on tonight's scenarios and also over the
+    week: the gate's reason is the day's, the first test it fails."""
+    _, run = demo_report
+    rec = RunRecord.from_json(run)
+    dearer_day = replace(rec, best=replace(rec.best, cost=rec.baseline.cost + 0.08),
+                         multiday={**rec.multiday, "best_mean_cost": 3.0, "baseline_mean_cost": 2.0})
+    g = gate(dearer_day, 0.0)
+    assert not g.passed and "not below the" in g.reason and "-day check" not in g.reason, g.reason

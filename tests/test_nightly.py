@@ -40,6 +40,8 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     r = cli("nightly", "--config", str(cfg), "--once")
     assert r.returncode == 0, r.stderr
     assert "published" in r.stdout and "report:" in r.stdout
+    # [nightly] log is written by --once too (the console keeps the progress bar)
+    assert "published" in (tmp_path / "nightly.log").read_text()
     first = latest(tmp_path)
     for f in ("rules.txt", "rules.inp", "scada.csv", "report.html", "run.json"):
         assert (first / f).is_file(), f
@@ -83,6 +85,10 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert r.returncode == 0 and (tmp_path / "held.txt").read_text().startswith("; UNAPPROVED:")
     r = cli("runs", "--config", str(cfg3))
     assert r.returncode == 0 and "failed" in r.stdout and "passed" in r.stdout and "current" in r.stdout
+    narrow = subprocess.run([sys.executable, "-m", "wdn_control", "runs", "--config", str(cfg3)],
+                            capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
+    night = json.loads((out3.folder / "run.json").read_text())["night"]
+    assert night in narrow.stdout and "failed" in narrow.stdout, narrow.stdout  # never "2026-12…"
     # rollback: back to night 1's rules
     r = cli("rollback", "--config", str(cfg3))
     assert r.returncode == 0, r.stderr

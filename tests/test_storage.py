@@ -201,3 +201,7 @@ def test_week_check_picks_the_cheapest_candidate_whose_tank_does_not_drift_down(
         chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.2)
         assert chosen.index == 0 and md["candidate_rank"] == 1
         assert md["drift_m_per_day"]["T1"] < -0.1
+        # only the draining one beats the baseline: one check ran, and the record says 1
+        dear = [recs[0], Record(1, Trial(tuple(xs[2]), base.cost + 1.0, True))]
+        chosen, md = _week_checked(site, ev, dear, base, RunPlan(OptimizerSettings()), 0.1)
+        assert chosen.index == 0 and md["candidates_checked"] == 1

@@ -212,12 +212,14 @@ def nightly(
     """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
     from wdn_control.cli.render import OptimizeProgress, render_night
     from wdn_control.model.site import load_site
-    from wdn_control.ops.nightly import evaluations_total, run_night
+    from wdn_control.ops.nightly import evaluations_total, run_night, settings
+    from wdn_control.ops.service import setup_logging
 
     with _guarded("interrupted: the evaluations so far are stored; run again to resume"):
         if not once:
             raise WdnError("use --once to run one night now, or 'wdn-control serve' to schedule it")
         site = load_site(config)
+        setup_logging(settings(site).log, console=False)  # [nightly] log, as serve writes it
         with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
                                 on_eval=prog.update)

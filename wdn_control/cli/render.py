@@ -107,13 +107,21 @@ class OptimizeProgress:
         self._first_s = 0.0
 
     def __enter__(self) -> "OptimizeProgress":
-        self.progress.start()
+        # the bar appears with the first evaluation: a night that already ran shows none
+        self._started = False
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if not self._started:
+            return
+        if exc_type is None and self.n:  # a finished run ends full, whatever it planned
+            self.progress.update(self.task, total=self.n, completed=self.n, eta=_hms(0))
         self.progress.stop()
 
     def update(self, rec: Record, res: EvaluationResult | None) -> None:
+        if not self._started:
+            self.progress.start()
+            self._started = True
         t = rec.trial
         self.n += 1
         if t.feasible:
@@ -238,7 +246,9 @@ def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence
     deployed = {d.run_id for d in deps}
     t = Table(title=f"Nightly runs of {site.cfg.name}")
     for c in ("id", "night", "status", "baseline", f"best {cur}/day", f"saving {cur}/day", "gate", "deployed"):
-        t.add_column(c)
+        # the night, the verdicts and the figures are never cut; the baseline's label folds
+        t.add_column(c, no_wrap=c != "baseline", overflow="fold" if c == "baseline" else "ellipsis",
+                     min_width=10 if c == "night" else None)
     for r in rows:
         sav = (r.baseline_cost - r.best_cost) if r.baseline_cost is not None and r.best_cost is not None else None
         t.add_row(str(r.id), r.night, r.status,

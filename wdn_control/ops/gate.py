@@ -25,20 +25,21 @@ def gate(run: RunRecord, margin: float, run_id: int | None = None,
                                  "scenario", run_id)
     if not best.feasible:  # pragma: no cover - best is chosen among feasible ones
         return GateRecord(False, "kept the deployed rules: the best candidate is not feasible", run_id)
+    n = len(best.per_scenario)
+    # the day first: a candidate that is not cheaper on tonight's scenarios is refused for
+    # that, whatever the week would have said
+    if base.feasible and not (best.cost <= base.cost * (1.0 - margin) and best.cost < base.cost):
+        return GateRecord(False, f"kept the deployed rules: the best candidate costs {best.cost:.2f} "
+                                 f"{cur}/day, not below the {base.label} ({base.cost:.2f}) by the "
+                                 f"required {100 * margin:.1f} %", run_id)
     why = drift_refusal(run.multiday, max_drift, cur, check_cost=base.feasible)
     if why is not None:
         return GateRecord(False, f"kept the deployed rules: {why}", run_id)
-    n = len(best.per_scenario)
     if not base.feasible:
         return GateRecord(True, f"published: the baseline ({base.label}) is unsafe on tonight's "
                                 f"scenarios and the new rules are safe on all {n}; "
                                 f"{best.cost:.2f} {cur}/day", run_id)
-    need = base.cost * (1.0 - margin)
-    if best.cost <= need and best.cost < base.cost:  # a tie is no improvement, at any margin
-        return GateRecord(True, f"published: {best.cost:.2f} {cur}/day against {base.cost:.2f} for "
-                                f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day, "
-                                f"{100 * (base.cost - best.cost) / base.cost:.1f} %), safe on all "
-                                f"{n} scenarios", run_id)
-    return GateRecord(False, f"kept the deployed rules: the best candidate costs {best.cost:.2f} "
-                             f"{cur}/day, not below the {base.label} ({base.cost:.2f}) by the "
-                             f"required {100 * margin:.1f} %", run_id)
+    return GateRecord(True, f"published: {best.cost:.2f} {cur}/day against {base.cost:.2f} for "
+                            f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day, "
+                            f"{100 * (base.cost - best.cost) / base.cost:.1f} %), safe on all "
+                            f"{n} scenarios", run_id)

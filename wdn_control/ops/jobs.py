@@ -267,10 +267,11 @@ def _week_checked(site: Site, ev: Evaluator, records: Sequence[Record], base: Ev
     ranked = sorted((r for r in records if r.trial.feasible), key=lambda r: (r.trial.cost, r.index))
     if not ranked:
         return None, {}
-    first, first_md, week = ranked[0], {}, None
+    first, first_md, week, checked = ranked[0], {}, None, 0
     for k, r in enumerate(ranked[:WEEK_CANDIDATES]):
         if k and base.feasible and r.trial.cost >= base.cost:
             break  # no cheaper candidate left to try
+        checked = k + 1
         check = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, np.array(r.trial.x),
                                plan.baseline_x, base.label, inp_text=ev.engine_text,
                                storage=ev.storage(ev.scenarios[0]), baseline_run=week)
@@ -280,7 +281,7 @@ def _week_checked(site: Site, ev: Evaluator, records: Sequence[Record], base: Ev
             first_md = md
         if drift_refusal(md, max_drift, site.cfg.currency, check_cost=base.feasible) is None:
             return r, {**md, "candidates_checked": k + 1}
-    return first, {**first_md, "candidates_checked": min(len(ranked), WEEK_CANDIDATES)}
+    return first, {**first_md, "candidates_checked": checked}  # the ones actually run
 
 
 def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,

@@ -36,13 +36,16 @@ log = logging.getLogger("wdn_control.ops.service")
 _OURS = "_wdn_control_handler"
 
 
-def setup_logging(logfile: Path) -> list[logging.Handler]:
-    """The log file and the console, timestamped, for this package and for APScheduler
-    (whose warnings -- a run skipped, a run missed -- would otherwise reach the console
-    bare and never the file). Calling it again replaces the handlers it added."""
+def setup_logging(logfile: Path, console: bool = True) -> list[logging.Handler]:
+    """The log file and (``console``) the console, timestamped, for this package and for
+    APScheduler (whose warnings -- a run skipped, a run missed -- would otherwise reach
+    the console bare and never the file). Calling it again replaces the handlers it
+    added. ``nightly --once`` logs to the file alone: its console has the progress bar."""
     logfile.parent.mkdir(parents=True, exist_ok=True)
     fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-    handlers: list[logging.Handler] = [logging.FileHandler(logfile), logging.StreamHandler()]
+    handlers: list[logging.Handler] = [logging.FileHandler(logfile)]
+    if console:
+        handlers.append(logging.StreamHandler())
     for h in handlers:
         h.setFormatter(fmt)
         setattr(h, _OURS, True)
