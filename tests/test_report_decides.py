@@ -64,7 +64,8 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     f = demo_site.cfg.feasibility
     limits = _table_rows(dom, "limits")
     assert limits[0][1].startswith(f"≥ {f.service_pressure_m:.1f} m")
-    assert limits[1][1].startswith(f"≥ start − {f.tank_end_tolerance_m:.2f} m")
+    # calibrated: min(start, today's end) less the tolerance, as the check applies it
+    assert limits[1][1] == f"≥ (start, or today's end if lower) − {f.tank_end_tolerance_m:.2f} m"
     assert limits[2][1] == f"≥ minimum + {f.tank_min_margin_m:.2f} m"
     assert limits[3][1] == f"≤ {f.max_starts_per_day}"
     # ... beside the closest the rules came: the lowest pressure of every scenario
@@ -182,7 +183,7 @@ def test_printed_thresholds_table_keeps_its_last_column(chromium, demo_report, t
 def test_phone_width_hides_no_column_and_cuts_no_chart_title(chromium, demo_report, tmp_path):
     """At 390 CSS px (the report in a 390-px frame: headless windows are at least 500 px
     wide), every table column is there (scrolling inside its wrapper if it is wider) and
-    every chart title and chart fits the screen; the screenshot is docs/report_390.png."""
+    every chart title and chart fits the screen; the screenshot is docs/report_deployed_390.png."""
     out, _ = demo_report
     page = tmp_path / "report.html"
     page.write_text((out / "report.html").read_text().replace(
@@ -368,3 +369,29 @@ def test_a_payload_in_every_text_field_never_runs(chromium, demo_report, tmp_pat
     assert "pwned" not in title.replace("document.title='pwned'", "")
     assert '<img src="x"' not in dom and "<script>document.title" not in dom
     assert "&lt;img src=x" in dom  # shown as text
+
+
+def test_one_table_labels_every_cost_against_the_headline(demo_report):
+    """The headline (the gate's figure, scada.csv's expected cost), the energy bill, the
+    stored water, the reference day, the 7-day mean and the year, each with its label, as
+    run.json holds them."""
+    from wdn_control.export.scada import scada_frame
+
+    _, run = demo_report
+    rec = RunRecord.from_json(run)
+    page = render_report(rec)
+    table = page.split("id='figures'", 1)[1].split("</table>", 1)[0]
+    rows = [[_text(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", r, re.S)]
+            for r in re.findall(r"<tr>(.*?)</tr>", table.split("<tbody>", 1)[1], re.S)]
+    by = {r[0].split(" (")[0].split(":")[0]: r for r in rows}
+    head = by["the headline"]
+    assert head[1:3] == [_fmt(run["baseline"]["cost"]), _fmt(run["best"]["cost"])]
+    assert float(head[2]) == pytest.approx(scada_frame(rec, "m")["expected_cost_per_day"].iloc[0], abs=0.006)
+    assert by["of which the energy bill"][1:3] == [_fmt(run["baseline"]["energy_cost"]),
+                                                   _fmt(run["best"]["energy_cost"])]
+    md = run["multiday"]
+    week = next(r for r in rows if r[0].startswith("mean day of the 7-day check"))
+    assert week[1:3] == [_fmt(md["baseline_mean_cost"]), _fmt(md["best_mean_cost"])]
+    year = next(r for r in rows if r[0].startswith("per year"))
+    assert year[3] == _fmt(run["savings"]["per_year"], 0)
+    assert "365 × the saving per day above" in page

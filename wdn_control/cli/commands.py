@@ -191,7 +191,7 @@ def scenarios(config: Path = typer.Option(..., "--config", help="The site TOML f
 def report(
     run_dir: Path = typer.Option(..., "--run", help="A run folder written by optimize or nightly."),
     out_path: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: report.html in the run folder)."),
-    unit: str = typer.Option("m", "--unit", help="Pressure unit of the thresholds table: m, bar or psi."),
+    unit: Optional[str] = typer.Option(None, "--unit", help="Pressure unit of the thresholds table: m, bar or psi (default: the site's export unit)."),
 ) -> None:
     """Write the self-contained HTML cost-saving report of a run (opens offline)."""
     from wdn_control.report import write_report

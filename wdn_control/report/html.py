@@ -32,9 +32,11 @@ import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.offline import get_plotlyjs
 
+from wdn_control.errors import WdnError
 from wdn_control.export.scada import scada_frame
 from wdn_control.fileio import write_atomic
-from wdn_control.model.units import from_metres
+from wdn_control.model.site import load_site
+from wdn_control.model.units import from_metres, inp_pressure_unit
 from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.run import (
     GateRecord,
@@ -453,9 +455,9 @@ def _cards(run: RunRecord) -> str:
              ("Saving per day" + if_, f"<span id='saving-day'>{_fmt(sv.per_day)}</span> {cur}", good,
               f"<span id='saving-percent'>{_fmt(sv.percent, 1)}</span> % of today's cost"),
              ("Saving per year" + if_, f"<span id='saving-year'>{_fmt(sv.per_year, 0)}</span> {cur}", good,
-              (f"range <span id='saving-year-range'>{_fmt(rng.low_year, 0)} – {_fmt(rng.high_year, 0)}</span>"
-               f" {cur} (every day like the scenario saving least / most; above: weighted mean)")
-              if rng else ""),
+              "365 × the saving per day above"
+              + (f"; range <span id='saving-year-range'>{_fmt(rng.low_year, 0)} – {_fmt(rng.high_year, 0)}</span>"
+                 f" {cur} (every day like the scenario saving least / most)" if rng else "")),
              ("Energy per day", f"{_fmt(base.energy_kwh, 0)} → <span id='kwh-optimised'>{_fmt(best.energy_kwh, 0)}</span> kWh",
               "", "weighted over the scenarios")]
     if e_b is not None and e_o is not None:
@@ -468,6 +470,38 @@ def _cards(run: RunRecord) -> str:
     return "<div class='cards'>" + "".join(
         f"<div class='card'><div class='k'>{k}</div><div class='v {c}'>{v}</div>"
         f"{f'<div class=r>{r}</div>' if r else ''}</div>" for k, v, c, r in cards) + "</div>"
+
+
+def _figures(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
+    """Every cost figure of the report in one table, each labelled against the headline
+    (the storage-fair weighted mean over the demand scenarios, which the optimizer and the
+    gate decided on, and scada.csv's expected cost)."""
+    n = len(best.per_scenario)
+
+    def row(what, b, o):
+        return [what, _fmt(b), _fmt(o), _fmt(b - o) if b is not None and o is not None else "-"]
+
+    rows = [row(f"the headline: storage-fair cost, weighted mean of the {n} demand scenario(s) "
+                "(what the gate decided on; scada.csv's expected cost)", base.cost, best.cost),
+            row("of which the energy bill (EPANET's energy report, same days)", base.energy_cost,
+                best.energy_cost),
+            row("of which the stored water the tanks end the day short (+) or ahead (−)",
+                base.storage_value, best.storage_value)]
+    if base.per_scenario and best.per_scenario and n > 1:
+        rows.append(row(f"the reference day alone ({best.per_scenario[0]['name']}; rules.inp's day)",
+                        base.per_scenario[0].get("cost"), best.per_scenario[0].get("cost")))
+    md = run.multiday or {}
+    if md.get("best_mean_cost") is not None:
+        rows.append(row(f"mean day of the {md.get('days')}-day check (tanks carried over)",
+                        md.get("baseline_mean_cost"), md.get("best_mean_cost")))
+    sv = run.savings
+    if sv is not None:
+        rows.append([f"per year: 365 × the headline's saving per day", "", "", _fmt(sv.per_year, 0)])
+    cur = run.currency
+    return ("<h2>The figures, and what each one is</h2>" + _table(
+        ["figure", f"{base.label} {cur}/day",
+         f"{'optimised' if decision(run).deploy else 'held candidate'} {cur}/day", f"saving {cur}/day"], rows,
+        "figures", "Every cost in this report against the headline, the one figure the decision rests on."))
 
 
 def _storage(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
@@ -509,8 +543,9 @@ def _limits(run: RunRecord, best: ResultRecord) -> str:
              f"≥ {_fmt(lim['service_pressure_m'], 1)} m" + (" (or, where today's control is already below "
                                                            f"it, no lower than today − {_fmt(lim.get('pressure_allowance_m'), 1)} m)" if cal else ""),
              f"{_fmt(tt.pressure_m)} m", tt.pressure_where, f"{_fmt(tb.pressure_m)} m"],
-            ["tank level at the end of the day", f"≥ start − {_fmt(lim['tank_end_tolerance_m'], 2)} m"
-             + (" (or today's end, if lower)" if cal else ""),
+            ["tank level at the end of the day",
+             (f"≥ (start, or today's end if lower) − {_fmt(lim['tank_end_tolerance_m'], 2)} m" if cal
+              else f"≥ start − {_fmt(lim['tank_end_tolerance_m'], 2)} m"),
              f"{_signed(tt.tank_end_m)} m", tt.tank_end_where, f"{_signed(tb.tank_end_m)} m"],
             ["tank level at all times", f"≥ minimum + {_fmt(lim['tank_min_margin_m'], 2)} m",
              f"minimum + {_fmt(tt.tank_margin_m)} m", tt.tank_margin_where, f"minimum + {_fmt(tb.tank_margin_m)} m"]]
@@ -630,6 +665,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
                          f"{html.escape(run.improved_reason)}. Keep the {html.escape(base.label)}; no "
                          f"rules were exported. Below: the best safe candidate against it.</p>")
         parts.append(_cards(run))
+        parts.append(_figures(run, base, best))
         parts.append(_storage(run, base, best))
         parts.append(_limits(run, best))
         parts.append(_bands(run, best))
@@ -742,9 +778,18 @@ def _provenance(run: RunRecord) -> str:
                                           "Where every figure of this report comes from.")
 
 
-def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str = "m") -> Path:
-    """Write ``report.html`` of a run folder (or to ``out``)."""
+def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str | None = None) -> Path:
+    """Write ``report.html`` of a run folder (or to ``out``); pressures in ``unit``, by
+    default the site's export unit (the INP's for a run whose site is gone: psi for US
+    flow units, else m), as its exports have them."""
     run = read_run(run_dir)
+    if unit is None:
+        unit = inp_pressure_unit(run.flow_units) if run.flow_units else "m"
+        try:
+            site = load_site(run.config_path)
+            unit = site.cfg.export.unit_for(site.info.flow_units)
+        except (WdnError, OSError):
+            pass
     target = Path(out) if out else Path(run_dir) / "report.html"
     return write_atomic(target, render_report(run, unit=unit))
 
