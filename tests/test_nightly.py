@@ -56,6 +56,13 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert out2.gate.passed and latest(tmp_path) == out2.folder
     run2 = json.loads((out2.folder / "run.json").read_text())
     assert run2["baseline"]["label"].startswith("deployed rules (run 1)")
+    # the trend keeps today's own control as its reference when the baseline moves on
+    assert run2["original_cost"] == pytest.approx(run1["baseline"]["cost"], abs=1e-5)  # run.json: 6 decimals
+    (t1,) = run2["trend"]
+    assert t1["original_cost"] == pytest.approx(run1["baseline"]["cost"], abs=1e-5)
+    assert t1["baseline_cost"] == pytest.approx(run1["baseline"]["cost"], abs=1e-5)
+    page2 = (out2.folder / "report.html").read_text()
+    assert "Cost per night" in page2 and "saving against today&#x27;s control" in page2
     with Store(tmp_path / "store.sqlite") as st:  # the night's journal
         first_x = st.evaluations(out2.run_id)[0]["x"]
     deployed = {f"{t['pump']}/{t['period']}/{k}": t[f"{k}_m"] for t in run1["best"]["thresholds"]

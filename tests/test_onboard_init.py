@@ -290,3 +290,26 @@ def test_init_history_reads_a_semicolon_file_as_the_demand_reader_does(tmp_path)
     from wdn_control.ops.jobs import site_profiles
     prof, _ = site_profiles(load_site(cfg))
     assert len(prof.dates) == 5 and "';'" in prof.report.format
+
+
+def test_periods_follow_the_tariffs_price_changes(tmp_path):
+    """By hand: cheap 00:00-07:00 and 23:00-24:00 gives night 23:00-07:00 and day
+    07:00-23:00; cheap until 12:00, night 00:00-12:00; a flat tariff, one whole-day
+    period. init writes the periods of the tariff it writes."""
+    from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff, price_periods
+
+    h = 3600
+    tou = Tariff((PriceBlock(0, 7 * h, 0.10), PriceBlock(7 * h, 19 * h, 0.22),
+                  PriceBlock(19 * h, 23 * h, 0.16), PriceBlock(23 * h, DAY_S, 0.10)))
+    assert price_periods(tou) == (("day", 7 * h, 23 * h), ("night", 23 * h, 7 * h))
+    half = Tariff((PriceBlock(0, 12 * h, 0.1), PriceBlock(12 * h, DAY_S, 0.2)))
+    assert price_periods(half) == (("day", 12 * h, 0), ("night", 0, 12 * h))
+    assert price_periods(Tariff((PriceBlock(0, DAY_S, 0.15),))) == (("all", 0, DAY_S),)
+    cfg = tmp_path / "site.toml"
+    init_site(NET1, cfg, sensors="junction")
+    d = tomllib.loads(cfg.read_text())
+    blocks = [(b["start"], b["end"], b["price"]) for b in d["tariff"]["blocks"]]
+    cheap = min(p for _, _, p in blocks)
+    night = next(p for p in d["pumps"][0]["periods"] if p["name"] == "night")
+    assert (night["start"], night["end"]) == (next(s for s, _, p in blocks if p == cheap and s != "00:00"),
+                                             next(e for s, e, p in blocks if p == cheap and s == "00:00"))

@@ -71,3 +71,28 @@ class Tariff:
         """A tariff from 24 hourly prices."""
         blocks = tuple(PriceBlock(h * 3600, (h + 1) * 3600, float(p)) for h, p in enumerate(prices))
         return cls(blocks, demand_charge)
+
+
+def price_periods(tariff: "Tariff") -> tuple[tuple[str, int, int], ...]:
+    """Control periods whose edges are the tariff's price changes: ``night``, the longest
+    run (across midnight too) of the cheapest price, and ``day``, the rest; a flat tariff
+    is one whole-day period, ``all``. Returns (name, start_s, end_s) triples, clock
+    seconds, a window that ends before it starts running across midnight."""
+    prices = {b.price for b in tariff.blocks}
+    if len(prices) == 1:
+        return (("all", 0, DAY_S),)
+    cheap = min(prices)
+    # the day as hour-free segments: the cheapest blocks merged, across midnight too
+    segs = sorted((b.start_s, b.end_s) for b in tariff.blocks if b.price == cheap)
+    runs: list[list[int]] = []
+    for a, b in segs:
+        if runs and runs[-1][1] == a:
+            runs[-1][1] = b
+        else:
+            runs.append([a, b])
+    if len(runs) > 1 and runs[0][0] == 0 and runs[-1][1] == DAY_S:  # one run across midnight
+        first = runs.pop(0)
+        runs[-1][1] = first[1] + DAY_S
+    a, b = max(runs, key=lambda r: (r[1] - r[0], -r[0]))
+    start, end = a % DAY_S, b % DAY_S
+    return (("day", end, start), ("night", start, end))

@@ -28,7 +28,6 @@ from wdn_control.errors import InputError, WdnError
 from wdn_control.fileio import inert_cell, path_problem, write_atomic
 from wdn_control.model.config import (
     BAND_STEPS,
-    DEFAULT_PERIODS,
     Feasibility,
     PumpControl,
     SiteConfig,
@@ -51,7 +50,7 @@ from wdn_control.onboard.diagnosis import (
     today_infeasible,
     zero_speed_pumps,
 )
-from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text
+from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text, tariff_periods
 from wdn_control.onboard.replay import finding, replay_today
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.today import TodayRun, run_today, run_without
@@ -219,6 +218,10 @@ def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[Read]], today: Toda
     return out
 
 
+def _hhmm(s: int) -> str:
+    return f"{s // 3600:02d}:{s % 3600 // 60:02d}"
+
+
 def _tariff(info: NetworkInfo) -> Tariff:
     """An example two-level tariff on block edges the pattern step can represent."""
     start = (info.start_clock_s - info.pattern_start_s) % DAY_S
@@ -272,7 +275,7 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         lo, up = pl.grids.lower, pl.grids.upper
         band = (pl.min_band_m if pl.min_band_m is not None else
                 min(BAND_STEPS * max(lo.step_m, up.step_m), up.max_m - lo.min_m))
-        pumps.append(PumpControl(pl.pump, pl.sensor, DEFAULT_PERIODS, lo, up, pl.bypass, band))
+        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, band))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
                      tariff=tariff, feasibility=feas, pumps=tuple(pumps))
     return check_config(cfg, info)
@@ -343,8 +346,11 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     tariff = _tariff(info)
     choices.append(Choice("tariff", "an example two-level tariff", "EDIT: put your own prices; "
                           "block edges lie on the network's pattern step"))
-    choices.append(Choice("periods", "day 06:00-23:00, night 23:00-06:00",
-                          "the usual day and night tariff windows"))
+    periods = tariff_periods(tariff)
+    choices.append(Choice("periods", ", ".join(f"{p.name} {_hhmm(p.start_s)}-{_hhmm(p.end_s)}" for p in periods),
+                          "their edges are the tariff's price changes: night is the cheapest "
+                          "price's longest run" if len(periods) > 1 else "a flat tariff: one "
+                          "period, the whole day"))
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
@@ -397,7 +403,7 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     if out is not None and has_today:
         rows = ["pump,period,on_below_m,off_above_m"]
         rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.6f},{p.today_m[1]:.6f}"
-                 for p in ctl for per in DEFAULT_PERIODS]
+                 for p in ctl for per in tariff_periods(prop.tariff)]
         today = write_atomic(csv_path, "\n".join(rows) + "\n")
     return InitResult(path, text, prop, today)
 

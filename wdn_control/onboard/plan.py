@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from wdn_control.model.config import Feasibility, Grid
+from wdn_control.model.config import Feasibility, Grid, Period
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.sensors import GridProposal
-from wdn_control.model.tariff import Tariff
+from wdn_control.model.tariff import Tariff, price_periods
 from wdn_control.onboard.diagnosis import Diagnosis
 
 
@@ -98,3 +98,9 @@ def grid_dict(g: Grid) -> dict[str, float]:
 
 def grid_text(g: Grid) -> str:
     return f"{g.min_m:g}-{g.max_m:g} step {g.step_m:g} m"
+
+
+def tariff_periods(tariff: Tariff) -> tuple[Period, ...]:
+    """The control periods ``init`` writes for a tariff: their edges at its price changes
+    (:func:`~wdn_control.model.tariff.price_periods`)."""
+    return tuple(Period(n, a, b) for n, a, b in price_periods(tariff))

@@ -14,10 +14,10 @@ from pathlib import Path
 
 from wdn_control.errors import InputError
 from wdn_control.fileio import read_csv_text
-from wdn_control.model.config import BAND_STEPS, DEFAULT_PERIODS, Grid
+from wdn_control.model.config import BAND_STEPS, Grid
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
-from wdn_control.onboard.plan import Choice, Proposal
+from wdn_control.onboard.plan import Choice, Proposal, tariff_periods
 
 
 def _s(text: str) -> str:
@@ -173,7 +173,7 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
                 block.append(f"bypass = [{', '.join(_s(b) for b in pl.bypass)}]  "
                              + _c("switched by today's controls on the same node"))
             block.append("periods = [")
-            for per in DEFAULT_PERIODS:
+            for per in tariff_periods(prop.tariff):
                 block.append(f'  {{ name = "{per.name}", start = "{_clock(per.start_s)}", '
                              f'end = "{_clock(per.end_s)}" }},')
             block.append("]")

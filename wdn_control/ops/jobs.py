@@ -305,6 +305,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         # the current control calibrates the limits; its trace is needed only when it is
         # also the baseline of the run
         base = ev.baseline(trace=plan.baseline_x is None)
+        original = base.cost  # today's own control: the trend's fixed reference
         if plan.baseline_x is not None:
             base = ev.evaluate(np.asarray(plan.baseline_x, float), trace=True, label=plan.baseline_label)
         space = SearchSpace(ev.space, discrete=o.mode == "discrete")
@@ -341,7 +342,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             baseline=result_record(base, ev.space), best=best,
             savings=savings(base.cost, best.cost if best is not None else None),
             site=site.cfg.name, config_path=str(site.cfg.path), flow_units=site.info.flow_units,
-            timezone=site_timezone(site.cfg), initial_design=n_init, budget=o.budget, stopped=loop.stopped,
+            timezone=site_timezone(site.cfg), original_cost=original, initial_design=n_init, budget=o.budget, stopped=loop.stopped,
             resumed_evaluations=loop.resumed,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
             proposal_sources=count_sources(r.trial.phase for r in loop.records),

@@ -29,7 +29,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
-from wdn_control.errors import ConfigError, InputError
+from wdn_control.errors import ConfigError, InputError, WdnError
 from wdn_control.model.config import NightlySettings
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
@@ -230,11 +230,24 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         return NightOutcome(run_id, pub, g, deploy, resumed, stopped)
 
 
+def _original_cost(row: RunRow) -> float | None:
+    """Today's own control's cost on that night, from its published run.json (None where
+    the folder is gone or older than the field)."""
+    try:
+        return read_run(Path(row.published)).original_cost if row.published else None
+    except (WdnError, OSError, ValueError):
+        return None
+
+
 def _trend(rows: list[RunRow], run_id: int, nights: int = 14) -> tuple[dict[str, Any], ...]:
-    """The site's last finished nights before this run, for the report's trend."""
+    """The site's last finished nights before this run, for the report's trend: each
+    night's rules in force (its baseline), its best, its verdict and today's own control
+    on its scenarios."""
     done = [r for r in rows if r.id != run_id and r.status == "done"][-nights:]
     return tuple({"night": r.night, "run_id": r.id, "baseline_cost": r.baseline_cost,
-                  "best_cost": r.best_cost, "gate_passed": bool(r.gate_passed)} for r in done)
+                  "baseline_label": r.baseline_label, "best_cost": r.best_cost,
+                  "original_cost": _original_cost(r), "gate_passed": bool(r.gate_passed)}
+                 for r in done)
 
 
 def _listed(run: RunRecord) -> list[dict[str, Any]]:

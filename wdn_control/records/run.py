@@ -125,6 +125,9 @@ class RunRecord:
     config_path: str = ""
     flow_units: str = ""
     timezone: str = ""  # the IANA zone the clock times (periods, tariff) are in
+    # today's own control (the INP's controls) on this run's scenarios, storage-fair: the
+    # reference that stays when the baseline becomes the deployed rules
+    original_cost: float | None = None
     initial_design: int = 0
     budget: int = 0
     stopped: str = "budget"
@@ -176,7 +179,7 @@ class RunRecord:
             "baseline": result_json(self.baseline), "best": result_json(self.best),
             "savings": asdict(self.savings) if self.savings is not None else None,
             "site": self.site, "config_path": self.config_path, "flow_units": self.flow_units,
-            "timezone": self.timezone,
+            "timezone": self.timezone, "original_cost": self.original_cost,
             "initial_design": self.initial_design, "budget": self.budget,
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
@@ -224,6 +227,7 @@ class RunRecord:
                 savings=Savings(**d["savings"]) if d["savings"] is not None else None,
                 site=str(d.get("site", "")), config_path=str(d.get("config_path", "")),
                 flow_units=str(d.get("flow_units", "")), timezone=str(d.get("timezone", "")),
+                original_cost=(None if d.get("original_cost") is None else float(d["original_cost"])),
                 initial_design=int(d.get("initial_design", 0)), budget=int(d.get("budget", 0)),
                 stopped=str(d.get("stopped", "budget")),
                 resumed_evaluations=int(d.get("resumed_evaluations", 0)),

@@ -496,7 +496,7 @@ def _figures(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
                         md.get("baseline_mean_cost"), md.get("best_mean_cost")))
     sv = run.savings
     if sv is not None:
-        rows.append([f"per year: 365 × the headline's saving per day", "", "", _fmt(sv.per_year, 0)])
+        rows.append(["per year: 365 × the headline's saving per day", "", "", _fmt(sv.per_year, 0)])
     cur = run.currency
     return ("<h2>The figures, and what each one is</h2>" + _table(
         ["figure", f"{base.label} {cur}/day",
@@ -612,19 +612,56 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
         f"Pump energy and energy cost in each tariff period on the reference day ({ref}).") + note)
 
 
+def _trend_rows(run: RunRecord) -> list[dict[str, Any]]:
+    """The earlier nights and tonight: rules in force (the night's baseline), best, today's
+    own control, verdict."""
+    rows = [dict(t) for t in run.trend]
+    rows.append({"night": run.night or run.created_at[:10], "run_id": "tonight",
+                 "baseline_cost": run.baseline.cost, "baseline_label": run.baseline.label,
+                 "best_cost": run.best.cost if run.best else None,
+                 "original_cost": run.original_cost if run.original_cost is not None
+                 else (run.baseline.cost if not run.baseline.thresholds else None),
+                 "gate_passed": run.gate.passed if run.gate else None})
+    return rows
+
+
+def fig_trend(run: RunRecord) -> Chart:
+    """Cost per night: today's own control, the rules in force that night, its best."""
+    rows = _trend_rows(run)
+    x = [r["night"] for r in rows]
+    fig = go.Figure()
+    for key, name, colour, dash in (("original_cost", "today's own control", CURRENT, "dot"),
+                                    ("baseline_cost", "rules in force that night", TANK_COLOURS[2], "dash"),
+                                    ("best_cost", "the night's best candidate", OPTIMISED, "solid")):
+        fig.add_trace(go.Scatter(x=x, y=[r.get(key) for r in rows], name=name, mode="lines+markers",
+                                 line=dict(color=colour, dash=dash)))
+    _layout(fig, f"{run.currency} per day", xtitle="night")
+    last = rows[-1]
+    o = last.get("original_cost")
+    summary = (f"Over {len(rows)} night(s), tonight's best costs {_fmt(last.get('best_cost'))} {run.currency}/day "
+               + (f"against {_fmt(o)} for today's own control" if o is not None else "")
+               + f" and {_fmt(last.get('baseline_cost'))} for the rules in force.")
+    return Chart(fig, "Cost per night: today's own control, the rules in force and the night's best", summary)
+
+
 def _trend(run: RunRecord) -> str:
     if not run.trend:
         return ""
     cur = run.currency
-    rows = [[t.get("night", ""), t.get("run_id", ""), _fmt(t.get("baseline_cost")), _fmt(t.get("best_cost")),
-             _fmt(t["baseline_cost"] - t["best_cost"]) if t.get("baseline_cost") is not None and t.get("best_cost") is not None else "-",
-             "passed" if t.get("gate_passed") else "kept the deployed rules"] for t in run.trend]
-    rows.append([run.night or run.created_at[:10], "tonight", _fmt(run.baseline.cost),
-                 _fmt(run.best.cost if run.best else None), _fmt(run.savings.per_day if run.savings else None),
-                 ("passed" if run.gate.passed else "kept the deployed rules") if run.gate else "-"])
+
+    def saving(a, b):
+        return _fmt(a - b) if a is not None and b is not None else "-"
+
+    rows = [[t.get("night", ""), t.get("run_id", ""), _fmt(t.get("original_cost")),
+             _fmt(t.get("baseline_cost")), _fmt(t.get("best_cost")),
+             saving(t.get("original_cost"), t.get("best_cost")), saving(t.get("baseline_cost"), t.get("best_cost")),
+             "-" if t.get("gate_passed") is None else ("passed" if t.get("gate_passed") else "kept the deployed rules")]
+            for t in _trend_rows(run)]
     return "<h2>Earlier nights</h2>" + _table(
-        ["night", "run", f"baseline {cur}/day", f"best {cur}/day", f"saving {cur}/day", "gate"], rows, "trend",
-        "The site's previous nights from the store, oldest first, and tonight.")
+        ["night", "run", f"today's own control {cur}/day", f"rules in force {cur}/day", f"best {cur}/day",
+         f"saving against today's control {cur}/day", f"saving against the rules in force {cur}/day", "gate"],
+        rows, "trend", "The site's previous nights from the store, oldest first, and tonight: each against "
+                       "today's original control (the INP's own) and against the rules in force that night.")
 
 
 def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
@@ -684,6 +721,8 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
         charts = [fig_pumps(run), *fig_sensors(run), fig_tanks(run)]
         if run.multiday.get("times_h"):
             charts.append(fig_multiday(run))
+        if run.trend:
+            charts.append(fig_trend(run))
         parts.append("<h2>How the pumps, pressures and tanks behave</h2>")
         parts += [_chart_html(i, c) for i, c in enumerate(charts)]
         if decision(run).deploy:
