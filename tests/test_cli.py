@@ -162,7 +162,8 @@ def test_no_wntr_warning_reaches_the_operator(tmp_path):
     site = tmp_path / "site.toml"
     r = _cli("init", str(inp), "--out", str(site))
     assert r.returncode == 0, r.stderr
-    for args in (("check", "--config", str(site)), ("evaluate", "--config", str(site))):
+    for args in (("check", "--config", str(site)), ("evaluate", "--config", str(site)),
+                 ("optimize", "--config", str(site), "--budget", "2", "--out", str(tmp_path / "run"))):
         r2 = _cli(*args)
         assert r2.returncode in (0, 1), r2.stderr
         for res in (r, r2):

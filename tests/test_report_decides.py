@@ -395,3 +395,19 @@ def test_one_table_labels_every_cost_against_the_headline(demo_report):
     year = next(r for r in rows if r[0].startswith("per year"))
     assert year[3] == _fmt(run["savings"]["per_year"], 0)
     assert "365 × the saving per day above" in page
+
+
+def test_pump_use_table_is_the_days_record(demo_report):
+    """Hours on, kWh and energy cost per pump on the reference day, before and after, as
+    the run's day detail has them (the simulator's own per-pump sums)."""
+    _, run = demo_report
+    page = render_report(RunRecord.from_json(run))
+    table = page.split("id='pump-use'", 1)[1].split("</table>", 1)[0]
+    rows = [[_text(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", r, re.S)]
+            for r in re.findall(r"<tr>(.*?)</tr>", table.split("<tbody>", 1)[1], re.S)]
+    for r in rows:
+        b = next(p for p in run["baseline"]["per_scenario"][0]["pumps"] if p["pump"] == r[0])
+        o = next(p for p in run["best"]["per_scenario"][0]["pumps"] if p["pump"] == r[0])
+        assert r[1:] == [_fmt(b["hours_on"], 1), _fmt(o["hours_on"], 1), _fmt(b["energy_kwh"], 0),
+                         _fmt(o["energy_kwh"], 0), _fmt(b["cost"]), _fmt(o["cost"])]
+    assert {r[0] for r in rows} == {p["pump"] for p in run["best"]["per_scenario"][0]["pumps"]}

@@ -606,10 +606,29 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
         + ("(pumping moved into cheaper hours)." if split.timing > 0.005 else
            "(pumping moved into dearer hours, outweighed by the energy saved)." if split.timing < -0.005 and split.saving > 0
            else "(no gain from the timing).") + "</p>")
-    return ("<h2>Energy and cost per tariff period</h2>" + story + _table(
+    pumps = _pump_rows(base, best)
+    return ("<h2>Energy and cost per tariff period</h2>" + story + pumps + _table(
         ["tariff period", f"price {cur}/kWh", f"kWh, {base.label}", "kWh, optimised", f"{cur}, {base.label}",
          f"{cur}, optimised", f"saving {cur}"], rows, "periods",
         f"Pump energy and energy cost in each tariff period on the reference day ({ref}).") + note)
+
+
+def _pump_rows(base: ResultRecord, best: ResultRecord) -> str:
+    """Per pump on the reference day, before and after: hours on, kWh and energy cost
+    (where the kWh and the money went)."""
+    if not base.per_scenario or not best.per_scenario:
+        return ""
+    b = {p["pump"]: p for p in base.per_scenario[0].get("pumps") or ()}
+    o = {p["pump"]: p for p in best.per_scenario[0].get("pumps") or ()}
+    rows = [[pid, _fmt(b.get(pid, {}).get("hours_on"), 1), _fmt(o.get(pid, {}).get("hours_on"), 1),
+             _fmt(b.get(pid, {}).get("energy_kwh"), 0), _fmt(o.get(pid, {}).get("energy_kwh"), 0),
+             _fmt(b.get(pid, {}).get("cost")), _fmt(o.get(pid, {}).get("cost"))]
+            for pid in sorted(set(b) | set(o))]
+    if not rows:
+        return ""
+    return _table(["pump", f"hours on, {base.label}", "hours on, optimised", f"kWh, {base.label}",
+                   "kWh, optimised", f"energy cost, {base.label}", "energy cost, optimised"], rows, "pump-use",
+                  "Each pump on the reference day: how long it runs, its energy and its energy cost.")
 
 
 def _trend_rows(run: RunRecord) -> list[dict[str, Any]]:

@@ -80,6 +80,14 @@ def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
         feats = np.hstack([profiles.values[m.column][idx] / profiles.values[m.column][idx].mean()
                            for m in mapping])
         k = min(n, len(idx))
+        distinct = len(np.unique(np.round(feats, 9), axis=0))
+        if distinct < k:  # k-means cannot draw k representatives from fewer shapes
+            src = profiles.report.file if profiles.report is not None else "the history"
+            raise ConfigError(config, "demand.scenarios",
+                              f"expected at most {distinct}: the {len(idx)} clean days in the "
+                              f"window of {src} have only {distinct} distinct daily shape(s) "
+                              f"(the same readings day after day), got {n}; lower scenarios "
+                              "to that, or check the historian's export")
         km = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(feats)
         pick, w = [], []
         for c in range(k):
