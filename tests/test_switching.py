@@ -91,6 +91,15 @@ def _site(tmp_path, periods: str = ALL_DAY, on: float = 4.0, off: float = 6.0):
     return load_site(tmp_path / "site.toml")
 
 
+def _crawling_site(tmp_path):
+    """A 2-m-wide tank filled at 6.4 m/h with 1-cm grids: a 1-cm band makes EPANET crawl."""
+    small = INP.replace("T 40 5 0 10 20 0", "T 40 5 0 10 2 0")
+    (tmp_path / "net.inp").write_text(small.format(on=4.0, off=6.0))
+    (tmp_path / "site.toml").write_text(SITE.format(periods=ALL_DAY).replace(
+        "step = 0.5 }", "step = 0.01 }").replace("[[pumps]]", "[[pumps]]\nmin_band_m = 0.0"))
+    return load_site(tmp_path / "site.toml")
+
+
 def test_level_thresholds_switch_at_the_hand_computed_second(tmp_path):
     site = _site(tmp_path)
     with Evaluator(site.cfg, site.info) as ev:
@@ -148,11 +157,7 @@ def test_a_candidate_that_makes_epanet_crawl_is_stopped_with_its_reason(tmp_path
     few seconds, thousands of hydraulic steps against today's 209 (its 2-m band). It is
     stopped at 20 times today's steps and is infeasible, with the reason; the evaluator
     goes on to the next candidate."""
-    small = INP.replace("T 40 5 0 10 20 0", "T 40 5 0 10 2 0")
-    (tmp_path / "net.inp").write_text(small.format(on=4.0, off=6.0))
-    (tmp_path / "site.toml").write_text(SITE.format(periods=ALL_DAY).replace(
-        "step = 0.5 }", "step = 0.01 }").replace("[[pumps]]", "[[pumps]]\nmin_band_m = 0.0"))
-    site = load_site(tmp_path / "site.toml")
+    site = _crawling_site(tmp_path)
     with Evaluator(site.cfg, site.info) as ev:
         base = ev.baseline().per_scenario[0].run.n_steps
         slow = ev.evaluate(np.array([5.0, 5.01]))
@@ -183,11 +188,7 @@ def test_a_run_with_a_crawling_candidate_finishes(tmp_path):
 
     from wdn_control.ops.jobs import optimize_folder, plan_of
 
-    small = INP.replace("T 40 5 0 10 20 0", "T 40 5 0 10 2 0")
-    (tmp_path / "net.inp").write_text(small.format(on=4.0, off=6.0))
-    (tmp_path / "site.toml").write_text(SITE.format(periods=ALL_DAY).replace(
-        "step = 0.5 }", "step = 0.01 }").replace("[[pumps]]", "[[pumps]]\nmin_band_m = 0.0"))
-    site = load_site(tmp_path / "site.toml")
+    site = _crawling_site(tmp_path)
     plan = replace(plan_of(site, budget=2, seed=1), warm=(np.array([5.0, 5.01]),))
     out = tmp_path / "run"
     run = optimize_folder(site, out, plan).run
@@ -206,11 +207,7 @@ def test_evaluate_json_of_a_failing_candidate_is_strict_json(tmp_path):
     import subprocess
     import sys
 
-    small = INP.replace("T 40 5 0 10 20 0", "T 40 5 0 10 2 0")
-    (tmp_path / "net.inp").write_text(small.format(on=4.0, off=6.0))
-    (tmp_path / "site.toml").write_text(SITE.format(periods=ALL_DAY).replace(
-        "step = 0.5 }", "step = 0.01 }").replace("[[pumps]]", "[[pumps]]\nmin_band_m = 0.0"))
-    site = load_site(tmp_path / "site.toml")
+    site = _crawling_site(tmp_path)
     pump = site.cfg.pumps[0].pump
     (tmp_path / "slow.csv").write_text(f"pump,period,on_below_m,off_above_m\n{pump},all,5.0,5.01\n")
     r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
