@@ -343,17 +343,6 @@ def _nonfinite(v: Any, key: str = "") -> tuple[str, float] | None:
     return None
 
 
-def _finite(v: Any) -> bool:
-    """No NaN or infinity anywhere in a value (a number, or a list or table of them)."""
-    if isinstance(v, float):
-        return math.isfinite(v)
-    if isinstance(v, (list, tuple)):
-        return all(_finite(x) for x in v)
-    if isinstance(v, dict):
-        return all(_finite(x) for x in v.values())
-    return True
-
-
 class _Reader:
     """Typed access to one TOML table, with errors that name file and key."""
 
@@ -382,8 +371,6 @@ class _Reader:
             v = float(v)
         if not isinstance(v, kind) or (isinstance(v, bool) and kind is not bool):
             raise self.fail(k, f"expected {what or _kind_name(kind)}, got {v!r}")
-        if not _finite(v):  # TOML's nan and inf pass every range check: no key takes them
-            raise self.fail(k, f"expected a finite number, got {v!r}")
         return v
 
     def number(self, k: str, default: Any = ..., *, lo: float | None = None,
