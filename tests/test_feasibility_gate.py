@@ -46,6 +46,10 @@ def test_improved_when_the_gate_would_pass(demo_site, tmp_path):
     assert run.best.cost < run.baseline.cost
     assert run.improved is True and gate(run, 0.0).passed
     assert {"rules.txt", "rules.inp", "scada.csv"} <= {f.name for f in (tmp_path / "run").iterdir()}
+    # an optimize run's README.txt says how to go back without a command that needs [nightly]
+    readme = (tmp_path / "run" / "README.txt").read_text()
+    assert "Decision: DEPLOY" in readme and "rollback --config" not in readme
+    assert "To go back, load the control that was in force before these rules" in readme
 
 
 def test_improved_by_hand():

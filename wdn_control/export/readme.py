@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from wdn_control.export.scada import COST_BASIS
 from wdn_control.model.units import level_unit
 from wdn_control.records.run import RunRecord
@@ -29,21 +27,21 @@ COLUMN_HELP = {
 }
 
 
-def readme_text(run: RunRecord, unit: str, exported: bool, approved: bool, why: str) -> str:
+def readme_text(run: RunRecord, unit: str, exported: bool, why: str, back: str) -> str:
     """The text of ``README.txt`` for a run folder.
 
     Parameters
     ----------
     run : the run.
     unit : the pressure unit of ``scada.csv`` and ``rules.txt`` (levels: ft beside psi, else m).
-    exported : whether the folder holds the exports.
-    approved : whether its rules may be loaded (the gate passed, or the report says DEPLOY).
+    exported : whether the folder holds the exports (only approved rules are exported).
     why : the decision's reason.
+    back : how to go back, as the report's decision says it (a rollback command only
+        where the site has a nightly store).
     """
-    cfg = Path(run.config_path).name or "site.toml"
     head = [f"wdn-control: pump rules for site {run.site or run.network}, valid from {run.valid_from}",
             ""]
-    if not (exported and approved):
+    if not exported:
         return "\n".join(head + [
             "HELD: nothing to load from this folder.",
             f"Why: {why}.",
@@ -68,8 +66,5 @@ def readme_text(run: RunRecord, unit: str, exported: bool, approved: bool, why: 
     lines += [f"  {c.ljust(width)}  {h}" for c, h in COLUMN_HELP.items()]
     lines += ["", "A text cell that begins with ' was written so to stop a spreadsheet from",
               "reading it as a formula: the ' is not part of the id.", "",
-              "To go back to the rules before these:",
-              f"  wdn-control rollback --config {cfg}",
-              "(the previous night's folder becomes latest again), or load the previous",
-              "night's scada.csv by hand.", ""]
+              back[:1].upper() + back[1:] + ".", ""]
     return "\n".join(lines)

@@ -41,7 +41,7 @@ def write_run_folder(site: Site, run: RunRecord, folder: Path, *, exports: bool)
     exports = exports and d.deploy  # what the operator loads is what was approved
     if exports:
         write_exports(site, run, folder)
-    write_atomic(folder / README, readme_text(run, unit, exports, d.deploy, d.why))
+    write_atomic(folder / README, readme_text(run, unit, exports, d.why, d.rollback))
     fault("publish-files")
     write_atomic(folder / REPORT, render_report(run, unit=unit, gate=run.gate))
     return folder
