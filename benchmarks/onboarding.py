@@ -13,7 +13,7 @@ from it.
     nice .venv/bin/python benchmarks/onboarding.py --only Net1 --budget 20
     .venv/bin/python benchmarks/onboarding.py --table               # table from the log
     nice .venv/bin/python benchmarks/onboarding.py --sensors junction \
-        --log docs/onboarding_junction.jsonl --doc docs/onboarding_junction.md
+        --log benchmarks/results/onboarding_junction.jsonl --doc docs/onboarding_junction.md
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from pathlib import Path
 import wntr
 
 ROOT = Path(__file__).resolve().parents[1]
-LOG = ROOT / "docs" / "onboarding.jsonl"
+LOG = ROOT / "benchmarks" / "results" / "onboarding.jsonl"
 DOC = ROOT / "docs" / "onboarding.md"
 WNTR = Path(wntr.__file__).resolve().parent
 SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" / "networks_for_testing"))

@@ -10,7 +10,7 @@ are timed side by side, alternating, in one run.
 The space is a Net6-like site with 9, 12 and 13 pumps x day/night (36, 48, 52 dimensions);
 costs and verdicts come from a cheap analytic stand-in so that only the optimizer is timed.
 
-    python benchmarks/overhead.py [--reps 5] [--trust-region] [--out docs/bench_overhead.json]
+    python benchmarks/overhead.py [--reps 5] [--trust-region] [--out benchmarks/results/overhead.json]
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def bench(n_pumps: int, discrete: bool, acq: str, reps: int, trust: bool = False
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench_overhead.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "overhead.json")
     ap.add_argument("--trust-region", action="store_true", help="the constrained method with its trust region")
     ap.add_argument("--rule", default="threshold", help="the constrained method's feasibility rule")
     args = ap.parse_args()

@@ -7,8 +7,9 @@ Optuna TPE and scikit-optimize ``forest_minimize``, started from the same initia
 where the peer allows it. Every evaluation is the real 24-h EPANET simulation.
 
 Results are appended run by run to a JSON-lines file, so an interrupted benchmark resumes
-where it stopped; ``--report`` turns them into figures (best seen mean +/- sd against
-evaluations, as the paper's Fig. 3/4) and a Table-1-style summary.
+where it stopped (default ``benchmarks/results/protocol_SITE.jsonl``); ``--report`` turns
+them into figures (best seen mean +/- sd against evaluations, as the paper's Fig. 3/4;
+``docs/protocol_SITE.png``) and a Table-1-style summary (``benchmarks/results/protocol_SITE.md``).
 
     python benchmarks/paper_protocol.py --site demo --designs 10 [--jobs 1]
     python benchmarks/paper_protocol.py --site demo --report [--compare OTHER.jsonl]
@@ -343,7 +344,7 @@ def report(args: argparse.Namespace) -> None:
         lines.append(f"| {m} | {n} | {b:.2f} | {med:.2f} | {mu:.2f} ± {sd:.2f} | "
                      f"{base - b:.2f} ({100 * (base - b) / base:.1f} %) | {100 * fs:.0f} % | {ov:.3f} | "
                      f"{w1:.0f} | {st} |")
-    md = ROOT / "docs" / f"protocol_{args.site}.md"
+    md = ROOT / "benchmarks" / "results" / f"protocol_{args.site}.md"
     md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {png} and {md}")
@@ -372,7 +373,7 @@ def compare(by: dict[str, list[dict]], args: argparse.Namespace) -> None:
         lines.append(f"| {m} | {len(pairs)} | {np.mean([fin(a) for a, _ in pairs]):.2f} | "
                      f"{np.mean([fin(b) for _, b in pairs]):.2f} | "
                      f"{sum(map(beat, (a for a, _ in pairs)))} / {sum(map(beat, (b for _, b in pairs)))} |")
-    md = ROOT / "docs" / f"protocol_{args.site}_compare.md"
+    md = ROOT / "benchmarks" / "results" / f"protocol_{args.site}_compare.md"
     md.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     print(f"wrote {md}")
@@ -475,7 +476,7 @@ def main() -> None:
     LOGS, TODAY = args.logs, args.today
     if LOGS:
         LOGS.mkdir(parents=True, exist_ok=True)
-    args.results = args.results or ROOT / "docs" / f"protocol_{args.site}.jsonl"
+    args.results = args.results or ROOT / "benchmarks" / "results" / f"protocol_{args.site}.jsonl"
     BUDGET, LOCAL_POINTS = args.budget, args.local_points
     meta = {"machine": platform.platform(), "date": time.strftime("%Y-%m-%d")}
     if args.report:

@@ -131,7 +131,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--parts", default="robust,run,batch")
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench_parallel.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_parallel.json")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

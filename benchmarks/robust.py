@@ -13,7 +13,7 @@ after the budget, the feasible count and the wall time.
     python benchmarks/robust.py [--site deployments/net6/site.toml | --network NAME] [--seeds 3]
         [--budget 60] [--methods paper,constrained,svm-tr] [--perturb-target X] [--parallel]
         [--results FILE]
-    python benchmarks/robust.py --table docs/robust_net6.jsonl
+    python benchmarks/robust.py --table benchmarks/results/robust_net6.jsonl
 
 Results are appended run by run, so an interrupted benchmark resumes where it stopped.
 """
@@ -102,7 +102,7 @@ def main() -> None:
                     help="keep the site's [execution] (batches of proposals, as a night runs) instead of serial")
     ap.add_argument("--perturb-target", type=float, default=None,
                     help="with constrained or svm-tr: [optimizer] trust_perturb_target (default: the site's)")
-    ap.add_argument("--results", type=Path, default=ROOT / "docs" / "robust_net6.jsonl")
+    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "robust_net6.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="print the table of these results and stop")
     args = ap.parse_args()
     if args.table:

@@ -108,7 +108,7 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=100)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench_scenarios.json")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bench_scenarios.json")
     ap.add_argument("--skip-net6", action="store_true")
     args = ap.parse_args()
     import tempfile
