@@ -10,7 +10,7 @@ order), the same verdicts and costs, the same deployments, the same folders and 
 in the outbox, ``latest`` on the same night, and nothing left behind (``.partial``
 folders, temp links, ``wdn-sim-*`` folders).
 
-    nice .venv/bin/python benchmarks/soak.py --nights 50 --out /tmp/soak
+    nice .venv/bin/python benchmarks/soak.py --nights 50 --out SOAK_DIR
 
 Not part of the test suite (a few minutes); results in docs/benchmarks.md.
 """
