@@ -215,14 +215,17 @@ def nightly(
     from wdn_control.ops.nightly import evaluations_total, run_night, settings
     from wdn_control.ops.service import setup_logging
 
+    from wdn_control.ops.service import stop_on_signals
+
     with _guarded("interrupted: the evaluations so far are stored; run again to resume"):
         if not once:
             raise WdnError("use --once to run one night now, or 'wdn-control serve' to schedule it")
         site = load_site(config)
         setup_logging(settings(site).log, console=False)  # [nightly] log, as serve writes it
-        with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog:
+        with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog, \
+                stop_on_signals() as stop:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
-                                on_eval=prog.update)
+                                on_eval=prog.update, stop=stop)
     render_night(out, outcome)
 
 
@@ -248,7 +251,7 @@ def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (
     from wdn_control.ops.nightly import history
 
     with _guarded():
-        site = load_site(config)
+        site = load_site(config, network=False)  # the store alone: works with a broken INP
         rows, deps = history(site)
     render_runs(out, site, rows, deps)
 
@@ -263,7 +266,7 @@ def deploy(
     from wdn_control.ops.nightly import approve
 
     with _guarded():
-        pub = approve(load_site(config), run_id)
+        pub = approve(load_site(config, network=False), run_id)
     out.print(f"deployed run {run_id}: latest -> {pub}", markup=False)
 
 
@@ -274,7 +277,7 @@ def rollback(config: Path = typer.Option(..., "--config", help="The site TOML fi
     from wdn_control.ops.nightly import rollback as do_rollback
 
     with _guarded():
-        pub, rid = do_rollback(load_site(config))
+        pub, rid = do_rollback(load_site(config, network=False))
     out.print(f"rolled back to run {rid}: latest -> {pub}", markup=False)
 
 

@@ -11,21 +11,38 @@ from wdn_control.model.network import NetworkInfo, check_config, describe, load_
 
 @dataclass(frozen=True)
 class Site:
-    """A validated site configuration and the description of its network."""
+    """A validated site configuration and the description of its network.
+
+    ``info`` is None only for a site loaded for the commands that read the store and the
+    outbox alone (:func:`load_site` with ``network=False``), which never read the model.
+    """
 
     cfg: SiteConfig
     info: NetworkInfo
 
 
-def load_site(config_path: str | Path) -> Site:
+def site_of(cfg: SiteConfig) -> Site:
+    """The site of a parsed config: its INP (``cfg.network``) read and checked against it."""
+    wn = load_model(cfg.network)
+    info = describe(wn, cfg.network)
+    return Site(check_config(cfg, info), info)
+
+
+def load_site(config_path: str | Path, *, network: bool = True) -> Site:
     """Read the site TOML, read its INP, check one against the other.
+
+    Parameters
+    ----------
+    config_path : the site TOML.
+    network : False for ``runs``, ``deploy`` and ``rollback``, which read only the store
+        and the outbox: the INP (and the history) are then neither read nor required, so
+        that a rollback works exactly when the model is broken.
 
     Raises
     ------
     ConfigError, NetworkError
         with the file, the key or line, and what was expected.
     """
-    cfg = load_config(config_path)
-    wn = load_model(cfg.network)
-    info = describe(wn, cfg.network)
-    return Site(check_config(cfg, info), info)
+    if not network:
+        return Site(load_config(config_path, network=False), None)  # type: ignore[arg-type]
+    return site_of(load_config(config_path))

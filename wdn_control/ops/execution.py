@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from wdn_control.model.config import SiteConfig
 from wdn_control.model.demand import DemandScenario
 from wdn_control.ops.faults import fault
 from wdn_control.simulation.evaluator import Evaluator
@@ -51,18 +52,24 @@ class Job:
 
     ``key`` identifies the evaluator a worker keeps: a hash of the config file's content,
     the scenarios and the objective, computed once here (not per evaluation on the worker).
+    ``cfg``, when given, is the parsed config the worker uses as it is (the nightly job
+    passes the one it started with, its INP pinned), so that a file edited while the night
+    runs reaches no worker, not even one started after the edit; without it the worker
+    reads ``config``.
     """
 
     config: str
     scenarios: tuple[DemandScenario, ...]
     objective: str
     key: str = ""
+    cfg: SiteConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.key:
             import hashlib
 
-            h = hashlib.sha256(Path(self.config).read_bytes())
+            h = hashlib.sha256(Path(self.config).read_bytes() if self.cfg is None else
+                               f"{self.cfg.config_hash}:{self.cfg.network}".encode())
             for s in self.scenarios:
                 h.update(repr((s.name, s.weight, sorted(s.patterns.items()))).encode())
             h.update(self.objective.encode())
@@ -72,7 +79,8 @@ class Job:
         """Scenarios ``k, k + per, ...`` of this job (a round-robin chunk)."""
         if per == 1:
             return self
-        return Job(self.config, self.scenarios[k::per], self.objective, f"{self.key}:{k}/{per}")
+        return Job(self.config, self.scenarios[k::per], self.objective, f"{self.key}:{k}/{per}",
+                   self.cfg)
 
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
@@ -95,9 +103,9 @@ def _evaluator(job: Job) -> Evaluator:
     key = job.key
     ev = cache.get(key)
     if ev is None:
-        from wdn_control.model.site import load_site
+        from wdn_control.model.site import load_site, site_of
 
-        site = load_site(job.config)
+        site = load_site(job.config) if job.cfg is None else site_of(job.cfg)
         ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective)
         ev.baseline()
         cache[key] = ev
@@ -291,7 +299,7 @@ def make_executor(kind: str, ev: Evaluator, workers: int = 2,
     """The backend of a run. ``ev`` is the run's own evaluator (serial) or its recipe."""
     if kind == "serial":
         return SerialExecutor(ev)
-    job = Job(str(ev.cfg.path), ev.scenarios, ev.objective)
+    job = Job(str(ev.cfg.path), ev.scenarios, ev.objective, cfg=ev.cfg)
     if kind == "processes":
         return ProcessExecutor(job, workers)
     if kind == "dask":

@@ -94,8 +94,38 @@ def site_scenarios(site: Site, before: str | None = None):
     if d is None:
         return (REFERENCE,), None, "mean"
     prof, mapping = site_profiles(site)
+    return _scenarios_of(site, prof, mapping, before), prof.report, d.objective
+
+
+@dataclass(frozen=True)
+class NightDemand:
+    """A night's demand: its scenarios and the newest clean day they were drawn from."""
+
+    scenarios: tuple
+    objective: str
+    newest: str | None  # ISO date; None: the site has no [demand] (the INP's own day)
+
+
+def night_demand(site: Site, night: str) -> NightDemand:
+    """The scenarios of the night ``night`` (days before it only) and its newest day."""
+    d = site.cfg.demand
+    if d is None:
+        return NightDemand((REFERENCE,), "mean", None)
+    prof, mapping = site_profiles(site)
+    sc = _scenarios_of(site, prof, mapping, night)
+    return NightDemand(tuple(sc), d.objective, max(x for x in prof.dates if x < night))
+
+
+def _scenarios_of(site: Site, prof, mapping, before: str | None):
+    d = site.cfg.demand
+    clean = prof.dates
     if before is not None:  # the nightly job learns from the days up to yesterday
         prof = prof.head(sum(1 for x in prof.dates if x < before))
+    if clean and not prof.dates:  # every clean day is on or after the night's date
+        raise InputError(f"{d.history}: the history's {len(clean)} clean day(s) ({clean[0]} to "
+                         f"{clean[-1]}) are all on or after the night's date {before}, and a "
+                         "night learns from the days before it: is the system clock right "
+                         f"(the night's date is today's in the site's time zone)?")
     if not prof.dates:
         rep = prof.report
         why: dict[str, int] = {}
@@ -106,9 +136,8 @@ def site_scenarios(site: Site, before: str | None = None):
                          "a day needs readings across its 24 h with no gap longer than "
                          "[demand] max_gap_hours"
                          + ("" if before is None else f", before {before}"))
-    sc = build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days, d.scenarios,
-                         config=site.cfg.path)
-    return sc, prof.report, d.objective
+    return build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days,
+                           d.scenarios, config=site.cfg.path)
 
 
 def check_job(network: str | Path | None = None, config: str | Path | None = None) -> Diagnosis:
@@ -122,8 +151,12 @@ def check_job(network: str | Path | None = None, config: str | Path | None = Non
     return check_site(site, sc, objective)
 
 
-def make_evaluator(site: Site, before: str | None = None) -> Evaluator:
-    """The site's evaluator over its demand scenarios, with its robust objective."""
+def make_evaluator(site: Site, before: str | None = None,
+                   demand: NightDemand | None = None) -> Evaluator:
+    """The site's evaluator over its demand scenarios (``demand``'s, when given: the ones
+    a night fixed when it started), with its robust objective."""
+    if demand is not None:
+        return Evaluator(site.cfg, site.info, demand.scenarios, demand.objective)
     sc, _, objective = site_scenarios(site, before)
     return Evaluator(site.cfg, site.info, sc, objective)
 
@@ -177,6 +210,8 @@ class RunPlan:
         control (the nightly job's deployed rules).
     before : use demand days before this date only (ISO; the nightly job).
     deadline_s : stop after this many seconds with the best so far.
+    demand : the scenarios to use (the nightly job's, fixed when the night started);
+        None: drawn from the site's history (``before``).
     """
 
     optimizer: OptimizerSettings
@@ -185,6 +220,7 @@ class RunPlan:
     baseline_label: str = "current control"
     before: str | None = None
     deadline_s: float | None = None
+    demand: "NightDemand | None" = None
 
 
 def site_timezone(cfg: SiteConfig) -> str:
@@ -301,7 +337,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
     # the nightly verdict agree
     max_drift = (site.cfg.nightly.max_drift_m_per_day if site.cfg.nightly is not None
                  else MAX_DRIFT_M_PER_DAY)
-    with make_evaluator(site, plan.before) as ev:
+    with make_evaluator(site, plan.before, plan.demand) as ev:
         # the current control calibrates the limits; its trace is needed only when it is
         # also the baseline of the run
         base = ev.baseline(trace=plan.baseline_x is None)

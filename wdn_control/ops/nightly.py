@@ -35,7 +35,8 @@ from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
 from wdn_control.ops.faults import fault
 from wdn_control.ops.gate import gate
-from wdn_control.ops.jobs import optimize_job, plan_of
+from wdn_control.ops.inputs import NightInputs, network_changed, night_inputs, pin_network
+from wdn_control.ops.jobs import NightDemand, night_demand, optimize_job, plan_of
 from wdn_control.ops.publish import (
     REPORT,
     check_outbox,
@@ -140,6 +141,70 @@ def _already(store: Store, row: RunRow) -> NightOutcome:
                         cur is not None and cur.run_id == row.id, 0, "already ran", note)
 
 
+def _age_days(newest: str | None, night: str) -> int | None:
+    """Days from the history's newest clean day to the night (1: yesterday's)."""
+    if newest is None:
+        return None
+    return (datetime.fromisoformat(night) - datetime.fromisoformat(newest)).days
+
+
+def _stale(site: Site, demand: NightDemand, night: str) -> tuple[str, bool]:
+    """What the night says of its history's age, and whether that holds it."""
+    d, age = site.cfg.demand, _age_days(demand.newest, night)
+    # a synthetic history is generated once, not delivered by a feed that could stop
+    if d is None or d.synthetic or age is None or age <= d.max_age_days:
+        return "", False
+    hold = age > d.hold_age_days
+    return (f"the demand history's newest clean day is {demand.newest}, {age} days before the "
+            f"night {night} (more than [demand] {'hold_age_days' if hold else 'max_age_days'} = "
+            f"{d.hold_age_days if hold else d.max_age_days:g}): "
+            + ("the rules would be learned from old demand; check the historian feed "
+               f"({d.history})" if hold else f"is the historian feed ({d.history}) current?")), hold
+
+
+def _resumable(store: Store, site: Site, night: str, resume: bool | None,
+               notes: list[str]) -> tuple[RunRow, NightDemand, NightInputs] | None:
+    """The interrupted run to resume tonight, with its demand and inputs; every other
+    interrupted run of the site is closed, each with a note that says why.
+
+    A run resumes only on the inputs it started with (config, INP, the night's demand
+    days: :class:`NightInputs`) and on its own night; a run of an earlier night is
+    superseded by tonight's (its evaluations stay and the best join tonight's design).
+    """
+    name = site.cfg.name
+    found = None
+    for row in sorted((r for r in store.runs(name) if r.status == "running"),
+                      key=lambda r: -r.id):
+        k = len(store.evaluations(row.id))
+        why = None
+        if resume is False:
+            why = "--fresh was given"
+        elif found is not None:
+            why = f"run {found[0].id} is the newer interrupted run"
+        elif row.night != night and resume is not True:
+            why = (f"it is superseded by tonight's night {night} (its {k} evaluation(s) stay in "
+                   "the store; the best of them join tonight's design)")
+        else:
+            try:
+                demand = night_demand(site, row.night)
+                now = night_inputs(site, demand.scenarios)
+            except InputError as exc:
+                why = f"its inputs can no longer be read: {exc}"
+            else:
+                then = NightInputs.of_key(row.config_hash)
+                legacy = then is None and row.config_hash == site.cfg.config_hash
+                changed = [] if legacy or then == now else now.changed(then, site)
+                if changed:
+                    why = "; ".join(changed) + " since it started"
+                else:
+                    found = (row, demand, now)
+                    continue
+        store.finish_run(row.id, "abandoned")
+        notes.append(f"run {row.id} of night {row.night} was interrupted and is abandoned: {why}")
+        log.warning("%s", notes[-1])
+    return found
+
+
 def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
               on_eval: Progress | None = None, today: str | None = None,
               again: bool = False) -> NightOutcome:
@@ -149,7 +214,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
     ----------
     site : the site (needs ``[nightly]``).
     resume : True: resume the killed run (error if none); False: start afresh; None
-        (default): resume a killed run of the same config if there is one.
+        (default): resume a killed run of the same night and inputs if there is one.
     stop : an event that stops the optimisation after the batch in flight.
     on_eval : progress callback.
     today : the night's date (ISO); default: today in the site's time zone.
@@ -163,26 +228,29 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         fault("start")
         night = today or night_of(n.timezone)
         space = ThresholdSpace(site.cfg.pumps)
-        for rid in store.abandon_stale(name, site.cfg.config_hash):
-            log.warning("run %s abandoned: the site config changed since it started", rid)
-        pending = store.unfinished(name, site.cfg.config_hash)
+        notes: list[str] = []
+        pending = _resumable(store, site, night, resume, notes)
         if resume and pending is None:
-            raise InputError(f"{n.store}: no interrupted nightly run of site {name!r} to resume")
-        if pending is not None and resume is not False:
-            run_id, night = pending.id, pending.night
+            raise InputError(f"{n.store}: no interrupted nightly run of site {name!r} to resume"
+                             + (f" ({'; '.join(notes)})" if notes else ""))
+        if pending is not None:
+            row, demand, inputs = pending
+            run_id, night = row.id, row.night
             log.info("resuming run %s of %s from %d stored evaluations", run_id, night,
                      len(store.evaluations(run_id)))
             check_outbox(n.outbox)
         else:
-            if pending is not None:
-                store.finish_run(pending.id, "abandoned")
             done = store.done_run(name, night)
             if done is not None and not again:
                 return _already(store, done)
+            demand = night_demand(site, night)  # a history that cannot serve: no run started
+            inputs = night_inputs(site, demand.scenarios)
             check_outbox(n.outbox)
             cur = store.current(name)
-            run_id = store.start_run(name, night, site.cfg.config_hash,
+            run_id = store.start_run(name, night, inputs.key(),
                                      lambda i: str(n.workdir / f"{night}-run{i}"), cur.id if cur else None)
+        original_inp = site.cfg.network
+        site = pin_network(site, n.workdir)  # the night's INP: no edit reaches it now
         row = store.run(run_id)
         # the deployment in force when this night started (a resumed night keeps its own)
         deployed = store.deployment(row.base_deployment) if row.base_deployment else None
@@ -200,7 +268,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             plan = replace(plan_of(site, budget=n.budget), warm=tuple(warm), baseline_x=base_x,
                            baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
                                            else "current control"),
-                           before=night, deadline_s=60.0 * n.deadline_minutes)
+                           before=night, deadline_s=60.0 * n.deadline_minutes, demand=demand)
             out = optimize_job(site, StoreJournal(store, run_id, space.names), plan,
                                on_eval=on_eval, stop=stop)
             if out.stopped == "interrupted":
@@ -208,10 +276,21 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                 raise KeyboardInterrupt
             stopped, resumed = out.stopped, out.resumed
             g = gate(out.run, n.gate_margin, run_id, n.max_drift_m_per_day)
+            stale, hold = _stale(site, demand, night)
+            if stale:
+                g = replace(g, passed=g.passed and not hold,
+                            reason=(f"kept the deployed rules: {stale}" if g.passed and hold
+                                    else f"{g.reason}; note: {stale}"))
+                log.warning("%s", stale)
             if g.passed and n.manual_approval:
                 g = replace(g, reason=g.reason.replace("published", "awaiting operator approval "
                                                        f"(wdn-control deploy --run {run_id})", 1))
             run = replace(out.run.with_gate(g), trend=_trend(store.runs(name), run_id))
+        if network_changed(site, original_inp):
+            notes.append(f"{original_inp} was edited during the night: the night learned and "
+                         f"exported on the version it started with ({site.cfg.network}); the "
+                         "next night uses the new one")
+            log.warning("%s", notes[-1])
         deploy = g.passed and not n.manual_approval
         if not row.published:
             store.mark_publishing(run_id, str(final))
@@ -227,7 +306,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             repoint_latest(n.outbox, pub)
             fault("latest")
         log.info("night %s run %s: %s", night, run_id, g.reason)
-        return NightOutcome(run_id, pub, g, deploy, resumed, stopped)
+        return NightOutcome(run_id, pub, g, deploy, resumed, stopped, "\n".join(notes))
 
 
 def _original_cost(row: RunRow) -> float | None:

@@ -16,9 +16,11 @@ night already ran.
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
@@ -58,6 +60,31 @@ def setup_logging(logfile: Path, console: bool = True) -> list[logging.Handler]:
         for h in handlers:
             lg.addHandler(h)
     return handlers
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """SIGTERM and SIGINT as an operator expects, in ``nightly --once`` as in ``serve``:
+    the first stops the night after the batch in flight (the event is set; the night stays
+    resumable), a second stops it at once (KeyboardInterrupt: the batches committed so far
+    are kept). The previous handlers come back on exit."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if stop.is_set():
+            log.warning("second signal (%s): stopping at once; the night resumes from its "
+                        "stored evaluations", name)
+            raise KeyboardInterrupt
+        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
@@ -103,7 +130,13 @@ def serve(site: Site, every_s: float | None = None) -> int:
                   misfire_grace_time=n.misfire_grace_s, replace_existing=True)
 
     def on_signal(signum: int, frame: object) -> None:
-        log.info("signal %s: stopping", signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if stop.is_set():  # the scheduler is already down; a night may still be finishing
+            log.warning("second signal (%s): stopping at once; the night resumes from its "
+                        "stored evaluations", name)
+            logging.shutdown()
+            os._exit(130)  # the night's thread cannot be interrupted otherwise; a kill is safe
+        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
         stop.set()
         sched.shutdown(wait=False)
 

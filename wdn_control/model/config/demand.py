@@ -46,6 +46,13 @@ DEMAND_KEYS = keyed(
     Key("na_values", "list", "Tokens that mean 'no value', beyond the built-in ones.", []),
     Key("synthetic", "true or false", "The history is generated, not measured: the report "
         "says so.", _D.synthetic),
+    Key("max_age_days", "number", "The nightly job warns (in its verdict, the CLI and the "
+        "report) when the newest clean day of the history is more than this many days before "
+        "the night: a historian feed that stopped (not for a `synthetic` history, which no "
+        "feed delivers).", _D.max_age_days, "days", 1.0),
+    Key("hold_age_days", "number", "… and holds the night (publishes nothing) when it is "
+        "more than this many days before; at least `max_age_days`.", _D.hold_age_days,
+        "days", 1.0),
 )
 COLUMN_KEYS = keyed(
     Key("column", "string", "A flow column of the history CSV."),
@@ -53,13 +60,14 @@ COLUMN_KEYS = keyed(
 )
 
 
-def read_demand(r: TableReader, base: Path) -> DemandSettings | None:
-    """The ``[demand]`` table, or None when the site has none (the INP's own patterns)."""
+def read_demand(r: TableReader, base: Path, check_path: bool = True) -> DemandSettings | None:
+    """The ``[demand]`` table, or None when the site has none (the INP's own patterns);
+    ``check_path`` False: the history file is not checked (commands that never read it)."""
     if not r.table:
         return None
     r.check_keys()
-    hist = r.readable("history", base / r.get("history", str, what="a path to the history "
-                                                 "CSV, relative to this file"), "history file")
+    hist = base / r.get("history", str, what="a path to the history CSV, relative to this file")
+    hist = r.readable("history", hist, "history file") if check_path else hist.resolve()
     tz = r.timezone()
     raw = r.get("columns", list, what="a list of {column, patterns} tables")
     cols = []
@@ -83,6 +91,9 @@ def read_demand(r: TableReader, base: Path) -> DemandSettings | None:
         if alpha is None or not 0.0 <= alpha < 1.0:
             raise r.fail("objective", f'expected "mean", "worst" or "cvar:ALPHA" with 0 <= ALPHA < 1, got {obj!r}')
     fmt = read_csv_format(r)
+    warn, hold = r.number("max_age_days"), r.number("hold_age_days")
+    if hold < warn:
+        raise r.fail("hold_age_days", f"expected at least max_age_days ({warn:g}), got {hold:g}")
     return DemandSettings(
         **fmt,
         history=hist, columns=tuple(cols), timestamp=r.get("timestamp", str),
@@ -91,7 +102,7 @@ def read_demand(r: TableReader, base: Path) -> DemandSettings | None:
         scenarios=r.integer("scenarios"), objective=obj,
         max_gap_hours=r.number("max_gap_hours"),
         spike_factor=r.number("spike_factor"),
-        synthetic=r.get("synthetic", bool))
+        synthetic=r.get("synthetic", bool), max_age_days=warn, hold_age_days=hold)
 
 
 def read_csv_format(r: TableReader) -> dict[str, Any]:

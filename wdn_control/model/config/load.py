@@ -73,12 +73,16 @@ def _read_text(path: Path) -> tuple[bytes, str]:
                                      "TOML is UTF-8: save the file as UTF-8") from None
 
 
-def load_config(path: str | Path) -> SiteConfig:
+def load_config(path: str | Path, *, network: bool = True) -> SiteConfig:
     """Read and validate a site TOML file.
 
     Parameters
     ----------
     path : the site configuration file.
+    network : False for the commands that read only the store and the outbox (``runs``,
+        ``deploy``, ``rollback``): a missing or unreadable INP is then not an error (those
+        commands must work exactly when the model is broken), and the config hash covers
+        the TOML alone.
 
     Raises
     ------
@@ -102,7 +106,8 @@ def load_config(path: str | Path) -> SiteConfig:
     site.check_keys()
     name = site.get("name", str)
     net_rel = site.get("network", str, what="a path to the INP file, relative to this file")
-    network = site.readable("network", path.parent / net_rel, "INP file")
+    inp = (site.readable("network", path.parent / net_rel, "INP file") if network
+           else (path.parent / net_rel).resolve())
     currency = site.get("currency", str)
     tariff = read_tariff(root.sub("tariff", TARIFF_KEYS, required=True))
     feas = read_feasibility(root.sub("feasibility", FEASIBILITY_KEYS))
@@ -126,11 +131,11 @@ def load_config(path: str | Path) -> SiteConfig:
                                 "the other way, such as a bypass pipe")
     opt = read_optimizer(root.sub("optimizer", OPTIMIZER_KEYS))
     export = read_export(root.sub("export", EXPORT_KEYS))
-    demand = read_demand(root.sub("demand", DEMAND_KEYS), path.parent)
+    demand = read_demand(root.sub("demand", DEMAND_KEYS), path.parent, check_path=network)
     nightly = read_nightly(root.sub("nightly", NIGHTLY_KEYS), path.parent)
     execution = read_execution(root.sub("execution", EXECUTION_KEYS))
     storage = read_storage(root.sub("storage", STORAGE_KEYS))
     simulation = read_simulation(root.sub("simulation", SIMULATION_KEYS))
-    digest = hashlib.sha256(raw_bytes + network.read_bytes()).hexdigest()[:16]
-    return SiteConfig(path.resolve(), name, network, currency, tariff, feas, tuple(pumps),
+    digest = hashlib.sha256(raw_bytes + (inp.read_bytes() if network else b"")).hexdigest()[:16]
+    return SiteConfig(path.resolve(), name, inp, currency, tariff, feas, tuple(pumps),
                       opt, export, digest, demand, nightly, execution, storage, simulation)

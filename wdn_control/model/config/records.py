@@ -238,6 +238,8 @@ class DemandSettings:
     dayfirst: bool = False
     na_values: tuple[str, ...] = ()  # missing-value tokens beyond the built-in ones
     synthetic: bool = False  # the history is generated, not measured (the report says so)
+    max_age_days: float = 3.0  # a night whose newest clean day is older says so
+    hold_age_days: float = 14.0  # ... and is held when it is older than this
 
 
 @dataclass(frozen=True)
