@@ -9,8 +9,10 @@ committing every evaluation to the store as it completes (a killed night resumes
 them); apply the safety gate; publish into ``<outbox>/<night>/`` and repoint
 ``<outbox>/latest`` atomically when the gate passes (and no manual approval is asked).
 
-What survives what (README, "What survives what"): a night is keyed by its date in the
-site's time zone and runs at most once, whatever the clock does; its publication is
+What survives what (docs/operations.md, "What survives what"): a night is keyed by its
+date in the site's time zone and runs at most once, whatever the clock does; a run
+resumes only on the inputs it started with (``ops/inputs.py``), and reads the INP pinned
+when it started; its publication is
 recorded as pending (the folder's name) before it is written, the run is finished and
 its deployment row added in one transaction, and ``latest`` follows. Every command that
 takes the site's lock calls :func:`recover` first: leftovers of a killed publication are

@@ -2,9 +2,10 @@
 
 A ``CronTrigger`` from the site's ``schedule`` and ``timezone``, a fixed job id,
 ``coalesce`` (missed nights run once), ``max_instances = 1``, a misfire grace time.
-SIGTERM and SIGINT stop the scheduler; a night in progress stops after the evaluation in
+SIGTERM and SIGINT stop the scheduler; a night in progress stops after the batch in
 flight and stays resumable in the store (the next night, or ``nightly --once``, resumes
-it). Logs -- APScheduler's own warnings (a run skipped or missed) included -- go to the
+it); a second signal stops it at once (:func:`stop_on_signals` is the same rule for
+``nightly --once``). Logs -- APScheduler's own warnings (a run skipped or missed) included -- go to the
 site's log file and to the console, with a timestamp.
 
 A night is keyed by its date in the site's time zone (``nightly.night_of``), so that the
