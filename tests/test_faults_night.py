@@ -100,6 +100,22 @@ def test_a_night_killed_yesterday_is_superseded_and_tonight_runs(tmp_path):
     assert (tmp_path / "outbox" / "2026-11-21" / "run.json").is_file()
 
 
+def test_a_clock_set_back_leaves_a_later_interrupted_night_for_its_own_night(tmp_path):
+    cfg = site(tmp_path)
+    db = tmp_path / "store.sqlite"
+    assert drive(cfg, "2026-11-20").returncode == 0
+    assert drive(cfg, "2026-11-21", fault="evaluations@3").returncode == -signal.SIGKILL
+    kept = len(points(db, 2))
+    r = drive(cfg, "2026-11-20")  # the clock back on a night that ran: nothing done
+    assert r.returncode == 0, r.stderr
+    assert "run 2 of the later night 2026-11-21 is interrupted; the clock says 2026-11-20" in r.stdout
+    assert runs(db) == [(1, "2026-11-20", "done"), (2, "2026-11-21", "running")]
+    r = drive(cfg, "2026-11-21")  # the clock right again: the night resumes, nothing lost
+    assert r.returncode == 0, r.stderr
+    assert runs(db) == [(1, "2026-11-20", "done"), (2, "2026-11-21", "done")]
+    assert len(points(db, 2)) > kept
+
+
 # -- 3: a clock in the past ---------------------------------------------------------------
 def test_a_clock_in_the_past_starts_no_run_and_says_why(tmp_path):
     cfg = site(tmp_path)

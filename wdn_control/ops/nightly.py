@@ -171,7 +171,8 @@ def _resumable(store: Store, site: Site, night: str, resume: bool | None,
 
     A run resumes only on the inputs it started with (config, INP, the night's demand
     days: :class:`NightInputs`) and on its own night; a run of an earlier night is
-    superseded by tonight's (its evaluations stay and the best join tonight's design).
+    superseded by tonight's (its evaluations stay and the best join tonight's design); a
+    run of a later night (a clock set back) is left for that night.
     """
     name = site.cfg.name
     found = None
@@ -183,7 +184,12 @@ def _resumable(store: Store, site: Site, night: str, resume: bool | None,
             why = "--fresh was given"
         elif found is not None:
             why = f"run {found[0].id} is the newer interrupted run"
-        elif row.night != night and resume is not True:
+        elif row.night > night and resume is not True:  # the clock went back: not ours
+            notes.append(f"run {row.id} of the later night {row.night} is interrupted; the "
+                         f"clock says {night}: it is left for its own night")
+            log.warning("%s", notes[-1])
+            continue
+        elif row.night < night and resume is not True:
             why = (f"it is superseded by tonight's night {night} (its {k} evaluation(s) stay in "
                    "the store; the best of them join tonight's design)")
         else:
@@ -244,7 +250,8 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         else:
             done = store.done_run(name, night)
             if done is not None and not again:
-                return _already(store, done)
+                out = _already(store, done)
+                return replace(out, note="\n".join([*notes, out.note]))
             demand = night_demand(site, night)  # a history that cannot serve: no run started
             inputs = night_inputs(site, demand.scenarios)
             check_outbox(n.outbox)
