@@ -41,7 +41,7 @@ def _in_force(run: RunRecord) -> tuple[str, list[int], list[int]]:
         return today, [], []
     if not Path(n.store).is_file():
         return today, [], []
-    with Store(n.store, site.cfg.name) as st:
+    with Store(n.store, site.cfg.name, read_only=True) as st:
         chain = st.chain(site.cfg.name)
         ever = [d.run_id for d in st.deployments(site.cfg.name) if d.kind != "rollback"]
         if not chain:

@@ -11,25 +11,38 @@ A store is identified before anything is written to it: SQLite's ``application_i
 store, one site). Only then is it switched to WAL. A file that fails any of these -- a
 0-byte file, another program's database, a damaged one -- is refused and left exactly as
 it was; a store is created only where no file exists (built aside, then linked into
-place, so that a kill during creation leaves no half store under the name).
+place, so that a kill during creation leaves no half store under the name; a creation
+that fails -- a full disk, a file size limit -- removes what it built).
+
+A writer (the nightly job, deploy, rollback) holds an exclusive ``flock`` on the store
+file itself beside the site's lock file, so that a deleted lock file never lets a second
+writer in. A read command opens the store read-only, and where SQLite cannot keep its
+shared index beside it (a read-only folder), or the write-ahead log is missing while its
+index lists committed frames (the ``-wal`` deleted while a night ran), it reads the file
+alone (``immutable``) and says so: only ``PRAGMA quick_check`` calls a store damaged.
+Every message names what was observed: SQLite's own error, the file size limit, the free
+space, the permission the file system refused.
 """
 
 from __future__ import annotations
 
 import fcntl
 import json
+import logging
 import os
+import resource
 import sqlite3
+import struct
 import time
 import urllib.parse
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Self
 
 from wdn_control.errors import WdnError
-from wdn_control.fileio import fsync_path
+from wdn_control.fileio import fsync_path, path_problem
 from wdn_control.ops.faults import fault
 from wdn_control.optimize.journal import Record, record_dict, record_of
 
@@ -39,6 +52,10 @@ SCHEMA_VERSION = 2
 """SQLite ``user_version``: 2 adds ``store_meta`` and ``runs.base_deployment``
 (version 1 is an unmarked store of earlier releases, adopted on first open)."""
 TABLES = {"runs", "evaluations", "deployments"}
+FULL_DISK_BYTES = 1 << 20
+"""Less free space than this (for this user) is reported as a full disk."""
+
+log = logging.getLogger("wdn_control.ops.store")
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -109,39 +126,201 @@ def now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
 
-def _connect(path: Path) -> sqlite3.Connection:
-    """An existing file opened read-write; never created (``mode=rw``)."""
-    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode=rw"
+def _connect(path: Path, mode: str = "rw") -> sqlite3.Connection:
+    """An existing file opened (``mode`` ``rw``, ``ro`` or ``ro&immutable=1``); never
+    created."""
+    uri = f"file:{urllib.parse.quote(str(path.resolve()))}?mode={mode}"
     return sqlite3.connect(uri, uri=True, timeout=5.0, isolation_level=None)
+
+
+def _beside(path: Path) -> tuple[Path, ...]:
+    """The files SQLite keeps beside a store: its write-ahead log, its index, a journal."""
+    return tuple(Path(f"{path}{s}") for s in ("-wal", "-shm", "-journal"))
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why the store at ``path`` cannot be written, as the file system answers when asked
+    (``access``, then the refused open for its reason; a file made in its folder); None:
+    it can. The store file is never opened and closed when it is writable: a ``close``
+    would drop the POSIX locks SQLite holds on it in this process."""
+    if path.exists() and not os.access(path, os.W_OK):
+        try:
+            os.close(os.open(path, os.O_RDWR))
+        except OSError as exc:
+            return f"the file {path} cannot be opened for writing ({exc.strerror})"
+        return f"the file {path} is not writable for this user"
+    probe = path.with_name(f".{path.name}.{os.getpid()}.probe")
+    try:
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        return (f"its folder {path.parent} takes no new file ({exc.strerror}), and SQLite "
+                "keeps the store's write-ahead log and index beside it")
+    try:
+        probe.unlink()
+    except OSError:
+        pass
+    return None
+
+
+def _write_cause(path: Path) -> tuple[str, str]:
+    """What was observed about writing the store (read-only, the file size limit, the
+    free space) and what to do about it. Only what the system reports is named."""
+    ro = _unwritable(path)
+    if ro is not None:
+        return f"the store is read-only: {ro}", "make the store's file and folder writable"
+    found, todo = [], []
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY:
+        sizes = ", ".join(f"{p.name} {p.stat().st_size} bytes" for p in
+                          (path, *_beside(path), *path.parent.glob(f".{path.name}.*.new*")) if p.is_file())
+        found.append(f"this process's file size limit (ulimit -f) is {soft} bytes"
+                     + (f" ({sizes})" if sizes else ""))
+        todo.append("raise the file size limit (ulimit -f; LimitFSIZE= in a systemd unit)")
+    try:
+        st = os.statvfs(path.parent)
+        free: int | None = st.f_bavail * st.f_frsize
+    except OSError:
+        free = None
+    if free is not None and free < FULL_DISK_BYTES:
+        found.append(f"the disk is full ({free} bytes free on the file system of {path.parent})")
+        todo.append(f"free space on the file system of {path.parent}")
+    if found:
+        return "; ".join(found), " and ".join(todo)
+    return ("neither a full disk nor a file size limit was seen "
+            + (f"({free // (1 << 20)} MB free, no file size limit)" if free is not None else "(no file size limit)"),
+            "see SQLite's error")
+
+
+def _full(exc: BaseException) -> bool:
+    """SQLite's error is one of writing (a full disk, a file too large, a short write)."""
+    name = getattr(exc, "sqlite_errorname", "")
+    return name == "SQLITE_FULL" or (name.startswith("SQLITE_IOERR") and "READ" not in name)
+
+
+def _sqlite_said(exc: BaseException) -> str:
+    name = getattr(exc, "sqlite_errorname", "")
+    return f"SQLite: {exc}" + (f", {name}" if name else "")
+
+
+def _busy(exc: BaseException) -> bool:
+    name = getattr(exc, "sqlite_errorname", "")
+    return "locked" in str(exc) or name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED"))
+
+
+def _wal_gap(path: Path) -> tuple[int, int] | None:
+    """(frames the index lists, bytes of the -wal; -1: missing) when the store's
+    write-ahead log is missing or shorter than its index (``-shm``) says: the log was
+    deleted or truncated while the store was open. None: no index, or it agrees."""
+    wal, shm = _beside(path)[:2]
+    try:
+        with open(shm, "rb") as fh:
+            hdr = fh.read(20)
+    except OSError:
+        return None
+    if len(hdr) < 20:
+        return None
+    version, _, _, init, _, szpage, frames = struct.unpack("=IIIBBHI", hdr)
+    if version != 3007000 or not init or frames == 0:
+        return None
+    page = 65536 if szpage == 1 else szpage
+    have = wal.stat().st_size if wal.is_file() else -1
+    return (frames, have) if have < 32 + frames * (24 + page) else None
+
+
+def _flock_holder(path: Path) -> int | None:
+    """The pid holding an exclusive ``flock`` on ``path`` (Linux's /proc/locks), if any."""
+    try:
+        st = path.stat()
+        rows = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return None
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    for row in rows:
+        f = row.split()
+        if len(f) >= 6 and f[1] == "FLOCK" and f[3] == "WRITE" and f[5] == dev:
+            return int(f[4]) if f[4].isdigit() else None
+    return None
+
+
+def _quick_check_alone(path: Path) -> list[str]:
+    """``PRAGMA quick_check`` of the store's file alone (read-only, its -wal and -shm
+    not read); an error that stops it is its answer."""
+    try:
+        db = _connect(path, "ro&immutable=1")
+        try:
+            return [str(r[0]) for r in db.execute("PRAGMA quick_check")]
+        finally:
+            db.close()
+    except sqlite3.Error as exc:
+        return [str(exc)]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _sweep_new(path: Path) -> None:
+    """Remove what a killed creation left (``.<store>.<pid>.new``, its journal), when its
+    process is gone."""
+    for p in path.parent.glob(f".{path.name}.*.new*"):
+        pid = p.name[len(path.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            p.unlink(missing_ok=True)
 
 
 def _create(path: Path, site: str) -> None:
     """A new, marked store at ``path``: built whole aside, then hard-linked into place
-    (which fails if a file appeared meanwhile: that one is then identified, not replaced)."""
+    (which fails if a file appeared meanwhile: that one is then identified, not replaced).
+    A creation that fails removes what it built.
+
+    Raises
+    ------
+    StoreError
+        SQLite could not write the new store (full disk, file size limit, read-only).
+    OSError
+        the folder cannot be made or the file linked.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    _sweep_new(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
-    for p in (tmp, Path(f"{tmp}-journal")):
+    built = (tmp, Path(f"{tmp}-journal"))
+    for p in built:
         p.unlink(missing_ok=True)
-    db = sqlite3.connect(tmp, isolation_level=None)
     try:
-        db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-        db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-        db.execute("BEGIN IMMEDIATE")
-        for stmt in SCHEMA.split(";"):
-            if stmt.strip():
-                db.execute(stmt)
-        db.execute("INSERT INTO store_meta VALUES ('site', ?)", (site,))
-        db.execute("COMMIT")
-    finally:
-        db.close()
-    try:
+        db = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            db.execute("BEGIN IMMEDIATE")
+            for stmt in SCHEMA.split(";"):
+                if stmt.strip():
+                    db.execute(stmt)
+            db.execute("INSERT INTO store_meta VALUES ('site', ?)", (site,))
+            db.execute("COMMIT")
+        finally:
+            db.close()
         fsync_path(tmp)
-        os.link(tmp, path)
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            return
         fsync_path(path.parent)
-    except FileExistsError:
-        pass
+    except sqlite3.Error as exc:
+        cause, todo = _write_cause(path)
+        raise StoreError(f"{path}: the store could not be created: {cause} ({_sqlite_said(exc)}); "
+                         f"nothing of it was kept ({tmp.name} removed) and no store exists yet: "
+                         f"{todo}, then run again") from None
     finally:
-        tmp.unlink(missing_ok=True)
+        for p in built:
+            p.unlink(missing_ok=True)
 
 
 class Store:
@@ -154,16 +333,28 @@ class Store:
         None: any (inspection and tests).
     create : create the store when no file exists at ``path`` (the nightly job); False
         (read commands): a missing store is a :class:`NoStoreError`.
+    exclusive : a writer: hold an exclusive ``flock`` on the store file while it is open
+        (another writer is refused with :class:`LockedError`, even if the site's lock
+        file was deleted).
+    read_only : a read command: the store opened read-only, never written (no WAL
+        switch); a read-only folder, or a write-ahead log gone missing, is read from the
+        file alone and said in :attr:`notes`.
 
     Raises
     ------
     StoreError
-        the file is not a wdn-control store, is damaged, belongs to another site or is
-        locked; it is left untouched.
+        the file is not a wdn-control store, is damaged, belongs to another site, is
+        locked, read-only (for a writer) or cannot be written; it is left untouched.
     """
 
-    def __init__(self, path: str | Path, site: str | None = None, *, create: bool = False) -> None:
+    def __init__(self, path: str | Path, site: str | None = None, *, create: bool = False,
+                 exclusive: bool = False, read_only: bool = False) -> None:
         self.path = Path(path)
+        self.notes: list[str] = []  # what a reader should know about what it reads
+        self._held: int | None = None
+        self._wal_ino: int | None = None
+        self._wal_lost = False
+        self.read_only = read_only
         if not self.path.exists():
             if not create:
                 raise NoStoreError(f"{self.path}: no store here; no night has run for this site yet, "
@@ -175,25 +366,129 @@ class Store:
             except OSError as exc:
                 raise StoreError(f"{self.path}: the store cannot be created ({exc.strerror or exc}); "
                                  "check [nightly] store and its folder's permissions") from None
+        if not read_only and self.path.is_file() and not os.access(self.path, os.W_OK):
+            # SQLite would open it read-only, silently, and fail at the first write
+            raise StoreError(f"{self.path}: the store is read-only: {_unwritable(self.path)}; this command "
+                             "writes the store: make it writable; 'wdn-control runs' reads it as it is; "
+                             "nothing was changed")
         try:
-            self.db = _connect(self.path)
+            if exclusive:
+                self._hold()
+            self.db = self._open_read() if read_only else _connect(self.path)
             try:
                 self._identify(site)
-                self.db.execute("PRAGMA journal_mode=WAL")
-                self.db.execute("PRAGMA synchronous=FULL")
-                cols = {r[1] for r in self.db.execute("PRAGMA table_info(evaluations)")}
-                if "margin" not in cols:  # identified, but written before margins were kept
-                    self.db.execute("ALTER TABLE evaluations ADD COLUMN margin REAL")
+                if not read_only:
+                    self.db.execute("PRAGMA journal_mode=WAL")
+                    self.db.execute("PRAGMA synchronous=FULL")
+                    cols = {r[1] for r in self.db.execute("PRAGMA table_info(evaluations)")}
+                    if "margin" not in cols:  # identified, but written before margins were kept
+                        self.db.execute("ALTER TABLE evaluations ADD COLUMN margin REAL")
             except BaseException:
                 self.db.close()
                 raise
         except sqlite3.DatabaseError as exc:
-            msg = str(exc)
-            if "locked" in msg:
-                raise StoreError(f"{self.path}: the store is locked by another process ({msg}); "
-                                 "try again when it has finished") from None
-            raise StoreError(f"{self.path}: the store is not a readable SQLite database ({msg}); "
-                             "it was left untouched: move it aside or restore a backup") from None
+            self._release()
+            raise self._open_error(exc) from None
+        except BaseException:
+            self._release()
+            raise
+
+    def _hold(self) -> None:
+        """The writer's exclusive ``flock`` on the store file itself (SQLite's own locks
+        are POSIX locks, which a ``flock`` does not touch)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY)
+        except OSError as exc:
+            raise StoreError(f"{self.path}: the store cannot be opened ({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            pid = _flock_holder(self.path)
+            lock = _lock_path(self.path)
+            raise LockedError(f"{self.path}: another process ({f'pid {pid}' if pid else 'its pid not known'}) "
+                              f"is writing the store, although the site's lock file {lock} was free: "
+                              "that lock file was deleted or replaced while it ran; this command is refused "
+                              "and nothing was changed (run it again when that process has finished)") from None
+        self._held = fd
+
+    def _release(self) -> None:
+        if self._held is not None:
+            os.close(self._held)  # closing the descriptor releases its flock
+            self._held = None
+
+    def _open_read(self) -> sqlite3.Connection:
+        """The store opened read-only: with its write-ahead log where SQLite can use it,
+        else the file alone (``immutable``), the reason in :attr:`notes`."""
+        gap = _wal_gap(self.path)
+        if gap is not None:
+            frames, have = gap
+            wal = _beside(self.path)[0]
+            pid = _flock_holder(self.path)
+            held = (f"process {pid} holds the store (a night running) and still has the log open: leave "
+                    "the store where it is; SQLite copies those changes into the file when that process "
+                    "closes the store" if pid else
+                    "no process holds the store; the next nightly opens it as its file has it")
+            self.notes.append(f"{self.path}: its write-ahead log {wal.name} is "
+                              f"{'missing' if have < 0 else f'{have} bytes long'} although its index lists "
+                              f"{frames} committed frames: the changes since the last checkpoint are not in "
+                              f"the store's file, and what is shown is the file alone (read-only, nothing "
+                              f"changed); {held}")
+            return _connect(self.path, "ro&immutable=1")
+        db = _connect(self.path, "ro")
+        try:
+            db.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            return db
+        except sqlite3.OperationalError as exc:
+            db.close()
+            ro = _unwritable(self.path)
+            if ro is None or _busy(exc):
+                raise
+        wal = _beside(self.path)[0]
+        size = wal.stat().st_size if wal.is_file() else 0
+        self.notes.append(f"{self.path}: the store is read-only ({ro}); it is read as its file is, without "
+                          "SQLite's shared index" + (f"; its write-ahead log {wal.name} ({size} bytes) is not "
+                                                     "read, so changes not yet checkpointed are not shown"
+                                                     if size else "")
+                          + "; nightly, deploy and rollback need it writable")
+        return _connect(self.path, "ro&immutable=1")
+
+    def _open_error(self, exc: sqlite3.DatabaseError) -> StoreError:
+        """The store could not be opened: what SQLite said and what was observed, the
+        "damaged" advice only where ``PRAGMA quick_check`` finds damage."""
+        said = _sqlite_said(exc)
+        if _busy(exc):
+            return StoreError(f"{self.path}: the store is locked by another process ({exc}); "
+                              "try again when it has finished")
+        problem = path_problem(self.path)
+        if problem is not None:
+            return StoreError(f"{self.path}: the store {problem} ({said}); nothing was changed")
+        gap = _wal_gap(self.path)
+        if gap is not None:
+            frames, have = gap
+            return StoreError(f"{self.path}: the store's write-ahead log {_beside(self.path)[0].name} is "
+                              f"{'missing' if have < 0 else f'{have} bytes long'} although its index lists "
+                              f"{frames} committed frames ({said}); nothing was changed: leave the store "
+                              "where it is until the process that has it open has closed it")
+        if not self.read_only:
+            ro = _unwritable(self.path)
+            if ro is not None:
+                return StoreError(f"{self.path}: the store is read-only: {ro} ({said}); this command writes "
+                                  "the store: make it writable (its file and its folder); 'wdn-control runs' "
+                                  "reads it as it is; nothing was changed")
+            if _full(exc):
+                cause, todo = _write_cause(self.path)
+                return StoreError(f"{self.path}: the store could not be opened for writing: {cause} ({said}); "
+                                  f"nothing was changed: {todo}, then run again")
+        check = _quick_check_alone(self.path)
+        if check == ["ok"]:
+            beside = ", ".join(f"{p.name} {p.stat().st_size} bytes" for p in _beside(self.path) if p.is_file())
+            return StoreError(f"{self.path}: SQLite could not open the store ({said}), yet its file is "
+                              "sound (PRAGMA quick_check: ok, the file read alone)"
+                              + (f"; beside it: {beside}" if beside else "") + "; nothing was changed")
+        return StoreError(f"{self.path}: the store is damaged or not a readable SQLite database ({said}; "
+                          f"PRAGMA quick_check of its file: {'; '.join(check[:5])}); it was left untouched: "
+                          "move it aside or restore a backup")
 
     def _identify(self, site: str | None) -> None:
         """Refuse anything but a sound store of this site; nothing is written before."""
@@ -220,8 +515,8 @@ class Store:
         try:
             check = [r[0] for r in self.db.execute("PRAGMA quick_check")]
         except sqlite3.DatabaseError as exc:  # so damaged that the check itself stops
-            if "locked" in str(exc):
-                raise
+            if getattr(exc, "sqlite_errorname", "") not in ("SQLITE_CORRUPT", "SQLITE_NOTADB"):
+                raise  # not the file's damage (I/O, a lock): named by _open_error
             check = [str(exc)]
         if check != ["ok"]:
             raise StoreError(f"{self.path}: the store is damaged (SQLite quick_check: "
@@ -232,7 +527,10 @@ class Store:
             if owner is None:
                 raise StoreError(f"{self.path}: a store of an earlier release holding sites "
                                  f"{', '.join(sorted(sites)) or 'none'}; open it with its site's config")
-            self._upgrade(owner)
+            if self.read_only:  # marked by the next writer; read as it is
+                self._owner = owner
+            else:
+                self._upgrade(owner)
         elif version < SCHEMA_VERSION:  # pragma: no cover - no older marked schema yet
             raise StoreError(f"{self.path}: store schema {version} is not known; {untouched}")
         owner = self.site
@@ -255,13 +553,20 @@ class Store:
     @property
     def site(self) -> str:
         """The site this store belongs to."""
+        if getattr(self, "_owner", None):
+            return self._owner
         r = self.db.execute("SELECT value FROM store_meta WHERE key = 'site'").fetchone()
         return r[0] if r else ""
 
     def close(self) -> None:
-        self.db.close()
+        try:
+            if self._wal_lost and not self.read_only:
+                self._checkpoint()
+            self.db.close()
+        finally:
+            self._release()
 
-    def __enter__(self) -> "Store":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -269,18 +574,59 @@ class Store:
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
+        """One transaction. One that SQLite cannot write (a full disk, a file size limit, a
+        read-only store) is rolled back whole and is a :class:`StoreError` naming what
+        was observed."""
         try:
             self.db.execute("BEGIN IMMEDIATE")
             yield self.db
             self.db.execute("COMMIT")
         except sqlite3.OperationalError as exc:
-            if self.db.in_transaction:
-                self.db.execute("ROLLBACK")
-            raise StoreError(f"{self.path}: {exc}") from None
+            self._abort()
+            if _busy(exc):
+                raise StoreError(f"{self.path}: the store is locked by another process ({exc}); "
+                                 "nothing was changed: try again when it has finished") from None
+            cause, todo = _write_cause(self.path)
+            raise StoreError(f"{self.path}: the store could not be written: {cause} ({_sqlite_said(exc)}); "
+                             "that step was rolled back whole and the store holds everything committed "
+                             f"before it: {todo}, then run the command again") from None
         except BaseException:
-            if self.db.in_transaction:
-                self.db.execute("ROLLBACK")
+            self._abort()
             raise
+        self._watch_wal()
+
+    def _abort(self) -> None:
+        if self.db.in_transaction:
+            try:
+                self.db.execute("ROLLBACK")
+            except sqlite3.Error:  # SQLite rolled it back itself
+                pass
+
+    def _watch_wal(self) -> None:
+        """After a commit: if the store's write-ahead log was deleted or replaced under
+        this connection (which keeps writing the unlinked file), every commit is
+        checkpointed into the store file, so that nothing committed depends on a log
+        that no other process can see."""
+        try:
+            ino: int | None = os.stat(_beside(self.path)[0]).st_ino
+        except OSError:
+            ino = None
+        if not self._wal_lost:
+            if ino is not None and self._wal_ino in (None, ino):
+                self._wal_ino = ino
+                return
+            if ino is None and self._wal_ino is None:
+                return  # not in WAL mode yet
+            self._wal_lost = True
+            log.warning("%s: its write-ahead log was deleted or replaced while this process had the store "
+                        "open; each commit is now copied into the store file at once", self.path)
+        self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        try:
+            self.db.execute("PRAGMA wal_checkpoint(FULL)").fetchall()
+        except sqlite3.DatabaseError as exc:
+            log.warning("%s: checkpoint failed (%s)", self.path, _sqlite_said(exc))
 
     # -- runs -------------------------------------------------------------------------------
     def start_run(self, site: str, night: str, config_hash: str,
@@ -456,30 +802,60 @@ def _lock_path(store_path: Path) -> Path:
     return store_path.with_suffix(store_path.suffix + ".lock")
 
 
+def _open_lock(lock: Path) -> int:
+    """The lock file's descriptor, locked: retried when the file was deleted or replaced
+    between its opening and its locking (the lock must be on the file the path names)."""
+    for _ in range(5):
+        try:
+            lock.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            folder = "" if os.access(lock.parent, os.W_OK) else f": its folder {lock.parent} is not writable"
+            raise StoreError(f"{lock}: the site's lock cannot be taken ({exc.strerror or exc}){folder}; "
+                             "nightly, deploy and rollback write there: make [nightly] store's folder "
+                             "writable ('wdn-control runs' reads the store as it is)") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return fd
+        os.close(fd)
+    raise StoreError(f"{lock}: the lock file keeps being deleted or replaced while it is taken; "
+                     "nothing was changed")
+
+
 @contextmanager
 def night_lock(store_path: Path, site: str) -> Iterator[None]:
     """One nightly run per store at a time: an exclusive ``flock`` (released even on
     SIGKILL). The holder writes its site and pid into the lock, so that a refusal names
-    the site whose night is running, whichever config asked."""
+    the site whose night is running, whichever config asked. A writer also holds a
+    ``flock`` on the store file itself (``Store(exclusive=True)``): should this lock file
+    be deleted while a night runs, the next writer is refused there."""
     lock = _lock_path(store_path)
     try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise StoreError(f"{lock}: the site's lock cannot be taken ({exc.strerror or exc}); "
-                         "check [nightly] store and its folder's permissions") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fd = _open_lock(lock)
     except BlockingIOError:
-        holder = os.pread(fd, 300, 0).decode(errors="replace").strip()
-        os.close(fd)
+        try:
+            with open(lock, "rb") as fh:
+                holder = fh.read(300).decode(errors="replace").strip()
+        except OSError:
+            holder = ""
         who, _, since = holder.partition("\n")
         held = f"a nightly run of site {who!r}" if since else "a nightly run"
         raise LockedError(f"{held} is already running on store {store_path} ({since or holder or 'another process'}); "
                           f"this one (site {site!r}) is refused (lock {lock})") from None
     try:
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{site}\npid {os.getpid()}, since {now()}".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{site}\npid {os.getpid()}, since {now()}".encode(), 0)
+        except OSError as exc:  # the lock holds; only its note for a refused run is missing
+            log.warning("%s: the lock is held, but its holder could not be written (%s)", lock, exc.strerror)
         yield
     finally:
         fcntl.flock(fd, fcntl.LOCK_UN)
