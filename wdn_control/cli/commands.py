@@ -208,6 +208,12 @@ def nightly(
     once: bool = typer.Option(False, "--once", help="Run tonight's job now, once (required)."),
     resume: bool = typer.Option(False, "--resume", help="Resume the interrupted night (default: automatic)."),
     fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
+    fresh_store: bool = typer.Option(
+        False, "--fresh-store",
+        help="Start over on purpose with a new, empty store where [nightly] store names no file, "
+             "although the outbox holds earlier nights (without it such a start is refused: the store "
+             "was deleted or [nightly] store is mistyped). The runs, evaluations and deployment chain "
+             "start again; refused where a store exists."),
 ) -> None:
     """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
     from wdn_control.cli.render import OptimizeProgress, render_night
@@ -222,7 +228,7 @@ def nightly(
         setup_logging(settings(site).log, console=False)  # [nightly] log, as serve writes it
         with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
-                                on_eval=prog.update)
+                                on_eval=prog.update, fresh_store=fresh_store)
     render_night(out, outcome)
 
 
@@ -249,7 +255,9 @@ def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (
 
     with _guarded():
         site = load_site(config)
-        rows, deps = history(site)
+        rows, deps, notes = history(site)
+    for note in notes:
+        err.print(f"warning: {note}", markup=False, soft_wrap=True)
     render_runs(out, site, rows, deps)
 
 

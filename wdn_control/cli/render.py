@@ -187,11 +187,16 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
 
 def render_night(con: Console, outcome: NightOutcome) -> None:
     """The nightly job's verdict and where it published."""
+    for note in outcome.recovered:  # what the start found and did
+        con.print(Text(f"note: {note}", "yellow"), soft_wrap=True)
     if outcome.note:  # the night had already run: nothing was done
         con.print(outcome.note)
     con.print(Text(outcome.gate.reason, "green" if outcome.gate.passed else "yellow"))
-    con.print(f"run {outcome.run_id}: published {outcome.folder}"
-              + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))
+    con.print(f"run {outcome.run_id}: published {outcome.folder}")
+    if outcome.latest:  # what latest is now: only what this command did
+        con.print(Text(outcome.latest, "green" if outcome.latest.startswith("latest repointed") else
+                       ("red" if "lost its published folder" in outcome.latest or "dangles" in outcome.latest
+                        else "")), soft_wrap=True)
     con.print(f"report: {outcome.report}")
 
 

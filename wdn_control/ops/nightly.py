@@ -33,6 +33,13 @@ from wdn_control.errors import ConfigError, InputError, WdnError
 from wdn_control.model.config import NightlySettings
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
+from wdn_control.ops.custody import (
+    latest_problem,
+    latest_words,
+    mend_latest,
+    reader_store,
+    writer_store,
+)
 from wdn_control.ops.faults import fault
 from wdn_control.ops.gate import gate
 from wdn_control.ops.jobs import optimize_job, plan_of
@@ -69,6 +76,8 @@ class NightOutcome:
     resumed: int
     stopped: str  # the loop's ("budget", "deadline"), or "already ran"
     note: str = ""
+    latest: str = ""  # what latest is after the night: repointed by it, or where it points
+    recovered: tuple[str, ...] = ()  # what the start found and did (recover)
 
     @property
     def report(self) -> Path:
@@ -106,43 +115,40 @@ def night_of(tz: str, clock: Callable[[], datetime] | None = None) -> str:
 
 def recover(store: Store, site_name: str, outbox: Path) -> list[str]:
     """Finish what a killed command left, holding the site's lock: remove a killed
-    publication's temporary folder and link, and repoint ``latest`` to the store's current
-    deployment (a kill between the deployment row and ``latest``). Returns what was done,
-    each also logged as a warning."""
+    publication's temporary folder and link, and make ``latest`` the store's current
+    deployment (:func:`~wdn_control.ops.custody.mend_latest`: a kill between the
+    deployment row and ``latest``, a real folder put in its place, a deployed folder
+    gone). Returns what was done or found, each also logged as a warning and kept in
+    ``store.notes``."""
     notes = [f"removed {p.name}, left by a killed publication" for p in sweep_outbox(outbox)]
-    cur = store.current(site_name)
-    link = outbox / "latest"
-    if cur is not None:
-        target = Path(cur.folder)
-        if not target.is_dir():
-            notes.append(f"the deployed run {cur.run_id}'s folder {target} is missing; latest left as it is")
-        elif not link.is_symlink() or link.resolve() != target.resolve():
-            repoint_latest(outbox, target)
-            notes.append(f"latest repointed to {target}: the deployment of run {cur.run_id} "
-                         "had been recorded, the link not yet moved")
+    notes += mend_latest(store, site_name, outbox)
     gone = sweep_stale_temp()
     if gone:
         notes.append(f"removed {gone} temporary simulation folder(s) of killed processes")
     for note in notes:
         log.warning("%s", note)
+    store.notes.extend(notes)  # the command's outcome says them too
     return notes
 
 
-def _already(store: Store, row: RunRow) -> NightOutcome:
-    """The outcome of a night that has already run (a second start the same night)."""
+def _already(store: Store, row: RunRow, outbox: Path | None = None) -> NightOutcome:
+    """The outcome of a night that has already run (a second start the same night):
+    nothing done, and where ``latest`` points (said plainly when it dangles)."""
     from wdn_control.records.run import GateRecord
 
     note = f"night {row.night} already ran (run {row.id}); nothing done"
     log.info("%s", note)
     g = GateRecord(bool(row.gate_passed), row.gate_reason or "", row.id)
     cur = store.current(row.site)
+    words = latest_words(store, row.site, outbox) if outbox is not None else ""
     return NightOutcome(row.id, Path(row.published or row.folder), g,
-                        cur is not None and cur.run_id == row.id, 0, "already ran", note)
+                        cur is not None and cur.run_id == row.id, 0, "already ran", note, words,
+                        tuple(store.notes))
 
 
 def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
               on_eval: Progress | None = None, today: str | None = None,
-              again: bool = False) -> NightOutcome:
+              again: bool = False, fresh_store: bool = False) -> NightOutcome:
     """The whole night's job, now.
 
     Parameters
@@ -155,10 +161,13 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
     today : the night's date (ISO); default: today in the site's time zone.
     again : run a night that has already run once more (published as ``<night>-2``...);
         default: a second start of the same night does nothing and says so.
+    fresh_store : start a new, empty store although the outbox holds earlier nights
+        (default: a missing store is then refused, ops/custody).
     """
     n = settings(site)
     name = site.cfg.name
-    with night_lock(n.store, name), Store(n.store, name, create=True) as store:
+    with night_lock(n.store, name), writer_store(n.store, name, n.outbox, create=True,
+                                                 fresh_store=fresh_store) as store:
         recover(store, name, n.outbox)
         fault("start")
         night = today or night_of(n.timezone)
@@ -178,7 +187,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                 store.finish_run(pending.id, "abandoned")
             done = store.done_run(name, night)
             if done is not None and not again:
-                return _already(store, done)
+                return _already(store, done, n.outbox)
             check_outbox(n.outbox)
             cur = store.current(name)
             run_id = store.start_run(name, night, site.cfg.config_hash,
@@ -227,7 +236,9 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             repoint_latest(n.outbox, pub)
             fault("latest")
         log.info("night %s run %s: %s", night, run_id, g.reason)
-        return NightOutcome(run_id, pub, g, deploy, resumed, stopped)
+        return NightOutcome(run_id, pub, g, deploy, resumed, stopped,
+                            latest=latest_words(store, name, n.outbox, pub if deploy else None),
+                            recovered=tuple(store.notes))
 
 
 def _original_cost(row: RunRow) -> float | None:
@@ -261,11 +272,15 @@ def _named(thresholds: list[dict[str, Any]]) -> dict[str, float]:
     return named_thresholds(ThresholdRecord(**t) for t in thresholds)
 
 
-def history(site: Site) -> tuple[list[RunRow], list[Deployment]]:
-    """``wdn-control runs``: the site's nightly runs and deployments (never creates a store)."""
+def history(site: Site) -> tuple[list[RunRow], list[Deployment], list[str]]:
+    """``wdn-control runs``: the site's nightly runs and deployments, and what the reader
+    should know about what it read (a read-only store, a missing write-ahead log). Opens
+    the store read-only; never creates one."""
     n = settings(site)
-    with Store(n.store, site.cfg.name) as st:
-        return st.runs(site.cfg.name), st.deployments(site.cfg.name)
+    with reader_store(n.store, site.cfg.name, n.outbox) as st:
+        problem = latest_problem(st, site.cfg.name, n.outbox)
+        return (st.runs(site.cfg.name), st.deployments(site.cfg.name),
+                list(st.notes) + ([problem] if problem else []))
 
 
 def _check_folder(folder: Path, run_id: int, what: str, current: Deployment | None) -> None:
@@ -281,7 +296,7 @@ def _check_folder(folder: Path, run_id: int, what: str, current: Deployment | No
 def approve(site: Site, run_id: int) -> Path:
     """``wdn-control deploy --run ID``: an operator approves a run whose gate passed."""
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
+    with night_lock(n.store, site.cfg.name), writer_store(n.store, site.cfg.name, n.outbox) as store:
         recover(store, site.cfg.name, n.outbox)
         row = store.run(run_id)
         if row.site != site.cfg.name:
@@ -308,7 +323,7 @@ def rollback(site: Site) -> tuple[Path, int]:
     nothing before the current deployment it is a clear error.
     """
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
+    with night_lock(n.store, site.cfg.name), writer_store(n.store, site.cfg.name, n.outbox) as store:
         recover(store, site.cfg.name, n.outbox)
         chain = store.chain(site.cfg.name)
         if len(chain) < 2:

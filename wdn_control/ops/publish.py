@@ -5,12 +5,21 @@ A night's folder is written whole under a temporary name in the outbox
 a reader (and a resumed night) sees either no folder or a complete one. A write that
 fails (outbox read-only or full) removes what it wrote and is a :class:`PublishError`;
 a folder left by a killed process is removed on the next start (:func:`sweep_outbox`).
+
+``<outbox>/latest`` is a symbolic link, and only ever replaced by another one in one
+step (:func:`repoint_latest`). What it is at a start (:func:`latest_of`: a link, a link to
+nothing, missing, or a real folder or file someone put there) is read before anything
+moves it; a real folder or file is moved aside whole (:func:`move_latest_aside`), never
+deleted.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from wdn_control.errors import WdnError
@@ -26,6 +35,8 @@ from wdn_control.report.html import render_report
 REPORT = "report.html"
 README = "README.txt"
 PARTIAL = ".partial"
+LATEST = "latest"
+REPLACED = "latest.replaced-"
 
 
 class PublishError(WdnError, OSError):
@@ -48,9 +59,12 @@ def write_run_folder(site: Site, run: RunRecord, folder: Path, *, exports: bool)
 
 
 def night_folder(outbox: Path, night: str) -> Path:
-    """``<outbox>/<night>``, or ``<night>-2``, ``-3``... when that name is taken."""
+    """``<outbox>/<night>``, or ``<night>-2``, ``-3``... when that name is taken -- or is
+    where ``latest`` points though the folder is gone (a night published there would
+    make the link name rules that were never deployed)."""
+    latest = latest_of(outbox)
     d, k = outbox / night, 2
-    while d.exists():
+    while d.exists() or (latest.kind == "dangling" and latest.target == d.resolve()):
         d, k = outbox / f"{night}-{k}", k + 1
     return d
 
@@ -141,8 +155,112 @@ def repoint_latest(outbox: Path, target: Path) -> None:
         if tmp.is_symlink() or tmp.exists():
             tmp.unlink()
         os.symlink(os.path.relpath(target, outbox), tmp)
-        os.replace(tmp, outbox / "latest")
+        os.replace(tmp, outbox / LATEST)
     except OSError as exc:
-        raise PublishError(f"{outbox / 'latest'}: could not be repointed to {target} "
-                           f"({exc.strerror or exc}); the deployment is recorded in the store and "
-                           "latest follows it on the next start") from None
+        try:
+            if tmp.is_symlink():
+                tmp.unlink()
+        except OSError:
+            pass
+        raise PublishError(f"{outbox / LATEST}: could not be repointed to {target} "
+                           f"({exc.strerror or exc}); the deployment is recorded in the store, and the "
+                           "next nightly, deploy or rollback repoints latest to it before anything else "
+                           "(and stops with this message while the outbox refuses the link)") from None
+
+
+@dataclass(frozen=True)
+class Latest:
+    """What ``<outbox>/latest`` is: ``kind`` "link" (to an existing folder), "dangling"
+    (a link to nothing), "missing", "folder" or "file" (a real one, not a link);
+    ``target`` the folder a link names (absolute)."""
+
+    path: Path
+    kind: str
+    target: Path | None = None
+
+    def describe(self) -> str:
+        if self.kind == "link":
+            return f"latest -> {self.target}"
+        if self.kind == "dangling":
+            return f"latest -> {self.target}, which does not exist (the link dangles)"
+        if self.kind == "missing":
+            return "no latest link"
+        return f"latest is a real {self.kind}, not a link"
+
+
+def latest_of(outbox: Path) -> Latest:
+    """What ``<outbox>/latest`` is now (nothing is changed)."""
+    link = outbox / LATEST
+    if link.is_symlink():
+        try:
+            target = (outbox / os.readlink(link)).resolve()
+        except OSError:
+            return Latest(link, "dangling")
+        return Latest(link, "link" if target.is_dir() else "dangling", target)
+    if link.is_dir():
+        return Latest(link, "folder")
+    if link.exists():
+        return Latest(link, "file")
+    return Latest(link, "missing")
+
+
+def move_latest_aside(outbox: Path) -> Path:
+    """A real folder or file named ``latest`` moved aside whole, to
+    ``latest.replaced-<UTC time>`` (nothing of it is deleted), so that the link can be
+    made again. Call it holding the site's lock.
+
+    Raises
+    ------
+    PublishError
+        when the outbox refuses the rename; nothing was moved.
+    """
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    aside, k = outbox / f"{REPLACED}{stamp}", 2
+    while aside.exists() or aside.is_symlink():
+        aside, k = outbox / f"{REPLACED}{stamp}-{k}", k + 1
+    try:
+        os.rename(outbox / LATEST, aside)
+        fsync_path(outbox)
+    except OSError as exc:
+        raise PublishError(f"{outbox / LATEST}: a real {'folder' if (outbox / LATEST).is_dir() else 'file'}, "
+                           f"not the link, and it could not be moved aside to {aside.name} "
+                           f"({exc.strerror or exc}); nothing was changed: move it yourself, then run "
+                           "again") from None
+    return aside
+
+
+@dataclass(frozen=True)
+class Published:
+    """A night folder of the outbox as its ``run.json`` names it (fields it lacks: empty)."""
+
+    folder: Path
+    site: str
+    run_id: int | None
+    night: str
+    gate_passed: bool
+
+
+def published_nights(outbox: Path) -> list[Published]:
+    """The outbox's night folders (those with a ``run.json``; ``latest`` and what was
+    moved aside excluded), by name. Read only."""
+    out: list[Published] = []
+    if not outbox.is_dir():
+        return out
+    for p in sorted(outbox.iterdir()):
+        if p.name.startswith(".") or p.name == LATEST or p.name.startswith(REPLACED) or p.is_symlink():
+            continue
+        d = _run_json(p)
+        if d is not None:
+            g = d.get("gate") if isinstance(d.get("gate"), dict) else {}
+            rid = g.get("run_id")
+            out.append(Published(p, str(d.get("site") or ""), rid if isinstance(rid, int) else None,
+                                 str(d.get("night") or ""), bool(g.get("passed"))))
+    return out
+
+
+def _run_json(folder: Path) -> dict | None:
+    try:
+        d = json.loads((folder / RUN_JSON).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
