@@ -151,8 +151,8 @@ def test_kill_between_rollback_row_and_latest(tmp_path):
     assert (tmp_path / "outbox" / "latest").resolve().name == "night-2"  # not moved yet
     r = cli("runs", "--config", str(cfg))  # a read command: no repair, no store change
     assert r.returncode == 0
-    r = cli("rollback", "--config", str(cfg))  # the next start repoints first; then 1 is the first
-    clear_error(r, "nothing to roll back to")
+    r = cli("rollback", "--config", str(cfg))  # the retry repoints, and completes that rollback only
+    assert r.returncode == 0 and "whose command was interrupted, is now complete" in r.stdout, r.stdout
     consistent(tmp_path).close()
     assert (tmp_path / "outbox" / "latest").resolve().name == "night-1"
 

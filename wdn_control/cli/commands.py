@@ -282,8 +282,8 @@ def rollback(config: Path = typer.Option(..., "--config", help="The site TOML fi
     from wdn_control.ops.nightly import rollback as do_rollback
 
     with _guarded():
-        pub, rid = do_rollback(load_site(config))
-    out.print(f"rolled back to run {rid}: latest -> {pub}", markup=False)
+        _pub, _rid, done = do_rollback(load_site(config))
+    out.print(done, markup=False, soft_wrap=True)
 
 
 def main() -> None:

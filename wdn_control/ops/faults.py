@@ -24,7 +24,10 @@ PHASES = (
     "deployed",         # the run finished and its deployment row committed
     "latest",           # latest repointed
     "worker",           # a worker process about to evaluate (kills the worker)
+    "rollback",         # a rollback's target chosen and checked, its row not yet written
 )
+# rollback passes "rollback", then "deployed" (its row and pending mark committed), then
+# "latest" (latest repointed, the mark not yet cleared): a retry ends one step back.
 
 _seen: Counter[str] = Counter()
 

@@ -46,6 +46,7 @@ from wdn_control.ops.jobs import optimize_job, plan_of
 from wdn_control.ops.publish import (
     REPORT,
     check_outbox,
+    latest_of,
     night_folder,
     publish_night,
     repoint_latest,
@@ -315,24 +316,43 @@ def approve(site: Site, run_id: int) -> Path:
         return pub
 
 
-def rollback(site: Site) -> tuple[Path, int]:
-    """Back to the deployment before the current one; ``latest`` repointed.
+def rollback(site: Site) -> tuple[Path, int, str]:
+    """Back to the deployment before the current one; ``latest`` repointed. Returns the
+    folder, the run and what was done.
 
     The deployments in force form a chain (:meth:`Store.chain`): each rollback steps one
     link back, so rolling back twice goes two deployments back, never forth again; with
-    nothing before the current deployment it is a clear error.
+    nothing before the current deployment it is a clear error. The rollback row and its
+    pending mark are one transaction, cleared when ``latest`` points at it: a rollback
+    killed at any point and run again ends one step back, never two.
     """
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), writer_store(n.store, site.cfg.name, n.outbox) as store:
-        recover(store, site.cfg.name, n.outbox)
-        chain = store.chain(site.cfg.name)
+    name = site.cfg.name
+    with night_lock(n.store, name), writer_store(n.store, name, n.outbox) as store:
+        recover(store, name, n.outbox)
+        pending = store.pending_rollback(name)
+        if pending is not None:  # the rollback killed after its row: finished, not repeated
+            latest = latest_of(n.outbox)
+            if latest.kind != "link" or latest.target != Path(pending.folder).resolve():
+                raise InputError(f"{n.store}: the rollback to run {pending.run_id} interrupted earlier is "
+                                 f"recorded, but latest could not be pointed at its folder ("
+                                 f"{'; '.join(store.notes) or latest.describe()}); nothing more was done")
+            store.rollback_done(pending.id)
+            done = (f"the rollback to run {pending.run_id} recorded at {pending.deployed_at}, whose "
+                    f"command was interrupted, is now complete (latest -> {pending.folder}); nothing "
+                    "more was rolled back: run rollback again to step further back")
+            return Path(pending.folder), pending.run_id, done
+        chain = store.chain(name)
         if len(chain) < 2:
             what = (f"run {chain[-1].run_id} is the only deployment in force (earlier ones were "
                     "rolled back already or there were none)" if chain else "no deployment yet")
-            raise InputError(f"{n.store}: nothing to roll back to for site {site.cfg.name!r}: {what}")
+            raise InputError(f"{n.store}: nothing to roll back to for site {name!r}: {what}")
         cur, prev = chain[-1], chain[-2]
         _check_folder(Path(prev.folder), prev.run_id, "roll back to", cur)
-        store.deploy(site.cfg.name, prev.run_id, "rollback", prev.folder, prev.thresholds)
+        fault("rollback")
+        dep = store.roll_back(name, prev)
         fault("deployed")
         repoint_latest(n.outbox, Path(prev.folder))
-        return Path(prev.folder), prev.run_id
+        fault("latest")
+        store.rollback_done(dep)
+        return Path(prev.folder), prev.run_id, f"rolled back to run {prev.run_id}: latest -> {prev.folder}"

@@ -52,6 +52,10 @@ SCHEMA_VERSION = 2
 """SQLite ``user_version``: 2 adds ``store_meta`` and ``runs.base_deployment``
 (version 1 is an unmarked store of earlier releases, adopted on first open)."""
 TABLES = {"runs", "evaluations", "deployments"}
+ROLLBACK_PENDING = "rollback_pending"
+"""``store_meta`` key: the id of a rollback row whose command has not finished (latest
+not yet repointed, or its outcome not yet returned): a retry completes it, never steps
+back again."""
 FULL_DISK_BYTES = 1 << 20
 """Less free space than this (for this user) is reported as a full disk."""
 
@@ -731,6 +735,31 @@ class Store:
             cur = db.execute("INSERT INTO deployments (site, run_id, deployed_at, kind, folder, thresholds) "
                              "VALUES (?, ?, ?, ?, ?, ?)", (site, run_id, now(), kind, folder, json.dumps(thresholds)))
             return int(cur.lastrowid)
+
+    def roll_back(self, site: str, to: Deployment) -> int:
+        """A rollback row back to ``to`` and its pending mark (:data:`ROLLBACK_PENDING`), one
+        transaction: until :meth:`rollback_done`, a retried rollback completes this one."""
+        with self._tx() as db:
+            cur = db.execute("INSERT INTO deployments (site, run_id, deployed_at, kind, folder, thresholds) "
+                             "VALUES (?, ?, ?, 'rollback', ?, ?)",
+                             (site, to.run_id, now(), to.folder, json.dumps(to.thresholds)))
+            dep = int(cur.lastrowid)
+            db.execute("INSERT OR REPLACE INTO store_meta VALUES (?, ?)", (ROLLBACK_PENDING, str(dep)))
+            return dep
+
+    def pending_rollback(self, site: str) -> Deployment | None:
+        """The rollback whose command did not finish (killed after its row), if it is
+        still the deployment in force; a deployment made since supersedes it."""
+        r = self.db.execute("SELECT value FROM store_meta WHERE key = ?", (ROLLBACK_PENDING,)).fetchone()
+        cur = self.current(site)
+        if r is None or cur is None or cur.kind != "rollback" or str(cur.id) != r[0]:
+            return None
+        return cur
+
+    def rollback_done(self, dep_id: int) -> None:
+        """The rollback ``dep_id`` finished: ``latest`` points at it and its command returns."""
+        with self._tx() as db:
+            db.execute("DELETE FROM store_meta WHERE key = ? AND value = ?", (ROLLBACK_PENDING, str(dep_id)))
 
     def deployment(self, dep_id: int) -> Deployment | None:
         r = self.db.execute("SELECT id, site, run_id, deployed_at, kind, folder, thresholds "
