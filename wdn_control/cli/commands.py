@@ -208,6 +208,12 @@ def nightly(
     once: bool = typer.Option(False, "--once", help="Run tonight's job now, once (required)."),
     resume: bool = typer.Option(False, "--resume", help="Resume the interrupted night (default: automatic)."),
     fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
+    fresh_store: bool = typer.Option(
+        False, "--fresh-store",
+        help="Start over on purpose with a new, empty store where [nightly] store names no file, "
+             "although the outbox holds earlier nights (without it such a start is refused: the store "
+             "was deleted or [nightly] store is mistyped). The runs, evaluations and deployment chain "
+             "start again; refused where a store exists."),
 ) -> None:
     """Re-optimise against recent demand, gate, publish (or keep the deployed rules)."""
     from wdn_control.cli.render import OptimizeProgress, render_night
@@ -225,7 +231,7 @@ def nightly(
         with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog, \
                 stop_on_signals() as stop:
             outcome = run_night(site, resume=True if resume else (False if fresh else None),
-                                on_eval=prog.update, stop=stop)
+                                on_eval=prog.update, stop=stop, fresh_store=fresh_store)
     render_night(out, outcome)
 
 
@@ -252,7 +258,9 @@ def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (
 
     with _guarded():
         site = load_site(config, network=False)  # the store alone: works with a broken INP
-        rows, deps = history(site)
+        rows, deps, notes = history(site)
+    for note in notes:
+        err.print(f"warning: {note}", markup=False, soft_wrap=True)
     render_runs(out, site, rows, deps)
 
 
@@ -277,8 +285,8 @@ def rollback(config: Path = typer.Option(..., "--config", help="The site TOML fi
     from wdn_control.ops.nightly import rollback as do_rollback
 
     with _guarded():
-        pub, rid = do_rollback(load_site(config, network=False))
-    out.print(f"rolled back to run {rid}: latest -> {pub}", markup=False)
+        _pub, _rid, done = do_rollback(load_site(config, network=False))
+    out.print(done, markup=False, soft_wrap=True)
 
 
 def main() -> None:

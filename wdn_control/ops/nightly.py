@@ -35,6 +35,13 @@ from wdn_control.errors import ConfigError, InputError, WdnError
 from wdn_control.model.config import NightlySettings
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site
+from wdn_control.ops.custody import (
+    latest_problem,
+    latest_words,
+    mend_latest,
+    reader_store,
+    writer_store,
+)
 from wdn_control.ops.faults import fault
 from wdn_control.ops.gate import gate
 from wdn_control.ops.inputs import NightInputs, network_changed, night_inputs, pin_network
@@ -42,6 +49,7 @@ from wdn_control.ops.jobs import NightDemand, night_demand, optimize_job, plan_o
 from wdn_control.ops.publish import (
     REPORT,
     check_outbox,
+    latest_of,
     night_folder,
     publish_night,
     repoint_latest,
@@ -72,6 +80,8 @@ class NightOutcome:
     resumed: int
     stopped: str  # the loop's ("budget", "deadline"), or "already ran"
     note: str = ""
+    latest: str = ""  # what latest is after the night: repointed by it, or where it points
+    recovered: tuple[str, ...] = ()  # what the start found and did (recover)
 
     @property
     def report(self) -> Path:
@@ -109,38 +119,35 @@ def night_of(tz: str, clock: Callable[[], datetime] | None = None) -> str:
 
 def recover(store: Store, site_name: str, outbox: Path) -> list[str]:
     """Finish what a killed command left, holding the site's lock: remove a killed
-    publication's temporary folder and link, and repoint ``latest`` to the store's current
-    deployment (a kill between the deployment row and ``latest``). Returns what was done,
-    each also logged as a warning."""
+    publication's temporary folder and link, and make ``latest`` the store's current
+    deployment (:func:`~wdn_control.ops.custody.mend_latest`: a kill between the
+    deployment row and ``latest``, a real folder put in its place, a deployed folder
+    gone). Returns what was done or found, each also logged as a warning and kept in
+    ``store.notes``."""
     notes = [f"removed {p.name}, left by a killed publication" for p in sweep_outbox(outbox)]
-    cur = store.current(site_name)
-    link = outbox / "latest"
-    if cur is not None:
-        target = Path(cur.folder)
-        if not target.is_dir():
-            notes.append(f"the deployed run {cur.run_id}'s folder {target} is missing; latest left as it is")
-        elif not link.is_symlink() or link.resolve() != target.resolve():
-            repoint_latest(outbox, target)
-            notes.append(f"latest repointed to {target}: the deployment of run {cur.run_id} "
-                         "had been recorded, the link not yet moved")
+    notes += mend_latest(store, site_name, outbox)
     gone = sweep_stale_temp()
     if gone:
         notes.append(f"removed {gone} temporary simulation folder(s) of killed processes")
     for note in notes:
         log.warning("%s", note)
+    store.notes.extend(notes)  # the command's outcome says them too
     return notes
 
 
-def _already(store: Store, row: RunRow) -> NightOutcome:
-    """The outcome of a night that has already run (a second start the same night)."""
+def _already(store: Store, row: RunRow, outbox: Path | None = None) -> NightOutcome:
+    """The outcome of a night that has already run (a second start the same night):
+    nothing done, and where ``latest`` points (said plainly when it dangles)."""
     from wdn_control.records.run import GateRecord
 
     note = f"night {row.night} already ran (run {row.id}); nothing done"
     log.info("%s", note)
     g = GateRecord(bool(row.gate_passed), row.gate_reason or "", row.id)
     cur = store.current(row.site)
+    words = latest_words(store, row.site, outbox) if outbox is not None else ""
     return NightOutcome(row.id, Path(row.published or row.folder), g,
-                        cur is not None and cur.run_id == row.id, 0, "already ran", note)
+                        cur is not None and cur.run_id == row.id, 0, "already ran", note, words,
+                        tuple(store.notes))
 
 
 def _age_days(newest: str | None, night: str) -> int | None:
@@ -215,7 +222,7 @@ def _resumable(store: Store, site: Site, night: str, resume: bool | None,
 
 def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
               on_eval: Progress | None = None, today: str | None = None,
-              again: bool = False) -> NightOutcome:
+              again: bool = False, fresh_store: bool = False) -> NightOutcome:
     """The whole night's job, now.
 
     Parameters
@@ -228,10 +235,13 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
     today : the night's date (ISO); default: today in the site's time zone.
     again : run a night that has already run once more (published as ``<night>-2``...);
         default: a second start of the same night does nothing and says so.
+    fresh_store : start a new, empty store although the outbox holds earlier nights
+        (default: a missing store is then refused, ops/custody).
     """
     n = settings(site)
     name = site.cfg.name
-    with night_lock(n.store, name), Store(n.store, name, create=True) as store:
+    with night_lock(n.store, name), writer_store(n.store, name, n.outbox, create=True,
+                                                 fresh_store=fresh_store) as store:
         recover(store, name, n.outbox)
         fault("start")
         night = today or night_of(n.timezone)
@@ -250,7 +260,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         else:
             done = store.done_run(name, night)
             if done is not None and not again:
-                out = _already(store, done)
+                out = _already(store, done, n.outbox)
                 return replace(out, note="\n".join([*notes, out.note]))
             demand = night_demand(site, night)  # a history that cannot serve: no run started
             inputs = night_inputs(site, demand.scenarios)
@@ -315,7 +325,9 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             repoint_latest(n.outbox, pub)
             fault("latest")
         log.info("night %s run %s: %s", night, run_id, g.reason)
-        return NightOutcome(run_id, pub, g, deploy, resumed, stopped, "\n".join(notes))
+        return NightOutcome(run_id, pub, g, deploy, resumed, stopped, "\n".join(notes),
+                            latest=latest_words(store, name, n.outbox, pub if deploy else None),
+                            recovered=tuple(store.notes))
 
 
 def _original_cost(row: RunRow) -> float | None:
@@ -349,11 +361,15 @@ def _named(thresholds: list[dict[str, Any]]) -> dict[str, float]:
     return named_thresholds(ThresholdRecord(**t) for t in thresholds)
 
 
-def history(site: Site) -> tuple[list[RunRow], list[Deployment]]:
-    """``wdn-control runs``: the site's nightly runs and deployments (never creates a store)."""
+def history(site: Site) -> tuple[list[RunRow], list[Deployment], list[str]]:
+    """``wdn-control runs``: the site's nightly runs and deployments, and what the reader
+    should know about what it read (a read-only store, a missing write-ahead log). Opens
+    the store read-only; never creates one."""
     n = settings(site)
-    with Store(n.store, site.cfg.name) as st:
-        return st.runs(site.cfg.name), st.deployments(site.cfg.name)
+    with reader_store(n.store, site.cfg.name, n.outbox) as st:
+        problem = latest_problem(st, site.cfg.name, n.outbox)
+        return (st.runs(site.cfg.name), st.deployments(site.cfg.name),
+                list(st.notes) + ([problem] if problem else []))
 
 
 def _check_folder(folder: Path, run_id: int, what: str, current: Deployment | None) -> None:
@@ -369,7 +385,7 @@ def _check_folder(folder: Path, run_id: int, what: str, current: Deployment | No
 def approve(site: Site, run_id: int) -> Path:
     """``wdn-control deploy --run ID``: an operator approves a run whose gate passed."""
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
+    with night_lock(n.store, site.cfg.name), writer_store(n.store, site.cfg.name, n.outbox) as store:
         recover(store, site.cfg.name, n.outbox)
         row = store.run(run_id)
         if row.site != site.cfg.name:
@@ -388,24 +404,43 @@ def approve(site: Site, run_id: int) -> Path:
         return pub
 
 
-def rollback(site: Site) -> tuple[Path, int]:
-    """Back to the deployment before the current one; ``latest`` repointed.
+def rollback(site: Site) -> tuple[Path, int, str]:
+    """Back to the deployment before the current one; ``latest`` repointed. Returns the
+    folder, the run and what was done.
 
     The deployments in force form a chain (:meth:`Store.chain`): each rollback steps one
     link back, so rolling back twice goes two deployments back, never forth again; with
-    nothing before the current deployment it is a clear error.
+    nothing before the current deployment it is a clear error. The rollback row and its
+    pending mark are one transaction, cleared when ``latest`` points at it: a rollback
+    killed at any point and run again ends one step back, never two.
     """
     n = settings(site)
-    with night_lock(n.store, site.cfg.name), Store(n.store, site.cfg.name) as store:
-        recover(store, site.cfg.name, n.outbox)
-        chain = store.chain(site.cfg.name)
+    name = site.cfg.name
+    with night_lock(n.store, name), writer_store(n.store, name, n.outbox) as store:
+        recover(store, name, n.outbox)
+        pending = store.pending_rollback(name)
+        if pending is not None:  # the rollback killed after its row: finished, not repeated
+            latest = latest_of(n.outbox)
+            if latest.kind != "link" or latest.target != Path(pending.folder).resolve():
+                raise InputError(f"{n.store}: the rollback to run {pending.run_id} interrupted earlier is "
+                                 f"recorded, but latest could not be pointed at its folder ("
+                                 f"{'; '.join(store.notes) or latest.describe()}); nothing more was done")
+            store.rollback_done(pending.id)
+            done = (f"the rollback to run {pending.run_id} recorded at {pending.deployed_at}, whose "
+                    f"command was interrupted, is now complete (latest -> {pending.folder}); nothing "
+                    "more was rolled back: run rollback again to step further back")
+            return Path(pending.folder), pending.run_id, done
+        chain = store.chain(name)
         if len(chain) < 2:
             what = (f"run {chain[-1].run_id} is the only deployment in force (earlier ones were "
                     "rolled back already or there were none)" if chain else "no deployment yet")
-            raise InputError(f"{n.store}: nothing to roll back to for site {site.cfg.name!r}: {what}")
+            raise InputError(f"{n.store}: nothing to roll back to for site {name!r}: {what}")
         cur, prev = chain[-1], chain[-2]
         _check_folder(Path(prev.folder), prev.run_id, "roll back to", cur)
-        store.deploy(site.cfg.name, prev.run_id, "rollback", prev.folder, prev.thresholds)
+        fault("rollback")
+        dep = store.roll_back(name, prev)
         fault("deployed")
         repoint_latest(n.outbox, Path(prev.folder))
-        return Path(prev.folder), prev.run_id
+        fault("latest")
+        store.rollback_done(dep)
+        return Path(prev.folder), prev.run_id, f"rolled back to run {prev.run_id}: latest -> {prev.folder}"
