@@ -228,13 +228,8 @@ def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
                           "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env())
     t0 = time.time()
-    while time.time() - t0 < 300:
+    while time.time() - t0 < 300 and _count(db) < 4:
         time.sleep(0.2)
-        try:
-            if db.exists() and len(stored(db)) >= 4:
-                break
-        except Exception:  # noqa: BLE001 - the store is being created
-            continue
     text = inp.read_text()
     assert "Demand Multiplier  \t1.0" in text
     inp.write_text(text.replace("Demand Multiplier  \t1.0", "Demand Multiplier  \t2.0"))

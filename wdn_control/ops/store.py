@@ -45,6 +45,7 @@ from wdn_control.errors import WdnError
 from wdn_control.fileio import fsync_path, path_problem
 from wdn_control.ops.faults import fault
 from wdn_control.optimize.journal import Record, record_dict, record_of
+from wdn_control.simulation.simulator import pid_alive
 
 APPLICATION_ID = 0x57444E43  # "WDNC"
 """SQLite ``application_id`` of a wdn-control store."""
@@ -261,22 +262,12 @@ def _quick_check_alone(path: Path) -> list[str]:
         return [str(exc)]
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _sweep_new(path: Path) -> None:
     """Remove what a killed creation left (``.<store>.<pid>.new``, its journal), when its
     process is gone."""
     for p in path.parent.glob(f".{path.name}.*.new*"):
         pid = p.name[len(path.name) + 2:].split(".", 1)[0]
-        if pid.isdigit() and not _alive(int(pid)):
+        if pid.isdigit() and not pid_alive(int(pid)):
             p.unlink(missing_ok=True)
 
 

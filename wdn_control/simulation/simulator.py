@@ -61,7 +61,8 @@ def temp_dir() -> str:
     return tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=TEMP_ROOT)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (one of another user counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -83,7 +84,7 @@ def sweep_stale_temp(root: str | None = None) -> int:
     for d in entries:
         pid = d.name[len(TEMP_PREFIX):].split("-", 1)[0]
         try:
-            if not pid.isdigit() or not d.is_dir() or d.stat().st_uid != os.getuid() or _alive(int(pid)):
+            if not pid.isdigit() or not d.is_dir() or d.stat().st_uid != os.getuid() or pid_alive(int(pid)):
                 continue
         except OSError:
             continue
