@@ -46,6 +46,13 @@ EXECUTION_KEYS = keyed(
     Key("scheduler", "string", 'Dask scheduler address ("tcp://host:8786").', _E.scheduler,
         none="a LocalCluster on this machine"),
     Key("batch", "integer", "Proposals per iteration (0: one per worker).", _E.batch, lo=0),
+    Key("evaluation_timeout_s", "number", "A worker process (or Dask worker) that has not "
+        "answered one evaluation this long after starting it is killed and replaced, and the "
+        "evaluation recorded infeasible with that reason. Generous on purpose, and fixed: "
+        "the slowest sample site (Net6, 7 demand days) takes 2.4 s an evaluation, so only a "
+        "hung or stopped worker reaches it; raise it for a network whose evaluation takes "
+        "minutes. The night's deadline holds whatever this is.",
+        _E.evaluation_timeout_s, "s", 0.0, above=True),
 )
 
 
@@ -81,4 +88,5 @@ def read_execution(r: TableReader) -> ExecutionSettings:
     if sched is not None and not sched.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
         raise r.fail("scheduler", f'expected a Dask scheduler address such as "tcp://host:8786", got {sched!r}')
     return ExecutionSettings(executor=r.choice("executor"), workers=r.integer("workers"),
-                             scheduler=sched, batch=r.integer("batch"))
+                             scheduler=sched, batch=r.integer("batch"),
+                             evaluation_timeout_s=r.number("evaluation_timeout_s"))

@@ -25,7 +25,7 @@ class Grid:
 
     def values(self) -> np.ndarray:
         """The grid levels, min to max inclusive."""
-        n = int(round((self.max_m - self.min_m) / self.step_m))
+        n = round((self.max_m - self.min_m) / self.step_m)
         return np.round(self.min_m + self.step_m * np.arange(n + 1), 9)
 
 
@@ -248,6 +248,7 @@ class ExecutionSettings:
     workers: int = 0  # 0: one per CPU core
     scheduler: str | None = None  # Dask scheduler address; None: a LocalCluster
     batch: int = 0  # proposals per iteration; 0: one per worker
+    evaluation_timeout_s: float = 600.0  # a worker's time for one evaluation before it is killed
 
     def n_workers(self) -> int:
         import os
