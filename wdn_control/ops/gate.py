@@ -19,7 +19,18 @@ def gate(run: RunRecord, margin: float, run_id: int | None = None,
     max_drift : how fast (m/day) a tank may fall over the multi-day check beyond the
         baseline's own fall (``[nightly] max_drift_m_per_day``).
     """
+    g = _verdict(run, margin, run_id, max_drift)
+    if run.lost_evaluations and run.best is not None:  # the verdict holds; say what it missed
+        return GateRecord(g.passed, f"{g.reason}; {run.lost_reason}", run_id)
+    return g
+
+
+def _verdict(run: RunRecord, margin: float, run_id: int | None, max_drift: float) -> GateRecord:
     base, best, cur = run.baseline, run.best, run.currency
+    if best is None and run.lost_evaluations:  # the workers' fault, not the candidates'
+        rest = run.evaluations - run.lost_evaluations
+        tail = (f"; none of the other {rest} was feasible on every scenario" if rest else "")
+        return GateRecord(False, f"kept the deployed rules: {run.lost_reason}{tail}", run_id)
     if best is None:
         return GateRecord(False, "kept the deployed rules: no candidate was feasible on every "
                                  "scenario", run_id)

@@ -133,6 +133,10 @@ class RunRecord:
     stopped: str = "budget"
     resumed_evaluations: int = 0
     feasible_evaluations: int = 0
+    # evaluations the workers did not deliver (died twice, or did not answer in time;
+    # recorded infeasible) and what became of them in words (ops.execution.lost_summary)
+    lost_evaluations: int = 0
+    lost_reason: str = ""
     # where each evaluation's point came from (the optimizer's phase): initial, model,
     # trust, fallback, explore, local, random -> count (optimize/sources.py)
     proposal_sources: Mapping[str, int] = field(default_factory=dict)
@@ -156,7 +160,7 @@ class RunRecord:
     def evaluations(self) -> int:
         return len(self.best_seen)
 
-    def with_gate(self, gate: GateRecord) -> "RunRecord":
+    def with_gate(self, gate: GateRecord) -> RunRecord:
         return replace(self, gate=gate)
 
     @property
@@ -183,6 +187,7 @@ class RunRecord:
             "initial_design": self.initial_design, "budget": self.budget,
             "stopped": self.stopped, "resumed_evaluations": self.resumed_evaluations,
             "feasible_evaluations": self.feasible_evaluations,
+            "lost_evaluations": self.lost_evaluations, "lost_reason": self.lost_reason,
             "proposal_sources": dict(self.proposal_sources), "optimizer": self.optimizer,
             "execution": dict(self.execution), "coordinates": list(self.coordinates),
             "improved": self.improved, "improved_reason": self.improved_reason,
@@ -199,7 +204,7 @@ class RunRecord:
         return json.dumps(self.to_json(), indent=1) + "\n"
 
     @classmethod
-    def from_json(cls, d: Mapping[str, Any], source: str = "run.json") -> "RunRecord":
+    def from_json(cls, d: Mapping[str, Any], source: str = "run.json") -> RunRecord:
         """Read ``run.json``'s content back.
 
         Raises
@@ -232,6 +237,8 @@ class RunRecord:
                 stopped=str(d.get("stopped", "budget")),
                 resumed_evaluations=int(d.get("resumed_evaluations", 0)),
                 feasible_evaluations=int(d.get("feasible_evaluations", 0)),
+                lost_evaluations=int(d.get("lost_evaluations", 0)),
+                lost_reason=str(d.get("lost_reason") or ""),
                 proposal_sources={str(k): int(v) for k, v in (d.get("proposal_sources") or {}).items()},
                 optimizer=str(d.get("optimizer", "")),
                 execution=dict(d.get("execution") or {}),
