@@ -9,19 +9,19 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from wdn_control.optimize.sources import describe_sources
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.site import Site
 from wdn_control.ops.jobs import EvaluateOutcome, OptimizeOutcome
 from wdn_control.ops.nightly import NightOutcome
 from wdn_control.ops.store import Deployment, RunRow
 from wdn_control.optimize.journal import Record
+from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.serialize import hhmm
 from wdn_control.scenarios.history import CleaningReport
 from wdn_control.simulation.results import EvaluationResult
@@ -106,7 +106,7 @@ class OptimizeProgress:
         self._done: list[float] = []  # monotonic times at which evaluations of this run ended
         self._first_s = 0.0
 
-    def __enter__(self) -> "OptimizeProgress":
+    def __enter__(self) -> Self:
         # the bar appears with the first evaluation: a night that already ran shows none
         self._started = False
         return self
@@ -144,7 +144,7 @@ class OptimizeProgress:
 
 
 def _hms(seconds: float) -> str:
-    s = int(round(seconds))
+    s = round(seconds)
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
@@ -167,7 +167,8 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
     con.print(f"report: {folder / 'report.html'}")
     if run.best is None or run.savings is None:
-        con.print(Text.assemble(("no feasible thresholds found", "red"), ": nothing exported"))
+        what = run.lost_reason if run.lost_evaluations else "no feasible thresholds found"
+        con.print(Text.assemble((what, "red"), ": nothing exported"))
         return
     sv = run.savings
     if run.improved is False:
@@ -190,6 +191,9 @@ def render_night(con: Console, outcome: NightOutcome) -> None:
     if outcome.note:  # the night had already run: nothing was done
         con.print(outcome.note)
     con.print(Text(outcome.gate.reason, "green" if outcome.gate.passed else "yellow"))
+    if outcome.stopped == "deadline":
+        con.print("stopped at the deadline ([nightly] deadline_minutes): the verdict is on the "
+                  "evaluations made by then")
     con.print(f"run {outcome.run_id}: published {outcome.folder}"
               + (" (latest repointed)" if outcome.deployed else " (latest unchanged)"))
     con.print(f"report: {outcome.report}")

@@ -9,20 +9,38 @@ ran it.
 Faults: a worker that dies (a crash inside the EPANET library, a killed process) costs
 the evaluations it held; they are retried once on a fresh worker (a fresh pool, for local
 processes, whether the broken pool is noticed by a result or by the next ``submit``),
-then recorded as failed with the reason, and the run goes on. Workers ignore SIGINT (the
-parent stops them: no traceback of theirs reaches the log), and their simulators' temp
-folders live under one folder the executor removes when it closes.
+then recorded as failed with the reason, and the run goes on. A worker that has not
+answered an evaluation ``timeout_s`` after starting it (hung, or stopped by SIGSTOP) is
+killed and replaced, and that evaluation recorded as failed with the reason (not retried:
+it would hang again as long). Waiting for a batch never passes the run's deadline: the
+batch still outstanding then is given up (``DeadlinePassed``; nothing of it is recorded)
+and the pool torn down. A Dask scheduler that cannot be reached, is lost, or has had no
+worker for ``timeout_s`` is a :class:`ClusterLost` error naming it and what was seen; what
+was evaluated is kept and the run resumes from it. Every failed evaluation's reason
+starts with :data:`NOT_EVALUATED` (:func:`lost_summary` says what they cost a run).
+
+Workers ignore SIGINT (the parent stops them: no traceback of theirs reaches the log).
+Their simulators' temp folders live under one folder the executor removes when it
+closes (local processes); a Dask worker removes the folders of dead processes in its own
+temp folder when it starts evaluating and whenever an executor connects.
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import logging
 import multiprocessing as mp
 import os
+import queue
+import re
 import shutil
 import signal
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,8 +48,11 @@ from typing import Any
 
 import numpy as np
 
+from wdn_control.errors import WdnError
+from wdn_control.model.config import ExecutionSettings
 from wdn_control.model.demand import DemandScenario
 from wdn_control.ops.faults import fault
+from wdn_control.optimize.loop import DeadlinePassed
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.margins import HARD_M
 from wdn_control.simulation.results import (
@@ -43,6 +64,25 @@ from wdn_control.simulation.results import (
 )
 
 log = logging.getLogger("wdn_control.ops.execution")
+
+EVALUATION_TIMEOUT_S = ExecutionSettings().evaluation_timeout_s  # the key's default
+POLL_S = 0.5  # how often a waiting executor looks at its workers
+NOT_EVALUATED = "not evaluated: "  # the start of every failed evaluation's reason
+STOP_GRACE_S = 10.0  # a closing pool's workers get this long to finish before they are killed
+RESTART_S = 5.0  # a Dask nanny restarting a worker kills it after 80 % of this
+START_TOPIC = "wdn-control-start"  # a Dask worker's event: it started an evaluation
+
+
+class ClusterLost(WdnError):
+    """The Dask scheduler cannot be reached or was lost, or has no worker left.
+
+    ``what`` is what was observed, ``remedy`` what brings the cluster back; the job adds
+    how many evaluations are stored and that the run resumes from them.
+    """
+
+    def __init__(self, what: str, remedy: str = "restart the cluster") -> None:
+        super().__init__(what)
+        self.what, self.remedy = what, remedy
 
 
 @dataclass(frozen=True)
@@ -68,7 +108,7 @@ class Job:
             h.update(self.objective.encode())
             object.__setattr__(self, "key", h.hexdigest())
 
-    def part(self, k: int, per: int) -> "Job":
+    def part(self, k: int, per: int) -> Job:
         """Scenarios ``k, k + per, ...`` of this job (a round-robin chunk)."""
         if per == 1:
             return self
@@ -76,7 +116,9 @@ class Job:
 
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
-    """An evaluation lost twice to dying workers: infeasible, with the reason."""
+    """An evaluation its workers did not deliver (lost twice to dying workers, or a worker
+    that did not answer in time): infeasible, with the reason after :data:`NOT_EVALUATED`."""
+    reason = NOT_EVALUATED + reason
     nan = float("nan")
     run = DayRun(False, SimMessage(0, 0, reason), (), nan, nan, (), (), nan, "", 0,
                  np.array([]), np.array([]), 0, 0.0, None)
@@ -110,6 +152,34 @@ def evaluate_one(job: Job, x: np.ndarray) -> EvaluationResult:
     return _evaluator(job).evaluate(np.asarray(x, float))
 
 
+def pool_task(token: int, job: Job, x: np.ndarray) -> EvaluationResult:
+    """A pool worker's evaluation: it says it has started (the parent's clock of its time
+    limit starts there, not while the task waits in the pool's queue), then evaluates."""
+    starts = _WORKER.get("starts")
+    if starts is not None:
+        starts.put((token, os.getpid()))
+    return evaluate_one(job, x)
+
+
+def dask_task(job: Job, x: np.ndarray) -> EvaluationResult:
+    """A Dask worker's evaluation: says it has started (an event the executor subscribes
+    to), removes dead processes' temp folders on its first evaluation, then evaluates."""
+    from distributed import get_worker
+
+    w = get_worker()
+    w.log_event(START_TOPIC, {"key": w.get_current_task(), "worker": w.address})
+    if "swept" not in _WORKER:
+        _WORKER["swept"] = sweep_temp()
+    return evaluate_one(job, x)
+
+
+def sweep_temp() -> int:
+    """Remove this machine's temp folders of simulators whose process is gone."""
+    from wdn_control.simulation.simulator import sweep_stale_temp
+
+    return sweep_stale_temp()
+
+
 def close_worker() -> int:
     """Close this worker's evaluators (their EPANET projects and temp folders)."""
     cache = _WORKER.pop("evaluators", {})
@@ -118,13 +188,17 @@ def close_worker() -> int:
     return len(cache)
 
 
-def _worker_init(parent: int, temp_root: str) -> None:
+def _worker_init(parent: int, temp_root: str, starts: Any = None) -> None:
     """A pool worker: its temp folders under the pool's, SIGINT left to the parent (a
     Ctrl-C stops the run there, after the batch in flight, without a traceback from each
-    worker), and an exit of its own when the parent is killed."""
+    worker), an exit of its own when the parent is killed, and ``starts``: the queue where
+    it says which task it has started."""
     from wdn_control.simulation import simulator
 
     simulator.TEMP_ROOT = temp_root
+    _WORKER["starts"] = starts
+    if starts is not None:  # up: a fresh pool's imports are not a hung evaluation's time
+        starts.put((None, os.getpid()))
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _watch_parent(parent)
 
@@ -162,7 +236,8 @@ def merge(x: np.ndarray, pieces: list[EvaluationResult], objective: str) -> Eval
 
 # -- backends -------------------------------------------------------------------------------
 class SerialExecutor:
-    """In this process: the evaluator given."""
+    """In this process: the evaluator given (no time limit: the simulator's own step limit
+    stops a day that runs away; the deadline is checked between batches)."""
 
     name = "serial"
 
@@ -170,112 +245,416 @@ class SerialExecutor:
         self.ev = ev
         self.workers = 1
 
-    def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
+    def evaluate_batch(self, xs: list[np.ndarray], deadline: float | None = None) -> list[EvaluationResult]:
         return [self.ev.evaluate(np.asarray(x, float)) for x in xs]
 
     def close(self) -> None:
         pass
 
 
+def _hung_reason(timeout_s: float) -> str:
+    return f"worker did not answer within {timeout_s:g} s: killed and replaced"
+
+
 class ProcessExecutor:
-    """Local worker processes (``concurrent.futures``), each with its own open project."""
+    """Local worker processes (``concurrent.futures``), each with its own open project.
+
+    Each task tells the parent when it starts (a queue per pool); one not done
+    ``timeout_s`` later is recorded failed, its worker killed once the batch's other
+    tasks are in, and the pool replaced (a pool cannot lose one worker alone).
+    """
 
     name = "processes"
 
-    def __init__(self, job: Job, workers: int) -> None:
+    def __init__(self, job: Job, workers: int, timeout_s: float = EVALUATION_TIMEOUT_S) -> None:
         from wdn_control.simulation.simulator import TEMP_PREFIX
 
-        self.job, self.workers = job, workers
+        self.job, self.workers, self.timeout_s = job, workers, timeout_s
         # the workers' temp folders, removed by close() whatever became of the workers
         self.temp_root = tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-pool-")
-        self.pool = self._pool()
+        self._ctx = mp.get_context("spawn")
+        self._tokens = itertools.count()
+        self.pool: ProcessPoolExecutor | None = self._pool()
 
     def _pool(self) -> ProcessPoolExecutor:
         # spawn, not fork: a worker must not inherit the parent's open EPANET projects or
         # the nightly lock (a forked child would hold the lock after the parent is killed)
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                   initializer=_worker_init, initargs=(os.getpid(), self.temp_root))
+        self._starts = self._ctx.Queue()
+        return ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
+                                   initializer=_worker_init,
+                                   initargs=(os.getpid(), self.temp_root, self._starts))
 
-    def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
+    def evaluate_batch(self, xs: list[np.ndarray], deadline: float | None = None) -> list[EvaluationResult]:
         tasks = split(self.job, xs, self.workers)
         done: list[EvaluationResult | None] = [None] * len(tasks)
+        tries = [0] * len(tasks)
         todo = list(range(len(tasks)))
-        for attempt in (1, 2):
-            lost = []
-            futs = {}
-            for k in todo:
-                try:  # a pool whose worker died between batches breaks here, not in result()
-                    futs[k] = self.pool.submit(evaluate_one, tasks[k][1], xs[tasks[k][0]])
-                except BrokenProcessPool as exc:
-                    lost.append((k, f"worker process died, pool broken ({exc})"))
-            for k, f in futs.items():
+        while todo:
+            if self.pool is None:
+                self.pool = self._pool()
+            lost, hung = self._round(tasks, xs, todo, done, deadline)
+            if not lost and not hung:
+                break
+            self._teardown(hung)  # a pool with a dead or hung worker is not used again
+            for k in hung:
+                i, part = tasks[k]
+                done[k] = failed_result(xs[i], part, _hung_reason(self.timeout_s))
+            todo = []
+            for k, why in lost:
+                tries[k] += 1
+                if tries[k] < 2:
+                    todo.append(k)
+                else:
+                    i, part = tasks[k]
+                    done[k] = failed_result(xs[i], part, f"lost twice: {why}")
+            if lost:
+                log.warning("a worker died: %d task(s) lost, %d retried on a fresh pool",
+                            len(lost), len(todo))
+        return _collect(xs, tasks, done, self.job.objective)
+
+    def _round(self, tasks: list[tuple[int, Job]], xs: list[np.ndarray], todo: list[int],
+               done: list[Any], deadline: float | None) -> tuple[list[tuple[int, str]], dict[int, int]]:
+        """Submit ``todo`` and wait for them: the tasks lost to a dying worker (with why)
+        and the hung ones (task -> worker pid); the others' results go into ``done``."""
+        assert self.pool is not None
+        lost: list[tuple[int, str]] = []
+        waiting: dict[int, Future] = {}
+        token_of: dict[int, int] = {}
+        for k in todo:
+            tok = next(self._tokens)
+            try:  # a pool whose worker died between batches breaks here, not in result()
+                waiting[k] = self.pool.submit(pool_task, tok, tasks[k][1], xs[tasks[k][0]])
+                token_of[tok] = k
+            except BrokenProcessPool as exc:
+                lost.append((k, f"worker process died, pool broken ({exc})"))
+        started: dict[int, tuple[int, float]] = {}  # task -> (worker pid, when it started)
+        hung: dict[int, int] = {}
+        alive = time.monotonic()  # the pool's last sign of life: a worker up, a task started or done
+        while waiting:
+            now = time.monotonic()
+            span = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
+            finished, _ = wait_futures(list(waiting.values()), timeout=span,
+                                       return_when=FIRST_COMPLETED)
+            now = time.monotonic()
+            for tok, pid in self._drained():
+                if tok is None:  # a worker has come up
+                    alive = now
+                elif token_of.get(tok) in waiting:
+                    started[token_of[tok]] = (pid, now)
+                    alive = now
+            for k in [k for k, f in waiting.items() if f in finished]:
+                f = waiting.pop(k)
+                alive = now
                 try:
                     done[k] = f.result()
                 except BrokenProcessPool as exc:
                     lost.append((k, f"worker process died ({exc})"))
-            if not lost:
+            if not waiting:
                 break
-            log.warning("a worker died: %d task(s) lost, attempt %d of 2", len(lost), attempt)
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = self._pool()
-            todo = sorted(k for k, _ in lost)
-            if attempt == 2:
-                for k, why in lost:
-                    i, part = tasks[k]
-                    done[k] = failed_result(xs[i], part, f"lost twice: {why}")
-        return _collect(xs, tasks, done, self.job.objective)
+            if deadline is not None and now >= deadline:
+                log.warning("the deadline passed with %d task(s) of the batch outstanding: the "
+                            "batch is given up (not recorded) and the pool's workers killed",
+                            len(waiting))
+                self._teardown({k: started[k][0] for k in waiting if k in started})
+                raise DeadlinePassed(len({tasks[k][0] for k in waiting}), len(xs))
+            for k in [k for k in waiting if k in started and now - started[k][1] > self.timeout_s]:
+                pid = started[k][0]
+                log.warning("worker process %d did not answer within %g s: its evaluation is "
+                            "recorded failed, the worker killed and replaced", pid, self.timeout_s)
+                hung[k] = pid
+                waiting.pop(k)
+            if waiting and not any(k in started for k in waiting) and now - alive > self.timeout_s:
+                # nothing started nor finished for that long: no worker takes tasks (one
+                # stopped while it held the pool's queue); a fresh pool runs them
+                log.warning("no worker of the pool started an evaluation within %g s: %d "
+                            "task(s) retried on a fresh pool", self.timeout_s, len(waiting))
+                lost += [(k, f"no worker of the pool started it within {self.timeout_s:g} s")
+                         for k in waiting]
+                waiting.clear()
+        return lost, hung
+
+    def _drained(self) -> list[tuple[int | None, int]]:
+        """The start messages the workers have sent so far."""
+        out = []
+        while True:
+            try:
+                out.append(self._starts.get_nowait())
+            except (queue.Empty, OSError, ValueError):
+                return out
+
+    def _teardown(self, hung: dict[int, int] | None = None) -> None:
+        """Kill this pool's workers (a stopped one included: SIGKILL needs no answer) and
+        forget the pool; the next batch starts a fresh one."""
+        pool, self.pool = self.pool, None
+        if pool is None:
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).copy().values())
+        for pid in (hung or {}).values():
+            _kill(pid)
+        for p in procs:
+            _kill(p.pid)
+        pool.shutdown(wait=True, cancel_futures=True)
+        self._starts.close()
 
     def close(self) -> None:
         try:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            pool, self.pool = self.pool, None
+            if pool is not None:  # idle workers exit at once; a busy or stopped one is killed
+                procs = list((getattr(pool, "_processes", None) or {}).copy().values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                end = time.monotonic() + STOP_GRACE_S
+                for p in procs:
+                    p.join(max(0.0, end - time.monotonic()))
+                for p in procs:
+                    if p.is_alive():
+                        log.warning("worker process %d still running %g s after the pool was "
+                                    "closed: killed", p.pid, STOP_GRACE_S)
+                        _kill(p.pid)
+                        p.join(5.0)
+                self._starts.close()
         finally:
             shutil.rmtree(self.temp_root, ignore_errors=True)
 
 
+def _kill(pid: int | None) -> None:
+    if pid:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
 class DaskExecutor:
     """A Dask distributed cluster: ``scheduler`` address, or a ``LocalCluster`` of
-    ``workers`` single-threaded worker processes. Each worker keeps its evaluator."""
+    ``workers`` single-threaded worker processes. Each worker keeps its evaluator.
+
+    Each task logs an event when it starts; one not done ``timeout_s`` later is cancelled,
+    recorded failed and its worker restarted by its nanny (killed if it does not stop).
+    """
 
     name = "dask"
 
-    def __init__(self, job: Job, workers: int, scheduler: str | None = None) -> None:
+    def __init__(self, job: Job, workers: int, scheduler: str | None = None,
+                 timeout_s: float = EVALUATION_TIMEOUT_S) -> None:
         import dask
         from distributed import Client, LocalCluster
 
-        self.job = job
+        self.job, self.timeout_s = job, timeout_s
+        self.started: dict[Any, tuple[str, float]] = {}  # task key -> (worker, when)
         # a task whose worker dies is retried once on another worker, then fails
         dask.config.set({"distributed.scheduler.allowed-failures": 1})
         if scheduler:
             self.cluster = None
-            self.client = Client(scheduler)
+            self.address = scheduler
+            try:
+                self.client = Client(scheduler)
+            except OSError as exc:
+                raise ClusterLost(f"could not reach the Dask scheduler {scheduler}: {exc}",
+                                  "start the cluster") from None
         else:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                         dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
+            self.address = self.cluster.scheduler_address
+        self.client.subscribe_topic(START_TOPIC, self._on_start)
         self.workers = len(self.client.scheduler_info()["workers"]) or workers
+        self._on_workers(sweep_temp, "removing dead processes' temp folders")
 
-    def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]:
+    def _on_start(self, event: tuple[float, dict[str, Any]]) -> None:
+        msg = event[1]
+        self.started[msg["key"]] = (msg["worker"], time.monotonic())
+
+    def _on_workers(self, fn: Any, what: str) -> None:
+        """``fn`` on every worker, waiting at most :data:`STOP_GRACE_S` (a stopped
+        worker does not answer)."""
+        try:
+            self.client.sync(self.client._run, fn, on_error="return", callback_timeout=STOP_GRACE_S)
+        except Exception as exc:  # a worker gone or stopped keeps nothing  # noqa: BLE001
+            log.debug("%s on the Dask workers: %s", what, exc)
+
+    def evaluate_batch(self, xs: list[np.ndarray], deadline: float | None = None) -> list[EvaluationResult]:
         from distributed import KilledWorker
+        from distributed.client import FutureCancelledError
 
         tasks = split(self.job, xs, self.workers)
-        futs = self.client.map(evaluate_one, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
+        futs = self.client.map(dask_task, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
                                pure=False)
-        done = []
-        for (i, part), f in zip(tasks, futs):
-            try:
-                done.append(f.result())
-            except KilledWorker as exc:
-                done.append(failed_result(xs[i], part, f"lost twice to dying workers ({exc})"))
+        done: list[EvaluationResult | None] = [None] * len(tasks)
+        waiting = dict(enumerate(futs))
+        no_worker: float | None = None  # since when the scheduler has had no worker
+        checked = 0.0
+        while waiting:
+            now = time.monotonic()
+            span = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
+            _wait_dask(list(waiting.values()), span)
+            for k in [k for k, f in waiting.items() if f.done()]:
+                f = waiting.pop(k)
+                self.started.pop(f.key, None)
+                i, part = tasks[k]
+                try:
+                    done[k] = f.result()
+                except KilledWorker as exc:
+                    done[k] = failed_result(xs[i], part, f"lost twice: worker process died ({exc})")
+                except FutureCancelledError as exc:  # only the client cancels: the scheduler is gone
+                    self._cancel(waiting)
+                    raise self._lost(exc.reason) from None
+            if self.client.status != "running":
+                self._cancel(waiting)
+                raise self._lost(f"client {self.client.status}")
+            if not waiting:
+                break
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                log.warning("the deadline passed with %d task(s) of the batch outstanding on the "
+                            "Dask cluster %s: the batch is given up (not recorded)", len(waiting),
+                            self.address)
+                self._give_up(waiting)
+                raise DeadlinePassed(len({tasks[k][0] for k in waiting}), len(xs))
+            late = {k: f for k, f in waiting.items()
+                    if f.key in self.started and now - self.started[f.key][1] > self.timeout_s}
+            present = self._present() if late else set()
+            for k, f in late.items():
+                s = self.started[f.key]
+                if s[0] not in present:  # its worker left: the scheduler runs it elsewhere
+                    del self.started[f.key]
+                else:
+                    log.warning("Dask worker %s did not answer within %g s: its evaluation is "
+                                "recorded failed, the worker restarted", s[0], self.timeout_s)
+                    waiting.pop(k)
+                    f.cancel()
+                    i, part = tasks[k]
+                    done[k] = failed_result(xs[i], part, _hung_reason(self.timeout_s))
+                    self._restart([s[0]])
+            if waiting and now - checked > 5 * POLL_S:  # is anyone there to run them?
+                checked = now
+                if self._present():
+                    no_worker = None
+                elif no_worker is None:
+                    no_worker = now
+                    log.warning("the Dask scheduler %s has no worker: %d task(s) wait; the run "
+                                "stops if none comes within %g s", self.address, len(waiting),
+                                self.timeout_s)
+                elif now - no_worker > self.timeout_s:
+                    self._cancel(waiting)
+                    raise ClusterLost(f"the Dask scheduler {self.address} has had no worker for "
+                                      f"{self.timeout_s:g} s ({len(waiting)} task(s) waiting)",
+                                      "start Dask workers")
         return _collect(xs, tasks, done, self.job.objective)
 
+    def _lost(self, detail: str) -> ClusterLost:
+        return ClusterLost(f"lost the Dask scheduler {self.address}: the client's connection to "
+                           f"it closed ({detail})")
+
+    def _present(self) -> set[str]:
+        """The workers the scheduler has now."""
+        try:
+            return set(self.client.scheduler_info()["workers"])
+        except Exception as exc:  # noqa: BLE001 - whatever the comm raised, said as seen
+            raise self._lost(f"asking it for its workers: {type(exc).__name__}: {exc}") from None
+
+    def _cancel(self, waiting: dict[int, Any]) -> None:
+        try:
+            if waiting and self.client.status == "running":
+                self.client.cancel(list(waiting.values()))
+        except Exception as exc:  # noqa: BLE001 - the scheduler may be gone already
+            log.debug("cancelling the outstanding tasks: %s", exc)
+        waiting.clear()
+
+    def _give_up(self, waiting: dict[int, Any]) -> None:
+        """The deadline: cancel the batch; a worker still on one of its tasks is restarted
+        (it may be hung; its result would be thrown away)."""
+        busy = sorted({self.started[f.key][0] for f in waiting.values() if f.key in self.started})
+        self._cancel(waiting)
+        if busy:
+            self._restart(busy)
+
+    def _restart(self, workers: list[str]) -> None:
+        try:
+            status = self.client.restart_workers(workers, timeout=RESTART_S, raise_for_error=False)
+        except Exception as exc:  # noqa: BLE001 - said, and the run goes on
+            status = {w: f"{type(exc).__name__}: {exc}" for w in workers}
+        for w, st in status.items():
+            if st != "OK":
+                log.warning("Dask worker %s could not be restarted (%s): it keeps its slot until "
+                            "the scheduler drops it", w, st)
+
     def close(self) -> None:
-        try:  # the workers' evaluators: their EPANET projects and temp folders
-            self.client.run(close_worker)
-        except Exception as exc:  # a worker already gone keeps nothing open  # noqa: BLE001
-            log.debug("closing the workers' evaluators: %s", exc)
-        self.client.close()
+        lost = self.client.status != "running"
+        if not lost:  # the workers' evaluators: projects, temp folders
+            self._on_workers(close_worker, "closing the evaluators")
+        # a lost scheduler: the client's reconnecting, cancelled here, would log its own
+        # traceback and "failed to reconnect" beside the error that already says so
+        with _quiet("distributed") if lost else contextlib.nullcontext():
+            try:
+                self.client.close(timeout=STOP_GRACE_S)
+            except Exception as exc:  # noqa: BLE001 - a lost scheduler: nothing left to close
+                log.debug("closing the Dask client: %s", exc)
         if self.cluster is not None:
-            self.cluster.close()
+            self.cluster.close(timeout=STOP_GRACE_S)
+
+
+@contextlib.contextmanager
+def _quiet(name: str) -> Iterator[None]:
+    """No log record of logger ``name`` (and its children) while inside."""
+    lg = logging.getLogger(name)
+    was = lg.disabled
+    lg.disabled = True
+    kids = [c for n, c in logging.root.manager.loggerDict.items()
+            if n.startswith(name + ".") and isinstance(c, logging.Logger) and not c.disabled]
+    for c in kids:
+        c.disabled = True
+    try:
+        yield
+    finally:
+        lg.disabled = was
+        for c in kids:
+            c.disabled = False
+
+
+def _wait_dask(futs: list[Any], timeout: float) -> None:
+    """Until one of ``futs`` is done or ``timeout`` s have passed."""
+    from distributed import wait
+    from distributed.client import FuturesCancelledError
+
+    try:
+        wait(futs, timeout=max(timeout, 0.01), return_when="FIRST_COMPLETED")
+    except (TimeoutError, FuturesCancelledError):  # a cancelled one is looked at by the caller
+        pass
+
+
+def lost_summary(reasons: Sequence[Sequence[str]]) -> tuple[int, str]:
+    """How many of a run's evaluations (each given by its reasons) its workers did not
+    deliver, and what became of them in words: ``"3 of 8 evaluations lost: their workers
+    died (...)"``; ``(0, "")`` when every evaluation was simulated."""
+    died: list[str] = []
+    hung: list[str] = []
+    other: list[str] = []
+    for rs in reasons:
+        why = next((r.split(NOT_EVALUATED, 1)[1] for r in rs if NOT_EVALUATED in r), None)
+        if why is None:
+            continue
+        m = _DIED.match(why)
+        if m:
+            died.append(m.group(1))
+        elif why.startswith("worker did not answer"):
+            hung.append(why)
+        else:
+            other.append(why)
+    n = len(died) + len(hung) + len(other)
+    if not n:
+        return 0, ""
+    parts = []
+    if died:
+        parts.append(f"their workers died, {'each' if len(died) > 1 else 'it'} tried twice "
+                     f"({died[0]})")
+    if hung:
+        parts.append(f"{'their workers' if len(hung) > 1 else 'its worker'} "
+                     f"{hung[0].removeprefix('worker ')}")
+    parts += other[:1]
+    return n, f"{n} of {len(reasons)} evaluations lost: {'; '.join(parts)}"
+
+
+_DIED = re.compile(r"lost twice: worker process died(?:, pool broken)? \((.*)\)$", re.DOTALL)
 
 
 def _collect(xs: list[np.ndarray], tasks: list[tuple[int, Job]], done: list[Any],
@@ -286,14 +665,15 @@ def _collect(xs: list[np.ndarray], tasks: list[tuple[int, Job]], done: list[Any]
     return [merge(x, p, objective) if len(p) > 1 else p[0] for x, p in zip(xs, pieces)]
 
 
-def make_executor(kind: str, ev: Evaluator, workers: int = 2,
-                  scheduler: str | None = None) -> SerialExecutor | ProcessExecutor | DaskExecutor:
-    """The backend of a run. ``ev`` is the run's own evaluator (serial) or its recipe."""
+def make_executor(kind: str, ev: Evaluator, workers: int = 2, scheduler: str | None = None,
+                  timeout_s: float = EVALUATION_TIMEOUT_S) -> SerialExecutor | ProcessExecutor | DaskExecutor:
+    """The backend of a run. ``ev`` is the run's own evaluator (serial) or its recipe;
+    ``timeout_s``: a worker's time for one evaluation before it is killed."""
     if kind == "serial":
         return SerialExecutor(ev)
     job = Job(str(ev.cfg.path), ev.scenarios, ev.objective)
     if kind == "processes":
-        return ProcessExecutor(job, workers)
+        return ProcessExecutor(job, workers, timeout_s)
     if kind == "dask":
-        return DaskExecutor(job, workers, scheduler)
+        return DaskExecutor(job, workers, scheduler, timeout_s)
     raise ValueError(f"unknown executor {kind!r}")

@@ -27,10 +27,9 @@ from wdn_control.model.today import today_point
 from wdn_control.onboard.check import check_site
 from wdn_control.onboard.diagnosis import Diagnosis
 from wdn_control.onboard.init import propose
-from wdn_control.ops.execution import make_executor
+from wdn_control.ops.execution import ClusterLost, lost_summary, make_executor
 from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
-from wdn_control.optimize.sources import count_sources
 from wdn_control.optimize.journal import Journal, JsonlJournal, Record
 from wdn_control.optimize.loop import (
     Progress,
@@ -41,6 +40,7 @@ from wdn_control.optimize.loop import (
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
 from wdn_control.optimize.methods import Feasibility, TrustRegion, make_optimizer
 from wdn_control.optimize.optimizer import Optimizer
+from wdn_control.optimize.sources import count_sources
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.records.resume import check_resume
 from wdn_control.records.run import (
@@ -242,13 +242,13 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
     o = resolved_method(o, space.dim)
     knobs: dict[str, Any] = {}
     if o.acquisition != "random":
-        knobs = dict(n_trees=o.n_trees, lcb_beta=o.lcb_beta, aei_noise=o.aei_noise,
-                     focus=FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
-                     local=LocalSearch(o.local_anchors, o.local_points),
-                     trust=(TrustRegion(failure_tol=o.trust_failure_tol,
+        knobs = {"n_trees": o.n_trees, "lcb_beta": o.lcb_beta, "aei_noise": o.aei_noise,
+                     "focus": FocusSearch(o.focus_points, o.focus_maxit, o.focus_restarts),
+                     "local": LocalSearch(o.local_anchors, o.local_points),
+                     "trust": (TrustRegion(failure_tol=o.trust_failure_tol,
                                         perturb_target=o.trust_perturb_target)
                             if o.trust_region else None),
-                     feasibility=Feasibility(o.feasibility_rule, o.gamma, o.p_min))
+                     "feasibility": Feasibility(o.feasibility_rule, o.gamma, o.p_min)}
     log.info("optimizer: %s", method_label(o, space.dim))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
                           method=o.method, **knobs)
@@ -319,12 +319,31 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         n_init = len(warm) + o.initial_design
         deadline = time.monotonic() + plan.deadline_s if plan.deadline_s else None
         ex = site.cfg.execution
-        executor = make_executor(ex.executor, ev, ex.n_workers(), ex.scheduler)
+        if ex.executor != "serial" and base.wall_s * 5 > ex.evaluation_timeout_s:
+            log.warning("[execution] evaluation_timeout_s = %g s is less than 5 times the "
+                        "baseline's own evaluation here (%.1f s): workers may be killed before "
+                        "they answer", ex.evaluation_timeout_s, base.wall_s)
         try:
-            loop = run_loop(opt, executor, journal, n_init + o.budget, on_eval=on_eval,
-                            deadline=deadline, stop=stop, batch_size=ex.batch_size())
-        finally:
-            executor.close()
+            executor = make_executor(ex.executor, ev, ex.n_workers(), ex.scheduler,
+                                     ex.evaluation_timeout_s)
+            try:
+                loop = run_loop(opt, executor, journal, n_init + o.budget, on_eval=on_eval,
+                                deadline=deadline, stop=stop, batch_size=ex.batch_size())
+            finally:
+                executor.close()
+        except ClusterLost as exc:  # what was evaluated is kept: say so, and how to go on
+            n = len(journal.replay())
+            again = "run again" if plan.before else "run again with --resume"
+            raise ClusterLost(f"{exc.what}; {n} evaluation(s) of this "
+                              f"{'night' if plan.before else 'run'} are stored and it is "
+                              f"resumable: {exc.remedy} and {again}", exc.remedy) from None
+        if loop.abandoned:
+            log.warning("stopped at the deadline: %d evaluation(s) of the last batch given up "
+                        "(not recorded); going on with the %d made", loop.abandoned,
+                        len(loop.records))
+        lost, lost_why = lost_summary([r.trial.reasons for r in loop.records])
+        if lost:
+            log.warning("%s", lost_why)
         rec, multiday = _week_checked(site, ev, loop.records, base, plan, max_drift)
         best = None
         if rec is not None:
@@ -345,10 +364,11 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             timezone=site_timezone(site.cfg), original_cost=original, initial_design=n_init, budget=o.budget, stopped=loop.stopped,
             resumed_evaluations=loop.resumed,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
+            lost_evaluations=lost, lost_reason=lost_why,
             proposal_sources=count_sources(r.trial.phase for r in loop.records),
             optimizer=method_label(o, space.dim),
             execution={"executor": ex.executor, "workers": executor.workers,
-                       "batch": ex.batch_size()},
+                       "batch": ex.batch_size(), "evaluation_timeout_s": ex.evaluation_timeout_s},
             coordinates=ev.space.names,
             night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps, max_drift),
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),

@@ -3,7 +3,11 @@
 Every batch of evaluations is appended to the run's journal as soon as it completes, as
 one unit, so that a run can be analysed and resumed: on resume the journalled records
 are told to the optimizer again, in order, and the loop goes on from there without
-repeating any. Where evaluations run is the executor's business.
+repeating any. Where evaluations run is the executor's business; the deadline is the
+loop's and the executor's both: the loop asks no new batch past it, and an executor that
+is still waiting for a batch when it passes gives the batch up (:class:`DeadlinePassed`).
+Nothing of that batch is journalled -- a batch is the journal's unit, as when the process
+is killed inside it -- and the run stops there with the batches it has.
 """
 
 from __future__ import annotations
@@ -24,12 +28,26 @@ Progress = Callable[[Record, "EvaluationResult | None"], None]
 """Called after each evaluation; ``None`` as the result for a record replayed on resume."""
 
 
+class DeadlinePassed(Exception):
+    """An executor gave up a batch whose results were still outstanding at the deadline."""
+
+    def __init__(self, outstanding: int, of: int) -> None:
+        super().__init__(f"the deadline passed with {outstanding} of {of} evaluation(s) of the "
+                         "batch outstanding: the batch was given up")
+        self.outstanding, self.of = outstanding, of
+
+
 class Executor(Protocol):
-    """Where a batch of candidates is evaluated (``wdn_control.ops.execution``)."""
+    """Where a batch of candidates is evaluated (``wdn_control.ops.execution``).
+
+    ``deadline`` (a ``time.monotonic()`` value): waiting for the batch never goes past it;
+    an executor that would raises :class:`DeadlinePassed`.
+    """
 
     workers: int
 
-    def evaluate_batch(self, xs: list[np.ndarray]) -> list[EvaluationResult]: ...
+    def evaluate_batch(self, xs: list[np.ndarray],
+                       deadline: float | None = None) -> list[EvaluationResult]: ...
 
     def close(self) -> None: ...
 
@@ -45,6 +63,7 @@ class LoopOutcome:
     records: tuple[Record, ...]
     stopped: str  # "budget" | "interrupted" | "deadline"
     resumed: int  # how many records came from the journal
+    abandoned: int = 0  # evaluations of a batch given up at the deadline (not journalled)
 
 
 def trial_of(res: EvaluationResult, phase: str, acquisition: float | None) -> Trial:
@@ -76,7 +95,7 @@ def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *
         if on_eval:
             on_eval(r, None)
     resumed = len(records)
-    stopped = "budget"
+    stopped, abandoned = "budget", 0
     try:
         while len(records) < total:
             if deadline is not None and time.monotonic() > deadline:
@@ -87,7 +106,11 @@ def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *
                 break
             q = max(1, min(batch_size, total - len(records)))
             props = [opt.ask()] if q == 1 else opt.ask_batch(q)
-            results = executor.evaluate_batch([p.x for p in props])
+            try:
+                results = executor.evaluate_batch([p.x for p in props], deadline=deadline)
+            except DeadlinePassed:
+                stopped, abandoned = "deadline", len(props)
+                break
             new = [Record(len(records) + k, trial_of(res, p.phase, p.acquisition), p.note)
                    for k, (p, res) in enumerate(zip(props, results))]
             journal.append(new)
@@ -98,7 +121,7 @@ def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *
                     on_eval(rec, res)
     except KeyboardInterrupt:
         stopped = "interrupted"
-    return LoopOutcome(tuple(records), stopped, resumed)
+    return LoopOutcome(tuple(records), stopped, resumed, abandoned)
 
 
 def best_seen(records: Sequence[Record]) -> list[float | None]:
