@@ -280,6 +280,7 @@ class ProcessExecutor:
         # spawn, not fork: a worker must not inherit the parent's open EPANET projects or
         # the nightly lock (a forked child would hold the lock after the parent is killed)
         self._starts = self._ctx.Queue()
+        self._up = False  # has a worker of this pool come up (its imports done)?
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
                                    initializer=_worker_init,
                                    initargs=(os.getpid(), self.temp_root, self._starts))
@@ -338,7 +339,7 @@ class ProcessExecutor:
             now = time.monotonic()
             for tok, pid in self._drained():
                 if tok is None:  # a worker has come up
-                    alive = now
+                    alive, self._up = now, True
                 elif token_of.get(tok) in waiting:
                     started[token_of[tok]] = (pid, now)
                     alive = now
@@ -363,9 +364,11 @@ class ProcessExecutor:
                             "recorded failed, the worker killed and replaced", pid, self.timeout_s)
                 hung[k] = pid
                 waiting.pop(k)
-            if waiting and not any(k in started for k in waiting) and now - alive > self.timeout_s:
-                # nothing started nor finished for that long: no worker takes tasks (one
-                # stopped while it held the pool's queue); a fresh pool runs them
+            if (waiting and self._up and not any(k in started for k in waiting)
+                    and now - alive > self.timeout_s):
+                # nothing started nor finished for that long since the pool was up: no
+                # worker takes tasks (one stopped while it held the pool's queue); a fresh
+                # pool runs them (a pool still starting is not timed: its imports may be slow)
                 log.warning("no worker of the pool started an evaluation within %g s: %d "
                             "task(s) retried on a fresh pool", self.timeout_s, len(waiting))
                 lost += [(k, f"no worker of the pool started it within {self.timeout_s:g} s")
