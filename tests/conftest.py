@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -78,16 +80,48 @@ def net6_eval(net6_site: Site):
     ev.close()
 
 
+def shared_folder(tmp_path_factory, name: str, build: Callable[[Path], object]) -> Path:
+    """A folder built once per test run and shared by every pytest-xdist worker.
+
+    The first worker to ask calls ``build(folder)`` on an empty folder, under a lock;
+    the others wait for it and get the finished folder (built where it stays: paths
+    written into it hold). A build that raises leaves nothing, so the next test to ask
+    builds it again (and fails the same way). Without xdist it is a folder of the
+    session's temp directory, built once. Tests must only read it.
+    """
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # the run's own temp directory, above each worker's
+    root = base / "shared"
+    root.mkdir(exist_ok=True)
+    folder, done = root / name, root / f"{name}.done"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            try:
+                build(folder)
+            except BaseException:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
+            done.touch()
+    return folder
+
+
 @pytest.fixture(scope="session")
 def demo_report(demo_site, tmp_path_factory):
     """A small optimisation of the demo, written as a run folder (run.json, exports,
-    report.html); returns the folder and run.json's content."""
+    report.html); returns the folder and run.json's content. Built once per test run
+    (:func:`shared_folder`); the tests only read it."""
     import json
 
     from wdn_control.ops.jobs import optimize_folder, plan_of
 
-    out = tmp_path_factory.mktemp("rep") / "run"
-    optimize_folder(demo_site, out, plan_of(demo_site, budget=12, seed=4))
+    def build(d: Path) -> None:
+        optimize_folder(demo_site, d / "run", plan_of(demo_site, budget=12, seed=4))
+
+    out = shared_folder(tmp_path_factory, "demo_report", build) / "run"
     return out, json.loads((out / "run.json").read_text())
 
 

@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import shared_folder
 from epanet_reference import epanet_energy_report, epanet_status_log
 
 from wdn_control.export.files import write_exports
@@ -70,9 +71,11 @@ def check_run_folder(site, out):
 
 @pytest.fixture(scope="module")
 def demo_out(demo_site, tmp_path_factory):
-    out = tmp_path_factory.mktemp("exp") / "run"
-    optimize_folder(demo_site, out, plan_of(demo_site, budget=15, seed=2))
-    return out
+    """A short optimisation of the demo, run once for every worker; the tests read it."""
+    def build(d):
+        optimize_folder(demo_site, d / "run", plan_of(demo_site, budget=15, seed=2))
+
+    return shared_folder(tmp_path_factory, "export_demo_out", build) / "run"
 
 
 def test_net3_exports_match_epanet(demo_site, demo_out):

@@ -25,7 +25,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import pytest
-from conftest import nightly_site
+from conftest import nightly_site, shared_folder
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.store import APPLICATION_ID, Store, night_lock
@@ -92,16 +92,25 @@ def consistent(tmp_path: Path) -> Store:
 
 
 # -- F2: a kill inside a batch, or between its commit and the optimizer ------------------------
+@pytest.fixture(scope="module")
+def batch_reference(tmp_path_factory) -> Path:
+    """The uninterrupted night of the batch tests (budget 8, two-worker pool), run once
+    for every worker; its folder (store and outbox) is only read."""
+    def build(d: Path) -> None:
+        r = night(make_site(d, budget=8, executor="processes"))
+        assert r.returncode == 0, r.stderr
+
+    return shared_folder(tmp_path_factory, "faults_batch_reference", build)
+
+
 @pytest.mark.parametrize("phase", ["evaluations@3", "batch-committed@3"])
-def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase):
+def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase, batch_reference):
     """Two-worker process pool, two proposals a batch: SIGKILL while the third batch is
     inside its transaction (nothing of it is kept) or just after its commit (all of it
     is); the resumed night equals the uninterrupted one with the same seed."""
-    ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
-    ref_dir.mkdir(), run_dir.mkdir()
-    ref = make_site(ref_dir, budget=8, executor="processes")
+    ref_dir, run_dir = batch_reference, tmp_path / "run"
+    run_dir.mkdir()
     cfg = make_site(run_dir, budget=8, executor="processes")
-    assert night(ref).returncode == 0
     r = night(cfg, fault=phase)
     assert r.returncode == -signal.SIGKILL, r.stderr
     kept = len(evaluations(run_dir / "store.sqlite"))

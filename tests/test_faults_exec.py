@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import nightly_site
+from conftest import nightly_site, shared_folder
 
 from wdn_control.ops.store import Store
 
@@ -203,11 +203,12 @@ def gone(pid: int) -> bool:
 def reference(tmp_path_factory) -> list[tuple]:
     """The uninterrupted night (two worker processes, two proposals a batch, budget 4):
     its stored evaluations."""
-    d = tmp_path_factory.mktemp("ref")
-    (d / "tmp").mkdir()
-    r = night(make_site(d), d / "tmp")
-    assert r.returncode == 0, r.stderr
-    return evaluations(d / "store.sqlite")
+    def build(d: Path) -> None:  # once for every worker
+        (d / "tmp").mkdir()
+        r = night(make_site(d), d / "tmp")
+        assert r.returncode == 0, r.stderr
+
+    return evaluations(shared_folder(tmp_path_factory, "faults_exec_reference", build) / "store.sqlite")
 
 
 # -- 1. a hung worker never ends the night --------------------------------------------------------

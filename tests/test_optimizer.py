@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import DEMO
+from conftest import DEMO, shared_folder
 from epanet_reference import epanet_energy_report
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -192,10 +192,13 @@ def _cli(*args, **kw):
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "r"
-    r = _cli("optimize", "--config", str(DEMO), "--budget", "30", "--seed", "3", "--out", str(out),
-             timeout=600)
-    assert r.returncode == 0, r.stderr
+    """One `optimize` of the demo through the CLI, run once for every worker."""
+    def build(d):
+        r = _cli("optimize", "--config", str(DEMO), "--budget", "30", "--seed", "3", "--out",
+                 str(d / "r"), timeout=600)
+        assert r.returncode == 0, r.stderr
+
+    out = shared_folder(tmp_path_factory, "demo_run", build) / "r"
     return out, json.loads((out / "run.json").read_text())
 
 
