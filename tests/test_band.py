@@ -42,8 +42,9 @@ band_b = st.floats(0.0, 4.5, allow_nan=False)
        acq=st.sampled_from(["ei", "lcb", "random"]), method=st.sampled_from(["paper", "constrained"]))
 def test_every_proposal_keeps_the_band(seed, discrete, a, b, acq, method):
     space = SearchSpace(banded_space(a, b), discrete)
+    # the band holds by construction: a small forest proposes as validly as the default one
     knobs = {} if acq == "random" else dict(focus=FocusSearch(60, 2, 2), local=LocalSearch(3, 40),
-                                            trust=TrustRegion(points=60))
+                                            trust=TrustRegion(points=60), n_trees=10)
     opt = make_optimizer(space, acq, seed, 6, method=method, **knobs)
     for _ in range(12):
         p = opt.ask()

@@ -46,7 +46,8 @@ def toy_eval(x: np.ndarray) -> tuple[float, bool]:
 @given(seed=st.integers(0, 10_000), discrete=st.booleans(), acq=st.sampled_from(["ei", "aei", "lcb", "random"]))
 def test_c2_never_violated(seed, discrete, acq):
     space = SearchSpace(toy_space(), discrete)
-    opt = make_optimizer(space, acq, seed, 6, focus=FocusSearch(60, 2, 2)) if acq != "random" \
+    # c2 holds by construction: a small forest proposes as validly as the default one
+    opt = make_optimizer(space, acq, seed, 6, focus=FocusSearch(60, 2, 2), n_trees=10) if acq != "random" \
         else make_optimizer(space, acq, seed, 6)
     for _ in range(14):
         p = opt.ask()
