@@ -136,11 +136,19 @@ def site_text(*replace: tuple[str, str]) -> str:
 
 
 def nightly_site(tmp_path: Path, *replace: tuple[str, str], budget: int, margin: float,
-                 store: Path | None = None, extra: str = "", cfg: str = "site.toml") -> Path:
-    """A small demo site (3 scenarios, initial design 5) whose [nightly] keeps everything
-    in ``tmp_path``; ``replace`` as for :func:`site_text`. Returns the config's path."""
-    text = site_text(("scenarios = 7", "scenarios = 3"), ("initial_design = 10", "initial_design = 5"),
-                     *replace)
+                 store: Path | None = None, extra: str = "", cfg: str = "site.toml",
+                 n_trees: int = 20) -> Path:
+    """A small demo site (3 scenarios, initial design 5, two workers when its executor
+    is "processes", whatever the machine's cores) whose [nightly] keeps everything in
+    ``tmp_path``; ``replace`` as for :func:`site_text`. Returns the config's path.
+
+    Its forests have ``n_trees`` trees (the demo's default is 100): what a fault test
+    checks (a resumed night equal to the uninterrupted one, a clear refusal) does not
+    depend on the model's quality, and a night of 20 trees costs half as much. A test
+    that needs the optimizer to find cheaper rules asks for 100."""
+    text = site_text(("scenarios = 7", "scenarios = 3"),
+                     ("initial_design = 10", f"initial_design = 5\nn_trees = {n_trees}"),
+                     ("workers = 0 ", "workers = 2 "), *replace)
     text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
     text += f"""
 [nightly]

@@ -245,9 +245,10 @@ def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
     ref_pub = next(d for d in (ref / "outbox").iterdir() if d.is_dir() and not d.is_symlink())
     a, b = json.loads((pub / "run.json").read_text()), json.loads((ref_pub / "run.json").read_text())
     assert a["best"]["cost"] == b["best"]["cost"] and a["network"] == "Net3.inp"
-    if (ref_pub / "rules.inp").is_file():
-        assert "2.0" not in next(x for x in (pub / "rules.inp").read_text().splitlines()
-                                 if x.strip().startswith("Demand Multiplier"))
+    if (ref_pub / "rules.inp").is_file():  # WNTR writes the line "DEMAND MULTIPLIER    1"
+        mult = next(x for x in (pub / "rules.inp").read_text().splitlines()
+                    if x.strip().upper().startswith("DEMAND MULTIPLIER"))
+        assert float(mult.split()[-1]) == 1.0, mult  # the night's INP, not the edit's 2.0
 
 
 # -- 9: a historian feed that stopped -------------------------------------------------------

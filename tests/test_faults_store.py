@@ -346,7 +346,7 @@ def test_wal_deleted_mid_night(tmp_path):
     """The night's write-ahead log deleted while it runs: ``runs`` reads the store's file
     alone and says why (no "damaged"); the night copies every later commit into the file,
     so that even a SIGKILL then loses nothing it had committed."""
-    cfg = make_site(tmp_path, budget=40)
+    cfg = make_site(tmp_path, budget=200)  # outlasts the reader and two commits; killed
     db = tmp_path / "store.sqlite"
     wal = Path(f"{db}-wal")
     deployed_runs(tmp_path, cfg, 2)
@@ -376,7 +376,7 @@ def test_wal_deleted_mid_night(tmp_path):
 
 # -- 14: the lock file deleted mid-night, then a second writer -------------------------------------
 def test_deleted_lock_file_never_lets_a_second_writer_in(tmp_path):
-    cfg = make_site(tmp_path, budget=40)
+    cfg = make_site(tmp_path, budget=200)  # outlasts the two refused commands; SIGINT ends it
     db = tmp_path / "store.sqlite"
     deployed_runs(tmp_path, cfg, 2)
     p = popen_night(cfg)

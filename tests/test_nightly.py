@@ -22,7 +22,8 @@ from wdn_control.ops.store import Store, night_lock
 
 
 def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str = "") -> Path:
-    return nightly_site(tmp_path, budget=budget, margin=margin, extra=extra)
+    # the demo's own forests: these nights must find rules that pass the gate
+    return nightly_site(tmp_path, budget=budget, margin=margin, extra=extra, n_trees=100)
 
 
 def cli(*args, timeout=600, **kw):
