@@ -70,7 +70,8 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
                 for k in ("on_below", "off_above")}
     assert first_x == pytest.approx(deployed)  # the deployed thresholds were evaluated first
     # night 3: an impossible margin: the gate fails, latest stays, the report says why
-    cfg3 = make_site(tmp_path, margin=0.99)
+    # (whatever a budget finds: a small one)
+    cfg3 = make_site(tmp_path, budget=2, margin=0.99)
     out3 = run_night(load_site(cfg3), again=True)
     assert not out3.gate.passed and latest(tmp_path) == out2.folder
     assert not (out3.folder / "rules.inp").exists() and (out3.folder / "report.html").exists()
@@ -131,7 +132,7 @@ def test_second_concurrent_night_refused(tmp_path):
 
 
 def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
-    cfg = make_site(tmp_path, budget=40)
+    cfg = make_site(tmp_path, budget=24)  # killed at 12 of 29 evaluations or later
     env = {**os.environ, "COLUMNS": "200"}
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
@@ -161,7 +162,7 @@ def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
         rows = st.evaluations(run["gate"]["run_id"])
         assert [e["i"] for e in rows] == list(range(run["evaluations"]))
         assert [r.status for r in st.runs("demo")] == ["done"]
-    assert run["evaluations"] == run["initial_design"] + 40
+    assert run["evaluations"] == run["initial_design"] + 24
 
 
 def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
