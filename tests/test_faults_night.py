@@ -341,7 +341,7 @@ def _count(db: Path) -> int:
 
 
 def test_a_second_sigterm_to_serve_ends_it_without_a_traceback(tmp_path):
-    cfg = site(tmp_path, budget=200, executor="serial")
+    cfg = site(tmp_path, budget=40, executor="serial")  # still running at the signals
     db = tmp_path / "store.sqlite"
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg),
                           "--every", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -350,7 +350,12 @@ def test_a_second_sigterm_to_serve_ends_it_without_a_traceback(tmp_path):
     while time.time() - t0 < 300 and _count(db) < 3:
         time.sleep(0.2)
     p.send_signal(signal.SIGTERM)
-    time.sleep(0.3)
+    # the second as soon as the service has taken the first, while the night is still
+    # finishing its batch in flight (a fixed pause could outlast that: about 0.2 s here)
+    log = tmp_path / "nightly.log"
+    t1 = time.time()
+    while time.time() - t1 < 60 and "signal SIGTERM: stopping after the batch" not in log.read_text():
+        time.sleep(0.01)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=120)
     assert p.returncode in (0, 130), (p.returncode, err)
