@@ -37,6 +37,7 @@ band_a = st.sampled_from([0.0, 0.5, 1.0, 2.5, 4.0])  # A's grids allow at most 7
 band_b = st.floats(0.0, 4.5, allow_nan=False)
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 10_000), discrete=st.booleans(), a=band_a, b=band_b,
        acq=st.sampled_from(["ei", "lcb", "random"]), method=st.sampled_from(["paper", "constrained"]))
@@ -121,6 +122,7 @@ def test_default_band_and_a_band_that_does_not_fit(tmp_path):
     assert "[[pumps]][2] min_band_m" in msg and "at most 7" in msg, msg
 
 
+@pytest.mark.slow
 def test_report_shows_bands_and_starts(demo_report):
     import json
     import re

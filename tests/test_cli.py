@@ -21,12 +21,14 @@ def _cli(*args, timeout=300):
                           text=True, timeout=timeout, env=env)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cmd", COMMANDS)
 def test_help(cmd):
     r = _cli(cmd, "--help")
     assert r.returncode == 0 and "Usage" in r.stdout and len(r.stdout) > 100
 
 
+@pytest.mark.slow
 def test_root_help_lists_commands():
     r = _cli("--help")
     assert r.returncode == 0
@@ -34,6 +36,7 @@ def test_root_help_lists_commands():
         assert c in r.stdout
 
 
+@pytest.mark.slow
 def test_evaluate_json_and_export(tmp_path):
     out = tmp_path / "base.inp"
     r = _cli("evaluate", "--config", str(DEMO), "--json", "--export-inp", str(out))
@@ -50,6 +53,7 @@ def test_evaluate_json_and_export(tmp_path):
     assert "ENERGY     YES" in out.read_text() and "GLOBAL PATTERN" in out.read_text()
 
 
+@pytest.mark.slow
 def test_evaluate_thresholds_csv(tmp_path):
     csv = tmp_path / "t.csv"
     csv.write_text("pump,period,on_below_m,off_above_m\n"
@@ -71,6 +75,7 @@ def test_evaluate_thresholds_csv(tmp_path):
     assert r.returncode == 0 and "given thresholds" in r.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("body,expect", [
     ("pump,period,on_below_m,off_above_m\n10,day,x,9\n", "row 1, column on_below_m"),
     ("pump,period,on_below_m,off_above_m\n10,dusk,1,9\n", "10/dusk is not a controlled"),
@@ -85,6 +90,7 @@ def test_evaluate_bad_thresholds(tmp_path, body, expect):
     assert str(csv) in r.stderr and expect in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_info_shows_tables():
     r = _cli("info", str(NET3_INP))
     assert r.returncode == 0, r.stderr
@@ -93,6 +99,7 @@ def test_info_shows_tables():
         assert text in r.stdout
 
 
+@pytest.mark.slow
 def test_python_m_and_script_agree():
     from pathlib import Path
     exe = Path(sys.executable).parent / "wdn-control"
@@ -153,6 +160,7 @@ def test_help_of_every_command_is_plain_and_whole():
     assert "[nightly]" in r.output
 
 
+@pytest.mark.slow
 def test_no_wntr_warning_reaches_the_operator(tmp_path):
     """init, check and evaluate on a network with an unused curve (WNTR warns about it
     when it reads the INP, and about the temporary INPs written from it): stderr is clean."""
@@ -182,6 +190,7 @@ def test_json_output_has_no_bare_nan():
     assert json.loads(text, parse_constant=refuse) == {"cost": None, "per": [1.0, None, {"m": None}]}
 
 
+@pytest.mark.slow
 def test_no_control_character_of_an_id_reaches_the_terminal(tmp_path):
     """A pump id with ESC and BEL in it (an INP token may hold them): `info` prints the
     id with the control characters replaced, and no ESC byte at all."""
@@ -207,6 +216,7 @@ def test_no_control_character_of_an_id_reaches_the_terminal(tmp_path):
     assert "\x1b[31mX" not in out  # (rich's own styles, forced on here, stay)
 
 
+@pytest.mark.slow
 def test_info_prints_control_levels_without_float_noise():
     """WNTR prints Net3's tank control as 5.821680000000001 m (19.1 ft converted): `info`
     shows 5.82168."""
@@ -215,6 +225,7 @@ def test_info_prints_control_levels_without_float_noise():
     assert "LEVEL ABOVE 5.82168 " in r.stdout and "5.8216800000" not in r.stdout
 
 
+@pytest.mark.slow
 def test_optimize_out_naming_a_file_is_a_clear_error(tmp_path):
     f = tmp_path / "afile"
     f.write_text("keep me\n")
@@ -223,6 +234,7 @@ def test_optimize_out_naming_a_file_is_a_clear_error(tmp_path):
     assert "--out names a file" in r.stderr and f.read_text() == "keep me\n"
 
 
+@pytest.mark.slow
 def test_path_keys_name_a_loop_and_a_folder(tmp_path):
     """A symbolic-link loop as the network and a folder as the thresholds file: each
     refused with its own reason, never "file not found"."""

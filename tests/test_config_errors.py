@@ -99,6 +99,7 @@ def _cli(*args):
                           text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_config_error_exit_2_no_traceback(tmp_path):
     p = tmp_path / "site.toml"
     p.write_text(site_text(('id = "335"', 'id = "999"')))
@@ -108,6 +109,7 @@ def test_cli_config_error_exit_2_no_traceback(tmp_path):
     assert "[[pumps]][2] id" in r.stderr and "unknown pump" in r.stderr
 
 
+@pytest.mark.slow
 def test_cli_bad_inp_exit_2_no_traceback(tmp_path):
     p = _inp_variant(tmp_path, "malformed")
     r = _cli("info", str(p))

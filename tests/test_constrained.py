@@ -323,6 +323,7 @@ def test_margin_model_calls_its_feasible_points_feasible():
     assert np.all(lp[m < 0] < math.log(0.5))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_thin_region_the_default_finds_cheaper_points_and_the_old_fallback_does_not(seed):
     """Ten pumps (20 thresholds on 0.1-m grids) whose safe region is every threshold within

@@ -47,6 +47,7 @@ def demo_job(demo_site):
     ev.close()
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_equals_serial(demo_job):
     ev, job = demo_job
     xs = points(ev.space, 6)
@@ -63,6 +64,7 @@ def test_dask_local_cluster_equals_serial(demo_job):
         same(a, b)
 
 
+@pytest.mark.slow
 def test_processes_equal_serial(demo_job):
     ev, job = demo_job
     xs = points(ev.space, 5, seed=1)
@@ -76,6 +78,7 @@ def test_processes_equal_serial(demo_job):
         same(a, b)
 
 
+@pytest.mark.slow
 def test_killed_process_worker_is_retried(net6_site):
     """Net6 days take ~0.25 s: kill a worker while the batch runs."""
     job = Job(str(NET6), (REFERENCE,), "mean")
@@ -95,6 +98,7 @@ def test_killed_process_worker_is_retried(net6_site):
         same(a, b)
 
 
+@pytest.mark.slow
 def test_dask_worker_killed_mid_run_loses_and_doubles_nothing(demo_job, tmp_path):
     ev, job = demo_job
     space = SearchSpace(ev.space, True)
@@ -134,6 +138,7 @@ def test_batch_proposals_differ_and_keep_c2(demo_job):
     assert len(opt.history.trials) == 8  # the lies are withdrawn
 
 
+@pytest.mark.slow
 def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     ev, job = demo_job
     from wdn_control.ops.execution import split
@@ -154,6 +159,7 @@ def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     assert [s.scenario for s in got.per_scenario] == [s.scenario for s in serial.per_scenario]
 
 
+@pytest.mark.slow
 def test_pool_broken_between_batches_is_retried_on_a_fresh_pool(demo_job):
     """A worker killed while idle: the pool notices and breaks, and the next batch meets
     it in ``submit`` (not in ``result``). The batch runs on a fresh pool and gives the
@@ -179,6 +185,7 @@ def test_pool_broken_between_batches_is_retried_on_a_fresh_pool(demo_job):
     assert all(r.label != "failed" for r in got)
 
 
+@pytest.mark.slow
 def test_evaluation_that_kills_every_worker_is_recorded_failed(demo_job, monkeypatch):
     """Every worker SIGKILLs itself as it starts an evaluation (``WDN_FAULT=worker@*``):
     each point is tried twice, then recorded infeasible with the reason; the batch returns

@@ -78,12 +78,14 @@ def demo_out(demo_site, tmp_path_factory):
     return shared_folder(tmp_path_factory, "export_demo_out", build) / "run"
 
 
+@pytest.mark.slow
 def test_net3_exports_match_epanet(demo_site, demo_out):
     run = check_run_folder(demo_site, demo_out)
     assert "psi" in (demo_out / "rules.txt").read_text()
     assert run["best"]["feasible"]
 
 
+@pytest.mark.slow
 def test_net6_exports_match_epanet(net6_site, net6_eval, tmp_path):
     from wdn_control.model.today import today_point
 
@@ -215,6 +217,7 @@ def _cli(*args):
                           text=True, timeout=300, env=env)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt,name", [("rules", "rules.txt"), ("inp", "rules.inp"), ("scada", "scada.csv")])
 def test_export_command(demo_out, fmt, name, tmp_path):
     target = tmp_path / f"x_{name}"
@@ -225,6 +228,7 @@ def test_export_command(demo_out, fmt, name, tmp_path):
     assert body(target.read_text()) == body((demo_out / name).read_text())
 
 
+@pytest.mark.slow
 def test_export_scada_in_psi(demo_out, tmp_path):
     r = _cli("export", "--run", str(demo_out), "--format", "scada", "--unit", "psi",
              "--out", str(tmp_path / "s.csv"))
@@ -232,6 +236,7 @@ def test_export_scada_in_psi(demo_out, tmp_path):
     assert set(pd.read_csv(tmp_path / "s.csv")["unit"]) == {"psi"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["no_run_json", "corrupt", "not_a_dir", "missing_key"])
 def test_export_bad_run_folder(tmp_path, case):
     d = tmp_path / "run"

@@ -103,6 +103,7 @@ def batch_reference(tmp_path_factory) -> Path:
     return shared_folder(tmp_path_factory, "faults_batch_reference", build)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("phase", ["evaluations@3", "batch-committed@3"])
 def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase, batch_reference):
     """Two-worker process pool, two proposals a batch: SIGKILL while the third batch is
@@ -129,6 +130,7 @@ def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase, batch
 
 
 # -- F3, F8: a kill in the publication window ---------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("phase", ["start", "publishing", "publish-files", "published", "deployed", "latest"])
 def test_kill_while_publishing_is_finished_on_the_next_start(tmp_path, phase):
     cfg = make_site(tmp_path)
@@ -152,6 +154,7 @@ def test_kill_while_publishing_is_finished_on_the_next_start(tmp_path, phase):
         assert "already ran" in r.stdout
 
 
+@pytest.mark.slow
 def test_kill_between_rollback_row_and_latest(tmp_path):
     cfg = make_site(tmp_path)
     fake_runs(tmp_path, 2)
@@ -167,6 +170,7 @@ def test_kill_between_rollback_row_and_latest(tmp_path):
 
 
 # -- F4, F5, F6: stores that are not what they seem ---------------------------------------------
+@pytest.mark.slow
 def test_empty_store_file_is_refused_not_recreated(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"
@@ -188,6 +192,7 @@ def _filled_store(db: Path) -> None:
     c.close()
 
 
+@pytest.mark.slow
 def test_damaged_store_is_refused(tmp_path):
     """A B-tree page of the evaluations table overwritten: quick_check finds it, every
     command refuses the store and leaves it as it was."""
@@ -208,6 +213,7 @@ def test_damaged_store_is_refused(tmp_path):
     assert db.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_another_programs_database_is_left_exactly_as_it_was(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"
@@ -233,6 +239,7 @@ def test_new_store_is_marked(tmp_path):
 
 
 # -- F7: an outbox that is read-only or full ----------------------------------------------------
+@pytest.mark.slow
 def test_read_only_outbox_stops_before_the_night(tmp_path):
     if shutil.which("chattr") is None:
         pytest.skip("chattr is not available")
@@ -252,6 +259,7 @@ def test_read_only_outbox_stops_before_the_night(tmp_path):
     assert time.time() - t0 < 60
 
 
+@pytest.mark.slow
 def test_full_outbox_keeps_the_night_resumable(tmp_path):
     """A 1 MB file-size limit (RLIMIT_FSIZE, SIGXFSZ ignored): the report cannot be
     written (EFBIG). The night's evaluations stay stored, nothing half is left, and the
@@ -296,6 +304,7 @@ def fake_runs(tmp_path: Path, k: int, deploy: bool = True) -> list[int]:
     return ids
 
 
+@pytest.mark.slow
 def test_rollback_walks_back_the_chain(tmp_path):
     cfg = make_site(tmp_path)
     fake_runs(tmp_path, 3)
@@ -312,6 +321,7 @@ def test_rollback_walks_back_the_chain(tmp_path):
     assert (tmp_path / "outbox" / "latest").resolve().name == "night-1"
 
 
+@pytest.mark.slow
 def test_rollback_to_a_missing_folder_leaves_latest(tmp_path):
     cfg = make_site(tmp_path)
     fake_runs(tmp_path, 2)
@@ -323,6 +333,7 @@ def test_rollback_to_a_missing_folder_leaves_latest(tmp_path):
         assert len(st.deployments("demo")) == 2
 
 
+@pytest.mark.slow
 def test_deploy_of_a_missing_folder_leaves_latest(tmp_path):
     cfg = make_site(tmp_path)
     ids = fake_runs(tmp_path, 2, deploy=False)
@@ -334,6 +345,7 @@ def test_deploy_of_a_missing_folder_leaves_latest(tmp_path):
         assert st.deployments("demo") == []
 
 
+@pytest.mark.slow
 def test_read_commands_never_create_a_store(tmp_path):
     cfg = make_site(tmp_path)
     for args in (("runs",), ("rollback",), ("deploy", "--run", "1")):
@@ -343,6 +355,7 @@ def test_read_commands_never_create_a_store(tmp_path):
 
 
 # -- F14: the DST night ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_dst_night_fired_twice_runs_once(tmp_path):
     """APScheduler's CronTrigger for "0 2 * * *" in Europe/Rome fires twice on
     2026-10-25 (02:00+02:00 and 02:00+01:00); the job at both fire times, on a fixed
@@ -374,6 +387,7 @@ def test_dst_night_fired_twice_runs_once(tmp_path):
 
 
 # -- F15: one store, one site ----------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_store_belongs_to_one_site(tmp_path):
     a = make_site(tmp_path, budget=2)
     b = make_site(tmp_path, budget=2, name="other", cfg="other.toml")
@@ -399,6 +413,7 @@ def test_a_store_belongs_to_one_site(tmp_path):
 
 
 # -- F13 and Ctrl-C: workers and their temp folders -------------------------------------------------
+@pytest.mark.slow
 def test_no_temp_folder_survives_a_night_or_a_kill(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
@@ -418,6 +433,7 @@ def test_no_temp_folder_survives_a_night_or_a_kill(tmp_path):
     assert list(tmp.glob("wdn-sim-*")) == []
 
 
+@pytest.mark.slow
 def test_ctrl_c_leaves_no_worker_traceback(tmp_path):
     cfg = make_site(tmp_path, budget=60, executor="processes")
     env = {**os.environ, "COLUMNS": "200"}

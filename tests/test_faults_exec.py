@@ -31,6 +31,8 @@ from conftest import nightly_site, shared_folder
 
 from wdn_control.ops.store import Store
 
+pytestmark = pytest.mark.slow  # every test here runs real CLI processes
+
 WORKERS = 2  # every night here: two workers, two proposals a batch (the reference's too)
 STEP_S = 10  # [simulation] pressure_step_s of every site here
 DASK_CONNECT = "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT"

@@ -84,6 +84,7 @@ def no_traceback(r) -> None:
 
 
 # -- 2: a night killed on one date and started on the next ------------------------------------
+@pytest.mark.slow
 def test_a_night_killed_yesterday_is_superseded_and_tonight_runs(tmp_path):
     cfg = site(tmp_path)
     db = tmp_path / "store.sqlite"
@@ -100,6 +101,7 @@ def test_a_night_killed_yesterday_is_superseded_and_tonight_runs(tmp_path):
     assert (tmp_path / "outbox" / "2026-11-21" / "run.json").is_file()
 
 
+@pytest.mark.slow
 def test_a_clock_set_back_leaves_a_later_interrupted_night_for_its_own_night(tmp_path):
     cfg = site(tmp_path)
     db = tmp_path / "store.sqlite"
@@ -147,6 +149,7 @@ def _with_history(tmp_path: Path, history: Path) -> Path:
     return site(tmp_path, (f'"{ROOT}/sample_networks/net3/history.csv"', f'"{history}"'))
 
 
+@pytest.mark.slow
 def test_a_revised_history_abandons_the_interrupted_night(tmp_path):
     hist = tmp_path / "history.csv"
     hist.write_text((ROOT / "sample_networks/net3/history.csv").read_text())
@@ -174,6 +177,7 @@ def test_a_revised_history_abandons_the_interrupted_night(tmp_path):
     assert len(points(db, 1)) == kept  # nothing of the abandoned run lost
 
 
+@pytest.mark.slow
 def test_days_appended_after_the_night_do_not_stop_its_resume(tmp_path):
     src = (ROOT / "sample_networks/net3/history.csv").read_text()
     hist = tmp_path / "history.csv"
@@ -211,6 +215,7 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+@pytest.mark.slow
 def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
     """Two workers; the INP's demand doubled once evaluations are stored, then a worker
     killed so that its replacement starts after the edit: every evaluation, the best and
@@ -252,6 +257,7 @@ def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
 
 
 # -- 9: a historian feed that stopped -------------------------------------------------------
+@pytest.mark.slow
 def test_stale_history_is_said_then_holds_the_night(tmp_path):
     cfg = site(tmp_path, ("synthetic = true", "synthetic = false"),
                ("max_gap_hours = 2", "max_gap_hours = 2\nmax_age_days = 3\nhold_age_days = 10"))
@@ -286,6 +292,7 @@ def _deployed(tmp_path: Path, k: int) -> None:
         repoint_latest(tmp_path / "outbox", folder)
 
 
+@pytest.mark.slow
 def test_runs_and_rollback_work_while_the_inp_is_missing(tmp_path):
     inp = tmp_path / "Net3.inp"
     inp.write_bytes(NET3_INP.read_bytes())
@@ -304,6 +311,7 @@ def test_runs_and_rollback_work_while_the_inp_is_missing(tmp_path):
 
 
 # -- 13: SIGTERM, once and twice ----------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("signals", [1, 2])
 def test_sigterm_stops_nightly_once_resumably(tmp_path, signals):
     tmp = tmp_path / "tmp"
@@ -340,6 +348,7 @@ def _count(db: Path) -> int:
         return 0
 
 
+@pytest.mark.slow
 def test_a_second_sigterm_to_serve_ends_it_without_a_traceback(tmp_path):
     cfg = site(tmp_path, budget=40, executor="serial")  # still running at the signals
     db = tmp_path / "store.sqlite"

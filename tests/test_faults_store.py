@@ -35,6 +35,8 @@ from wdn_control.ops.publish import repoint_latest
 from wdn_control.ops.store import Store, night_lock
 from wdn_control.records.run import thresholds_of
 
+pytestmark = pytest.mark.slow  # every test here runs real CLI processes
+
 SERIAL = ('executor = "processes"', 'executor = "serial"')
 
 

@@ -130,6 +130,7 @@ def test_per_tank_config_parsed_and_checked(demo_site, tmp_path):
         load_config(p)
 
 
+@pytest.mark.slow
 def test_net6_current_control_feasible_on_all_7_scenarios(net6_site):
     """The paper-scale site with its 7 demand days: today's control raises EPANET warning 4
     on some of them; per-day calibration makes it feasible on every one."""
@@ -148,6 +149,7 @@ def test_net6_current_control_feasible_on_all_7_scenarios(net6_site):
         assert len(d["tolerated_warnings"]) == len(s.run.warnings)
 
 
+@pytest.mark.slow
 def test_cli_evaluate_net6_feasible():
     r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
                         str(ROOT / "deployments" / "net6" / "site.toml"), "--json"],

@@ -51,6 +51,7 @@ def _point_is_today(cfg_path: Path, on_m: float, off_m: float):
         return x, ev.baseline(trace=True), ev.evaluate(x, trace=True)
 
 
+@pytest.mark.slow
 def test_default_init_todays_point_is_feasible_and_starts_optimize(tmp_path):
     cfg = tmp_path / "site.toml"
     r = _cli("init", str(NET1), "--out", str(cfg))  # the default: --sensors auto
@@ -99,6 +100,7 @@ def test_a_band_narrower_than_the_default_is_kept(tmp_path):
     assert r.cost == pytest.approx(base.cost, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_net6_todays_point_is_feasible_on_the_default_site(tmp_path):
     """Net6's today thresholds are tenths of a foot, 11 of its 19 bands narrower than 0.5 m
     and several at the tank's top level: on init's default site the point is kept as it
@@ -123,6 +125,7 @@ def test_net6_todays_point_is_feasible_on_the_default_site(tmp_path):
     assert allowance == pytest.approx(np.ceil(max(short, 0.0) / 0.01 - 1e-9) * 0.01, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_kys4_translation_is_todays_control(tmp_path):
     """ky4: pump ~@Pump-1 on tank T-3 (BELOW 90.75 / ABOVE 105.75 ft) is a threshold pair.
     As rules checked every second it once kept tank T-2 empty all day (796.99 against

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from conftest import ROOT
 
 
@@ -18,6 +19,7 @@ def _pytest_without_browser(**env):
                           capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_no_browser_skips_with_reason():
     r = _pytest_without_browser()
     assert r.returncode == 0, r.stdout[-3000:]
@@ -25,6 +27,7 @@ def test_no_browser_skips_with_reason():
     assert "browser tests skipped" in r.stdout and "apt-get install chromium" in r.stdout
 
 
+@pytest.mark.slow
 def test_no_browser_fails_when_required():
     r = _pytest_without_browser(WDN_REQUIRE_BROWSER="1")
     assert r.returncode == 1, r.stdout[-3000:]

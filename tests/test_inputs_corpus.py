@@ -69,6 +69,7 @@ def test_corpus_case(case, tmp_path):
         assert fragment in msg, f"{fragment!r} not in {msg!r}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["configs/pump_id_closing_tag.toml", "configs/[/site]/bracket_folder.toml",
                                   "configs/sensor_markup.toml", "thresholds/pump_closing_tag.csv"])
 def test_markup_like_text_through_the_real_entry_point(name, tmp_path):

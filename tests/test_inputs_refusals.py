@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import site_text
 from typer.testing import CliRunner
 
@@ -17,6 +18,7 @@ def _serial(folder, *edits):
     return p
 
 
+@pytest.mark.slow
 def test_resume_with_another_seed_or_config_is_refused(tmp_path):
     cfg = _serial(tmp_path)
     out = tmp_path / "run"

@@ -73,6 +73,7 @@ def test_sources_are_counted_and_named():
     assert describe_sources({"initial": 4}) == "no proposal beyond the initial design"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["local", "auto"])
 def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
     """A short demo run: every evaluation's source is counted in run.json, the counts add

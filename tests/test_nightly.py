@@ -36,6 +36,7 @@ def latest(tmp_path: Path) -> Path:
     return (tmp_path / "outbox" / "latest").resolve()
 
 
+@pytest.mark.slow
 def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_path):
     cfg = make_site(tmp_path)
     r = cli("nightly", "--config", str(cfg), "--once")
@@ -113,6 +114,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert standing(read_run(first)).approved  # the night in force after the rollback
 
 
+@pytest.mark.slow
 def test_manual_approval(tmp_path):
     cfg = make_site(tmp_path, extra="manual_approval = true")
     out = run_night(load_site(cfg))
@@ -123,6 +125,7 @@ def test_manual_approval(tmp_path):
     assert latest(tmp_path) == out.folder
 
 
+@pytest.mark.slow
 def test_second_concurrent_night_refused(tmp_path):
     cfg = make_site(tmp_path)
     with night_lock(tmp_path / "store.sqlite", "demo"):
@@ -131,6 +134,7 @@ def test_second_concurrent_night_refused(tmp_path):
     assert not (tmp_path / "outbox").exists()
 
 
+@pytest.mark.slow
 def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
     cfg = make_site(tmp_path, budget=24)  # killed at 12 of 29 evaluations or later
     env = {**os.environ, "COLUMNS": "200"}
@@ -165,6 +169,7 @@ def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
     assert run["evaluations"] == run["initial_design"] + 24
 
 
+@pytest.mark.slow
 def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
     # budget 8: the first budget at which the demo's first night (switching bands of
     # 0.5 m) finds rules cheaper than today's control, so that one night publishes
@@ -190,6 +195,7 @@ def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
                            for ln in skipped)
 
 
+@pytest.mark.slow
 def test_corrupt_store_not_overwritten(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"
@@ -200,6 +206,7 @@ def test_corrupt_store_not_overwritten(tmp_path):
     assert "Traceback" not in r.stderr and db.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_locked_store_clear_error(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"

@@ -38,6 +38,7 @@ def _cli(*args, timeout=300, columns=200):
                           text=True, timeout=timeout, env=env)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("inp", [NET1, NET3_INP, CC1], ids=["Net1", "Net3", "conditional_controls_1"])
 def test_init_evaluate_optimize(inp, tmp_path):
     cfg = tmp_path / "site" / "site.toml"
@@ -89,6 +90,7 @@ def test_auto_picks_the_tank_todays_control_reads():
     assert pl.today_m == pytest.approx((110 * 0.3048, 140 * 0.3048), abs=1e-4)
 
 
+@pytest.mark.slow
 def test_todays_control_as_a_thresholds_csv(tmp_path):
     cfg = tmp_path / "site.toml"
     res = init_site(NET1, cfg, sensors="junction")
@@ -154,6 +156,7 @@ def test_pumps_without_a_control_are_commented_out(tmp_path):
     assert tomllib.loads(plain)["pumps"][0]["lower"]["step"] > 0
 
 
+@pytest.mark.slow
 def test_ids_are_escaped_in_the_toml_and_printed_as_text(tmp_path):
     pid = 'P"\\[bold]9[/bold]'
     text = NET1.read_text().replace(" 9               \t9               \t10", f" {pid}\t9\t10")
@@ -169,6 +172,7 @@ def test_ids_are_escaped_in_the_toml_and_printed_as_text(tmp_path):
     assert r.returncode == 0 and json.loads(r.stdout)["feasible"] is True
 
 
+@pytest.mark.slow
 def test_history_gives_a_demand_table(tmp_path):
     cfg = tmp_path / "site.toml"
     res = init_site(NET3_INP, cfg, HISTORY, sensors="junction")
@@ -185,6 +189,7 @@ def test_history_gives_a_demand_table(tmp_path):
     assert "weights sum to 1.000000" in r.stdout
 
 
+@pytest.mark.slow
 def test_init_never_replaces_an_existing_config(tmp_path):
     cfg = tmp_path / "site.toml"
     cfg.write_text("# the operator's edits\n")
@@ -194,6 +199,7 @@ def test_init_never_replaces_an_existing_config(tmp_path):
     assert init_site(NET1, cfg, force=True).path == cfg and "[[pumps]]" in cfg.read_text()
 
 
+@pytest.mark.slow
 def test_history_without_a_flow_column_is_a_clear_error(tmp_path):
     bad = tmp_path / "h.csv"
     bad.write_text("when,pressure_psi,label\n2026-01-01 00:00,50,a\n")
@@ -203,6 +209,7 @@ def test_history_without_a_flow_column_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "no flow column" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_check_exit_codes(tmp_path):
     r = _cli("check", str(NET3_INP))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -224,6 +231,7 @@ def test_check_exit_codes(tmp_path):
     assert r.stdout.count("today_infeasible") == 7 and "on scenario" in r.stdout
 
 
+@pytest.mark.slow
 def test_info_fits_80_columns_and_has_json():
     r = _cli("info", str(NET3_INP), columns=80)
     assert r.returncode == 0, r.stderr
@@ -254,6 +262,7 @@ def test_one_lead_pump_per_station(tmp_path):
     assert not plans[other].controlled and "leads the station" in plans[other].why
 
 
+@pytest.mark.slow
 def test_the_commented_nightly_table_works_once_uncommented(tmp_path):
     """init writes [nightly] commented out; with the '# ' removed the site loads, the job's
     paths sit beside the site file, and `runs` answers (no night yet) instead of failing on

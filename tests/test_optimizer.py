@@ -42,6 +42,7 @@ def toy_eval(x: np.ndarray) -> tuple[float, bool]:
     return float(np.sum((x - 5.0) ** 2) / 10 + np.sum(1.0 / gap)), bool(np.all(gap > 0.9))
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), discrete=st.booleans(), acq=st.sampled_from(["ei", "aei", "lcb", "random"]))
 def test_c2_never_violated(seed, discrete, acq):
@@ -108,6 +109,7 @@ def test_lhs_initial_design_is_latin():
     assert sorted(np.floor(u * 8).astype(int)) == list(range(8))
 
 
+@pytest.mark.slow
 def test_smbo_beats_random_on_toy():
     """At the same budget and initial design, EI's best is no worse than random search's
     on average over seeds (a cheap check that the model is used)."""
@@ -203,6 +205,7 @@ def demo_run(tmp_path_factory):
     return out, json.loads((out / "run.json").read_text())
 
 
+@pytest.mark.slow
 def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
     out, run = demo_run
     assert run["evaluations"] == 40 and len(run["best_seen"]) == 40
@@ -230,6 +233,7 @@ def test_demo_run_improves_and_is_confirmed(demo_run, demo_site):
         assert [s.scenario for s in again.per_scenario] == [s["name"] for s in run["scenarios"]]
 
 
+@pytest.mark.slow
 def test_same_seed_same_run(demo_run, tmp_path):
     out, run = demo_run
     r = _cli("optimize", "--config", str(DEMO), "--budget", "30", "--seed", "3", "--out",
@@ -240,6 +244,7 @@ def test_same_seed_same_run(demo_run, tmp_path):
     assert again["best"]["thresholds"] == run["best"]["thresholds"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
     out = tmp_path / "r"
     env = {**os.environ, "COLUMNS": "200"}
@@ -272,6 +277,7 @@ def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
     assert run2["resumed_evaluations"] == n and run2["evaluations"] == n + 5
 
 
+@pytest.mark.slow
 def test_output_folder_with_a_log_is_not_overwritten(demo_run):
     out, run = demo_run
     before = (out / "evaluations.jsonl").read_text()

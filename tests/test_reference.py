@@ -122,6 +122,7 @@ def net6_base_day(net6_eval, tmp_path_factory):
     return wntr_day(inp)
 
 
+@pytest.mark.slow
 def test_net6_cost_and_verdict(net6_site, net6_eval, net6_base_day, tmp_path):
     """Three sets on the paper-scale network: the current control's thresholds region
     and two random ones (a mix of verdicts is checked)."""

@@ -6,6 +6,8 @@ from __future__ import annotations
 import re
 import subprocess
 
+import pytest
+
 from wdn_control.records.run import RunRecord
 from wdn_control.report.html import _fmt
 
@@ -22,6 +24,7 @@ def dump_dom(chromium, path, tmp_path, *flags: str) -> str:
     return r.stdout
 
 
+@pytest.mark.slow
 def test_report_renders_in_chromium(chromium, demo_report, tmp_path):
     out, run = demo_report
     dom = dump_dom(chromium, out / "report.html", tmp_path)
@@ -63,12 +66,14 @@ def test_report_is_self_contained(demo_report):
     assert "Plotly.newPlot" in text and len(text) > 1_000_000  # plotly.js is inlined
 
 
+@pytest.mark.slow
 def test_report_stays_self_contained_in_chromium(chromium, demo_report, tmp_path):
     out, _ = demo_report
     dom = dump_dom(chromium, out / "report.html", tmp_path)  # after the scripts ran
     assert not re.search(NETWORK_REF, _markup(dom), re.I)
 
 
+@pytest.mark.slow
 def test_report_command(demo_report, tmp_path):
     import sys
     out, _ = demo_report

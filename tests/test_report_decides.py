@@ -50,6 +50,7 @@ def _table_rows(dom: str, tid: str) -> list[list[str]]:
 
 
 # -- in the browser --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, demo_site, tmp_path):
     out, run = demo_report
     dom = dump_dom(chromium, out / "report.html", tmp_path)
@@ -111,6 +112,7 @@ def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, 
     assert dom.count("<caption>") == dom.count("<table")
 
 
+@pytest.mark.slow
 def test_held_night_offers_nothing_to_load(chromium, demo_report, tmp_path):
     """A night the gate held: no thresholds table "to load", HELD where it would be, the
     rules in force listed instead, and the candidate's cards shown as held."""
@@ -135,6 +137,7 @@ def test_held_night_offers_nothing_to_load(chromium, demo_report, tmp_path):
     assert 'class="v good"' not in dom.split('class="cards"', 1)[1].split("<h2", 1)[0]
 
 
+@pytest.mark.slow
 def test_no_element_offers_sending_to_a_cloud(chromium, demo_report, tmp_path):
     out, _ = demo_report
     dom = _markup(dump_dom(chromium, out / "report.html", tmp_path))
@@ -156,6 +159,7 @@ def _pdftotext() -> str:
     return exe
 
 
+@pytest.mark.slow
 def test_printed_thresholds_table_keeps_its_last_column(chromium, demo_report, tmp_path):
     pdftotext = _pdftotext()
     out, run = demo_report
@@ -180,6 +184,7 @@ def test_printed_thresholds_table_keeps_its_last_column(chromium, demo_report, t
     assert "Download plot" not in text
 
 
+@pytest.mark.slow
 def test_phone_width_hides_no_column_and_cuts_no_chart_title(chromium, demo_report, tmp_path):
     """At 390 CSS px (the report in a 390-px frame: headless windows are at least 500 px
     wide), every table column is there (scrolling inside its wrapper if it is wider) and
@@ -351,6 +356,7 @@ def _poisoned(v, key=""):
     return v + PAYLOAD if isinstance(v, str) and key in TEXT_KEYS else v
 
 
+@pytest.mark.slow
 def test_a_payload_in_every_text_field_never_runs(chromium, demo_report, tmp_path):
     """The site, network, currency, labels, scenario names, reasons and messages of a run
     all carry an <img onerror> and a <script>: in Chromium nothing runs (the title stays,

@@ -185,6 +185,7 @@ def test_infeasible_on_one_scenario_is_infeasible_and_says_which(demo_site, thre
     assert all(any(reason.startswith(f"{b}: ") for reason in r.reasons) for b in bad)
 
 
+@pytest.mark.slow
 def test_scenarios_command():
     env = {**os.environ, "COLUMNS": "200"}
     r = subprocess.run([sys.executable, "-m", "wdn_control", "scenarios", "--config", str(DEMO)],

@@ -150,6 +150,7 @@ def test_fixed_value_and_switch_off(site_dir, tmp_path):
     assert r.storage_value == 0.0 and r.cost == r.energy_cost
 
 
+@pytest.mark.slow
 def test_storage_config_errors_name_the_key(tmp_path):
     (tmp_path / "net.inp").write_text(INP)
     bad = SITE + '\n[storage.tanks.T9]\npumps = ["PU1"]\n'
@@ -165,6 +166,7 @@ def test_storage_config_errors_name_the_key(tmp_path):
     assert r.returncode == 2 and "[storage] tanks.T1.pumps" in r.stderr and "'PX'" in r.stderr
 
 
+@pytest.mark.slow
 def test_run_json_keeps_raw_and_adjusted(site_dir):
     r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
                         str(site_dir / "site.toml"), "--json"], capture_output=True, text=True)

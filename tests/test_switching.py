@@ -181,6 +181,7 @@ def test_a_run_never_depends_on_the_one_before(demo_site, demo_eval):
     assert a == pytest.approx(b, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_a_run_with_a_crawling_candidate_finishes(tmp_path):
     """The same crawling candidate as a warm start of a short optimize run: the run ends,
     and its log keeps the candidate as infeasible with the reason."""
@@ -200,6 +201,7 @@ def test_a_run_with_a_crawling_candidate_finishes(tmp_path):
     assert any("simulation too slow" in why for why in slow[0]["reasons"]), slow[0]["reasons"]
 
 
+@pytest.mark.slow
 def test_evaluate_json_of_a_failing_candidate_is_strict_json(tmp_path):
     """`evaluate --json` on the crawling candidate: the failed day's cost is null, never a
     bare NaN that JSON readers refuse."""
