@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wdn_control.model.config import OptimizerSettings
 from wdn_control.model.site import load_site
 from wdn_control.model.today import today_point
 from wdn_control.ops.execution import SerialExecutor
@@ -94,6 +95,7 @@ TRUST: TrustRegion | None = DEFAULT_TRUST  # --trust-region / --no-trust-region
 FEASIBILITY: Feasibility = inspect.signature(ConstrainedSMBO).parameters["feasibility"].default
 LOGS: Path | None = None  # --logs: keep the runs' journals there
 TODAY = False  # --today: today's control first in every initial design
+NEAR = OptimizerSettings().design_near_today  # --near: the constrained method's design near today
 
 
 class _Counter:
@@ -118,7 +120,8 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path,
              warm: list[np.ndarray]) -> list[Trial]:
     acq, mode = method.split("-")
     space = SearchSpace(ev.space, mode == "discrete")
-    init = initial_design(space, N_INIT, design, warm)
+    # the default's design: a share near today's control where --today gives it
+    init = initial_design(space, N_INIT, design, warm, NEAR if acq.startswith("c") else 0.0)
     if acq == "random":
         opt = RandomSearch(space, design, init)
     elif acq == "local":  # from today's control where given: the design's points go to moves
@@ -423,7 +426,7 @@ def summary(paths: list[Path]) -> None:
 
 
 def main() -> None:
-    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS, TODAY
+    global BUDGET, LOCAL_POINTS, TRUST, FEASIBILITY, LOGS, TODAY, NEAR
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--site", choices=sorted(SITES), default="demo")
     ap.add_argument("--network", default=None,
@@ -459,6 +462,9 @@ def main() -> None:
     ap.add_argument("--summary", type=Path, nargs="+", default=None,
                     help="print the A/B table of these results files and stop")
     ap.add_argument("--logs", type=Path, default=None, help="keep the runs' journals in this folder")
+    ap.add_argument("--near", type=float, default=NEAR,
+                    help="with --today: the share of the constrained method's design drawn near "
+                    "today's control (the site default; 0: the whole space)")
     ap.add_argument("--today", action="store_true",
                     help="today's control first in every method's initial design")
     args = ap.parse_args()
@@ -473,7 +479,7 @@ def main() -> None:
     TRUST = (TrustRegion(perturb=args.perturb, points=args.trust_points,
                          perturb_target=args.perturb_target,
                          global_search=not args.trust_alone) if on else None)
-    LOGS, TODAY = args.logs, args.today
+    LOGS, TODAY, NEAR = args.logs, args.today, args.near
     if LOGS:
         LOGS.mkdir(parents=True, exist_ok=True)
     args.results = args.results or ROOT / "benchmarks" / "results" / f"protocol_{args.site}.jsonl"

@@ -36,7 +36,8 @@ VARIANTS = {"auto": {"method": "auto"},
             "paper": {"method": "paper"},
             "constrained": {"method": "constrained"},
             "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True},
-            "local": {"method": "local"}}
+            "local": {"method": "local"},
+            "auto-wide": {"method": "auto", "design_near_today": 0.0}}  # the design over the whole space
 
 
 def one(site_path: Path, method: str, seed: int, budget: int, parallel: bool = False,

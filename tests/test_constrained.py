@@ -441,3 +441,29 @@ def test_box_alone_proposes_inside_the_box_once_a_feasible_point_is_known(rule):
         blind.tell(Trial(t.x, t.cost, False, "initial", margin=-1.0))
     q = blind.ask()
     assert q.phase == "explore" and q.note.startswith("no feasible evaluation yet")
+
+
+def test_design_near_today_alternates_close_points_and_the_whole_space():
+    """Half the design near today's control: each near point differs from it in one to a
+    few thresholds, each by at most an eighth of the range (a box of a quarter) plus what
+    c2 repairs; the others an LHS over the whole space. Without a warm point, or at 0, the paper's
+    LHS, unchanged."""
+    from wdn_control.optimize.optimizer import initial_design
+
+    pumps = tuple(PumpControl(f"P{i}", f"S{i}", DEFAULT_PERIODS[:1], Grid(0.0, 6.0, 0.1),
+                              Grid(0.5, 9.0, 0.1)) for i in range(5))
+    sp = SearchSpace(ThresholdSpace(pumps), True)
+    today = np.array([3.0] * 5 + [6.0] * 5)
+    span = sp.space.upper_bounds - sp.space.lower_bounds
+    paper = initial_design(sp, 10, 7, [today])
+    assert np.array_equal(np.array(paper), np.array(initial_design(sp, 10, 7, [today], near=0.0)))
+    assert np.array_equal(np.array(paper[1:]), np.array(initial_design(sp, 10, 7, None, near=0.5)))
+    d = initial_design(sp, 10, 7, [today], near=0.5)
+    assert len(d) == 11 and np.array_equal(d[0], today)
+    near, far = np.array(d[1::2]), np.array(d[2::2])
+    assert len(near) == len(far) == 5
+    moved = np.abs(near - today) > 1e-9
+    assert moved.any(axis=1).all() and (moved.sum(axis=1) <= 5).all()
+    assert (np.abs(near - today) <= 0.125 * span + 0.1 + 1e-9).all()  # one level of rounding
+    assert (np.abs(far - today) > 0.125 * span + 0.1).any(axis=1).sum() >= 3  # spread wide
+    assert all(sp.valid(x) for x in d)

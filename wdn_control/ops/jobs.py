@@ -287,7 +287,7 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                      "feasibility": Feasibility(o.feasibility_rule, o.gamma, o.p_min)}
     log.info("optimizer: %s", method_label(o, space.dim))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
-                          method=o.method, **knobs)
+                          method=o.method, near=o.design_near_today, **knobs)
 
 
 WEEK_CANDIDATES = 5  # the cheapest feasible candidates the multi-day check may try

@@ -59,7 +59,7 @@ from wdn_control.optimize.feasible_region import FeasibleRegion
 from wdn_control.optimize.local import STEPS, compass_poll
 from wdn_control.optimize.maximizer import FocusSearch
 from wdn_control.optimize.optimizer import Proposal, Trial, _AskTell, _Seen, novelty
-from wdn_control.optimize.space import Region, SearchSpace
+from wdn_control.optimize.space import SearchSpace, box, box_candidates  # noqa: F401 (box: here before)
 from wdn_control.optimize.surrogate import ForestSurrogate
 
 log = logging.getLogger(__name__)
@@ -161,40 +161,6 @@ def trust_state(trials: list[Trial], tr: TrustRegion, dim: int) -> TrustState:
             if length < tr.length_min:
                 length, restarts = tr.length_init, restarts + 1
     return TrustState(center, best, length, succ, fail, restarts, scale)
-
-
-def box(space: SearchSpace, center: np.ndarray, length: float) -> Region:
-    """The trust region as a region of the search space (grid levels inside where discrete)."""
-    sp = space.space
-    half = 0.5 * length * (sp.upper_bounds - sp.lower_bounds)
-    lo = np.maximum(sp.lower_bounds, center - half)
-    hi = np.minimum(sp.upper_bounds, center + half)
-    levels = []
-    for i, lv in enumerate(sp.levels):
-        if not space.coord_discrete[i]:
-            levels.append(None)
-            continue
-        lv = np.asarray(lv, float)
-        at = int(np.abs(lv - center[i]).argmin())
-        near = np.zeros(lv.size, bool)
-        near[max(0, at - 1):at + 2] = True  # a small box still lets a level move by one
-        levels.append(lv[near | ((lv >= lo[i] - 1e-9) & (lv <= hi[i] + 1e-9))])
-    return Region(lo, hi, tuple(levels))
-
-
-def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int,
-                   perturb: float | tuple[float, ...], rng: np.random.Generator) -> np.ndarray:
-    """``n`` valid points in the box: the incumbent with about ``perturb`` coordinates
-    redrawn (at least one), then repaired onto the grid and c2. With several values of
-    ``perturb``, row ``i`` takes the ``i``-th in turn."""
-    X = space.lhs(n, rng, box(space, center, length))
-    ps = np.atleast_1d(np.asarray(perturb, float))
-    share = np.minimum(1.0, ps[np.arange(n) % ps.size] / space.dim)
-    keep = rng.random(X.shape) >= share[:, None]
-    none = keep.all(axis=1)
-    keep[np.flatnonzero(none), rng.integers(space.dim, size=int(none.sum()))] = False
-    X = np.where(keep, center[None, :], X)
-    return space.repair_rows(X)
 
 
 def log_p_feasible(mu_m: np.ndarray, sigma_m: np.ndarray, sigma_min: float = SIGMA_MIN_M) -> np.ndarray:

@@ -15,14 +15,17 @@ from wdn_control.optimize.space import SearchSpace
 
 def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: int,
                    warm: list[np.ndarray] | None = None, method: str = "paper",
-                   **knobs: Any) -> Optimizer:
+                   near: float = 0.0, **knobs: Any) -> Optimizer:
     """The optimizer of a run.
 
     Parameters
     ----------
     space, seed : the search space and the run's seed.
     acquisition : ``ei``, ``aei``, ``lcb``, or ``random`` (random search, any method).
-    n_initial : LHS points of the initial design; ``warm`` points come first.
+    n_initial : points of the initial design; ``warm`` points come first.
+    near : the share of the design drawn near the first warm point, for the constrained
+        method (:func:`~wdn_control.optimize.optimizer.initial_design`); the paper's method,
+        random search and the local one ignore it.
     method : ``constrained`` (:class:`ConstrainedSMBO`), ``paper`` (:class:`SMBO`) or
         ``local`` (:class:`CompassSearch`: the warm points alone where there are any, the
         initial design otherwise).
@@ -30,7 +33,8 @@ def make_optimizer(space: SearchSpace, acquisition: str, seed: int, n_initial: i
         ``local`` for the paper's method or ``trust`` and ``feasibility`` for the
         constrained one).
     """
-    init = initial_design(space, n_initial, seed, warm)
+    init = initial_design(space, n_initial, seed, warm,
+                          near if method == "constrained" and acquisition != "random" else 0.0)
     if method == "local":  # from today's control: no evaluation is spent on random points
         return CompassSearch(space, seed, init[:len(warm)] if warm else init)
     if acquisition == "random":

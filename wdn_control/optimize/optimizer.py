@@ -19,7 +19,7 @@ from scipy.spatial.distance import cdist
 from wdn_control.optimize.acquisition import Acquisition, acquisition_named
 from wdn_control.optimize.feasible_region import FeasibleRegion
 from wdn_control.optimize.maximizer import FocusSearch, LocalSearch
-from wdn_control.optimize.space import SearchSpace
+from wdn_control.optimize.space import SearchSpace, box_candidates
 from wdn_control.optimize.surrogate import ForestSurrogate
 
 log = logging.getLogger("wdn_control.optimize")
@@ -259,9 +259,33 @@ class _Seen:
         return a
 
 
+NEAR_LENGTH = 0.25  # side of the box around the warm start, as a share of each range
+NEAR_PERTURB = 2.0  # thresholds each design point near the warm start changes (about)
+
+
 def initial_design(space: SearchSpace, n: int, seed: int,
-                   warm: list[np.ndarray] | None = None) -> list[np.ndarray]:
-    """Warm-start points first (repaired onto the space), then an ``n``-point LHS."""
+                   warm: list[np.ndarray] | None = None, near: float = 0.0) -> list[np.ndarray]:
+    """Warm-start points first (repaired onto the space), then ``n`` design points.
+
+    Parameters
+    ----------
+    near : the share of the ``n`` points drawn around the first warm point (today's
+        control) instead of over the whole space: each changes about two thresholds of it
+        within a box of a quarter of each range. A utility's feasible region is often thin
+        around the one point known to be safe, and points spread over the whole box then
+        teach the models little more than where it is not. The two kinds alternate, near
+        first; without a warm point, or at 0 (the paper's design), an ``n``-point LHS.
+    """
     pts = [space.repair(np.asarray(w, float)) for w in (warm or [])]
-    lhs = space.lhs(n, np.random.default_rng([seed, 10**6]))
-    return pts + [p for p in lhs]
+    rng = np.random.default_rng([seed, 10**6])
+    n_near = int(round(near * n)) if pts else 0
+    lhs = list(space.lhs(n - n_near, rng)) if n - n_near else []
+    if not n_near:
+        return pts + lhs
+    close = list(box_candidates(space, pts[0], NEAR_LENGTH, n_near, NEAR_PERTURB,
+                                np.random.default_rng([seed, 10**6 + 1])))
+    mixed: list[np.ndarray] = []
+    while close or lhs:
+        mixed += [close.pop(0)] if close else []
+        mixed += [lhs.pop(0)] if lhs else []
+    return pts + mixed

@@ -151,3 +151,37 @@ class SearchSpace:
         grid = all(np.min(np.abs(lv - v)) < 1e-7
                    for lv, v, d in zip(self.space.levels, x, self.coord_discrete) if d)
         return ok and grid
+
+
+def box(space: SearchSpace, center: np.ndarray, length: float) -> Region:
+    """The trust region as a region of the search space (grid levels inside where discrete)."""
+    sp = space.space
+    half = 0.5 * length * (sp.upper_bounds - sp.lower_bounds)
+    lo = np.maximum(sp.lower_bounds, center - half)
+    hi = np.minimum(sp.upper_bounds, center + half)
+    levels = []
+    for i, lv in enumerate(sp.levels):
+        if not space.coord_discrete[i]:
+            levels.append(None)
+            continue
+        lv = np.asarray(lv, float)
+        at = int(np.abs(lv - center[i]).argmin())
+        near = np.zeros(lv.size, bool)
+        near[max(0, at - 1):at + 2] = True  # a small box still lets a level move by one
+        levels.append(lv[near | ((lv >= lo[i] - 1e-9) & (lv <= hi[i] + 1e-9))])
+    return Region(lo, hi, tuple(levels))
+
+
+def box_candidates(space: SearchSpace, center: np.ndarray, length: float, n: int,
+                   perturb: float | tuple[float, ...], rng: np.random.Generator) -> np.ndarray:
+    """``n`` valid points in the box: the incumbent with about ``perturb`` coordinates
+    redrawn (at least one), then repaired onto the grid and c2. With several values of
+    ``perturb``, row ``i`` takes the ``i``-th in turn."""
+    X = space.lhs(n, rng, box(space, center, length))
+    ps = np.atleast_1d(np.asarray(perturb, float))
+    share = np.minimum(1.0, ps[np.arange(n) % ps.size] / space.dim)
+    keep = rng.random(X.shape) >= share[:, None]
+    none = keep.all(axis=1)
+    keep[np.flatnonzero(none), rng.integers(space.dim, size=int(none.sum()))] = False
+    X = np.where(keep, center[None, :], X)
+    return space.repair_rows(X)

@@ -18,6 +18,12 @@ OPTIMIZER_KEYS = keyed(
         "today's control first).", _D.initial_design, "evaluations", 2, MAX_EVALUATIONS,
         bound_why="each point is a full simulation of every demand day, and the models are "
         "refitted on all of them at every step"),
+    Key("design_near_today", "number", "The share of the initial design drawn near today's "
+        "control (at night: the deployed rules), each point changing about two thresholds "
+        "within a quarter of their ranges; the rest spans the whole space. For the default "
+        '("auto") and "constrained" methods; the paper\'s method keeps its design over the '
+        "whole space.", _D.design_near_today,
+        "share", 0.0, 1.0),
     Key("budget", "integer", "Evaluations after the initial design.", _D.budget,
         "evaluations", 0, MAX_EVALUATIONS,
         bound_why="each evaluation is a full simulation of every demand day"),
@@ -68,6 +74,7 @@ def read_optimizer(r: TableReader) -> OptimizerSettings:
         raise r.fail("p_min", f"expected a number < 1, got {p_min}")
     return OptimizerSettings(
         initial_design=r.integer("initial_design"),
+        design_near_today=r.number("design_near_today"),
         budget=r.integer("budget"),
         acquisition=r.choice("acquisition"),
         seed=r.integer("seed"),

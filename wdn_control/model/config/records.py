@@ -155,6 +155,9 @@ class OptimizerSettings:
     """Settings of the SMBO loop (paper §4.2; mlrMBO defaults where the paper is silent)."""
 
     initial_design: int = 10
+    # the share of the initial design drawn near today's control (the constrained method,
+    # when today's control is a point of the space; optimize/optimizer.py: initial_design)
+    design_near_today: float = 0.5
     budget: int = 200
     acquisition: str = "ei"
     seed: int = 1
