@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 
 from wdn_control.model.site import Site, load_site
+from wdn_control.ops.publish import repoint_latest
+from wdn_control.ops.store import Store
 from wdn_control.simulation.evaluator import Evaluator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -166,3 +168,30 @@ gate_margin = {margin}
     p = tmp_path / cfg
     p.write_text(text)
     return p
+
+
+def clear_error(r, *words: str) -> None:
+    """A clean refusal of a finished CLI process: exit 2, no traceback, each word said."""
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
+    for w in words:
+        assert w in r.stderr, (w, r.stderr)
+
+
+def fake_runs(tmp_path: Path, k: int, deploy: bool = True) -> list[int]:
+    """``k`` done runs whose gate passed, each with a published folder (the files rollback
+    and deploy check), deployed in order when ``deploy``; latest -> the last."""
+    ids = []
+    with Store(tmp_path / "store.sqlite", "demo", create=True) as st:
+        for j in range(1, k + 1):
+            folder = tmp_path / "outbox" / f"night-{j}"
+            folder.mkdir(parents=True)
+            for f in ("run.json", "rules.inp", "scada.csv", "report.html"):
+                (folder / f).write_text("{}")
+            rid = st.start_run("demo", f"2026-12-0{j}", "h", str)
+            st.complete_run(rid, dict(gate_passed=1, gate_reason="published", published=str(folder)),
+                            ("gate", str(folder), [{"run": j}]) if deploy else None)
+            ids.append(rid)
+        if deploy:
+            repoint_latest(tmp_path / "outbox", folder)
+    return ids

@@ -25,7 +25,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import pytest
-from conftest import nightly_site, shared_folder
+from conftest import clear_error, fake_runs, nightly_site, shared_folder
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.store import APPLICATION_ID, Store, night_lock
@@ -54,13 +54,6 @@ def cli(*args, fault: str | None = None, env_extra: dict | None = None, timeout=
 
 def night(cfg: Path, **kw):
     return cli("nightly", "--config", str(cfg), "--once", **kw)
-
-
-def clear_error(r, *words: str) -> None:
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
-    for w in words:
-        assert w in r.stderr, (w, r.stderr)
 
 
 def evaluations(db: Path) -> list[tuple]:
@@ -283,27 +276,6 @@ def test_full_outbox_keeps_the_night_resumable(tmp_path):
 
 
 # -- F9, F10: rollback and deploy ----------------------------------------------------------------
-def fake_runs(tmp_path: Path, k: int, deploy: bool = True) -> list[int]:
-    """``k`` done runs whose gate passed, each with a published folder (the files rollback
-    and deploy check), deployed in order when ``deploy``; latest -> the last."""
-    from wdn_control.ops.publish import repoint_latest
-
-    ids = []
-    with Store(tmp_path / "store.sqlite", "demo", create=True) as st:
-        for j in range(1, k + 1):
-            folder = tmp_path / "outbox" / f"night-{j}"
-            folder.mkdir(parents=True)
-            for f in ("run.json", "rules.inp", "scada.csv", "report.html"):
-                (folder / f).write_text("{}")
-            rid = st.start_run("demo", f"2026-12-0{j}", "h", str)
-            st.complete_run(rid, dict(gate_passed=1, gate_reason="published", published=str(folder)),
-                            ("gate", str(folder), [{"run": j}]) if deploy else None)
-            ids.append(rid)
-        if deploy:
-            repoint_latest(tmp_path / "outbox", folder)
-    return ids
-
-
 @pytest.mark.slow
 def test_rollback_walks_back_the_chain(tmp_path):
     cfg = make_site(tmp_path)

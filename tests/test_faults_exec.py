@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import nightly_site, shared_folder
+from conftest import clear_error, nightly_site, shared_folder
 
 from wdn_control.ops.store import Store
 
@@ -76,13 +76,6 @@ def start_night(cfg: Path, tmp: Path, extra: dict | None = None) -> subprocess.P
     return subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg),
                              "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env_of(tmp, extra))
-
-
-def clear_error(r, *words: str) -> None:
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
-    for w in words:
-        assert w in r.stderr, (w, r.stderr)
 
 
 def evaluations(db: Path) -> list[tuple]:

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import NET3_INP, ROOT, nightly_site
+from conftest import NET3_INP, ROOT, fake_runs, nightly_site
 
 from wdn_control.errors import InputError
 from wdn_control.model.site import load_site
@@ -275,29 +275,12 @@ def test_stale_history_is_said_then_holds_the_night(tmp_path):
 
 
 # -- 12: a rollback while the INP is broken -------------------------------------------------
-def _deployed(tmp_path: Path, k: int) -> None:
-    """``k`` done runs whose gate passed, each with its published folder, deployed in
-    order; latest -> the last (as tests/test_faults.py's ``fake_runs``)."""
-    from wdn_control.ops.publish import repoint_latest
-
-    with Store(tmp_path / "store.sqlite", "demo", create=True) as st:
-        for j in range(1, k + 1):
-            folder = tmp_path / "outbox" / f"night-{j}"
-            folder.mkdir(parents=True)
-            for f in ("run.json", "rules.inp", "scada.csv", "report.html"):
-                (folder / f).write_text("{}")
-            rid = st.start_run("demo", f"2026-12-0{j}", "h", str)
-            st.complete_run(rid, dict(gate_passed=1, gate_reason="published", published=str(folder)),
-                            ("gate", str(folder), [{"run": j}]))
-        repoint_latest(tmp_path / "outbox", folder)
-
-
 @pytest.mark.slow
 def test_runs_and_rollback_work_while_the_inp_is_missing(tmp_path):
     inp = tmp_path / "Net3.inp"
     inp.write_bytes(NET3_INP.read_bytes())
     cfg = site(tmp_path, (f'"{NET3_INP}"', f'"{inp}"'))
-    _deployed(tmp_path, 2)
+    fake_runs(tmp_path, 2)
     inp.unlink()
     r = cli("runs", "--config", str(cfg))
     assert r.returncode == 0, r.stderr

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import nightly_site
+from conftest import clear_error, nightly_site
 
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import load_site
@@ -64,13 +64,6 @@ def popen_night(cfg: Path) -> subprocess.Popen:
 
 def night(cfg: Path, *extra: str, **kw):
     return cli("nightly", "--config", str(cfg), "--once", *extra, **kw)
-
-
-def clear_error(r, *words: str) -> None:
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr and "Traceback" not in r.stdout, r.stderr
-    for w in words:
-        assert w in r.stderr, (w, r.stderr)
 
 
 def no_leftovers(tmp_path: Path, db: Path) -> None:
