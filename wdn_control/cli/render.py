@@ -21,6 +21,7 @@ from wdn_control.ops.jobs import EvaluateOutcome, OptimizeOutcome
 from wdn_control.ops.nightly import NightOutcome
 from wdn_control.ops.store import Deployment, RunRow
 from wdn_control.optimize.journal import Record
+from wdn_control.optimize.limits import describe_limit_cost
 from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.serialize import hhmm
 from wdn_control.scenarios.history import CleaningReport
@@ -165,6 +166,10 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
     if run.proposal_sources:
         con.print(f"proposals: {describe_sources(run.proposal_sources)}")
     con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
+    costly = [c for c in run.limits_cost if (c.get("saving") or 0) > 0]
+    if costly:  # the utility's trade, not the tool's: said, never acted on
+        con.print(Text(f"the limit that costs most: {describe_limit_cost(costly[0], cur)} "
+                       f"({len(costly)} limit(s) in the report's 'What the limits cost')"), soft_wrap=True)
     con.print(f"report: {folder / 'report.html'}")
     if run.best is None or run.savings is None:
         what = run.lost_reason if run.lost_evaluations else "no feasible thresholds found"

@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from wdn_control.ops.execution import ClusterLost, lost_summary, make_executor
 from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal, Record
+from wdn_control.optimize.limits import limits_cost
 from wdn_control.optimize.loop import (
     Progress,
     StopSignal,
@@ -410,7 +411,9 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
             delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
             synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic),
-            multiday=multiday)
+            multiday=multiday,
+            limits_cost=tuple(asdict(c) for c in limits_cost(
+                [r.trial for r in loop.records], best.cost if best is not None else base.cost)))
         # never worse than today: rules count as optimised only when they beat the baseline
         # on the same scenarios, as the nightly gate (with no margin) would have it
         g = gate(run, 0.0, max_drift=max_drift)

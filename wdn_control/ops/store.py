@@ -73,7 +73,7 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE TABLE IF NOT EXISTS evaluations (
   run_id INTEGER NOT NULL REFERENCES runs(id), i INTEGER NOT NULL,
   phase TEXT, x TEXT NOT NULL, cost REAL, feasible INTEGER NOT NULL, reasons TEXT,
-  wall_s REAL, acquisition REAL, at TEXT NOT NULL, margin REAL,
+  wall_s REAL, acquisition REAL, at TEXT NOT NULL, margin REAL, failed TEXT,
   PRIMARY KEY (run_id, i)
 );
 CREATE TABLE IF NOT EXISTS deployments (
@@ -378,6 +378,8 @@ class Store:
                     cols = {r[1] for r in self.db.execute("PRAGMA table_info(evaluations)")}
                     if "margin" not in cols:  # identified, but written before margins were kept
                         self.db.execute("ALTER TABLE evaluations ADD COLUMN margin REAL")
+                    if "failed" not in cols:  # written before the failed limits were kept
+                        self.db.execute("ALTER TABLE evaluations ADD COLUMN failed TEXT")
             except BaseException:
                 self.db.close()
                 raise
@@ -697,19 +699,24 @@ class Store:
         with self._tx() as db:
             db.executemany(
                 "INSERT INTO evaluations (run_id, i, phase, x, cost, feasible, reasons, wall_s, "
-                "acquisition, at, margin) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(
+                "acquisition, at, margin, failed) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", [(
                     run_id, d["i"], d["phase"], json.dumps(d["x"]), d["cost"], int(d["feasible"]),
                     json.dumps(list(d["reasons"])), d["wall_s"], d["acquisition"], now(),
-                    d.get("margin")) for d in records])
+                    d.get("margin"), json.dumps(list(d.get("failed") or ()))) for d in records])
             fault("evaluations")  # a kill here loses the whole batch, never half of it
 
     def evaluations(self, run_id: int) -> list[dict[str, Any]]:
         """The run's evaluation records, in index order."""
+        # a read-only store of an earlier release may lack the failed limits: read as none
+        cols = {r[1] for r in self.db.execute("PRAGMA table_info(evaluations)")}
+        failed = "failed" if "failed" in cols else "NULL"
         rows = self.db.execute("SELECT i, phase, x, cost, feasible, reasons, wall_s, acquisition, "
-                               "margin FROM evaluations WHERE run_id = ? ORDER BY i", (run_id,))
+                               f"margin, {failed} FROM evaluations WHERE run_id = ? ORDER BY i",
+                               (run_id,))
         return [{"i": i, "phase": ph, "x": json.loads(x), "cost": c, "feasible": bool(f),
-                 "reasons": json.loads(r or "[]"), "wall_s": w, "acquisition": a, "margin": m}
-                for i, ph, x, c, f, r, w, a, m in rows]
+                 "reasons": json.loads(r or "[]"), "wall_s": w, "acquisition": a, "margin": m,
+                 "failed": json.loads(fl or "[]")}
+                for i, ph, x, c, f, r, w, a, m, fl in rows]
 
     def best_evaluations(self, site: str, k: int, before_run: int) -> list[dict[str, float]]:
         """The ``k`` cheapest feasible evaluations of the site's runs before ``before_run``."""

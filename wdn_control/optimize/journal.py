@@ -58,7 +58,7 @@ def record_dict(rec: Record, names: Sequence[str]) -> dict[str, Any]:
         "i": rec.index, "phase": t.phase, "x": dict(zip(names, t.x)),
         "cost": _finite(t.cost), "feasible": t.feasible, "reasons": list(t.reasons),
         "wall_s": round(t.wall_s, 6), "acquisition": _finite(t.acquisition),
-        "margin": _finite(t.margin), "note": rec.note, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "margin": _finite(t.margin), "failed": [list(f) for f in t.failed], "note": rec.note, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
 
 
@@ -73,7 +73,9 @@ def record_of(d: Mapping[str, Any], names: Sequence[str]) -> Record:
     x = tuple(float(d["x"][k]) for k in names)
     t = Trial(x, float("nan") if d["cost"] is None else float(d["cost"]), bool(d["feasible"]),
               d["phase"], tuple(d.get("reasons") or ()), float(d.get("wall_s") or 0.0),
-              d.get("acquisition"), _nan_if_none(d.get("margin")))
+              d.get("acquisition"), _nan_if_none(d.get("margin")),
+              tuple((str(c), str(s), float(m), float(lim), int(n))
+                    for c, s, m, lim, n in d.get("failed") or ()))
     return Record(int(d["i"]), t, d.get("note") or "")
 
 

@@ -70,7 +70,7 @@ def trial_of(res: EvaluationResult, phase: str, acquisition: float | None) -> Tr
     """The optimizer's view of an evaluation."""
     cost = res.cost if res.completed else float("nan")
     return Trial(tuple(res.x or ()), cost, res.feasible, phase, res.reasons, res.wall_s, acquisition,
-                 res.margin)
+                 res.margin, res.failed)
 
 
 def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *,

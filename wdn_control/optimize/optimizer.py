@@ -37,6 +37,9 @@ class Trial:
     wall_s: float = 0.0
     acquisition: float | None = None
     margin: float = float("nan")  # worst check margin, m (< 0 infeasible; nan unknown)
+    # the limits it failed, each as (check, subject, margin m, limit m, count): what a
+    # limit costs is read from these (optimize/limits.py); empty when feasible or unknown
+    failed: tuple[tuple[str, str, float, float, int], ...] = ()
 
 
 @dataclass(frozen=True)

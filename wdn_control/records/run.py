@@ -154,6 +154,8 @@ class RunRecord:
     synthetic_demand: bool = False  # the demand history is generated, not measured
     trend: tuple[Mapping[str, Any], ...] = ()  # earlier nights: night, baseline/best cost, gate
     multiday: Mapping[str, Any] = field(default_factory=dict)  # simulation.multiday: days, costs, drift
+    # what each limit that alone refused candidates costs: optimize.limits.LimitCost as dicts
+    limits_cost: tuple[Mapping[str, Any], ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -194,6 +196,7 @@ class RunRecord:
             "night": self.night, "limits": dict(self.limits), "tariff": dict(self.tariff),
             "delivered_m3": dict(self.delivered_m3), "synthetic_demand": self.synthetic_demand,
             "trend": [dict(t) for t in self.trend], "multiday": dict(self.multiday),
+            "limits_cost": [dict(c) for c in self.limits_cost],
         }
         if self.gate is not None:
             d["gate"] = asdict(self.gate)
@@ -251,6 +254,7 @@ class RunRecord:
                 synthetic_demand=bool(d.get("synthetic_demand", False)),
                 trend=tuple(dict(t) for t in d.get("trend") or ()),
                 multiday=dict(d.get("multiday") or {}),
+                limits_cost=tuple(dict(c) for c in d.get("limits_cost") or ()),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as exc:

@@ -559,6 +559,42 @@ def _limits(run: RunRecord, best: ResultRecord) -> str:
                         "and the closest the new rules and the current control came to each (worst scenario)."))
 
 
+_LIMIT_NAMES = {"min_pressure": "pressure floor at junction", "tank_min_level": "lowest level of tank",
+                "tank_end_level": "end level of tank", "pump_starts": "starts per day of pump"}
+
+
+def _limits_cost(run: RunRecord) -> str:
+    """What each limit that alone refused candidates kept from the run (run.json's
+    ``limits_cost``): the limits that cost money, the costliest first."""
+    rows, free = [], 0
+    cur = run.currency
+    for c in run.limits_cost:
+        saving, best = c.get("saving"), c.get("best_cost")
+        if saving is None or saving <= 0:
+            free += 1
+            continue
+        unit = "starts" if c["check"] == "pump_starts" else "m"
+        nd = 0 if unit == "starts" else 2
+        rows.append([f"{_LIMIT_NAMES.get(c['check'], c['check'])} {c['subject']}",
+                     f"{_fmt(c['limit'], nd)} {unit}", str(c["candidates"]),
+                     f"{_fmt(c['shortfall'], nd)} {unit}", f"{_fmt(c['cost'])} {cur}/day",
+                     f"{_fmt(saving)} {cur}/day ({_fmt(100 * saving / best, 1)} %)" if best else "-"])
+    if not rows and not free:
+        return ""
+    more = (f" {free} other limit{'s' if free != 1 else ''} refused candidates alone that cost "
+            "no less than the rules this run recommends." if free else "")
+    if not rows:
+        return ("<h2>What the limits cost</h2><p id='limits-cost'>No limit kept a cheaper candidate "
+                f"from this run.{html.escape(more)}</p>")
+    return ("<h2>What the limits cost</h2>" + _table(
+        ["limit", "held at", "candidates that failed only it", "the cheapest of them missed it by",
+         "and cost", "less than the rules this run recommends"],
+        rows, "limits-cost",
+        "Candidates this run evaluated that failed one limit and nothing else, and the cheapest "
+        "of them. The tool never relaxes a limit: whether one is worth what it costs is the "
+        f"utility's decision (the site's [feasibility] table).{more}"))
+
+
 def _max_starts(result: ResultRecord, pump: str) -> int | None:
     vals = [q["starts"] for s in result.per_scenario for q in s.get("pumps") or () if q["pump"] == pump]
     return max(vals) if vals else None
@@ -724,6 +760,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
         parts.append(_figures(run, base, best))
         parts.append(_storage(run, base, best))
         parts.append(_limits(run, best))
+        parts.append(_limits_cost(run))
         parts.append(_bands(run, best))
         parts.append(_periods(run, base, best))
         rows = []

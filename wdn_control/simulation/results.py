@@ -220,6 +220,24 @@ class EvaluationResult:
         return float(min(s.margin for s in self.per_scenario))
 
     @property
+    def failed(self) -> tuple[tuple[str, str, float, float, int], ...]:
+        """Every failed limit over the scenarios, once: ``(check, subject, margin, limit,
+        count)`` with the worst margin (m, or starts) of any scenario and its limit, and the
+        most subjects that failed the same check on one day (``count``: junctions below
+        their floor)."""
+        worst: dict[tuple[str, str], tuple[str, str, float, float, int]] = {}
+        for s in self.per_scenario:
+            for v in s.violations:
+                k = (v.check, v.subject)
+                old = worst.get(k)
+                count = max(v.count, old[4]) if old else v.count
+                if old is None or v.margin < old[2]:
+                    worst[k] = (v.check, v.subject, float(v.margin), float(v.limit), int(count))
+                else:
+                    worst[k] = (*old[:4], int(count))
+        return tuple(worst.values())
+
+    @property
     def reasons(self) -> tuple[str, ...]:
         """Every violation, prefixed with its scenario when there are several."""
         many = len(self.per_scenario) > 1
