@@ -60,12 +60,20 @@ def check_run_folder(site, out):
         x = read_thresholds_csv(out / "scada.csv", ev.space)
         tr = ev.evaluate(x, trace=True).per_scenario[0].run.trace
     log = epanet_status_log(out / "rules.inp")
-    for q in {t["pump"] for t in run["best"]["thresholds"]}:
+    sensor = {t["pump"]: t["sensor"] for t in run["best"]["thresholds"]}
+    for q in sensor:
         a, b = switches_from_epanet(log, q), switches_from_trace(tr, q)
         # the same switches; the SCADA file's thresholds are rounded to 0.1 mm, which on a
         # filling tank moves a switch by a second or two, and rules are checked every 2 s
+        # with EPANET's premise tolerance (1 mm): on a tank that barely moves, that is more
+        # seconds, so a switch more than 5 s off must be within 2 mm of level of the other
         assert [s for _, s in a] == [s for _, s in b], q
-        assert np.abs(np.array([t for t, _ in a]) - np.array([t for t, _ in b])).max(initial=0) <= 5, q
+        dt = np.abs(np.array([t for t, _ in a]) - np.array([t for t, _ in b]))
+        k = tr.sensor_ids.index(sensor[q])
+        rate = np.abs(np.gradient(tr.sensor_pressure_m[:, k], tr.times_s))  # m/s
+        at = np.searchsorted(tr.times_s, [t for t, _ in b]).clip(0, len(tr.times_s) - 1)
+        level_off = dt * np.maximum(rate[at], rate[(at - 1).clip(0)])
+        assert ((dt <= 5) | (level_off <= 2e-3)).all(), (q, dt, level_off)
     return run
 
 

@@ -219,7 +219,10 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
                 lines.extend(prem)
                 lines.append(f"THEN PUMP {q.pump} STATUS = {action}")
                 for b in q.bypass:  # a bypass is closed while its pump runs
-                    lines.append(f"AND LINK {b} STATUS = {status}")
+                    if status == "OPEN" and q.bypass_open_setting is not None:  # throttled
+                        lines.append(f"AND LINK {b} SETTING = {q.bypass_open_setting:.6g}")
+                    else:
+                        lines.append(f"AND LINK {b} STATUS = {status}")
                 lines.append("")
     ids = [s.rule_id for s in slots]
     if len(set(ids)) != len(ids):  # EPANET would keep one of two same-named rules
@@ -234,7 +237,8 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
 
     Per pump and period: ``LINK pump OPEN IF NODE sensor BELOW on`` and ``LINK pump
     CLOSED IF NODE sensor ABOVE off``; a bypass gets the opposite action on the same
-    condition (closed while its pump runs). The block goes at the head of ``[CONTROLS]``.
+    condition (closed while its pump runs; when it stops, opened, or given the pump's
+    ``bypass_open_setting`` where today's rules throttle it). The block goes at the head of ``[CONTROLS]``.
 
     Parameters
     ----------
@@ -259,9 +263,10 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
             lines.append(f"; pump {q.pump}, period {q.period.name} "
                          f"({clock_text(q.period.start_s)} to {clock_text(q.period.end_s)}): "
                          "in force in that window only (the evaluator switches them)")
+        opened = "OPEN" if q.bypass_open_setting is None else f"{q.bypass_open_setting:.6g}"
         for coord, value, word, pump_action, bypass_action in (
                 (j, t.on_below_m, "BELOW", "OPEN", "CLOSED"),
-                (j + tau, t.off_above_m, "ABOVE", "CLOSED", "OPEN")):
+                (j + tau, t.off_above_m, "ABOVE", "CLOSED", opened)):
             v = f"{_value(value, flow_units, q.sensor_is_tank, unit):.6g}"
             for link, action in ((q.pump, pump_action), *((b, bypass_action) for b in q.bypass)):
                 lines.append(f"LINK {link} {action} IF NODE {q.sensor} {word} {v}")

@@ -78,6 +78,7 @@ class _Pair:
     bypass: tuple[str, ...] = ()
     sensor_is_tank: bool = False
     band: float = 0.0
+    bypass_open_setting: float | None = None  # a TCV bypass's setting when open; None: OPEN
 
 
 class ThresholdSpace:
@@ -91,7 +92,8 @@ class ThresholdSpace:
     def __init__(self, pumps: tuple[PumpControl, ...]) -> None:
         self.pairs = tuple(_Pair(p.pump, per, str(p.sensor), p.lower, p.upper, p.bypass,
                                  p.sensor_is_tank,
-                                 getattr(p, "min_band_m", 0.0))
+                                 getattr(p, "min_band_m", 0.0),
+                                 getattr(p, "bypass_open_setting", None))
                            for p in pumps for per in p.periods)
         tau = len(self.pairs)
         self.tau = tau

@@ -8,7 +8,7 @@ from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import load_model
 from wdn_control.model.site import Site
 from wdn_control.onboard.diagnosis import Diagnosis, diagnose, today_infeasible
-from wdn_control.onboard.replay import finding, replay_today
+from wdn_control.onboard.replay import finding, replay_today, why_not_today
 from wdn_control.onboard.today import run_today
 from wdn_control.simulation.evaluator import Evaluator
 
@@ -27,5 +27,6 @@ def check_site(site: Site, scenarios: Sequence[DemandScenario] = (REFERENCE,),
         found += today_infeasible(s.violations, f"scenario {s.scenario}" if many else "")
     if base.feasible:
         rep = replay_today(site.cfg, site.info, scenarios, fit_allowance=False)
-        found += finding(rep) if rep is not None else []
+        why = why_not_today(site.info, {p.pump: p.bypass for p in site.cfg.pumps})
+        found += finding(rep, why) if rep is not None else []
     return Diagnosis(tuple(sorted(found, key=lambda f: f.severity != "fatal")))

@@ -53,6 +53,29 @@ def _thresholds(cond: object, node: str) -> tuple[float, ...]:
     return tuple(found)
 
 
+def bypass_open_setting(wn: wntr.network.WaterNetworkModel, links: tuple[str, ...],
+                        node: str) -> float | None:
+    """The loss coefficient today's controls on ``node`` (the pump's sensor) give the bypass
+    links, where the bypass is throttle control valves that those controls set (None:
+    opened fully).
+
+    Only a TCV's setting is dimensionless and means the same in every unit system; one
+    value for all of a pump's bypass links, or None where they differ.
+    """
+    if not links or not all(getattr(wn.get_link(b), "valve_type", "") == "TCV" for b in links):
+        return None
+    values = set()
+    for _, ctl in wn.controls():
+        cond = getattr(ctl, "_condition", None)
+        if cond is None or node not in {getattr(o, "name", None) for o in cond.requires()}:
+            continue  # a time control, or one on another node
+        for a in control_actions(ctl):
+            obj, attr = a.target()
+            if obj.name in links and attr == "setting":
+                values.add(float(a._value))  # WNTR keeps a TCV's setting as written
+    return values.pop() if len(values) == 1 else None
+
+
 def bypass_links(reads: dict[str, list[Read]], pumps: set[str], pump: str, node: str) -> tuple[str, ...]:
     """Links (not pumps) switched only by controls on the pump's node: they follow it."""
     return tuple(lk for lk, rs in reads.items()

@@ -41,7 +41,7 @@ from wdn_control.model.sensors import (
 )
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
 from wdn_control.model.today import today_thresholds
-from wdn_control.onboard.controls import Read, bypass_links, control_reads
+from wdn_control.onboard.controls import Read, bypass_links, bypass_open_setting, control_reads
 from wdn_control.onboard.diagnosis import (
     Diagnosis,
     Finding,
@@ -51,7 +51,7 @@ from wdn_control.onboard.diagnosis import (
     zero_speed_pumps,
 )
 from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text, tariff_periods
-from wdn_control.onboard.replay import finding, replay_today
+from wdn_control.onboard.replay import finding, replay_today, why_not_today
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.today import TodayRun, run_today, run_without
 from wdn_control.simulation import feasibility
@@ -120,11 +120,12 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         why = f"today's control reads {read.kind} {read.node} ({read.text})"
         node, kind, values = read.node, read.kind, read.values
         bypass = bypass_links(index, set(wn.pump_name_list), pump, node)
+        throttle = bypass_open_setting(wn, bypass, node)
         if kind == "tank":
             fills = node
     else:
         fills, how = _fills(info, pump, today)
-        bypass = ()
+        bypass, throttle = (), None
         values = ()
         if fills is None:
             node = info.pump(pump).discharge
@@ -172,7 +173,7 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
             grids = junction_grids(*rng, today=values if read is not None else (),
                                    pair=pair if exact else None)
     return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair,
-                    _band(grids, pair) if exact else None)
+                    _band(grids, pair) if exact else None, throttle)
 
 
 def _band(grids: GridProposal, pair: tuple[float, float]) -> float | None:
@@ -275,25 +276,53 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         lo, up = pl.grids.lower, pl.grids.upper
         band = (pl.min_band_m if pl.min_band_m is not None else
                 min(BAND_STEPS * max(lo.step_m, up.step_m), up.max_m - lo.min_m))
-        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, band))
+        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, band,
+                                 bypass_open_setting=pl.bypass_open_setting))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
                      tariff=tariff, feasibility=feas, pumps=tuple(pumps))
     return check_config(cfg, info)
 
 
+def _hours_off(rep) -> float:
+    return sum(abs(r - t) for _, t, r in rep.hours)
+
+
 def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
-            feas: Feasibility) -> tuple[Feasibility, list[Choice], list[Finding]]:
+            feas: Feasibility) -> tuple[Feasibility, list[Choice], list[Finding], list[PumpPlan]]:
     """Today's control run as the proposed thresholds: the pressure allowance it needs to
-    stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not."""
+    stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not.
+
+    Where it is not today (cost within 0.1 %, every pump's hours within 0.1 h) and a pump
+    that runs differently has bypass links, it is run again with those links left to
+    today's own controls; the plans that reproduce today more closely are kept, and said.
+    """
     if not any(p.controlled and p.grids is not None for p in plans):
-        return feas, [], []
+        return feas, [], [], plans
     try:
         rep = replay_today(_site(info, plans, tariff, feas), info)
     except WdnError:  # a site the TOML cannot hold: loading it will say why
-        return feas, [], []
+        return feas, [], [], plans
     if rep is None:
-        return feas, [], []
+        return feas, [], [], plans
     ch = []
+    tied = {p for p, _, _ in rep.differing()} & {pl.pump for pl in plans if pl.bypass}
+    if not rep.reproduced and tied:
+        untied = [replace(pl, bypass=(), bypass_open_setting=None) if pl.pump in tied else pl
+                  for pl in plans]
+        try:
+            again = replay_today(_site(info, untied, tariff, feas), info)
+        except WdnError:
+            again = None
+        if again is not None and (again.reproduced or _hours_off(again) < _hours_off(rep)):
+            for pl in plans:
+                if pl.pump in tied:
+                    t, r = next((t, r) for p, t, r in rep.hours if p == pl.pump)
+                    ch.append(Choice(f"pump {pl.pump} bypass", "left to today's controls", (
+                        f"tied to the pump's thresholds, {', '.join(pl.bypass)} made today's "
+                        f"control as thresholds run {pl.pump} {r:.2f} h against today's "
+                        f"{t:.2f} h; left to today's own controls it runs "
+                        + next(f"{a:.2f} h" for p, _, a in again.hours if p == pl.pump))))
+            plans, rep = untied, again
     if rep.allowance_m > feas.pressure_allowance_m:
         feas = replace(feas, pressure_allowance_m=rep.allowance_m)
         ch.append(Choice("pressure_allowance_m", f"{rep.allowance_m:g}", (
@@ -301,7 +330,7 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             f"today's minimum pressure at junction {rep.shortfall_at} (EPANET times level controls "
             "exactly and checks rules each second): a junction below the service pressure today "
             "may go this much lower, so that today's control stays a feasible start")))
-    return feas, ch, finding(rep)
+    return feas, ch, finding(rep, why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})), plans
 
 
 def propose(network: str | Path, sensors: str = "auto") -> Proposal:
@@ -354,7 +383,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
-        feas, rch, replayed = _replay(info, plans, tariff, feas)
+        feas, rch, replayed, plans = _replay(info, plans, tariff, feas)
         choices += rch
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))

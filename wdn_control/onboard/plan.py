@@ -40,6 +40,8 @@ class PumpPlan:
     today_m: tuple[float, float] | None = None  # today's ON-below / OFF-above at the sensor
     # the switching band (m) where today's is narrower than the default; None: the default
     min_band_m: float | None = None
+    # a throttled bypass's loss coefficient when open, as today's rules set it; None: OPEN
+    bypass_open_setting: float | None = None
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,7 @@ class Proposal:
                       "sensor_kind": p.sensor_kind, "fills": p.fills, "why": p.why,
                       "range_m": list(p.range_m) if p.range_m else None, "bypass": list(p.bypass),
                       "today_m": list(p.today_m) if p.today_m else None,
-                      "min_band_m": p.min_band_m,
+                      "min_band_m": p.min_band_m, "bypass_open_setting": p.bypass_open_setting,
                       "lower": grid_dict(p.grids.lower) if p.grids else None,
                       "upper": grid_dict(p.grids.upper) if p.grids else None,
                       "grids_why": p.grids.why if p.grids else ""} for p in self.pumps],

@@ -15,6 +15,7 @@ difference: it is reported (:func:`finding`), never absorbed.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -31,6 +32,8 @@ from wdn_control.simulation.results import Violation
 
 MAX_ALLOWANCE_M = 0.1  # a pressure reading's resolution: more is not a timing difference
 CM = 0.01
+SAME_COST = 1e-3  # today's control as thresholds costs what today costs: within 0.1 %
+SAME_HOURS_H = 0.1  # and runs every pump the same hours, within 0.1 h a day
 
 
 @dataclass(frozen=True)
@@ -49,10 +52,28 @@ class Replay:
     shortfall_at: str  # the junction of the worst shortfall ("" when none)
     allowance_m: float
     violations: tuple[tuple[str, tuple[Violation, ...]], ...]
+    # per pump of the INP: (today's hours ON, the replay's), on the scenario where they
+    # differ most
+    hours: tuple[tuple[str, float, float], ...] = ()
 
     @property
     def feasible(self) -> bool:
         return not any(v for _, v in self.violations)
+
+    @property
+    def cost_diff(self) -> float:
+        """The replay's cost less today's, relative (0.001: 0.1 % dearer)."""
+        return (self.cost - self.today_cost) / abs(self.today_cost) if self.today_cost else 0.0
+
+    def differing(self) -> tuple[tuple[str, float, float], ...]:
+        """The pumps whose hours ON differ by more than :data:`SAME_HOURS_H`, most first."""
+        bad = [h for h in self.hours if abs(h[2] - h[1]) > SAME_HOURS_H]
+        return tuple(sorted(bad, key=lambda h: -abs(h[2] - h[1])))
+
+    @property
+    def reproduced(self) -> bool:
+        """Whether today's control as thresholds is today's: cost and every pump's hours."""
+        return abs(self.cost_diff) <= SAME_COST and not self.differing()
 
 
 def _shortfall(run, base, junctions: tuple[str, ...], settings: Feasibility) -> tuple[float, str]:
@@ -99,13 +120,60 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
     for r, b in zip(res.per_scenario, base.per_scenario):
         lim = feasibility.calibrate(b.run, info.demand_junctions, g)
         out.append((r.scenario, feasibility.check(r.run, lim)))
-    return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out))
+    worst: dict[str, tuple[str, float, float]] = {}
+    for r, b in zip(res.per_scenario, base.per_scenario):
+        for pb, pr in zip(b.run.pumps, r.run.pumps):
+            h = (pb.pump, pb.hours_on, pr.hours_on)
+            if pb.pump not in worst or abs(h[2] - h[1]) > abs(worst[pb.pump][2] - worst[pb.pump][1]):
+                worst[pb.pump] = h
+    return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out), tuple(worst.values()))
 
 
-def finding(rep: Replay) -> list[Finding]:
-    """A warning when today's control, as thresholds, fails a check (nothing when it passes)."""
-    if rep.feasible:
+_TIMED = re.compile(r"\b(?:AT\s+(?:CLOCK)?TIME|CLOCKTIME|SYSTEM\s+TIME)\b", re.I)
+
+
+def why_not_today(info: NetworkInfo, controlled: dict[str, tuple[str, ...]]) -> dict[str, str]:
+    """What may keep a pump's thresholds from running it as today, read from today's
+    controls (``controlled``: each controlled pump's bypass links)."""
+    why = {}
+    for p in info.pumps:
+        timed = [c.text for c in info.controls if p.id in c.targets and _TIMED.search(c.text)]
+        if timed:
+            why[p.id] = f"today's controls of it include time controls: {timed[0].strip()}"
+        elif controlled.get(p.id):
+            why[p.id] = (f"its bypass {', '.join(controlled[p.id])} follows its thresholds here; "
+                         "today's own controls of it act otherwise")
+        elif p.id not in controlled:
+            why[p.id] = "left out of control: it follows the levels the others leave"
+    return why
+
+
+def not_reproduced(rep: Replay, why: dict[str, str] | None = None) -> list[Finding]:
+    """A warning when today's control, as thresholds, is not today's: its cost differs by
+    more than 0.1 % or a pump's hours ON by more than 0.1 h. It names the pumps, the
+    differences and, where ``why`` knows it (pump -> reason), why."""
+    if rep.reproduced:
         return []
+    why = why or {}
+    pumps = rep.differing()
+    said = "; ".join(f"pump {p} runs {r:.2f} h against today's {t:.2f} h"
+                     + (f" ({why[p]})" if p in why else "") for p, t, r in pumps[:4])
+    return [Finding(WARNING, "today_not_reproduced",
+                    f"today's control run as threshold rules costs {rep.cost:.2f} against "
+                    f"today's {rep.today_cost:.2f} ({100 * rep.cost_diff:+.2f} %)"
+                    + (f"; {said}" if said else ""),
+                    tuple(p for p, _, _ in pumps)[:8], "",
+                    "the optimizer starts from this translation, not from today: savings are "
+                    "measured against today's own control, and a pump whose control the "
+                    "thresholds cannot express (time controls, rules on other links) may need "
+                    "to be left out ([[pumps]]) or its controls simplified in the INP")]
+
+
+def finding(rep: Replay, why: dict[str, str] | None = None) -> list[Finding]:
+    """Warnings when today's control, as thresholds, fails a check or is not today's
+    (nothing when it passes and reproduces today)."""
+    if rep.feasible:
+        return not_reproduced(rep, why)
     many = len(rep.violations) > 1
     bad = [(s, v) for s, v in rep.violations if v]
     msgs = [(f"{s}: " if many else "") + x.message for s, vs in bad for x in vs[:3]]
@@ -120,4 +188,4 @@ def finding(rep: Replay) -> list[Finding]:
                     f"today's {rep.today_cost:.2f}) fails the site's limits: " + "; ".join(msgs[:4])
                     + (f" (and {len(msgs) - 4} more)" if len(msgs) > 4 else ""),
                     tuple(dict.fromkeys(x.subject for _, vs in bad for x in vs))[:8],
-                    "", todo)]
+                    "", todo)] + not_reproduced(rep, why)

@@ -172,6 +172,9 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             if pl.bypass:
                 block.append(f"bypass = [{', '.join(_s(b) for b in pl.bypass)}]  "
                              + _c("switched by today's controls on the same node"))
+            if pl.bypass_open_setting is not None:
+                block.append(f"bypass_open_setting = {pl.bypass_open_setting:g}  "
+                             + _c("the valves' loss coefficient when today's rules open them"))
             block.append("periods = [")
             for per in tariff_periods(prop.tariff):
                 block.append(f'  {{ name = "{per.name}", start = "{_clock(per.start_s)}", '

@@ -33,6 +33,9 @@ PUMP_KEYS = keyed(
         "the sensor reads above it."),
     Key("bypass", "list", "Links (pipes, valves) the pump's rules close while it runs and "
         "open when it stops, such as a bypass pipe.", []),
+    Key("bypass_open_setting", "number", "The loss coefficient the bypass links (throttle "
+        "control valves) are given when the pump stops, as today's rules set it; `init` "
+        "writes it when today's rules do.", None, lo=0.0, none="fully open"),
     Key("min_band_m", "number", "Least OFF − ON threshold: a band sensor noise cannot cross.",
         None, "m", 0.0, none=f"{BAND_STEPS} steps of the coarser grid, narrowed to what the "
         "grids allow"),
@@ -111,7 +114,12 @@ def read_pump(r: TableReader) -> PumpControl:
             out.append(Period(name, pr.clock("start"), pr.clock("end", allow_24=True)))
         check_periods(r, out)
         periods = tuple(out)
-    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass), round(band, 9))
+    setting = r.number("bypass_open_setting")
+    if setting is not None and not bypass:
+        raise r.fail("bypass_open_setting", "a setting for the bypass links, but the pump has "
+                                            "no bypass: name them in bypass or leave this out")
+    return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass), round(band, 9),
+                       bypass_open_setting=setting)
 
 
 def check_periods(r: TableReader, periods: list[Period]) -> None:

@@ -76,6 +76,9 @@ class PumpControl:
     # set by check_config: the sensor is a tank, whose "pressure" is its level (m above
     # its bottom; rules read TANK id LEVEL)
     sensor_is_tank: bool = False
+    # what "opened" means for a bypass that is a throttle control valve: its loss
+    # coefficient as today's rules set it (dimensionless); None: fully open
+    bypass_open_setting: float | None = None
 
 
 @dataclass(frozen=True)
