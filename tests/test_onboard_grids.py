@@ -50,3 +50,18 @@ def test_grids_pass_through_todays_thresholds():
     assert (j.lower.min_m, j.lower.max_m) == (0.43, 1.53)
     assert (j.upper.min_m, j.upper.max_m) == (1.47, 2.57)
     assert through(0.0, 1.0, 0.1, 0.03, outward=True).min_m == 0.03
+
+
+def test_a_tank_modelled_thousands_of_metres_deep_gets_a_grid_a_site_may_hold():
+    """WNTR's conditional_controls_2 has a tank 5000 m deep: at 0.1 m that is 50,001
+    levels, which the config reader refuses (MAX_GRID_LEVELS); the step widens to the
+    first of 0.2, 0.5, 1, 2, 5, 10 m that keeps the grid within a tenth of it, and a
+    grid through today's level still passes through it. Ordinary tanks keep 0.1 m."""
+    from wdn_control.model.config.pumps import MAX_GRID_LEVELS
+
+    g = tank_grids(0.0, 5000.0)
+    assert g.lower.step_m == 10.0 and (g.lower.max_m - g.lower.min_m) / 10.0 + 1 <= MAX_GRID_LEVELS // 10
+    t = tank_grids(0.0, 5000.0, pair=(12.3, 4200.0))
+    assert t.lower.step_m == 10.0 and abs((12.3 - t.lower.min_m) / 10.0 % 1) < 1e-9
+    assert tank_grids(0.0, 99.0).lower.step_m == 0.1 and tank_grids(0.0, 101.0).lower.step_m == 0.2
+    assert junction_grids(0.0, 2000.0).lower.step_m == 5.0  # 2 m: 1,003 levels, over a tenth

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wdn_control.model.config import Grid
+from wdn_control.model.config.pumps import MAX_GRID_LEVELS
 
 FINE_STEP_M = 0.1  # resolution for a sensor that moves up to COARSE_SPAN_M
 COARSE_STEP_M = 0.5
@@ -28,9 +29,25 @@ class GridProposal:
     why: str
 
 
+NICE_STEPS_M = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+
+
 def resolution(span_m: float) -> float:
-    """The grid step for a sensor whose values span ``span_m`` metres."""
-    return COARSE_STEP_M if span_m > COARSE_SPAN_M else FINE_STEP_M
+    """The grid step for a sensor whose values span ``span_m`` metres: a sensor's
+    resolution, coarser where a grid at it would hold more levels than a site may
+    (:data:`~wdn_control.model.config.pumps.MAX_GRID_LEVELS`; a tank modelled 5000 m
+    deep, as one of WNTR's test networks is)."""
+    return fit_step(span_m, COARSE_STEP_M if span_m > COARSE_SPAN_M else FINE_STEP_M)
+
+
+def fit_step(span_m: float, step_m: float) -> float:
+    """``step_m``, or the next of :data:`NICE_STEPS_M` at which a grid over ``span_m``
+    (plus a level at each end) holds at most a tenth of ``MAX_GRID_LEVELS`` levels: room
+    for the grid's widening and for the search, which holds every level."""
+    for s in (step_m, *[n for n in NICE_STEPS_M if n > step_m]):
+        if span_m / s + 3 <= MAX_GRID_LEVELS // 10:
+            return s
+    return max(step_m, span_m / (MAX_GRID_LEVELS // 10 - 3))
 
 
 def through(lo: float, hi: float, step: float, value: float, outward: bool = False) -> Grid:
@@ -87,7 +104,7 @@ def tank_grids(min_level_m: float, max_level_m: float,
     pair : the pump's own ON-below and OFF-above levels today, m.
     """
     lo, hi = min((min_level_m, *today, *(pair or ()))), max((max_level_m, *today, *(pair or ())))
-    step = FINE_STEP_M
+    step = fit_step(hi - lo, FINE_STEP_M)
     why = (f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to maximum level), "
            f"step {step:g} m")
     if pair is not None:
