@@ -22,7 +22,8 @@ OPTIMIZER_KEYS = keyed(
         "control (at night: the deployed rules), each point changing about two thresholds "
         "within a quarter of their ranges; the rest spans the whole space. For the default "
         '("auto") and "constrained" methods; the paper\'s method keeps its design over the '
-        "whole space.", _D.design_near_today,
+        "whole space. 0.5 helped the robust Net6 case and hurt the onboarding networks "
+        "(docs/benchmarks.md).", _D.design_near_today,
         "share", 0.0, 1.0),
     Key("budget", "integer", "Evaluations after the initial design.", _D.budget,
         "evaluations", 0, MAX_EVALUATIONS,

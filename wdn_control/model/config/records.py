@@ -159,8 +159,10 @@ class OptimizerSettings:
 
     initial_design: int = 10
     # the share of the initial design drawn near today's control (the constrained method,
-    # when today's control is a point of the space; optimize/optimizer.py: initial_design)
-    design_near_today: float = 0.5
+    # when today's control is a point of the space; optimize/optimizer.py: initial_design).
+    # 0, the whole space: at 0.5 the robust Net6 case gained 4 EUR/day on the mean, but the
+    # onboarding networks lost (Net1 both seeds, ky4 and ky10 one each; docs/benchmarks.md)
+    design_near_today: float = 0.0
     budget: int = 200
     acquisition: str = "ei"
     seed: int = 1
