@@ -23,7 +23,6 @@ NET3_INP = ROOT / "sample_networks" / "net3" / "Net3.inp"
 
 REQUIRE_BROWSER = "WDN_REQUIRE_BROWSER"
 INSTALL_BROWSER = "apt-get install chromium"
-_browser_skips: list[str] = []
 
 
 def find_chromium() -> str | None:
@@ -44,18 +43,20 @@ def chromium() -> str:
                f"install it with `{INSTALL_BROWSER}` (or set WDN_CHROMIUM to its path)")
         if os.environ.get(REQUIRE_BROWSER) == "1":
             pytest.fail(f"{REQUIRE_BROWSER}=1 and {why}", pytrace=False)
-        _browser_skips.append(why)
         pytest.skip(why)
     return exe
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
-    """Say it at the end, even under -q: the browser tests were skipped, and why."""
-    if _browser_skips:
-        # the fixture is asked once per session; count the tests it skipped
-        n = sum("no Chromium" in str(r.longrepr) for r in terminalreporter.stats.get("skipped", []))
-        terminalreporter.write_line(f"browser tests skipped ({n} test(s) "
-                                    f"needing Chromium): {_browser_skips[0]}", yellow=True)
+    """Say it at the end, even under -q: the browser tests were skipped, and why. Read from
+    the skip reports, which pytest-xdist's workers send back to this process (the
+    fixture's own note stays in the worker that skipped)."""
+    skipped = [r for r in terminalreporter.stats.get("skipped", []) if "no Chromium" in str(r.longrepr)]
+    if skipped:
+        lr = skipped[0].longrepr
+        why = (lr[2] if isinstance(lr, tuple) else str(lr)).removeprefix("Skipped: ")
+        terminalreporter.write_line(f"browser tests skipped ({len(skipped)} test(s) "
+                                    f"needing Chromium): {why}", yellow=True)
 
 
 @pytest.fixture(scope="session")
