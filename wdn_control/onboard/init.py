@@ -330,7 +330,8 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             f"today's minimum pressure at junction {rep.shortfall_at} (EPANET times level controls "
             "exactly and checks rules each second): a junction below the service pressure today "
             "may go this much lower, so that today's control stays a feasible start")))
-    return feas, ch, finding(rep, why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})), plans
+    why = why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})
+    return feas, ch, finding(rep, why), plans
 
 
 def propose(network: str | Path, sensors: str = "auto") -> Proposal:

@@ -277,7 +277,8 @@ def initial_design(space: SearchSpace, n: int, seed: int,
         within a box of a quarter of each range. A utility's feasible region is often thin
         around the one point known to be safe, and points spread over the whole box then
         teach the models little more than where it is not. The two kinds alternate, near
-        first; without a warm point, or at 0 (the paper's design), an ``n``-point LHS.
+        first; without a warm point, or at 0 (the paper's design, and the site default:
+        measured, 0.5 did not pay on the onboarding networks), an ``n``-point LHS.
     """
     pts = [space.repair(np.asarray(w, float)) for w in (warm or [])]
     rng = np.random.default_rng([seed, 10**6])
