@@ -196,3 +196,24 @@ def fake_runs(tmp_path: Path, k: int, deploy: bool = True) -> list[int]:
         if deploy:
             repoint_latest(tmp_path / "outbox", folder)
     return ids
+
+
+def consistent(tmp_path: Path) -> None:
+    """The outbox and the store agree: no temporary leftovers, ``latest`` = the store's
+    current deployment, every done run's folder whole, every run's indices 0..n-1 once."""
+    outbox = tmp_path / "outbox"
+    hidden = [p.name for p in outbox.iterdir() if p.name.startswith(".")]
+    assert hidden == [], hidden
+    with Store(tmp_path / "store.sqlite") as st:
+        cur = st.current("demo")
+        link = outbox / "latest"
+        if cur is None:
+            assert not link.exists()
+        else:
+            assert link.resolve() == Path(cur.folder).resolve()
+        for r in st.runs("demo"):
+            idx = [e["i"] for e in st.evaluations(r.id)]
+            assert idx == list(range(len(idx)))
+            if r.status == "done":
+                assert (Path(r.published) / "report.html").is_file()
+                assert (Path(r.published) / "run.json").is_file()

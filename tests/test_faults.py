@@ -25,7 +25,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 import pytest
-from conftest import clear_error, fake_runs, nightly_site, shared_folder
+from conftest import clear_error, consistent, fake_runs, nightly_site, shared_folder
 
 from wdn_control.model.site import load_site
 from wdn_control.ops.store import APPLICATION_ID, Store, night_lock
@@ -63,27 +63,6 @@ def evaluations(db: Path) -> list[tuple]:
                 for r in st.runs("demo") for e in st.evaluations(r.id)]
 
 
-def consistent(tmp_path: Path) -> Store:
-    """The outbox and the store agree: no temporary leftovers, ``latest`` = the store's
-    current deployment, every done run's folder whole, every run's indices 0..n-1 once."""
-    outbox, db = tmp_path / "outbox", tmp_path / "store.sqlite"
-    hidden = [p.name for p in outbox.iterdir() if p.name.startswith(".")]
-    assert hidden == [], hidden
-    st = Store(db)
-    cur = st.current("demo")
-    link = outbox / "latest"
-    if cur is None:
-        assert not link.exists()
-    else:
-        assert link.resolve() == Path(cur.folder).resolve()
-    for r in st.runs("demo"):
-        idx = [e["i"] for e in st.evaluations(r.id)]
-        assert idx == list(range(len(idx)))
-        if r.status == "done":
-            assert (Path(r.published) / "report.html").is_file() and (Path(r.published) / "run.json").is_file()
-    return st
-
-
 # -- F2: a kill inside a batch, or between its commit and the optimizer ------------------------
 @pytest.fixture(scope="module")
 def batch_reference(tmp_path_factory) -> Path:
@@ -119,7 +98,7 @@ def test_kill_in_a_batch_resumes_to_the_uninterrupted_run(tmp_path, phase, batch
               for d in (ref_dir, run_dir))
     assert rb["resumed_evaluations"] == kept and rb["best"]["cost"] == ra["best"]["cost"]
     assert rb["best_seen"] == ra["best_seen"]
-    consistent(run_dir).close()
+    consistent(run_dir)
 
 
 # -- F3, F8: a kill in the publication window ---------------------------------------------------
@@ -135,9 +114,9 @@ def test_kill_while_publishing_is_finished_on_the_next_start(tmp_path, phase):
         assert not (partial[0] / "report.html").exists()
     r = night(cfg)
     assert r.returncode == 0, r.stderr
-    st = consistent(tmp_path)
-    runs, deps = st.runs("demo"), st.deployments("demo")
-    st.close()
+    consistent(tmp_path)
+    with Store(tmp_path / "store.sqlite") as st:
+        runs, deps = st.runs("demo"), st.deployments("demo")
     folders = sorted(p.name for p in (tmp_path / "outbox").iterdir() if p.name != "latest")
     assert len(runs) == 1 and runs[0].status == "done" and folders == [runs[0].night]  # never <night>-2
     assert [d.run_id for d in deps] == [runs[0].id]  # deployed once
@@ -158,7 +137,7 @@ def test_kill_between_rollback_row_and_latest(tmp_path):
     assert r.returncode == 0
     r = cli("rollback", "--config", str(cfg))  # the retry repoints, and completes that rollback only
     assert r.returncode == 0 and "whose command was interrupted, is now complete" in r.stdout, r.stdout
-    consistent(tmp_path).close()
+    consistent(tmp_path)
     assert (tmp_path / "outbox" / "latest").resolve().name == "night-1"
 
 
@@ -272,7 +251,7 @@ def test_full_outbox_keeps_the_night_resumable(tmp_path):
     assert r.returncode == 0, r.stderr
     run = json.loads((tmp_path / "outbox" / "latest" / "run.json").read_text())
     assert run["resumed_evaluations"] == n == run["evaluations"]
-    consistent(tmp_path).close()
+    consistent(tmp_path)
 
 
 # -- F9, F10: rollback and deploy ----------------------------------------------------------------

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import clear_error, nightly_site, shared_folder
+from conftest import clear_error, consistent, nightly_site, shared_folder
 
 from wdn_control.ops.store import Store
 
@@ -99,25 +99,6 @@ def wait_for_evaluations(db: Path, n: int, p: subprocess.Popen, limit: float = 2
                 return
         time.sleep(0.2)
     raise AssertionError(f"fewer than {n} evaluations after {limit} s")
-
-
-def consistent(tmp_path: Path) -> None:
-    """The outbox and the store agree: no temporary leftovers, ``latest`` = the store's
-    current deployment, every done run's folder whole, every run's indices 0..n-1 once."""
-    outbox = tmp_path / "outbox"
-    assert [p.name for p in outbox.iterdir() if p.name.startswith(".")] == []
-    with Store(tmp_path / "store.sqlite") as st:
-        cur = st.current("demo")
-        link = outbox / "latest"
-        if cur is None:
-            assert not link.exists()
-        else:
-            assert link.resolve() == Path(cur.folder).resolve()
-        for r in st.runs("demo"):
-            idx = [e["i"] for e in st.evaluations(r.id)]
-            assert idx == list(range(len(idx)))
-            if r.status == "done":
-                assert (Path(r.published) / "report.html").is_file()
 
 
 def published(tmp_path: Path) -> dict:
@@ -458,23 +439,32 @@ def test_every_dask_worker_killed_stops_the_night_and_their_folders_go(tmp_path,
     no_temp(wtmp)  # the dead workers' folders swept by the new ones, the new ones' closed
 
 
+def two_candidates(tmp_path: Path, seed: int):
+    """The demo site's evaluator and worker job, two random candidates on its grid, and
+    their results on the serial executor (what the workers must reproduce)."""
+    from wdn_control.model.site import load_site
+    from wdn_control.ops.execution import Job, SerialExecutor
+    from wdn_control.ops.jobs import make_evaluator
+
+    site = load_site(make_site(tmp_path))
+    ev = make_evaluator(site)
+    job = Job(str(site.cfg.path), ev.scenarios, ev.objective)
+    rng = np.random.default_rng(seed)
+    xs = [ev.space.repair(rng.uniform(ev.space.lower_bounds, ev.space.upper_bounds), True)
+          for _ in range(2)]
+    serial = SerialExecutor(ev).evaluate_batch(xs)
+    return ev, job, xs, serial
+
+
 def test_stopped_dask_worker_is_restarted_and_the_deadline_holds(tmp_path):
     """A real LocalCluster (2 single-threaded worker processes): a worker SIGSTOPped in
     its evaluation is restarted after the time limit, its evaluation recorded failed,
     the others equal serial; then, a worker stopped again, the next batch is given up at
     its deadline instead of waiting."""
-    from wdn_control.model.site import load_site
-    from wdn_control.ops.execution import DaskExecutor, Job, SerialExecutor
-    from wdn_control.ops.jobs import make_evaluator
+    from wdn_control.ops.execution import DaskExecutor
     from wdn_control.optimize.loop import DeadlinePassed
 
-    site = load_site(make_site(tmp_path))
-    ev = make_evaluator(site)
-    job = Job(str(site.cfg.path), ev.scenarios, ev.objective)
-    rng = np.random.default_rng(0)
-    xs = [ev.space.repair(rng.uniform(ev.space.lower_bounds, ev.space.upper_bounds), True)
-          for _ in range(2)]
-    serial = SerialExecutor(ev).evaluate_batch(xs)
+    ev, job, xs, serial = two_candidates(tmp_path, 0)
     dx = DaskExecutor(job, 2, timeout_s=8)
     try:
         dx.evaluate_batch(xs)  # the workers open their projects
@@ -517,17 +507,9 @@ def test_pool_whose_workers_all_stopped_is_replaced(tmp_path):
     """Both pool workers SIGSTOPped while idle (one of them holding the pool's task
     queue): no task starts; after the time limit the pool is replaced and the batch runs
     on fresh workers, nothing recorded failed, the numbers serial's."""
-    from wdn_control.model.site import load_site
-    from wdn_control.ops.execution import Job, ProcessExecutor, SerialExecutor
-    from wdn_control.ops.jobs import make_evaluator
+    from wdn_control.ops.execution import ProcessExecutor
 
-    site = load_site(make_site(tmp_path))
-    ev = make_evaluator(site)
-    job = Job(str(site.cfg.path), ev.scenarios, ev.objective)
-    rng = np.random.default_rng(1)
-    xs = [ev.space.repair(rng.uniform(ev.space.lower_bounds, ev.space.upper_bounds), True)
-          for _ in range(2)]
-    serial = SerialExecutor(ev).evaluate_batch(xs)
+    ev, job, xs, serial = two_candidates(tmp_path, 1)
     px = ProcessExecutor(job, 2, timeout_s=5)
     try:
         px.evaluate_batch(xs)  # the workers open their projects, then wait for tasks

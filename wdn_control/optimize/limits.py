@@ -19,9 +19,15 @@ from dataclasses import dataclass
 
 from wdn_control.optimize.optimizer import Trial
 
-LIMIT_CHECKS = {"min_pressure": "pressure floor", "tank_min_level": "lowest tank level",
-                "tank_end_level": "tank end level", "pump_starts": "pump starts per day"}
-"""The checks that are a site's limits, and what the report calls them."""
+LIMIT_CHECKS = {"min_pressure": "the pressure floor at junction {}",
+                "tank_min_level": "tank {}'s lowest level", "tank_end_level": "tank {}'s end level",
+                "pump_starts": "pump {}'s starts per day"}
+"""The checks that are a site's limits, and how the report and the CLI name one of them."""
+
+
+def limit_name(check: str, subject: str) -> str:
+    """A limit in words: ``the pressure floor at junction J297``."""
+    return LIMIT_CHECKS.get(check, check + " {}").format(subject)
 
 
 @dataclass(frozen=True)
@@ -93,15 +99,11 @@ def limits_cost(trials: Sequence[Trial], best_cost: float | None = None) -> tupl
     return tuple(sorted(out, key=lambda c: (c.cost, c.check, c.subject)))
 
 
-_SAID = {"min_pressure": "the pressure floor at junction {}", "tank_min_level": "tank {}'s lowest level",
-         "tank_end_level": "tank {}'s end level", "pump_starts": "pump {}'s starts per day"}
-
-
 def describe_limit_cost(c: dict, currency: str) -> str:
     """One limit's cost in a sentence (``c``: a :class:`LimitCost` as run.json holds it)."""
     unit = "starts" if c["check"] == "pump_starts" else "m"
     nd = 0 if unit == "starts" else 2
-    what = _SAID.get(c["check"], c["check"] + " {}").format(c["subject"])
+    what = limit_name(c["check"], c["subject"])
     s = (f"{what} (held at {c['limit']:.{nd}f} {unit}) refused {c['candidates']} candidate(s) alone; "
          f"the cheapest, {c['shortfall']:.{nd}f} {unit} short of it, costs {c['cost']:.2f} {currency}/day")
     if c.get("saving") is not None and c["saving"] > 0:

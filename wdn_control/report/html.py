@@ -37,6 +37,7 @@ from wdn_control.export.scada import scada_frame
 from wdn_control.fileio import write_atomic
 from wdn_control.model.site import load_site
 from wdn_control.model.units import from_metres, inp_pressure_unit
+from wdn_control.optimize.limits import limit_name
 from wdn_control.optimize.sources import describe_sources
 from wdn_control.records.run import (
     GateRecord,
@@ -559,10 +560,6 @@ def _limits(run: RunRecord, best: ResultRecord) -> str:
                         "and the closest the new rules and the current control came to each (worst scenario)."))
 
 
-_LIMIT_NAMES = {"min_pressure": "pressure floor at junction", "tank_min_level": "lowest level of tank",
-                "tank_end_level": "end level of tank", "pump_starts": "starts per day of pump"}
-
-
 def _limits_cost(run: RunRecord) -> str:
     """What each limit that alone refused candidates kept from the run (run.json's
     ``limits_cost``): the limits that cost money, the costliest first."""
@@ -575,7 +572,7 @@ def _limits_cost(run: RunRecord) -> str:
             continue
         unit = "starts" if c["check"] == "pump_starts" else "m"
         nd = 0 if unit == "starts" else 2
-        rows.append([f"{_LIMIT_NAMES.get(c['check'], c['check'])} {c['subject']}",
+        rows.append([limit_name(c["check"], c["subject"]),
                      f"{_fmt(c['limit'], nd)} {unit}", str(c["candidates"]),
                      f"{_fmt(c['shortfall'], nd)} {unit}", f"{_fmt(c['cost'])} {cur}/day",
                      f"{_fmt(saving)} {cur}/day ({_fmt(100 * saving / best, 1)} %)" if best else "-"])
