@@ -142,7 +142,13 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
                           f"{row['runs'][-1]['optimize_s']} s)", flush=True)
             row["wall_s"] = round(time.perf_counter() - t0, 1)
             return row
+        row["pumps"] = len(site.cfg.pumps)
+        row["lags"] = sum(p.lag_of is not None for p in site.cfg.pumps)
         run = optimize_folder(site, Path(tmp) / "run", plan).run
+        md = run.multiday or {}
+        row["horizon_days"] = run.horizon_days
+        row["week_today"], row["week_best"] = md.get("baseline_mean_cost"), md.get("best_mean_cost")
+        row["improved"], row["improved_reason"] = run.improved, run.improved_reason
         row["today"] = run.baseline.cost
         row["today_feasible"] = run.baseline.feasible
         row["evaluations"] = run.evaluations
@@ -199,8 +205,9 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
     auto_only = all(r.get("sensors") == "auto" for r in rows)
     L = ["| network | init chose (pump:sensor) | "
          + ("" if auto_only else "with tank sensors | ")
-         + "check | today EUR/day | best EUR/day | saving | feasible | evaluations | wall |",
-         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |" + ("" if auto_only else " --- |")]
+         + "check | today EUR/day | best EUR/day | saving | 7-day check: today / best, gate | "
+         "feasible | evaluations | wall |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |" + ("" if auto_only else " --- |")]
     for r in rows:
         chk = r["check"]
         if chk.get("fatal"):
@@ -224,9 +231,13 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
             elif r["today"] <= 0.0:  # today stores more water than it pays for: no share
                 sav = f"{r['today'] - r['best']:.2f} EUR/day"
         ev = (f"{11 if r.get('warm_today') else 10} + {r['budget']}") if "today" in r else "-"
+        wk = "-"
+        if r.get("week_today") is not None and r.get("week_best") is not None:
+            wk = (f"{r['week_today']:.2f} / {r['week_best']:.2f}, "
+                  + ("passes" if r.get("improved") else "refused"))
         today = f"{r['today']:.2f}" if "today" in r else "-"
         L.append(f"| {r['network']} | {init} | " + ("" if auto_only else f"{auto} | ")
-                 + f"{c} | {today} | {best} | {sav} | {fe} | {ev} | {r['wall_s']:.0f} s |")
+                 + f"{c} | {today} | {best} | {sav} | {wk} | {fe} | {ev} | {r['wall_s']:.0f} s |")
     dates = sorted(r["date"] for r in rows if "date" in r)
     machines = sorted({r["machine"] for r in rows if "machine" in r})
     if dates:

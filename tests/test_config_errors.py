@@ -44,6 +44,12 @@ BAD = [
     ("demand_objective", (('objective = "mean"', 'objective = "cvar:1.5"'),), "[demand] objective",
      "cvar:ALPHA"),
     ("demand_history", (("net3/history.csv", "net3/nope.csv"),), "[demand] history", "nope.csv: not found"),
+    ("objective_days_zero", (('mode = "discrete"\n', 'mode = "discrete"\n\n[objective]\ndays = 0\n'),),
+     "[objective] days", "expected an integer >= 1"),
+    ("objective_days_above_check", (('mode = "discrete"\n', 'mode = "discrete"\n\n[objective]\ndays = 8\n'),),
+     "[objective] days", "expected an integer <= 7, got 8: the multi-day check replays 7 days"),
+    ("objective_days_text", (('mode = "discrete"\n', 'mode = "discrete"\n\n[objective]\ndays = "week"\n'),),
+     "[objective] days", "expected an integer"),
 ]
 
 

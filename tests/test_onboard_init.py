@@ -244,8 +244,10 @@ def test_info_fits_80_columns_and_has_json():
     assert d["diagnosis"]["ok"] is True
 
 
-def test_one_lead_pump_per_station(tmp_path):
-    """Two pumps switched by the same tank: the one that runs more today learns thresholds."""
+def test_a_station_is_controlled_whole(tmp_path):
+    """Two pumps switched by the same tank with staggered levels (335: 17.1 / 19.1 ft, 10:
+    16.1 / 18.1 ft): each that runs today learns thresholds, 10 as the lag of 335; a pump
+    that never runs today (WNTR's run) is a standby pump and keeps today's control."""
     text = "".join(ln for ln in NET3_INP.read_text().splitlines(keepends=True)
                    if not ln.startswith("Link 10 "))
     text = text.replace("Link 335 OPEN IF Node 1 BELOW 17.1",
@@ -255,11 +257,15 @@ def test_one_lead_pump_per_station(tmp_path):
     inp.write_text(text)
     p = propose(inp, "junction")
     status = wntr_day(inp)["status"]  # WNTR's run: hours ON of each pump (hourly steps)
-    lead = max(("10", "335"), key=lambda k: ((status[k] > 0).sum(), k == "10"))
     plans = {x.pump: x for x in p.pumps}
-    assert plans[lead].controlled
-    other = ({"10", "335"} - {lead}).pop()
-    assert not plans[other].controlled and "leads the station" in plans[other].why
+    assert plans["335"].controlled and plans["335"].lag_of is None
+    assert (status["10"] > 0).any()  # the lag runs today (4 h of WNTR's hourly steps)
+    assert plans["10"].controlled and plans["10"].lag_of == "335"
+    # the same station where the lag never starts (its ON level below anything reached)
+    inp.write_text(text.replace("Link 10 OPEN IF Node 1 BELOW 16.1", "Link 10 OPEN IF Node 1 BELOW 1.1"))
+    assert not (wntr_day(inp)["status"]["10"] > 0).any()
+    plans = {x.pump: x for x in propose(inp, "junction").pumps}
+    assert plans["335"].controlled and not plans["10"].controlled and "standby" in plans["10"].why
 
 
 @pytest.mark.slow

@@ -23,7 +23,7 @@ from wdn_control.ops.store import Deployment, RunRow
 from wdn_control.optimize.journal import Record
 from wdn_control.optimize.limits import describe_limit_cost
 from wdn_control.optimize.sources import describe_sources
-from wdn_control.records.serialize import hhmm
+from wdn_control.records.serialize import run_clock
 from wdn_control.scenarios.history import CleaningReport
 from wdn_control.simulation.results import EvaluationResult
 
@@ -31,11 +31,15 @@ from wdn_control.simulation.results import EvaluationResult
 def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
     """Per-scenario summary: cost, energy, pumps, tanks, verdict with reasons."""
     verdict = Text("feasible", "green") if res.feasible else Text("infeasible", "red")
+    days = max((s.run.days for s in res.per_scenario), default=1)
+    span = "the day" if days == 1 else f"the {days} days"
+    each = "" if days == 1 else f", {days} consecutive days each"
     con.print(Text.assemble((res.label, "bold"), f": {res.cost:.2f} {currency}/day ({res.objective} over "
-                            f"{len(res.per_scenario)} scenario(s)), {res.energy_kwh:.1f} kWh/day, ", verdict))
+                            f"{len(res.per_scenario)} scenario(s){each}), {res.energy_kwh:.1f} kWh/day, ",
+                            verdict))
     if res.completed and res.cost != res.energy_cost:
         con.print(f"  storage-fair: energy {res.energy_cost:.2f} {currency}/day "
-                  f"{res.cost - res.energy_cost:+.2f} for the water the tanks end the day short of "
+                  f"{res.cost - res.energy_cost:+.2f} for the water the tanks end {span} short of "
                   "their start (negative: stored water)")
     for s in res.per_scenario:
         r = s.run
@@ -57,9 +61,10 @@ def render_result(con: Console, res: EvaluationResult, currency: str) -> None:
                       f"{k.min_limit_m:.2f}-{k.max_limit_m:.2f}")
         con.print(t)
         for tank, dv, value in (s.storage.changes(r) if s.storage is not None else ()):
-            con.print(f"  tank {tank}: {dv:+.1f} m³ over the day, valued {value:+.2f} {currency}")
+            con.print(f"  tank {tank}: {dv:+.1f} m³ over {span}, valued {value:+.2f} {currency}"
+                      + ("" if days == 1 else f" ({value / days:+.2f} {currency}/day)"))
         con.print(f"  lowest pressure at a demand junction: {r.min_pressure_m:.2f} m at "
-                  f"{r.min_pressure_node}, {hhmm(r.min_pressure_time_s)}; demand charge "
+                  f"{r.min_pressure_node}, {run_clock(r.min_pressure_time_s)}; demand charge "
                   f"{r.demand_cost:.2f} {currency}; {r.n_steps} hydraulic steps")
         for v in s.violations:
             con.print(Text.assemble("  ", ("x", "red"), f" {v.check}: {v.message}"))
@@ -298,10 +303,12 @@ def render_diagnosis(con: Console, diag: Any) -> None:
                        style="green"))
         return
     n_f = len(diag.fatal)
-    con.print(Text(f"diagnosis: {n_f} fatal, {len(diag.findings) - n_f} warning(s)",
-                   style="bold red" if n_f else "bold yellow"))
+    n_i = sum(1 for f in diag.findings if f.severity == "info")
+    n_w = len(diag.findings) - n_f - n_i
+    con.print(Text(f"diagnosis: {n_f} fatal, {n_w} warning(s)" + (f", {n_i} note(s)" if n_i else ""),
+                   style="bold red" if n_f else "bold yellow" if n_w else "bold green"))
     for f in diag.findings:
-        head = Text(f"{f.severity.upper()} ", style="bold red" if f.severity == "fatal" else "yellow")
+        head = Text(f"{f.severity.upper()} ", style={"fatal": "bold red", "info": "green"}.get(f.severity, "yellow"))
         head.append(f"[{f.code}] {f.what}")
         con.print(head)
         if f.where:

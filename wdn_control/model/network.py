@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import re
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import wntr
@@ -73,6 +73,8 @@ class NetworkInfo:
     patterns: dict[str, float]  # pattern id -> mean multiplier
     demand_junctions: tuple[str, ...]
     controls: tuple[ControlInfo, ...]
+    # per demand pattern a demand junction uses: how long it runs before it repeats (s)
+    demand_pattern_s: dict[str, int] = field(default_factory=dict)
 
     @property
     def pattern_zero_clock_s(self) -> int:
@@ -210,7 +212,11 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
         patterns={p: _mean(wn.get_pattern(p).multipliers) for p in wn.pattern_name_list},
         demand_junctions=demand,
-        controls=tuple(controls))
+        controls=tuple(controls),
+        demand_pattern_s={pid: len(wn.get_pattern(pid).multipliers) * int(t.pattern_timestep)
+                          for pid in sorted({d.pattern_name for j in demand
+                                             for d in wn.get_node(j).demand_timeseries_list
+                                             if d.pattern_name})})
 
 
 def _mean(values) -> float:
@@ -264,6 +270,13 @@ def check_config(cfg: SiteConfig, info: NetworkInfo) -> SiteConfig:
                 raise ConfigError(cfg.path, f"pumps[{i}].bypass",
                                   f"unknown link {b!r} in {info.path.name}")
         out.append(replace(pc, sensor=sensor, sensor_is_tank=sensor in tanks))
+    sensor_of = {pc.pump: pc.sensor for pc in out}
+    for i, pc in enumerate(out):
+        if pc.lag_of is not None and sensor_of.get(pc.lag_of) != pc.sensor:
+            raise ConfigError(cfg.path, f"pumps[{i}].lag_of",
+                              f"pump {pc.pump!r} reads {pc.sensor!r} and its lead {pc.lag_of!r} "
+                              f"reads {sensor_of.get(pc.lag_of)!r}; a lead/lag station's pumps "
+                              "switch on one sensor: expected the same sensor")
     for t in cfg.feasibility.tanks:
         if t.tank not in tanks:
             raise ConfigError(cfg.path, f"feasibility.tanks.{t.tank}",

@@ -8,6 +8,12 @@ junction, level above the bottom at a tank.
 c2 is ``on_below + gap <= off_above`` for every pair, with ``gap`` the pump's switching
 band (``[[pumps]] min_band_m``) and at least :data:`MIN_GAP_M`: a band narrower than a
 sensor's noise and a SCADA's polling would make the pump chatter.
+
+The lead/lag order (``[[pumps]] lag_of``) is c2's kind of constraint between two pumps
+of a station on one sensor: in every period ``on_below[lag] <= on_below[lead]`` and
+``off_above[lag] <= off_above[lead]``, so the lag pump starts after the lead as the
+level falls and stops before it as the level rises. Both are linear and checked (and
+repaired) analytically, never learned.
 """
 
 from __future__ import annotations
@@ -110,6 +116,7 @@ class ThresholdSpace:
         self.coord_is_tank = tuple(q.sensor_is_tank for q in self.pairs) * 2
         # per pair, the least off_above - on_below (m): the pump's band, at least MIN_GAP_M
         self.gaps = np.array([max(q.band, MIN_GAP_M) for q in self.pairs])
+        self.order = _order(pumps, self.pairs)
 
     @staticmethod
     def coordinate_name(pump: str, period: str, kind: str) -> str:
@@ -138,12 +145,63 @@ class ThresholdSpace:
 
     def satisfies_c2(self, x: np.ndarray, band: bool = True) -> bool:
         """True when ``on_below + gap <= off_above`` for every pair (``gap``: the pump's
-        band, at least MIN_GAP_M); with ``band=False`` only ``on_below < off_above``."""
+        band, at least MIN_GAP_M) and the lead/lag order holds; with ``band=False`` only
+        ``on_below < off_above`` (what any rules need, read back or given)."""
         x = np.asarray(x, dtype=float)
         d = x[self.tau:] - x[: self.tau]
         if not band:
             return bool(np.all(d > 0))
-        return bool(np.all(d >= self.gaps - GAP_TOL_M))
+        return bool(np.all(d >= self.gaps - GAP_TOL_M)) and self.satisfies_order(x)
+
+    def satisfies_order(self, x: np.ndarray) -> bool:
+        """True when every lag pump's ON and OFF thresholds are at or below its lead's."""
+        if not self.order:
+            return True
+        x = np.asarray(x, dtype=float)
+        lag, lead = (np.array(v) for v in zip(*self.order))
+        t = self.tau
+        return bool(np.all(x[lag] <= x[lead] + GAP_TOL_M) and np.all(x[lag + t] <= x[lead + t] + GAP_TOL_M))
+
+    def order_rows(self, X: np.ndarray, discrete: bool | np.ndarray) -> np.ndarray:
+        """Every row of ``X`` (n, d) with the lead/lag order restored, in place: a lag
+        threshold above its lead's is lowered to the highest level at or below it (its
+        partner then lowered as far as the band needs; the lag's lowest pair, which the
+        config check puts under every pair of the lead, where nothing else fits). Leads
+        come before their lags, so a chain is ordered in one pass.
+
+        Parameters
+        ----------
+        discrete : per coordinate (or for all), whether it lives on its grid.
+        """
+        if not self.order:
+            return X
+        t = self.tau
+        disc = np.broadcast_to(np.asarray(discrete, dtype=bool), (self.dim,))
+        for j, i in self.order:
+            for c, lead in ((j, i), (j + t, i + t)):
+                bad = X[:, c] > X[:, lead] + GAP_TOL_M
+                if bad.any():
+                    X[bad, c] = self._down(c, X[bad, lead], disc[c])
+            gap = self.gaps[j]
+            bad = X[:, j + t] - X[:, j] < gap - GAP_TOL_M
+            if bad.any():
+                X[bad, j] = self._down(j, X[bad, j + t] - gap, disc[j])
+                still = X[:, j + t] - X[:, j] < gap - GAP_TOL_M
+                if still.any():
+                    X[still, j] = self.lower_bounds[j]
+                    up = np.asarray(self.levels[j + t], float)
+                    first = up[up >= self.lower_bounds[j] + gap - GAP_TOL_M]
+                    X[still, j + t] = (first[0] if disc[j + t] and first.size
+                                       else self.lower_bounds[j] + gap)
+        return X
+
+    def _down(self, c: int, v: np.ndarray, discrete: bool) -> np.ndarray:
+        """The highest value of coordinate ``c`` at or below ``v`` (its lowest, if none)."""
+        if not discrete:
+            return np.maximum(v, self.lower_bounds[c])
+        lv = np.asarray(self.levels[c], float)
+        at = np.searchsorted(lv, v + GAP_TOL_M, side="right") - 1
+        return lv[np.maximum(at, 0)]
 
     def band_of(self, pump: str) -> float:
         """The least ``off_above - on_below`` of a pump's pairs, m."""
@@ -249,4 +307,22 @@ class ThresholdSpace:
                 top = bad[~fits]
                 X[top, j + tau] = self.upper_bounds[j + tau]
                 X[top, j] = X[top, j + tau] - gap
-        return X
+        return self.order_rows(X, discrete)
+
+
+def _order(pumps: tuple[PumpControl, ...], pairs: tuple[_Pair, ...]) -> tuple[tuple[int, int], ...]:
+    """The lead/lag order as (lag pair, lead pair) index pairs of the same period, a lead
+    before its lags (a chain's pumps by their distance from its lead)."""
+    lead_of = {p.pump: p.lag_of for p in pumps if getattr(p, "lag_of", None)}
+    index = {(q.pump, q.period.name): j for j, q in enumerate(pairs)}
+
+    def depth(pump: str) -> int:
+        d = 0
+        while pump in lead_of and d <= len(lead_of):
+            pump, d = lead_of[pump], d + 1
+        return d
+
+    out = [(depth(q.pump), j, index[(lead_of[q.pump], q.period.name)])
+           for j, q in enumerate(pairs)
+           if q.pump in lead_of and (lead_of[q.pump], q.period.name) in index]
+    return tuple((j, i) for _, j, i in sorted(out))

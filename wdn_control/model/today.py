@@ -3,7 +3,9 @@ hysteresis on one node, they are a point of the search space (a known-feasible s
 
 A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T ABOVE b``
 (``a < b``) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
-``T`` as sensor, in every period of the day.
+``T`` as sensor, in every period of the day. A pump that no control or rule switches and
+that starts open runs all day: on a tank it is the pair whose OFF level lies above the
+tank's top (never reached), its ON the highest level a band below it.
 """
 
 from __future__ import annotations
@@ -91,7 +93,33 @@ def today_point(space: ThresholdSpace,
         if q.pump not in cache:
             cache[q.pump] = today_thresholds(wn, q.pump)
         t = cache[q.pump]
+        if t is None:
+            t = _always_on(wn, space, j)
         if t is None or t.sensor != q.sensor or t.sensor_is_tank != q.sensor_is_tank:
             return None
         x[j], x[j + space.tau] = t.on_below_m, t.off_above_m
     return x
+
+
+def always_on(wn: wntr.network.WaterNetworkModel, pump: str) -> bool:
+    """No control or rule switches the pump and it starts open: it runs all day."""
+    for _, ctl in wn.controls():
+        if any(a.target()[0].name == pump for a in control_actions(ctl)):
+            return False
+    return _status_value(wn.get_link(pump).initial_status) == 1
+
+
+def _always_on(wn: wntr.network.WaterNetworkModel, space: ThresholdSpace, j: int) -> TodayThresholds | None:
+    """Pair ``j``'s thresholds that keep its pump ON all day, where its pump runs all day
+    today on a tank whose top level its OFF grid reaches above; else None."""
+    q = space.pairs[j]
+    if not q.sensor_is_tank or not always_on(wn, q.pump):
+        return None
+    up = np.asarray(space.levels[j + space.tau], float)
+    if up[-1] <= wn.get_node(q.sensor).max_level:
+        return None
+    lo = np.asarray(space.levels[j], float)
+    ok = lo[lo <= up[-1] - space.gaps[j] + 1e-6]
+    if not ok.size:
+        return None
+    return TodayThresholds(q.pump, q.sensor, True, float(ok[-1]), float(up[-1]))

@@ -1,7 +1,8 @@
 """Model diagnosis: what makes threshold control meaningless or always infeasible.
 
-Each finding says how bad it is (``warning``: the problem can be posed, mind this;
-``fatal``: no meaningful problem can be posed until it is fixed), what is wrong, where
+Each finding says how bad it is (``info``: how the tool reads the model, nothing to fix;
+``warning``: the problem can be posed, mind this; ``fatal``: no meaningful problem can be
+posed until it is fixed), what is wrong, where
 (ids), when (clock times of today's run) and what to do. The checks read the model
 (speed patterns, tank levels, diameters, connectivity, time steps) and one 24-h run of
 today's control (:func:`wdn_control.onboard.today.run_today`).
@@ -15,12 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 import wntr
 
+from wdn_control.model.config import MAX_HORIZON_DAYS
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.tariff import DAY_S, Tariff
 from wdn_control.onboard.today import TodayRun
 from wdn_control.simulation.results import Violation
 
-WARNING, FATAL = "warning", "fatal"
+INFO, WARNING, FATAL = "info", "warning", "fatal"
 LOW_PRESSURE_M = 7.0  # about 10 psi: below it a customer's tap barely runs
 MIN_DIAMETER_M = 0.01  # 10 mm: no distribution pipe is narrower
 MAX_DIAMETER_M = 10.0
@@ -229,15 +231,34 @@ def demand_patterns(wn: wntr.network.WaterNetworkModel, info: NetworkInfo) -> li
             if d.pattern_name:
                 used.add(d.pattern_name)
     step = info.pattern_step_s
-    bad = [p for p in sorted(used) if len(wn.get_pattern(p).multipliers) * step != DAY_S]
-    if not bad:
-        return []
-    lens = ", ".join(f"{p}: {len(wn.get_pattern(p).multipliers) * step / 3600:g} h" for p in bad[:SHOWN])
-    return [Finding(
-        WARNING, "pattern_length", f"{len(bad)} demand pattern(s) do not cover exactly one day at "
-        f"the {step} s step ({lens}): a shorter one repeats within the day, a longer one is cut "
-        "at 24 h", _ids(bad), "", "check the patterns; a demand history ([demand]) replaces "
-        "mapped patterns by observed days")]
+
+    def length(p: str) -> int:
+        return len(wn.get_pattern(p).multipliers) * step
+
+    # a pattern of whole days, up to the multi-day check's, is a week (or a few days) the
+    # objective covers: each candidate runs that many days, the tanks carried over
+    days = [p for p in sorted(used) if length(p) > DAY_S and length(p) % DAY_S == 0
+            and length(p) <= MAX_HORIZON_DAYS * DAY_S]
+    bad = [p for p in sorted(used) if length(p) != DAY_S and p not in days]
+    out = []
+    if days:
+        n = max(length(p) for p in days) // DAY_S
+        lens = ", ".join(f"{p}: {length(p) / 3600:g} h" for p in days[:SHOWN])
+        out.append(Finding(
+            INFO, "pattern_days", f"{len(days)} demand pattern(s) cover several days ({lens}): "
+            f"each candidate is evaluated over {n} consecutive days, the tanks carried from one "
+            "to the next, as the multi-day check runs them", _ids(days), "",
+            "nothing to do; [objective] days sets another horizon, and a demand history "
+            "([demand]) replaces mapped patterns by observed days"))
+    if bad:
+        lens = ", ".join(f"{p}: {length(p) / 3600:g} h" for p in bad[:SHOWN])
+        out.append(Finding(
+            WARNING, "pattern_length", f"{len(bad)} demand pattern(s) do not cover a whole number "
+            f"of days at the {step} s step ({lens}): a shorter one repeats within the day, a "
+            f"longer one is cut where the objective's days end (at most {MAX_HORIZON_DAYS})",
+            _ids(bad), "", "check the patterns; a demand history ([demand]) replaces mapped "
+            "patterns by observed days"))
+    return out
 
 
 def no_pumps(info: NetworkInfo, wn: wntr.network.WaterNetworkModel) -> list[Finding]:

@@ -29,9 +29,12 @@ from wdn_control.fileio import inert_cell, path_problem, write_atomic
 from wdn_control.model.config import (
     BAND_STEPS,
     Feasibility,
+    Grid,
     PumpControl,
     SiteConfig,
 )
+from wdn_control.model.config.pumps import first_off
+from wdn_control.model.horizon import auto_days, longest_pattern
 from wdn_control.model.network import NetworkInfo, check_config, describe, load_model
 from wdn_control.model.sensors import (
     GridProposal,
@@ -106,7 +109,8 @@ def _range(today: TodayRun, node: str) -> tuple[float, float]:
 
 
 def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bool,
-               sensors: str, zero: bool, index: dict[str, list[Read]]) -> PumpPlan:
+               sensors: str, zero: bool, index: dict[str, list[Read]],
+               always_on: bool = False) -> PumpPlan:
     if zero:
         return PumpPlan(pump, False, None, "", "its speed is zero at every step: no rule can "
                         "start it (see the diagnosis)", None)
@@ -172,8 +176,34 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         else:
             grids = junction_grids(*rng, today=values if read is not None else (),
                                    pair=pair if exact else None)
+    if always_on and pair is None and kind != "tank":
+        return PumpPlan(pump, False, node, kind, why + "; it runs all day today with no control "
+                        "and fills no tank found: no sensor says when it may stop, so it keeps "
+                        "today's control", grids, bypass, fills, rng)
+    if always_on and pair is None:  # no control, running all day: OFF above what is never reached
+        grids, pair = _always_on(grids, tanks[node].max_level_m)
+        why += (f"; it runs all day today with no control: ON below {pair[0]:.2f} m, OFF above "
+                f"{pair[1]:.2f} m (above the tank's top level, never reached) keeps it running "
+                "as today")
     return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair,
-                    _band(grids, pair) if exact else None, throttle)
+                    _band(grids, pair) if exact else None, throttle, always_on=always_on)
+
+
+def _always_on(grids: GridProposal, top_m: float) -> tuple[GridProposal, tuple[float, float]]:
+    """The grids and a pair that keep a pump ON all day: the upper grid reaching the first
+    of its steps above ``top_m`` (the tank's top level), OFF there, which the tank never
+    reads; ON below the highest lower level a default band under it
+    (:func:`wdn_control.model.today.today_point` reads the same pair)."""
+    up = grids.upper
+    n = max(0, int(np.floor((top_m - up.max_m) / up.step_m + 1e-9)) + 1)
+    if n:
+        up = Grid(up.min_m, round(up.max_m + n * up.step_m, 9), up.step_m)
+        grids = replace(grids, upper=up, why=grids.why + f", the upper one up to {up.max_m:g} m "
+                        "(above the tank's top: OFF there keeps the pump ON)")
+    off = up.max_m
+    band = min(BAND_STEPS * max(grids.lower.step_m, up.step_m), off - grids.lower.min_m)
+    lv = grids.lower.values()
+    return grids, (float(lv[lv <= off - band + 1e-9][-1]), float(off))
 
 
 def _band(grids: GridProposal, pair: tuple[float, float]) -> float | None:
@@ -191,32 +221,104 @@ def _pair(values: tuple[float, ...]) -> tuple[float, float] | None:
     return (v[0], v[-1]) if len(v) >= 2 else None
 
 
-def _lead_pumps(plans: list[PumpPlan], index: dict[str, list[Read]], today: TodayRun) -> list[PumpPlan]:
-    """One pump per station learns thresholds: among pumps whose controls today read the same
-    node, the one that runs most today (the lead); the others keep today's control.
+def _stations(plans: list[PumpPlan], index: dict[str, list[Read]], today: TodayRun) -> list[PumpPlan]:
+    """Pumps whose controls today read the same node form a station, controlled as one:
+    every pump of it that runs today learns its own thresholds on the shared sensor, a
+    standby pump that never runs today keeps today's control.
 
-    Pumps of a station switched by one threshold pair start and stop together, which
-    neither matches how a station runs nor keeps EPANET balanced on large networks.
+    The lead is the pump that starts first as the level falls (today's highest ON
+    threshold; ties: the most hours). Each other running pump, in the order of today's
+    ON thresholds, is the lag of the pump just above it where today's pair lies at or
+    below that pump's (ON and OFF: today's staggered lead/lag control), so that the order
+    ``[[pumps]] lag_of`` keeps is one today's control already obeys; a pair that is not
+    staggered is controlled without an order.
     """
     hours = {p.pump: p.hours_on for p in today.run.pumps} if today.ok else {}
     groups: dict[str, list[int]] = {}
     for k, pl in enumerate(plans):
-        reads = index.get(pl.pump, [])
-        if pl.controlled and reads:  # the node its sensor stands for: the tank, or itself
+        if pl.controlled and pl.grids is not None:  # the node its sensor stands for: the tank, or itself
             groups.setdefault(pl.fills or str(pl.sensor), []).append(k)
     out = list(plans)
-    for node, ks in groups.items():
+    for ks in groups.values():
         if len(ks) < 2:
             continue
-        lead = max(ks, key=lambda k: (hours.get(plans[k].pump, 0.0), -k))
+        running = [k for k in ks if hours.get(plans[k].pump, 0.0) > 0.0]
         for k in ks:
-            if k != lead:
+            if k not in running:
                 out[k] = replace(plans[k], controlled=False, why=(
-                    f"{plans[k].why}; pump {plans[lead].pump} reads the same node and runs "
-                    f"more today ({hours.get(plans[lead].pump, 0.0):.1f} h against "
-                    f"{hours.get(plans[k].pump, 0.0):.1f} h): it leads the station and this "
-                    "one keeps today's control"))
+                    f"{plans[k].why}; it never runs today: a standby pump of the station on "
+                    f"{plans[k].sensor}, which keeps today's control"))
+        ranked = sorted(running, key=lambda k: (-(plans[k].today_m or (-np.inf, -np.inf))[0],
+                                                -hours.get(plans[k].pump, 0.0), k))
+        for a, k in zip(ranked, ranked[1:]):
+            up, me = plans[a].today_m, plans[k].today_m
+            lead = out[a]
+            if up is None or me is None or me[0] > up[0] + 1e-6 or me[1] > up[1] + 1e-6:
+                out[k] = replace(plans[k], why=(
+                    f"{plans[k].why}; it shares its sensor with pump {lead.pump}, but today's "
+                    "thresholds are not staggered below that pump's: both learn thresholds, "
+                    "in no order"))
+                continue
+            grids = _below(plans[k], lead)
+            if not _holds_below(replace(plans[k], grids=grids), lead):
+                out[k] = replace(plans[k], why=(
+                    f"{plans[k].why}; it shares its sensor with pump {lead.pump} and today's "
+                    "thresholds are staggered below that pump's, but its band is wider than "
+                    "its grids leave room for under the lead's lowest: both learn thresholds, "
+                    "in no order"))
+                continue
+            out[k] = replace(plans[k], lag_of=lead.pump, grids=grids, why=(
+                f"{plans[k].why}; the lag of pump {lead.pump} on the same sensor (today ON "
+                f"below {me[0]:.2f} m / OFF above {me[1]:.2f} m against {up[0]:.2f} / "
+                f"{up[1]:.2f} m): its thresholds stay at or below the lead's"))
     return out
+
+
+def _band_of(pl: PumpPlan) -> float:
+    """The switching band the site gives the pump: today's narrower one, else the default
+    (:data:`BAND_STEPS` steps of the coarser grid, narrowed to what the grids allow)."""
+    g = pl.grids
+    return (pl.min_band_m if pl.min_band_m is not None else
+            min(BAND_STEPS * max(g.lower.step_m, g.upper.step_m), g.upper.max_m - g.lower.min_m))
+
+
+def _first_off(pl: PumpPlan) -> float:
+    """The lowest OFF threshold any valid pair of the pump can have (m)."""
+    return first_off(PumpControl(pl.pump, pl.sensor, (), pl.grids.lower, pl.grids.upper,
+                                 min_band_m=_band_of(pl)))
+
+
+def _holds_below(lag: PumpPlan, lead: PumpPlan) -> bool:
+    """The config's check of ``lag_of``: the lag's lowest ON and lowest OFF at or below the
+    lead's (:func:`wdn_control.model.config.pumps.check_lags`)."""
+    return (lag.grids.lower.min_m <= lead.grids.lower.min_m + 1e-9
+            and _first_off(lag) <= _first_off(lead) + 1e-6)
+
+
+def _below(lag: PumpPlan, lead: PumpPlan) -> GridProposal:
+    """The lag's grids, their bottoms lowered by whole steps (never below 0) until they hold
+    a band under every band of the lead: its lowest ON and its lowest OFF at or below the
+    lead's (the config's check of ``lag_of``). The grids still pass through today's levels."""
+    g = lag.grids
+    for _ in range(1000):
+        cur = replace(lag, grids=g)
+        if _holds_below(cur, lead):
+            return g
+        low_on = g.lower.min_m > lead.grids.lower.min_m + 1e-9
+        low_off = _first_off(cur) > _first_off(lead) + 1e-6
+        lo, up = g.lower, g.upper
+        # the lowest OFF is the upper grid's first level a band above the lowest ON: lower
+        # the upper grid's bottom while it is what stands above, else the lower grid's
+        off_by_up = up.min_m > lo.min_m + _band_of(cur) + 1e-9
+        if (low_on or (low_off and not off_by_up)) and lo.min_m - lo.step_m >= 0:
+            lo = Grid(round(lo.min_m - lo.step_m, 9), lo.max_m, lo.step_m)
+        if low_off and off_by_up and up.min_m - up.step_m >= 0:
+            up = Grid(round(up.min_m - up.step_m, 9), up.max_m, up.step_m)
+        if (lo, up) == (g.lower, g.upper):
+            return g
+        g = replace(g, lower=lo, upper=up, why=g.why + ("" if "lead's" in g.why else
+                                                        ", reaching below the lead's"))
+    return g
 
 
 def _hhmm(s: int) -> str:
@@ -274,10 +376,8 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         if not pl.controlled or pl.grids is None:
             continue
         lo, up = pl.grids.lower, pl.grids.upper
-        band = (pl.min_band_m if pl.min_band_m is not None else
-                min(BAND_STEPS * max(lo.step_m, up.step_m), up.max_m - lo.min_m))
-        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, band,
-                                 bypass_open_setting=pl.bypass_open_setting))
+        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, _band_of(pl),
+                                 bypass_open_setting=pl.bypass_open_setting, lag_of=pl.lag_of))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
                      tariff=tariff, feasibility=feas, pumps=tuple(pumps))
     return check_config(cfg, info)
@@ -323,6 +423,26 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
                         f"{t:.2f} h; left to today's own controls it runs "
                         + next(f"{a:.2f} h" for p, _, a in again.hours if p == pl.pump))))
             plans, rep = untied, again
+    # a pump that runs all day with no control is today only while its translation runs it
+    # as today: one that does not (EPANET stops it at a full tank, a threshold does not) and
+    # its station's lags keep today's control
+    off = {p for p, _, _ in rep.differing()} & {pl.pump for pl in plans if pl.always_on and pl.controlled}
+    if not rep.reproduced and off:
+        drop = off | {pl.pump for pl in plans if pl.lag_of in off}
+        kept = [replace(pl, controlled=False, lag_of=None, why=pl.why + (
+                    f"; run as those thresholds it ran {next(r for p, _, r in rep.hours if p == pl.pump):.2f} h "
+                    f"against today's {next(t for p, t, _ in rep.hours if p == pl.pump):.2f} h: it keeps "
+                    "today's control" if pl.pump in off else
+                    f"; its lead {pl.lag_of} keeps today's control, so it is controlled alone"))
+                if pl.pump in off else replace(pl, lag_of=None, why=pl.why + (
+                    f"; its lead {pl.lag_of} keeps today's control: no order"))
+                if pl.pump in drop else pl for pl in plans]
+        try:
+            again = replay_today(_site(info, kept, tariff, feas), info)
+        except WdnError:
+            again = None
+        if again is not None and (again.reproduced or _hours_off(again) < _hours_off(rep)):
+            plans, rep = kept, again
     if rep.allowance_m > feas.pressure_allowance_m:
         feas = replace(feas, pressure_allowance_m=rep.allowance_m)
         ch.append(Choice("pressure_allowance_m", f"{rep.allowance_m:g}", (
@@ -332,6 +452,23 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             "may go this much lower, so that today's control stays a feasible start")))
     why = why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})
     return feas, ch, finding(rep, why), plans
+
+
+def _pump_choices(plans: list[PumpPlan], switched: set[str]) -> list[Choice]:
+    """Each pump: controlled or left as today, its sensor, its grids, and why."""
+    out = []
+    for pl in plans:
+        state = "controlled" if pl.controlled else "left as today (commented out)"
+        reason = pl.why
+        if not pl.controlled and pl.grids is not None and pl.pump not in switched and not pl.always_on:
+            reason = "today's controls do not switch it; " + pl.why
+        out.append(Choice(f"pump {pl.pump}", f"{state}; sensor {pl.sensor or '-'}"
+                          + (f" ({pl.sensor_kind})" if pl.sensor else ""), reason))
+        if pl.grids is not None:
+            out.append(Choice(f"pump {pl.pump} grids",
+                              f"lower {grid_text(pl.grids.lower)}, upper {grid_text(pl.grids.upper)}",
+                              pl.grids.why))
+    return out
 
 
 def propose(network: str | Path, sensors: str = "auto") -> Proposal:
@@ -353,26 +490,24 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     switched = {p.id for p in info.pumps if any(p.id in c.targets for c in info.controls)}
     runs = {p.pump for p in today.run.pumps if p.hours_on > 0} if today.ok else set()
     choices: list[Choice] = []
+    # running all day with no control beside pumps that are switched: always ON today (where
+    # no pump is switched at all, the running ones are offered on their sensors as they are)
+    unswitched = (runs - switched) - zero if switched - zero else set()
     if not switched - zero:
-        switched = runs - zero
-        if switched:
-            choices.append(Choice("pumps", ", ".join(sorted(switched)), "no control switches any "
+        if runs - zero:
+            choices.append(Choice("pumps", ", ".join(sorted(runs - zero)), "no control switches any "
                                   "pump today: the pumps that run today are offered for control"))
+    elif unswitched:
+        choices.append(Choice("pumps", ", ".join(sorted(unswitched)), "no control switches them "
+                              "but they run today: they are offered for control too, today's "
+                              "ON all day as thresholds at the top of their grids"))
+    offered = switched | runs
     index = control_reads(wn)
-    plans = [_plan_pump(wn, info, p.id, today, p.id in switched, sensors, p.id in zero, index)
+    plans = [_plan_pump(wn, info, p.id, today, p.id in offered, sensors, p.id in zero, index,
+                        always_on=p.id in unswitched)
              for p in info.pumps]
-    plans = _lead_pumps(plans, index, today)
-    for pl in plans:
-        state = "controlled" if pl.controlled else "left as today (commented out)"
-        reason = pl.why
-        if not pl.controlled and pl.grids is not None and pl.pump not in switched:
-            reason = "today's controls do not switch it; " + pl.why
-        choices.append(Choice(f"pump {pl.pump}", f"{state}; sensor {pl.sensor or '-'}"
-                              + (f" ({pl.sensor_kind})" if pl.sensor else ""), reason))
-        if pl.grids is not None:
-            choices.append(Choice(f"pump {pl.pump} grids",
-                                  f"lower {grid_text(pl.grids.lower)}, upper {grid_text(pl.grids.upper)}",
-                                  pl.grids.why))
+    plans = _stations(plans, index, today)
+    at = len(choices)  # the pumps' choices go here, once the replay has had its say
     tariff = _tariff(info)
     choices.append(Choice("tariff", "an example two-level tariff", "EDIT: put your own prices; "
                           "block edges lie on the network's pattern step"))
@@ -381,6 +516,13 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
                           "their edges are the tariff's price changes: night is the cheapest "
                           "price's longest run" if len(periods) > 1 else "a flat tariff: one "
                           "period, the whole day"))
+    days = auto_days(info)
+    if days > 1:
+        pid, length = longest_pattern(info)
+        choices.append(Choice("objective", f"{days} consecutive days", (
+            f"demand pattern {pid} covers {length / 3600:g} h: each candidate is evaluated over "
+            f"{days} days, the tanks carried over, the cost their mean day; [objective] days "
+            "sets another horizon")))
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
@@ -390,6 +532,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
         found = today_infeasible(feasibility.check(today.run, limits))
         found = found or replayed  # today's own failure says more than its translation's
         findings = sorted(findings + found, key=lambda f: f.severity != "fatal")
+    choices[at:at] = _pump_choices(plans, switched)
     if not any(p.controlled for p in plans) and not any(f.code == "no_pumps" for f in findings):
         findings.insert(0, Finding("fatal", "no_controllable_pump",
                                    "no pump can be put under threshold control (none that "

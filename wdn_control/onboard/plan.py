@@ -42,6 +42,8 @@ class PumpPlan:
     min_band_m: float | None = None
     # a throttled bypass's loss coefficient when open, as today's rules set it; None: OPEN
     bypass_open_setting: float | None = None
+    lag_of: str | None = None  # the lead pump of its station ([[pumps]] lag_of)
+    always_on: bool = False  # no control switches it and it runs all day today
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,7 @@ class Proposal:
                       "range_m": list(p.range_m) if p.range_m else None, "bypass": list(p.bypass),
                       "today_m": list(p.today_m) if p.today_m else None,
                       "min_band_m": p.min_band_m, "bypass_open_setting": p.bypass_open_setting,
+                      "lag_of": p.lag_of,
                       "lower": grid_dict(p.grids.lower) if p.grids else None,
                       "upper": grid_dict(p.grids.upper) if p.grids else None,
                       "grids_why": p.grids.why if p.grids else ""} for p in self.pumps],

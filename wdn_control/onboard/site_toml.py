@@ -15,6 +15,7 @@ from pathlib import Path
 from wdn_control.errors import InputError
 from wdn_control.fileio import read_csv_text
 from wdn_control.model.config import BAND_STEPS, Grid
+from wdn_control.model.horizon import auto_days, longest_pattern
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
 from wdn_control.onboard.plan import Choice, Proposal, tariff_periods
@@ -172,6 +173,9 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             if pl.bypass:
                 block.append(f"bypass = [{', '.join(_s(b) for b in pl.bypass)}]  "
                              + _c("switched by today's controls on the same node"))
+            if pl.lag_of is not None:
+                block.append(f"lag_of = {_s(pl.lag_of)}  " + _c(
+                    "its thresholds stay at or below the lead's (today's staggered control)"))
             if pl.bypass_open_setting is not None:
                 block.append(f"bypass_open_setting = {pl.bypass_open_setting:g}  "
                              + _c("the valves' loss coefficient when today's rules open them"))
@@ -205,6 +209,14 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             L.append("")
     L += ["[optimizer]", "initial_design = 10", "budget = 200", 'acquisition = "ei"', "seed = 1",
           'mode = "discrete"', ""]
+    pid, length = longest_pattern(info)
+    days = auto_days(info)
+    L += [_c("Each candidate runs this many consecutive days, the tanks carried from one to"),
+          _c("the next (the multi-day check's run); its cost is their mean day. Left out: the"),
+          _c("days the longest demand pattern not driven by [demand] covers"
+             + ("." if history is not None else
+                f" (here pattern {pid}, {length / 3600:g} h: {days} days)." if days > 1 else " (here 1).")),
+          "# [objective]", f"# days = {days if history is None else 1}", ""]
     ch: list[Choice] = []
     if history is not None:
         lines, ch = _demand(history, out_dir, load_model(info.path), info)

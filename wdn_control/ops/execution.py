@@ -43,6 +43,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any
 
@@ -416,7 +417,7 @@ class ProcessExecutor:
                 for p in procs:
                     p.join(max(0.0, end - time.monotonic()))
                 for p in procs:
-                    if p.is_alive():
+                    if _running(p):
                         log.warning("worker process %d still running %g s after the pool was "
                                     "closed: killed", p.pid, STOP_GRACE_S)
                         _kill(p.pid)
@@ -424,6 +425,18 @@ class ProcessExecutor:
                 self._starts.close()
         finally:
             shutil.rmtree(self.temp_root, ignore_errors=True)
+
+
+def _running(p: Any) -> bool:
+    """Whether a pool's worker process still runs. ``is_alive`` is not enough: the pool's
+    own thread may have reaped the process first, and ``is_alive`` then reads the failed
+    ``waitpid`` as alive; the process's sentinel is ready once it ended."""
+    if p.exitcode is not None:
+        return False
+    try:
+        return not mp_wait([p.sentinel], 0)
+    except (ValueError, OSError):  # the pool closed the process object: it was joined
+        return False
 
 
 def _kill(pid: int | None) -> None:

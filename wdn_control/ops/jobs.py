@@ -21,6 +21,7 @@ from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import OptimizerSettings, SiteConfig
 from wdn_control.model.demand import REFERENCE
+from wdn_control.model.horizon import horizon_days
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.site import Site, load_site
 from wdn_control.model.today import today_point
@@ -138,7 +139,8 @@ def _scenarios_of(site: Site, prof, mapping, before: str | None):
                          "[demand] max_gap_hours"
                          + ("" if before is None else f", before {before}"))
     return build_scenarios(prof, mapping, site.info.patterns, d.select, d.window_days,
-                           d.scenarios, config=site.cfg.path)
+                           d.scenarios, config=site.cfg.path,
+                           days=horizon_days(site.cfg, site.info))
 
 
 def check_job(network: str | Path | None = None, config: str | Path | None = None) -> Diagnosis:
@@ -409,7 +411,8 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             coordinates=ev.space.names,
             night=plan.before or "", limits=limits_of(site.cfg.feasibility, site.cfg.pumps, max_drift),
             tariff=tariff_of(site.cfg.tariff, site.info.start_clock_s),
-            delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}),
+            delivered_m3=delivered_m3(site.info.path, {s.name: s.patterns for s in ev.scenarios}, ev.days),
+            horizon_days=ev.days,
             synthetic_demand=bool(site.cfg.demand and site.cfg.demand.synthetic),
             multiday=multiday,
             limits_cost=tuple(asdict(c) for c in limits_cost(

@@ -90,7 +90,7 @@ class SearchSpace:
                 b_lo = np.maximum(region.lo[k], a + gap)
                 b_hi = np.maximum(region.hi[k], b_lo)
                 x[:, k] = b_lo + u[:, k] * (b_hi - b_lo)
-        return x
+        return self.space.order_rows(x, self.coord_discrete)
 
     def lhs(self, n: int, rng: np.random.Generator, region: Region | None = None) -> np.ndarray:
         """``n`` valid points from a Latin hypercube (``scipy.stats.qmc``)."""
@@ -133,7 +133,7 @@ class SearchSpace:
         bad = X[:, tau:] - X[:, :tau] < self.space.gaps - GAP_TOL_M
         X[:, :tau] = np.where(bad, A[:, :tau], X[:, :tau])
         X[:, tau:] = np.where(bad, A[:, tau:], X[:, tau:])
-        return X
+        return self.space.order_rows(X, self.coord_discrete)  # a lead moved below its lag takes it along
 
     def repair(self, x: np.ndarray) -> np.ndarray:
         """Any point of the box -> the nearest valid point (grid where discrete, c2)."""

@@ -156,6 +156,8 @@ class RunRecord:
     multiday: Mapping[str, Any] = field(default_factory=dict)  # simulation.multiday: days, costs, drift
     # what each limit that alone refused candidates costs: optimize.limits.LimitCost as dicts
     limits_cost: tuple[Mapping[str, Any], ...] = ()
+    # consecutive days each candidate ran (tanks carried over); costs are their mean day
+    horizon_days: int = 1
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
@@ -197,6 +199,7 @@ class RunRecord:
             "delivered_m3": dict(self.delivered_m3), "synthetic_demand": self.synthetic_demand,
             "trend": [dict(t) for t in self.trend], "multiday": dict(self.multiday),
             "limits_cost": [dict(c) for c in self.limits_cost],
+            "horizon_days": self.horizon_days,
         }
         if self.gate is not None:
             d["gate"] = asdict(self.gate)
@@ -255,6 +258,7 @@ class RunRecord:
                 trend=tuple(dict(t) for t in d.get("trend") or ()),
                 multiday=dict(d.get("multiday") or {}),
                 limits_cost=tuple(dict(c) for c in d.get("limits_cost") or ()),
+                horizon_days=int(d.get("horizon_days") or 1),
                 extra={k: v for k, v in d.items() if k not in known},
             )
         except (KeyError, TypeError, ValueError) as exc:

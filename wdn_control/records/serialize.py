@@ -21,6 +21,12 @@ def hhmm(s: int) -> str:
     return f"{h:02d}:{r // 60:02d}"
 
 
+def run_clock(s: int) -> str:
+    """A time into a run: ``HH:MM`` on its first day, ``day N HH:MM`` after it."""
+    d, r = divmod(int(s), 86400)
+    return hhmm(r) if not d else f"day {d + 1} {hhmm(r)}"
+
+
 def _num(v: float) -> float | None:
     return None if v is None or (isinstance(v, float) and math.isnan(v)) else round(float(v), 6)
 

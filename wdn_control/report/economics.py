@@ -170,7 +170,8 @@ def period_breakdown(trace: Mapping[str, Any], tariff: Mapping[str, Any]) -> tup
 
     Parameters
     ----------
-    trace : ``times_s`` (s from the simulation's start) and ``pump_kw`` {pump: kW}.
+    trace : ``times_s`` (s from the simulation's start) and ``pump_kw`` {pump: kW}; a
+        trace of several days gives their mean day.
     tariff : the record's tariff (``blocks``, ``start_clock_s``).
     """
     ps = periods(tariff)
@@ -187,6 +188,8 @@ def period_breakdown(trace: Mapping[str, Any], tariff: Mapping[str, Any]) -> tup
             clock = (start + (lo + hi) / 2) % DAY_S
             i = next(i for i, p in enumerate(ps) if any(s <= clock < e for s, e in p.spans))
             kwh[i] += kw[k] * (hi - lo) / 3600.0
+    days = max(1, int(np.ceil(t[-1] / DAY_S))) if t.size else 1
+    kwh /= days
     return tuple(PeriodUse(p, float(e), float(e * p.price)) for p, e in zip(ps, kwh))
 
 

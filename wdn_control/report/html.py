@@ -214,6 +214,23 @@ def _tariff_steps(run: RunRecord) -> tuple[list[float], list[float]]:
     return [x for i in order for x in xs[i:i + 2]], [y for i in order for y in ys[i:i + 2]]
 
 
+def _ref_day(run: RunRecord) -> str:
+    """What the reference scenario's per-day figures are: its day, or the mean day of its
+    consecutive days."""
+    return ("the reference day" if run.horizon_days == 1
+            else f"the mean day of the reference {run.horizon_days} days")
+
+
+def _ref_days(run: RunRecord) -> str:
+    return "the reference day" if run.horizon_days == 1 else f"the reference {run.horizon_days} days"
+
+
+def _first_day(run: RunRecord) -> str:
+    """What a chart of one day shows: the reference day, or the first of its days."""
+    return ("the reference day" if run.horizon_days == 1
+            else f"the first of the reference {run.horizon_days} days (the multi-day chart shows them all)")
+
+
 def fig_pumps(run: RunRecord) -> Chart:
     """Each pump in two lanes (current, optimised) labelled OFF/ON, over the tariff."""
     assert run.best is not None
@@ -256,12 +273,12 @@ def fig_pumps(run: RunRecord) -> Chart:
             tot = sum(x.kwh for x in u)
             return 100 * u[0].kwh / tot if tot else 0.0
 
-        summary = (f"On the reference day {_fmt(share(uses['best']), 0)} % of the optimised pumping energy "
+        summary = (f"On {_ref_day(run)} {_fmt(share(uses['best']), 0)} % of the optimised pumping energy "
                    f"falls in the cheapest tariff period ({_fmt(cheap.price, 3)} {run.currency}/kWh, "
                    f"{cheap.label}), against {_fmt(share(uses['base']), 0)} % under the {run.baseline.label}.")
     else:
-        summary = "Pump ON/OFF over the reference day, current against optimised."
-    return Chart(fig, "Pumps ON/OFF over the reference day, with the tariff behind", summary)
+        summary = f"Pump ON/OFF over {_first_day(run)}, current against optimised."
+    return Chart(fig, f"Pumps ON/OFF over {_first_day(run)}, with the tariff behind", summary)
 
 
 def _window_line(t: ThresholdRecord, v: float) -> tuple[list[float | None], list[float | None]]:
@@ -324,8 +341,8 @@ def fig_tanks(run: RunRecord) -> Chart:
                      f"({_signed(btanks[t['tank']]['end_m'] - btanks[t['tank']]['start_m'])} m under the "
                      f"{run.baseline.label})" for t in tanks if t["tank"] in btanks)
     return Chart(_layout(fig, "m above tank bottom", height=420),
-                 "Tank levels over the reference day (dotted: current; solid: optimised; dash-dot: "
-                 "start level; long dash: minimum)", f"On the reference day {ends}.")
+                 f"Tank levels over {_first_day(run)} (dotted: current; solid: optimised; dash-dot: "
+                 "start level; long dash: minimum)", f"Over {_ref_days(run)} {ends}.")
 
 
 def fig_multiday(run: RunRecord) -> Chart:
@@ -489,7 +506,7 @@ def _figures(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
             row("of which the stored water the tanks end the day short (+) or ahead (−)",
                 base.storage_value, best.storage_value)]
     if base.per_scenario and best.per_scenario and n > 1:
-        rows.append(row(f"the reference day alone ({best.per_scenario[0]['name']}; rules.inp's day)",
+        rows.append(row(f"{_ref_day(run)} alone ({best.per_scenario[0]['name']}; rules.inp's day)",
                         base.per_scenario[0].get("cost"), best.per_scenario[0].get("cost")))
     md = run.multiday or {}
     if md.get("best_mean_cost") is not None:
@@ -623,7 +640,7 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
     ub, uo = period_breakdown(base.trace, run.tariff), period_breakdown(best.trace, run.tariff)
     rows = [[u.period.label, _fmt(u.period.price, 3), _fmt(b.kwh, 0), _fmt(u.kwh, 0), _fmt(b.cost), _fmt(u.cost),
              _fmt(b.cost - u.cost)] for b, u in zip(ub, uo)]
-    rows.append(["whole day", "", _fmt(sum(x.kwh for x in ub), 0), _fmt(sum(x.kwh for x in uo), 0),
+    rows.append(["whole day" if run.horizon_days == 1 else "whole day (mean)", "", _fmt(sum(x.kwh for x in ub), 0), _fmt(sum(x.kwh for x in uo), 0),
                  _fmt(sum(x.cost for x in ub)), _fmt(sum(x.cost for x in uo)),
                  _fmt(sum(x.cost for x in ub) - sum(x.cost for x in uo))])
     ref = html.escape(str(best.per_scenario[0]["name"]))
@@ -631,7 +648,7 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
             "peak pump power (not included above).</small></p>" if run.tariff.get("demand_charge") else "")
     split = saving_split(ub, uo)
     story = "" if split is None else (
-        f"<p id='saving-split'>On the reference day the energy bill {'falls' if split.saving >= 0 else 'rises'} by "
+        f"<p id='saving-split'>On {_ref_day(run)} the energy bill {'falls' if split.saving >= 0 else 'rises'} by "
         f"{_fmt(abs(split.saving))} {html.escape(cur)}: the pumps use {_fmt(split.kwh_before, 0)} → "
         f"{_fmt(split.kwh_after, 0)} kWh, which is worth {_signed(split.energy)} {html.escape(cur)} at "
         f"the {html.escape(base.label)}'s mean price per kWh; when they run is worth "
@@ -639,14 +656,14 @@ def _periods(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
         + ("(pumping moved into cheaper hours)." if split.timing > 0.005 else
            "(pumping moved into dearer hours, outweighed by the energy saved)." if split.timing < -0.005 and split.saving > 0
            else "(no gain from the timing).") + "</p>")
-    pumps = _pump_rows(base, best)
+    pumps = _pump_rows(run, base, best)
     return ("<h2>Energy and cost per tariff period</h2>" + story + pumps + _table(
         ["tariff period", f"price {cur}/kWh", f"kWh, {base.label}", "kWh, optimised", f"{cur}, {base.label}",
          f"{cur}, optimised", f"saving {cur}"], rows, "periods",
-        f"Pump energy and energy cost in each tariff period on the reference day ({ref}).") + note)
+        f"Pump energy and energy cost in each tariff period on {_ref_day(run)} ({ref}).") + note)
 
 
-def _pump_rows(base: ResultRecord, best: ResultRecord) -> str:
+def _pump_rows(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
     """Per pump on the reference day, before and after: hours on, kWh and energy cost
     (where the kWh and the money went)."""
     if not base.per_scenario or not best.per_scenario:
@@ -661,7 +678,7 @@ def _pump_rows(base: ResultRecord, best: ResultRecord) -> str:
         return ""
     return _table(["pump", f"hours on, {base.label}", "hours on, optimised", f"kWh, {base.label}",
                    "kWh, optimised", f"energy cost, {base.label}", "energy cost, optimised"], rows, "pump-use",
-                  "Each pump on the reference day: how long it runs, its energy and its energy cost.")
+                  f"Each pump on {_ref_day(run)}: how long it runs, its energy and its energy cost.")
 
 
 def _trend_rows(run: RunRecord) -> list[dict[str, Any]]:
@@ -735,8 +752,10 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
     parts = [_decision(run),
              f"<h1>Pump control: {html.escape(run.site or run.network)}</h1>",
              f"<p class='sub'>{html.escape(run.network)} · rules for {html.escape(run.valid_from)} · "
-             f"computed {html.escape(run.created_at)} · {len(run.scenarios)} demand scenario(s), "
-             f"objective {html.escape(run.objective)}</p>"]
+             f"computed {html.escape(run.created_at)} · {len(run.scenarios)} demand scenario(s)"
+             + (f" of {run.horizon_days} consecutive days each (tanks carried over; every cost per day "
+                "is their mean day)" if run.horizon_days > 1 else "")
+             + f", objective {html.escape(run.objective)}</p>"]
     if run.synthetic_demand:
         parts.append("<p class='flag' id='synthetic'><strong>Synthetic demand data.</strong> The demand days "
                      "behind these figures are generated, not measured: they show what the method does, not "
@@ -788,7 +807,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
     parts.append("<section id='appendix'><h2>Appendix: the engineer's details</h2>")
     parts += [_chart_html(len(charts) + i, c) for i, c in enumerate(appendix)]
     if best is not None:
-        parts.append(_safety(base, best))
+        parts.append(_safety(run, base, best))
     parts.append(_provenance(run))
     parts.append("</section><pre id='js-errors' style='color:#b42318'></pre>")
     n_charts = len(charts) + len(appendix)
@@ -805,7 +824,7 @@ def render_report(run: RunRecord, compare: list[RunRecord] | None = None,
             f"<style>{CSS}</style>{GUARD}</head><body><main>{''.join(parts)}</main>{lib}{loader}</body></html>")
 
 
-def _safety(base: ResultRecord, best: ResultRecord) -> str:
+def _safety(run: RunRecord, base: ResultRecord, best: ResultRecord) -> str:
     rows = []
     for b, o in zip(base.per_scenario, best.per_scenario):
         mp_b, mp_o = b.get("min_pressure") or {}, o.get("min_pressure") or {}
@@ -848,7 +867,7 @@ def _safety(base: ResultRecord, best: ResultRecord) -> str:
             for p, bp in zip(ref_o["pumps"], ref_b["pumps"])]
     out.append(_table(["pump", f"starts, {base.label}", "starts, optimised", f"hours ON, {base.label}",
                        "hours ON, optimised", f"kWh, {base.label}", "kWh, optimised"], prow, "pumps",
-                      f"Each pump on the reference day ({ref_o['name']})."))
+                      f"Each pump on {_ref_day(run)} ({ref_o['name']})."))
     return "".join(out)
 
 

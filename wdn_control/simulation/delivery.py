@@ -18,14 +18,17 @@ from wdn_control.model.inpcompat import read_network
 from wdn_control.model.tariff import DAY_S
 
 
-def delivered_m3(inp: str | Path, scenarios: Mapping[str, Mapping[str, Sequence[float]]]) -> dict[str, float]:
-    """Volume delivered to the junctions over 24 h on each scenario, m³.
+def delivered_m3(inp: str | Path, scenarios: Mapping[str, Mapping[str, Sequence[float]]],
+                 days: int = 1) -> dict[str, float]:
+    """Volume delivered to the junctions per day on each scenario (its mean day over
+    ``days`` consecutive days), m³.
 
     Parameters
     ----------
     inp : the network's INP file.
     scenarios : scenario name -> {pattern id -> multipliers at the INP's pattern step};
         patterns not named keep the INP's multipliers (an empty mapping: the INP's day).
+    days : the days each scenario runs (the objective's horizon).
 
     Returns
     -------
@@ -36,7 +39,7 @@ def delivered_m3(inp: str | Path, scenarios: Mapping[str, Mapping[str, Sequence[
     step = int(wn.options.time.pattern_timestep)
     start = int(wn.options.time.pattern_start)
     mult = float(wn.options.hydraulic.demand_multiplier or 1.0)
-    n = DAY_S // step
+    n = days * DAY_S // step
     base: dict[str | None, float] = {}  # pattern id -> summed base demand, m³/s
     for _, j in wn.junctions():
         for d in j.demand_timeseries_list:
@@ -54,7 +57,7 @@ def delivered_m3(inp: str | Path, scenarios: Mapping[str, Mapping[str, Sequence[
                 values = np.asarray(wn.get_pattern(pid).multipliers, float)
             idx = (np.arange(n) + start // step) % len(values)
             total += q * float(values[idx].sum()) * step
-        out[name] = total * mult
+        out[name] = total * mult / days
     return out
 
 

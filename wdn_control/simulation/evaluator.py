@@ -1,5 +1,10 @@
 """The evaluator: what does a set of thresholds cost on these demand days, and is it safe?
 
+Each scenario runs the site's horizon (``[objective] days``): one day, or several
+consecutive days with the tanks carried from one to the next, as the multi-day check
+runs them; its cost is then the mean day, and its limits are calibrated on today's
+control over the same days, so that today's control is feasible on every one of them.
+
 Two EPANET projects are opened once per process and re-run for every evaluation: the
 site under its current control (the baseline, which also calibrates the pressure
 floors) and the site under threshold control, simple controls whose levels are changed
@@ -26,10 +31,12 @@ from wdn_control.formats.inpfile import CONTROLS, InpText, standalone_form, writ
 from wdn_control.formats.rules import threshold_to_inp
 from wdn_control.model.config import SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
+from wdn_control.model.horizon import horizon_days
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.margins import day_margin
+from wdn_control.simulation.multiday import horizon_text
 from wdn_control.simulation.results import DayRun, EvaluationResult, ScenarioResult
 from wdn_control.simulation.simulator import STEP_LIMIT, Simulator
 from wdn_control.simulation.storage import NO_STORAGE, StoragePrices, storage_prices
@@ -44,14 +51,17 @@ class Evaluator:
     info : the network description.
     scenarios : the demand days; weights need not be normalised.
     objective : ``mean``, ``worst`` or ``cvar:ALPHA`` over scenarios.
+    days : consecutive days each scenario runs, tanks carried over (its cost is the mean
+        day); default the site's horizon (:func:`~wdn_control.model.horizon.horizon_days`).
     """
 
     def __init__(self, cfg: SiteConfig, info: NetworkInfo,
                  scenarios: Sequence[DemandScenario] = (REFERENCE,),
-                 objective: str = "mean") -> None:
+                 objective: str = "mean", days: int | None = None) -> None:
         if not scenarios:
             raise ValueError("at least one scenario is needed")
         self.cfg, self.info = cfg, info
+        self.days = days if days is not None else horizon_days(cfg, info)
         self.space = ThresholdSpace(cfg.pumps)
         self.scenarios = tuple(scenarios)
         self.objective = objective
@@ -70,12 +80,13 @@ class Evaluator:
         if self._rules is None:
             text = write_inp(self.cfg, self.info, space=self.space,
                              thresholds=self.space.to_set(self.space.midpoint()))
-            self._rules = Simulator(text, self.info, self.sensors)
+            self._rules = Simulator(horizon_text(text, self.info, self.days), self.info, self.sensors)
         return self._rules
 
     def _base_sim(self) -> Simulator:
         if self._base is None:
-            self._base = Simulator(write_inp(self.cfg, self.info), self.info, self.sensors)
+            self._base = Simulator(horizon_text(write_inp(self.cfg, self.info), self.info, self.days),
+                                   self.info, self.sensors)
         return self._base
 
     def close(self) -> None:
@@ -175,18 +186,19 @@ class Evaluator:
 
     def inp_text(self, x: np.ndarray | ThresholdSet | None,
                  scenario: DemandScenario | None = None, form: str | None = None) -> InpText:
-        """The INP of exactly what :meth:`evaluate` runs (``None``: the current control).
+        """The INP of exactly what :meth:`evaluate` runs (``None``: the current control),
+        as long as the horizon (its days, the tanks carried over).
 
         ``form`` None gives the standalone INP that EPANET runs alone (what is exported:
         :func:`~wdn_control.formats.inpfile.standalone_form`); ``controls`` the
         evaluator's own, whose periods a :class:`Simulator` enables."""
         sc = scenario or self.scenarios[0]
         if x is None:
-            return write_inp(self.cfg, self.info, patterns=sc.patterns)
+            return horizon_text(write_inp(self.cfg, self.info, patterns=sc.patterns), self.info, self.days)
         v = self.space.to_vector(x) if isinstance(x, ThresholdSet) else np.asarray(x, dtype=float)
-        return write_inp(self.cfg, self.info, space=self.space, thresholds=self.space.to_set(v),
-                         patterns=sc.patterns, initial_status=self.start_status(v, sc),
-                         form=form or standalone_form(self.space))
+        return horizon_text(write_inp(self.cfg, self.info, space=self.space, thresholds=self.space.to_set(v),
+                                      patterns=sc.patterns, initial_status=self.start_status(v, sc),
+                                      form=form or standalone_form(self.space)), self.info, self.days)
 
     def engine_text(self, x: np.ndarray | ThresholdSet | None,
                     scenario: DemandScenario | None = None) -> InpText:

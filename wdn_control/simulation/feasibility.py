@@ -71,10 +71,12 @@ def calibrate(baseline: DayRun, junctions: tuple[str, ...], settings: Feasibilit
 
 
 def _hhmm(t: int | None) -> str:
+    """A run's time as ``HH:MM``; past the first day ``day N HH:MM``."""
     if t is None:
         return "-"
-    h, r = divmod(int(t), 3600)
-    return f"{h:02d}:{r // 60:02d}"
+    d, r = divmod(int(t), 86400)
+    h, r = divmod(r, 3600)
+    return f"{h:02d}:{r // 60:02d}" if not d else f"day {d + 1} {h:02d}:{r // 60:02d}"
 
 
 def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
@@ -128,8 +130,8 @@ def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
         need = limits.tank_end_floor_m.get(t.tank, t.start_m - tol)
         if t.end_m < need - EPS_M:
             out.append(Violation(
-                "tank_end_level", t.tank, t.end_m, need, t.end_m - need, "m", 86400, 1,
-                f"tank {t.tank} ended the day at {t.end_m:.2f} m, below {need:.2f} m (start "
+                "tank_end_level", t.tank, t.end_m, need, t.end_m - need, "m", 86400 * run.days, 1,
+                f"tank {t.tank} ended the {'day' if run.days == 1 else f'{run.days} days'} at {t.end_m:.2f} m, below {need:.2f} m (start "
                 f"{t.start_m:.2f} m, or today's end level if lower, less the tolerance "
                 f"{tol:.2f} m; margin {t.end_m - need:.2f} m)"))
     if s.max_starts_per_day is not None:

@@ -164,20 +164,28 @@ def _patterns(text: str) -> dict[str, list[float]]:
     return out
 
 
+def scenario_days(sc: DemandScenario, pattern_step_s: int) -> int:
+    """How many days a scenario's patterns cover (a run of consecutive days: several)."""
+    n_day = DAY_S // pattern_step_s
+    return max([1] + [-(-len(v) // n_day) for v in sc.patterns.values()])
+
+
 def week_patterns(text: str, scenarios: Sequence[DemandScenario], days: int,
                   pattern_step_s: int) -> dict[str, list[float]]:
-    """Per mapped demand pattern, the multipliers of ``days`` days: scenario ``d mod n`` on
-    day ``d``; a scenario that does not map a pattern uses the INP's multipliers of that day."""
+    """Per mapped demand pattern, the multipliers of ``days`` days: the scenarios' days in
+    order (a scenario of one day gives one, a run of consecutive days each of its days),
+    cycled; a scenario that does not map a pattern uses the INP's multipliers of that day."""
     n_day = DAY_S // pattern_step_s
     orig = _patterns(text)
+    seq = [(sc, k) for sc in scenarios for k in range(scenario_days(sc, pattern_step_s))]
     out = {}
     for pid in sorted({pid for s in scenarios for pid in s.patterns}):
         base = np.asarray(orig.get(pid) or [1.0], float)
         parts = []
         for d in range(days):
-            sc = scenarios[d % len(scenarios)]
+            sc, k = seq[d % len(seq)]
             v = np.asarray(sc.patterns[pid], float) if pid in sc.patterns else None
-            parts.append(v[np.arange(n_day) % v.size] if v is not None
+            parts.append(v[(k * n_day + np.arange(n_day)) % v.size] if v is not None
                          else base[(d * n_day + np.arange(n_day)) % base.size])
         out[pid] = np.concatenate(parts).tolist()
     return out
@@ -190,6 +198,18 @@ def _with_patterns(text: str, patterns: Mapping[str, Sequence[float]]) -> str:
     for pid, vals in patterns.items():
         keep += [f"{pid:<16} " + " ".join(f"{v:.6g}" for v in vals[i:i + 6]) for i in range(0, len(vals), 6)]
     return head + sep + "\n".join(keep) + "\n" + nxt + tail
+
+
+def horizon_text(inp: InpText, info: NetworkInfo, days: int) -> InpText:
+    """A one-day INP text (and its rule slots) run for ``days`` days: the duration, and
+    ``AT TIME`` controls as clock time (the threshold controls come first in
+    ``[CONTROLS]``, so their slots keep their places); the demand patterns are the
+    scenarios', set in memory per run."""
+    if days == 1:
+        return inp
+    text, _ = clock_controls(inp.text, info.start_clock_s)
+    text = text.replace(", 24 h, tariff in [ENERGY]", f", {days} days, tariff in [ENERGY]", 1)  # the title
+    return InpText(with_duration(text, days * DAY_S), inp.slots)
 
 
 def week_text(text: str, info: NetworkInfo, scenarios: Sequence[DemandScenario],
@@ -246,7 +266,7 @@ def run_days(inp: InpText, info: NetworkInfo, scenarios: Sequence[DemandScenario
     tanks = {tid: tuple(np.round(np.interp(hours * 3600, t, tr.tank_level_m[:, i]), 4).tolist())
              for i, tid in enumerate(tr.tank_ids)}
     day_levels = {tid: tuple(v[::24]) for tid, v in tanks.items()}
-    sv = storage.value(run)
+    sv = storage.value(run) * run.days  # the whole run's, spread over its days below
     return MultiDayRun(label, True, "", float(np.mean(costs)) + sv / days, tuple(costs),
                        tuple(hours.tolist()), tanks, day_levels,
                        {tid: round(drift(v), 6) for tid, v in day_levels.items()}, converted, sv,
@@ -283,7 +303,8 @@ def _num(v: float) -> float | None:
     return None if v is None or not np.isfinite(v) else round(float(v), 4)
 
 
-__all__ = ["DAYS", "clock_controls", "with_duration", "drift", "week_patterns", "week_text", "run_days",
+__all__ = ["DAYS", "clock_controls", "with_duration", "drift", "scenario_days", "week_patterns",
+           "horizon_text", "week_text", "run_days",
            "MultiDayRun", "MultiDayCheck"]
 
 

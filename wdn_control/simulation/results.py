@@ -67,7 +67,7 @@ class Trace:
 
 @dataclass(frozen=True)
 class DayRun:
-    """Raw outcome of one 24-h hydraulic run."""
+    """Raw outcome of one hydraulic run: a day, or ``days`` consecutive days."""
 
     completed: bool
     error: SimMessage | None
@@ -88,10 +88,14 @@ class DayRun:
     # before the first solution, rules only after it): pump ON per pump, sensor values (m)
     pumps_on_start: tuple[bool, ...] = ()
     sensors_start_m: tuple[float, ...] = ()
+    # consecutive days the run covers, tanks carried over: costs, energy, hours ON and
+    # volumes are then per day (the mean day), starts those of the day with the most,
+    # tank and pressure extremes over the whole run, a tank's end level at its end
+    days: int = 1
 
     @property
     def cost(self) -> float:
-        """Energy cost plus demand charge, currency per day."""
+        """Energy cost plus demand charge, currency per day (the mean day of a longer run)."""
         return self.energy_cost + self.demand_cost
 
     @property

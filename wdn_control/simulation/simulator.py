@@ -1,4 +1,5 @@
-"""Run 24-h hydraulics on an EPANET project opened once, and integrate the energy bill.
+"""Run 24-h hydraulics (or several days: the INP's duration) on an EPANET project opened
+once, and integrate the energy bill.
 
 Threshold control runs as EPANET simple controls (formats/rules.py): their levels are set
 in memory for every candidate, and where a control belongs to a period, the run gives it
@@ -138,6 +139,7 @@ class Simulator:
         read = [p.control(s.control) for s in self.slots]
         self._controls = [c[:4] for c in read]
         self.duration = p.time_param(epanet.DURATION)
+        self.days = max(1, -(-self.duration // DAY_S))  # a run of several days reports its mean day
         self.hstep = p.time_param(epanet.HYDSTEP)
         self.start_clock = p.time_param(epanet.STARTTIME)
         self._gates = _Gates(self.slots, self._controls)
@@ -367,16 +369,24 @@ class Simulator:
         hours = dts[:-1] / 3600.0
         price = self.prices[((times[:-1] + self.pstart) // self.pstep) % len(self.prices)]
         kw_l = kw[:-1]
-        kwh = hours @ kw_l
-        cost = (hours * price) @ kw_l
+        days = self.days
+        # a run of several days reports the mean day: energy, cost, hours ON and volume
+        # per day, the demand charge on each day's peak averaged, and the starts of the
+        # day with the most (the limit is per day)
+        kwh = hours @ kw_l / days
+        cost = (hours * price) @ kw_l / days
+        day = np.minimum(times // DAY_S, days - 1).astype(int)
         if n > 1:
             peak_pump = kw_l.max(axis=0)
-            peak_total = float(kw_l.sum(axis=1).max())
+            total = kw_l.sum(axis=1)
+            peak_total = float(np.mean([total[day[:-1] == d].max(initial=0.0) for d in range(days)]))
         else:
             peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
-        starts = (on[1:] > on[:-1]).sum(axis=0)
-        on_h = hours @ on[:-1]
-        pumped = (3600.0 * hours) @ flow[:-1] if trace else np.full(kw.shape[1], np.nan)
+        rise = on[1:] > on[:-1]
+        starts = (rise.sum(axis=0) if days == 1 else
+                  np.max([rise[day[1:] == d].sum(axis=0) for d in range(days)], axis=0))
+        on_h = hours @ on[:-1] / days
+        pumped = (3600.0 * hours) @ flow[:-1] / days if trace else np.full(kw.shape[1], np.nan)
         n_j = pj.shape[1]
         if n_j:
             kmin = pj.argmin(axis=0)
@@ -408,7 +418,7 @@ class Simulator:
             junction_min_time_s=jmin_t if n_j else np.array([]), n_steps=n,
             wall_s=time.perf_counter() - t0, trace=tr,
             pumps_on_start=tuple(bool(v) for v in on[0]),
-            sensors_start_m=tuple(float(v) for v in sens[0]))
+            sensors_start_m=tuple(float(v) for v in sens[0]), days=days)
 
     def _reset_hydraulics(self) -> None:
         try:

@@ -65,11 +65,13 @@ class StoragePrices:
         return tuple(out)
 
     def value(self, run: DayRun) -> float:
-        """The storage value of a day (currency; > 0: the tanks end lower than they
-        started, so the water is still to be paid for). 0 for a failed run."""
+        """The storage value of a day (currency per day; > 0: the tanks end lower than
+        they started, so the water is still to be paid for). A run of several days
+        spreads its end-minus-start over its days, as its energy cost is. 0 for a
+        failed run."""
         if not run.completed:
             return 0.0
-        return float(sum(v for _, _, v in self.changes(run)))
+        return float(sum(v for _, _, v in self.changes(run))) / run.days
 
 
 NO_STORAGE = StoragePrices()

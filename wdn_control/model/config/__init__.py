@@ -20,6 +20,7 @@ from wdn_control.model.config.reader import did_you_mean
 from wdn_control.model.config.records import (
     BAND_STEPS,
     DEFAULT_PERIODS,
+    MAX_HORIZON_DAYS,
     DemandColumn,
     DemandSettings,
     ExecutionSettings,
@@ -27,6 +28,7 @@ from wdn_control.model.config.records import (
     Feasibility,
     Grid,
     NightlySettings,
+    ObjectiveSettings,
     OptimizerSettings,
     Period,
     PumpControl,
@@ -41,9 +43,9 @@ from wdn_control.model.config.tariff import MAX_PRICE
 
 __all__ = [
     "ACQUISITIONS", "BAND_STEPS", "DEFAULT_PERIODS", "DELIMITERS", "FEASIBILITY_RULES",
-    "MAX_EVALUATIONS", "MAX_GRID_LEVELS", "MAX_PRICE", "METHODS", "MODES", "PRESSURE_UNITS",
+    "MAX_EVALUATIONS", "MAX_GRID_LEVELS", "MAX_HORIZON_DAYS", "MAX_PRICE", "METHODS", "MODES", "PRESSURE_UNITS",
     "SECTIONS", "DemandColumn", "DemandSettings", "ExecutionSettings", "ExportSettings",
-    "Feasibility", "Grid", "NightlySettings", "OptimizerSettings", "Period", "PumpControl",
+    "Feasibility", "Grid", "NightlySettings", "ObjectiveSettings", "OptimizerSettings", "Period", "PumpControl",
     "SimulationSettings", "SiteConfig", "StorageSettings", "TankLimits", "TankStorage",
     "did_you_mean", "load_config",
 ]

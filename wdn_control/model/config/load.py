@@ -23,15 +23,17 @@ from wdn_control.model.config.operations import (
     read_nightly,
 )
 from wdn_control.model.config.optimizer import OPTIMIZER_KEYS, read_optimizer
-from wdn_control.model.config.pumps import PUMP_KEYS, read_pump
+from wdn_control.model.config.pumps import PUMP_KEYS, check_lags, read_pump
 from wdn_control.model.config.reader import TableReader, did_you_mean, nonfinite
 from wdn_control.model.config.records import SiteConfig
 from wdn_control.model.config.site import (
     EXPORT_KEYS,
+    OBJECTIVE_KEYS,
     SECTION_KEYS,
     SIMULATION_KEYS,
     SITE_KEYS,
     read_export,
+    read_objective,
     read_simulation,
 )
 from wdn_control.model.config.storage import STORAGE_KEYS, read_storage
@@ -129,6 +131,7 @@ def load_config(path: str | Path, *, network: bool = True) -> SiteConfig:
                                 f"{b!r} is {'the pump itself' if b == p.pump else 'a controlled pump'}; "
                                 "expected the links (pipes, valves) that the pump's rules switch "
                                 "the other way, such as a bypass pipe")
+    check_lags(root, pumps)
     opt = read_optimizer(root.sub("optimizer", OPTIMIZER_KEYS))
     export = read_export(root.sub("export", EXPORT_KEYS))
     demand = read_demand(root.sub("demand", DEMAND_KEYS), path.parent, check_path=network)
@@ -136,6 +139,8 @@ def load_config(path: str | Path, *, network: bool = True) -> SiteConfig:
     execution = read_execution(root.sub("execution", EXECUTION_KEYS))
     storage = read_storage(root.sub("storage", STORAGE_KEYS))
     simulation = read_simulation(root.sub("simulation", SIMULATION_KEYS))
+    objective = read_objective(root.sub("objective", OBJECTIVE_KEYS))
     digest = hashlib.sha256(raw_bytes + (inp.read_bytes() if network else b"")).hexdigest()[:16]
     return SiteConfig(path.resolve(), name, inp, currency, tariff, feas, tuple(pumps),
-                      opt, export, digest, demand, nightly, execution, storage, simulation)
+                      opt, export, digest, demand, nightly, execution, storage, simulation,
+                      objective)

@@ -36,6 +36,11 @@ PUMP_KEYS = keyed(
     Key("bypass_open_setting", "number", "The loss coefficient the bypass links (throttle "
         "control valves) are given when the pump stops, as today's rules set it; `init` "
         "writes it when today's rules do.", None, lo=0.0, none="fully open"),
+    Key("lag_of", "string", "The lead pump of this pump's station (another listed pump on "
+        "the same sensor and periods): in every period this pump's ON and OFF thresholds stay "
+        "at or below the lead's, so it starts after the lead as the level falls and stops "
+        "before it as the level rises (today's staggered lead/lag control is such a point).",
+        None, none="no order between the pumps"),
     Key("min_band_m", "number", "Least OFF − ON threshold: a band sensor noise cannot cross.",
         None, "m", 0.0, none=f"{BAND_STEPS} steps of the coarser grid, narrowed to what the "
         "grids allow"),
@@ -118,8 +123,53 @@ def read_pump(r: TableReader) -> PumpControl:
     if setting is not None and not bypass:
         raise r.fail("bypass_open_setting", "a setting for the bypass links, but the pump has "
                                             "no bypass: name them in bypass or leave this out")
+    lag_of = r.get("lag_of", str)
+    if lag_of is not None and lag_of == pid:
+        raise r.fail("lag_of", f"{pid!r} is the pump itself; expected the lead pump of its station")
     return PumpControl(pid, sensor, periods, lower, upper, tuple(bypass), round(band, 9),
-                       bypass_open_setting=setting)
+                       bypass_open_setting=setting, lag_of=lag_of)
+
+
+def first_off(p: PumpControl) -> float:
+    """The lowest OFF threshold any valid pair of ``p`` can have (m): the first level of
+    its upper grid at least its band above its lowest ON threshold."""
+    lv = p.upper.values()
+    gap = max(p.min_band_m, 0.01)
+    ok = lv[lv >= p.lower.min_m + gap - 1e-6]
+    return float(ok[0]) if ok.size else float("inf")
+
+
+def check_lags(r: TableReader, pumps: list[PumpControl]) -> None:
+    """Each ``lag_of`` names another listed pump with the same periods, no cycle, and grids
+    that hold an ordered pair under every valid pair of the lead: the lag's lowest ON at
+    or below the lead's, and its lowest OFF at or below the lead's."""
+    by = {p.pump: (i, p) for i, p in enumerate(pumps)}
+    for i, p in enumerate(pumps):
+        if p.lag_of is None:
+            continue
+        key = f"pumps[{i}].lag_of"
+        if p.lag_of not in by:
+            raise r.fail(key, f"unknown pump {p.lag_of!r}; expected one of the listed pumps "
+                              f"({', '.join(sorted(by))})")
+        lead = by[p.lag_of][1]
+        seen, q = {p.pump}, lead
+        while q.lag_of is not None:  # a chain lead <- lag <- lag is fine, a loop is not
+            if q.pump in seen or q.lag_of not in by:
+                raise r.fail(key, f"the lead/lag order loops ({' -> '.join([*seen, q.pump])}); "
+                                  "expected a chain that ends at a lead pump")
+            seen.add(q.pump)
+            q = by[q.lag_of][1]
+        if [(x.name, x.start_s, x.end_s) for x in p.periods] != \
+                [(x.name, x.start_s, x.end_s) for x in lead.periods]:
+            raise r.fail(key, f"pump {p.pump!r} and its lead {lead.pump!r} have different periods; "
+                              "expected the same periods, so that each period's thresholds can be "
+                              "ordered")
+        if p.lower.min_m > lead.lower.min_m + 1e-9 or first_off(p) > first_off(lead) + 1e-6:
+            raise r.fail(key, f"the grids of pump {p.pump!r} do not reach below its lead's: its "
+                              f"lowest ON ({p.lower.min_m:g} m) and lowest OFF "
+                              f"({first_off(p):g} m) must be at or below the lead's "
+                              f"({lead.lower.min_m:g} m and {first_off(lead):g} m); expected "
+                              "grids that hold a lag band under every band of the lead")
 
 
 def check_periods(r: TableReader, periods: list[Period]) -> None:

@@ -79,6 +79,10 @@ class PumpControl:
     # what "opened" means for a bypass that is a throttle control valve: its loss
     # coefficient as today's rules set it (dimensionless); None: fully open
     bypass_open_setting: float | None = None
+    # the lead pump of this pump's station (same sensor): in every period this pump's ON
+    # and OFF thresholds stay at or below the lead's (it starts after the lead as the
+    # level falls and stops before it as the level rises); None: no order
+    lag_of: str | None = None
 
 
 @dataclass(frozen=True)
@@ -206,6 +210,19 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class ObjectiveSettings:
+    """The horizon a candidate is evaluated over: ``days`` consecutive days, the tanks
+    carried from one day to the next (the multi-day check's own run). ``None``: as many
+    days as the INP's longest demand pattern not replaced by the history covers (whole
+    days, at most :data:`MAX_HORIZON_DAYS`), one for daily patterns."""
+
+    days: int | None = None
+
+
+MAX_HORIZON_DAYS = 7  # the multi-day check's days: an objective longer than the check is not checked
+
+
+@dataclass(frozen=True)
 class ExportSettings:
     """How exports speak to the plant: one pressure unit for every export (m, bar, psi;
     tank levels in ft beside psi, else m). ``None``: the INP's own (psi for US units)."""
@@ -308,3 +325,4 @@ class SiteConfig:
     execution: ExecutionSettings = field(default_factory=ExecutionSettings)
     storage: StorageSettings = field(default_factory=StorageSettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    objective: ObjectiveSettings = field(default_factory=ObjectiveSettings)

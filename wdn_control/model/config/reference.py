@@ -18,6 +18,7 @@ from wdn_control.model.config.optimizer import OPTIMIZER_KEYS
 from wdn_control.model.config.pumps import GRID_KEYS, PERIOD_KEYS, PUMP_KEYS
 from wdn_control.model.config.site import (
     EXPORT_KEYS,
+    OBJECTIVE_KEYS,
     SECTION_KEYS,
     SIMULATION_KEYS,
     SITE_KEYS,
@@ -40,6 +41,7 @@ TABLES: tuple[tuple[str, dict[str, Key]], ...] = (
     ("[storage.tanks.ID]", STORAGE_TANK_KEYS),
     ("[optimizer]", OPTIMIZER_KEYS),
     ("[simulation]", SIMULATION_KEYS),
+    ("[objective]", OBJECTIVE_KEYS),
     ("[export]", EXPORT_KEYS),
     ("[demand]", DEMAND_KEYS),
     ("[demand] columns = [{…}]", COLUMN_KEYS),

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from wdn_control.model.config.keys import Key, keyed
 from wdn_control.model.config.reader import TableReader
-from wdn_control.model.config.records import ExportSettings, SimulationSettings
+from wdn_control.model.config.records import (
+    MAX_HORIZON_DAYS,
+    ExportSettings,
+    ObjectiveSettings,
+    SimulationSettings,
+)
 
 PRESSURE_UNITS = ("m", "bar", "psi")
 _DEFAULTS = "every key's default"
@@ -18,9 +23,11 @@ SECTION_KEYS = keyed(
     Key("storage", "table", "How the tanks' stored water is priced.", None, none=_DEFAULTS),
     Key("optimizer", "table", "The search: budget, method, models.", None, none=_DEFAULTS),
     Key("simulation", "table", "How EPANET is run.", None, none=_DEFAULTS),
+    Key("objective", "table", "The horizon each candidate is evaluated over.", None,
+        none=_DEFAULTS),
     Key("export", "table", "The unit of the exported rules.", None, none=_DEFAULTS),
     Key("demand", "table", "The demand history and the scenario days.", None,
-        none="the INP's own patterns, one day"),
+        none="the INP's own patterns"),
     Key("execution", "table", "Where evaluations run.", None, none=_DEFAULTS),
     Key("nightly", "table", "The nightly job.", None, none="no nightly job"),
 )
@@ -43,6 +50,17 @@ SIMULATION_KEYS = keyed(
         "s", 0),
 )
 
+OBJECTIVE_KEYS = keyed(
+    Key("days", "integer", "Consecutive days each candidate is evaluated over, the tanks "
+        "carried from one day to the next (as the multi-day check runs them); the cost is "
+        "the mean per day. With a `[demand]` history each scenario is a run of this many "
+        "consecutive clean days.", None, "days", 1, MAX_HORIZON_DAYS,
+        none="the INP's longest demand pattern not driven by the history, in whole days "
+             f"(at most {MAX_HORIZON_DAYS}); 1 for daily patterns",
+        bound_why=f"the multi-day check replays {MAX_HORIZON_DAYS} days, and a longer "
+                  "objective would not be checked"),
+)
+
 
 def read_export(r: TableReader) -> ExportSettings:
     """The ``[export]`` table."""
@@ -58,3 +76,9 @@ def read_simulation(r: TableReader) -> SimulationSettings:
     """The ``[simulation]`` table."""
     r.check_keys()
     return SimulationSettings(r.integer("pressure_step_s"))
+
+
+def read_objective(r: TableReader) -> ObjectiveSettings:
+    """The ``[objective]`` table."""
+    r.check_keys()
+    return ObjectiveSettings(r.integer("days"))

@@ -1,0 +1,75 @@
+"""Write the hard cases made from EPANET's Net1 (``net1/Net1.inp``), nothing else changed:
+
+- ``net1_week/Net1_week.inp``: demand pattern ``1`` (12 values at 2 h: one day) repeated
+  over seven days, each day scaled by its weekday factor (Monday to Friday 0.95, 1.00,
+  1.05, 1.10, 1.00, the weekend 0.80 and 0.70); the duration 168 h.
+- ``net1_lag/Net1_lag.inp``: a lead/lag station. A second pump ``9B``, the same curve,
+  in parallel with pump 9, switched on the same tank with staggered levels (ON below
+  105 ft, OFF above 125 ft; pump 9 keeps 110 / 140 ft), and the demand doubled
+  (``Demand Multiplier 2.0``) so that one pump cannot keep up at the peak and the lag
+  pump runs (about 10 h of 24).
+
+Line ends are kept as the source has them (CRLF). Run from the repository root::
+
+    python sample_networks/make_cases.py
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DAY_FACTORS = (0.95, 1.00, 1.05, 1.10, 1.00, 0.80, 0.70)
+_PUMP_9 = " 9               \t9               \t10              \tHEAD 1\t;\n"
+_CONTROL_9 = " LINK 9 CLOSED IF NODE 2 ABOVE 140\n"
+
+
+def week_text(text: str, patterns: tuple[str, ...] = ("1",),
+              factors: tuple[float, ...] = DAY_FACTORS) -> str:
+    """The INP text with each of ``patterns`` (one day long) made ``len(factors)`` days
+    long, day ``d`` scaled by ``factors[d]``, and the duration with it."""
+    head, sep, rest = text.partition("[PATTERNS]\n")
+    body, nxt, tail = rest.partition("\n[")
+    keep = [ln for ln in body.splitlines() if ln.split()[:1] not in ([p] for p in patterns)]
+    for pattern in patterns:
+        day = [float(v) for ln in body.splitlines() if ln.split()[:1] == [pattern]
+               for v in ln.split(";")[0].split()[1:]]
+        week = [round(f * v, 4) for f in factors for v in day]
+        keep += [f" {pattern:<16}\t" + "\t".join(f"{v:<10g}" for v in week[i:i + 6])
+                 for i in range(0, len(week), 6)]
+    out = head + sep + "\n".join(keep) + "\n" + nxt + tail
+    return re.sub(r"^(\s*Duration\s+)\S+.*$", lambda m: f"{m.group(1)}{24 * len(factors)}:00 ", out,
+                  count=1, flags=re.IGNORECASE | re.MULTILINE)
+
+
+def lag_text(text: str) -> str:
+    """Net1's text with the lag pump 9B beside pump 9, its staggered controls, and the
+    demand doubled."""
+    for old in (_PUMP_9, _CONTROL_9, "Demand Multiplier  \t1.0"):
+        if old not in text:
+            raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
+    text = text.replace(_PUMP_9, _PUMP_9 + " 9B              \t9               \t10              \tHEAD 1\t;\n")
+    text = text.replace(_CONTROL_9, _CONTROL_9 + " LINK 9B OPEN IF NODE 2 BELOW 105\n"
+                                                 " LINK 9B CLOSED IF NODE 2 ABOVE 125\n")
+    return text.replace("Demand Multiplier  \t1.0", "Demand Multiplier  \t2.0")
+
+
+def _write(make, folder: str, name: str) -> Path:
+    with open(HERE / "net1" / "Net1.inp", newline="") as f:  # its CRLF line ends kept
+        src = f.read()
+    eol = "\r\n" if "\r\n" in src else "\n"
+    out = HERE / folder / name
+    out.parent.mkdir(exist_ok=True)
+    with open(out, "w", newline="") as f:
+        f.write(make(src.replace(eol, "\n")).replace("\n", eol))
+    return out
+
+
+def main() -> None:
+    print(_write(week_text, "net1_week", "Net1_week.inp"))
+    print(_write(lag_text, "net1_lag", "Net1_lag.inp"))
+
+
+if __name__ == "__main__":
+    main()
