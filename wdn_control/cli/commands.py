@@ -204,7 +204,8 @@ def report(
 
 @app.command()
 def nightly(
-    config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
+    config: Optional[Path] = typer.Option(None, "--config", help="The site TOML file (with [nightly])."),
+    fleet: Optional[Path] = typer.Option(None, "--fleet", help="A folder of site TOMLs: every site's night, one after the other (fleet.log in the folder)."),
     once: bool = typer.Option(False, "--once", help="Run tonight's job now, once (required)."),
     resume: bool = typer.Option(False, "--resume", help="Resume the interrupted night (default: automatic)."),
     fresh: bool = typer.Option(False, "--fresh", help="Abandon an interrupted night and start afresh."),
@@ -226,6 +227,11 @@ def nightly(
     with _guarded("interrupted: the evaluations so far are stored; run again to resume"):
         if not once:
             raise WdnError("use --once to run one night now, or 'wdn-control serve' to schedule it")
+        if (config is None) == (fleet is None):
+            raise WdnError("nightly: give either --config CFG or --fleet DIR")
+        if fleet is not None:
+            _fleet_night(fleet)
+            return
         site = load_site(config)
         setup_logging(settings(site).log, console=False)  # [nightly] log, as serve writes it
         with OptimizeProgress(out, evaluations_total(site), site.cfg.currency) as prog, \
@@ -235,28 +241,57 @@ def nightly(
     render_night(out, outcome)
 
 
+def _fleet_night(folder: Path) -> None:
+    """``nightly --fleet DIR --once``: each site's line as its night ends; exit 2 when a
+    site's night did not run (its reason said), after every other site's ran."""
+    from wdn_control.cli.render import render_site_night
+    from wdn_control.ops.fleet import fleet_night
+
+    nights = fleet_night(folder, on_site=lambda sn: render_site_night(out, sn))
+    failed = [n for n in nights if not n.ran]
+    out.print(f"fleet: {len(nights) - len(failed)} of {len(nights)} site night(s) ran; log: "
+              f"{folder / 'fleet.log'}", markup=False)
+    if failed:
+        raise WdnError(f"{len(failed)} site night(s) did not run: "
+                       + ", ".join(f"{n.site} ({n.config.name})" for n in failed))
+
+
 @app.command()
 def serve(
-    config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
+    config: Optional[Path] = typer.Option(None, "--config", help="The site TOML file (with [nightly])."),
+    fleet: Optional[Path] = typer.Option(None, "--fleet", help="A folder of site TOMLs: every site on its own schedule, one service (fleet.log in the folder)."),
     every: Optional[float] = typer.Option(None, "--every", min=0.1,
                                           help="Run every N seconds instead of the cron schedule (commissioning, tests)."),
 ) -> None:
     """Run the nightly job on its schedule (APScheduler) until SIGTERM or SIGINT."""
     from wdn_control.model.site import load_site
     from wdn_control.ops.service import serve as run_service
+    from wdn_control.ops.fleet import serve_fleet
 
     with _guarded():
-        run_service(load_site(config), every)
+        if (config is None) == (fleet is None):
+            raise WdnError("serve: give either --config CFG or --fleet DIR")
+        if fleet is not None:
+            serve_fleet(fleet, every)
+        else:
+            run_service(load_site(config), every)
 
 
 @app.command()
-def runs(config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly]).")) -> None:
+def runs(config: Optional[Path] = typer.Option(None, "--config", help="The site TOML file (with [nightly])."),
+         fleet: Optional[Path] = typer.Option(None, "--fleet", help="A folder of site TOMLs: the last night of every site.")) -> None:
     """History of nightly runs: date, baseline, best, saving, gate verdict, deployed?"""
-    from wdn_control.cli.render import render_runs
+    from wdn_control.cli.render import render_fleet_runs, render_runs
     from wdn_control.model.site import load_site
+    from wdn_control.ops.fleet import fleet_runs
     from wdn_control.ops.nightly import history
 
     with _guarded():
+        if (config is None) == (fleet is None):
+            raise WdnError("runs: give either --config CFG or --fleet DIR")
+        if fleet is not None:
+            render_fleet_runs(out, fleet_runs(fleet))
+            return
         site = load_site(config, network=False)  # the store alone: works with a broken INP
         rows, deps, notes = history(site)
     for note in notes:

@@ -279,6 +279,33 @@ def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence
     con.print(t)
 
 
+def render_site_night(con: Console, sn: Any) -> None:
+    """One site's line of a fleet's night (``nightly --fleet``), as plain text."""
+    con.print(Text(sn.line(), "" if sn.ran else "red"), soft_wrap=True)
+
+
+def render_fleet_runs(con: Console, sites: Sequence[Any]) -> None:
+    """``wdn-control runs --fleet``: every site's last night and whether its rules are in force."""
+    t = Table(title="Fleet: the last night of every site")
+    for c in ("site", "config", "night", "status", "baseline", "best", "saving", "gate", "deployed"):
+        t.add_column(c, overflow="fold")
+    for s in sites:
+        r = s.last
+        if r is None:
+            t.add_row(Text(s.site), Text(s.config.name), "-", Text(s.error or "no night yet",
+                                                                  "red" if s.error else ""),
+                      "-", "-", "-", "-", "-")
+            continue
+        sav = (r.baseline_cost - r.best_cost) if r.baseline_cost is not None and r.best_cost is not None else None
+        t.add_row(Text(s.site), Text(s.config.name), r.night, r.status,
+                  f"{r.baseline_cost:.2f}" if r.baseline_cost is not None else "-",
+                  f"{r.best_cost:.2f}" if r.best_cost is not None else "-",
+                  f"{sav:.2f} {s.currency}/day" if sav is not None else "-",
+                  "-" if r.gate_passed is None else ("passed" if r.gate_passed else "failed"),
+                  "current" if s.current is not None and s.current.run_id == r.id else "no")
+    con.print(t)
+
+
 # --- onboarding: info, init, check -----------------------------------------------------------
 # Ids and texts from the INP are shown as plain text (rich Text), never read as markup.
 

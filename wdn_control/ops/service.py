@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
 
+from apscheduler.executors.pool import ThreadPoolExecutor
 from apscheduler.schedulers.blocking import BlockingScheduler
 from apscheduler.triggers.cron import CronTrigger
 from apscheduler.triggers.interval import IntervalTrigger
@@ -89,9 +90,11 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 
 def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
-              clock: Callable[[], datetime] | None = None) -> Callable[[], None]:
+              clock: Callable[[], datetime] | None = None, who: str = "") -> Callable[[], None]:
     """The scheduler's job: tonight's night (keyed by ``clock``'s date in the site's time
-    zone), its outcome logged; ``nights['ok']`` counts the nights run."""
+    zone), its outcome logged (prefixed ``who``: a fleet names the site); ``nights['ok']``
+    counts the nights run. A night that fails, for any reason, is logged and the service
+    goes on: in a fleet, one site's failure is no other site's."""
     n = settings(site)
 
     def night() -> None:
@@ -100,11 +103,13 @@ def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
             if out.stopped == "already ran":
                 return
             nights["ok"] += 1
-            log.info("night done: %s; report %s", out.gate.reason, out.report)
+            log.info("%snight done: %s; report %s", who, out.gate.reason, out.report)
         except KeyboardInterrupt:
-            log.info("night stopped by a signal; its evaluations are stored and it will resume")
+            log.info("%snight stopped by a signal; its evaluations are stored and it will resume", who)
         except WdnError as exc:
-            log.error("night failed: %s", exc)
+            log.error("%snight failed: %s", who, exc)
+        except Exception:  # a crash of one night ends that night only
+            log.exception("%snight crashed", who)
 
     return night
 
@@ -120,15 +125,24 @@ def serve(site: Site, every_s: float | None = None) -> int:
     """
     n = settings(site)
     setup_logging(n.log)
+    log.info("serving site %s: %s (%s)", site.cfg.name,
+             f"every {every_s:g} s" if every_s else n.schedule, n.timezone)
+    return run_scheduler([site], every_s, n.timezone)
+
+
+def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool = False) -> int:
+    """The scheduler over ``sites`` (one job each, its own trigger and time zone)."""
     stop = threading.Event()
     nights = {"ok": 0}
-    sched = BlockingScheduler(timezone=n.timezone)
-
-    night = night_job(site, stop, nights)
-    trigger = (IntervalTrigger(seconds=every_s, timezone=n.timezone) if every_s
-               else CronTrigger.from_crontab(n.schedule, timezone=n.timezone))
-    sched.add_job(night, trigger, id=f"nightly-{site.cfg.name}", coalesce=True, max_instances=1,
-                  misfire_grace_time=n.misfire_grace_s, replace_existing=True)
+    # one night at a time: a fleet's nights share the machine's workers, never oversubscribe them
+    sched = BlockingScheduler(timezone=tz, executors={"default": ThreadPoolExecutor(1)})
+    for site in sites:
+        n = settings(site)
+        night = night_job(site, stop, nights, who=f"site {site.cfg.name}: " if fleet else "")
+        trigger = (IntervalTrigger(seconds=every_s, timezone=n.timezone) if every_s
+                   else CronTrigger.from_crontab(n.schedule, timezone=n.timezone))
+        sched.add_job(night, trigger, id=f"nightly-{site.cfg.name}", coalesce=True, max_instances=1,
+                      misfire_grace_time=n.misfire_grace_s, replace_existing=True)
 
     def on_signal(signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
@@ -143,8 +157,6 @@ def serve(site: Site, every_s: float | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    log.info("serving site %s: %s (%s)", site.cfg.name,
-             f"every {every_s:g} s" if every_s else n.schedule, n.timezone)
     sched.start()
     # the scheduler's worker thread may still be finishing a night: let it checkpoint
     for t in threading.enumerate():
