@@ -1,12 +1,13 @@
 """A fleet's night: N sites in one folder, ``nightly --fleet`` (``ops/fleet.py``), against
-the sum of the same sites' nights run one by one, and the largest fleet that fits a
-window at the measured seconds per evaluation.
+the sum of the same sites' nights run one by one: the fleet on one shared local Dask
+cluster, one night at a time and several at once (``fleet.toml``), and the largest
+fleet that fits a window at the measured seconds per evaluation.
 
 The sites are ``init``'s Net1 site (the bundled sample), copied N times with different
 seeds and time zones, each with its own ``[nightly]`` (store, outbox, log) in a temporary
 folder; the last site's INP is deleted, so one night fails and the others must not care.
 
-    nice .venv/bin/python benchmarks/fleet.py --sites 20 --budget 10
+    nice .venv/bin/python benchmarks/fleet.py --sites 20 --budget 10 --workers 2
 """
 
 from __future__ import annotations
@@ -38,10 +39,21 @@ def make_site(folder: Path, k: int, budget: int) -> Path:
     return res.path
 
 
+def _fleet(tmp: Path, name: str, n: int, budget: int, fleet_toml: str | None) -> Path:
+    d = tmp / name
+    d.mkdir()
+    paths = [make_site(d, k, budget) for k in range(n)]
+    paths[-1].with_suffix(".inp").unlink()  # one broken site: its night fails, alone
+    if fleet_toml:
+        (d / "fleet.toml").write_text(fleet_toml)
+    return d
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sites", type=int, default=20)
     ap.add_argument("--budget", type=int, default=10)
+    ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--window-hours", type=float, default=6.0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "fleet.json")
     a = ap.parse_args()
@@ -49,39 +61,41 @@ def main() -> None:
     from wdn_control.ops.fleet import fit, fleet_night
     from wdn_control.ops.nightly import evaluations_total, run_night
 
+    dask = f'[execution]\nexecutor = "dask"\nworkers = {a.workers}\n'
+    variants = {"one at a time, shared Dask cluster": f"[fleet]\nnights_at_once = 1\n\n{dask}",
+                f"{a.workers} at once, shared Dask cluster": f"[fleet]\nnights_at_once = {a.workers}\n\n{dask}"}
+    out: dict = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "sites": a.sites,
+                 "budget": a.budget, "workers": a.workers, "variants": {}}
     with tempfile.TemporaryDirectory(prefix="wdn-fleet-") as tmp:
-        fleet_dir, single_dir = Path(tmp) / "fleet", Path(tmp) / "single"
-        fleet_dir.mkdir()
-        paths = [make_site(fleet_dir, k, a.budget) for k in range(a.sites)]
-        shutil.copytree(fleet_dir, single_dir)
-        (fleet_dir / paths[-1].with_suffix(".inp").name).unlink()  # one broken site
-        (single_dir / paths[-1].with_suffix(".inp").name).unlink()
-        t0 = time.perf_counter()
-        nights = fleet_night(fleet_dir, today="2026-12-22")
-        fleet_s = time.perf_counter() - t0
-        single = []
-        for p in sorted(single_dir.glob("*.toml"))[:-1]:  # the good sites, one by one
+        single = _fleet(Path(tmp), "single", a.sites, a.budget, None)
+        walls = []
+        for p in sorted(single.glob("*.toml"))[:-1]:  # the good sites one by one, each its own processes
             t1 = time.perf_counter()
             run_night(load_site(p), today="2026-12-22")
-            single.append(time.perf_counter() - t1)
-        ran = [n for n in nights if n.ran]
-        evals = sum(evaluations_total(load_site(n.config)) for n in ran)
-        per_eval = sum(n.wall_s for n in ran) / evals
-        sites = [load_site(n.config) for n in ran]
+            walls.append(time.perf_counter() - t1)
+        out["single_sum_s"] = round(sum(walls), 1)
+        ok = sorted(single.glob("*.toml"))[:-1]
+        sites = [load_site(p) for p in ok]
+        evals = sum(evaluations_total(s) for s in sites)
+        for k, (label, toml) in enumerate(variants.items()):
+            d = _fleet(Path(tmp), f"fleet{k}", a.sites, a.budget, toml)
+            t1 = time.perf_counter()
+            nights = fleet_night(d, today="2026-12-22")
+            wall = time.perf_counter() - t1
+            ran = [n for n in nights if n.ran]
+            out["variants"][label] = {
+                "wall_s": round(wall, 1), "ratio_to_single_sum": round(wall / sum(walls), 3),
+                "ran": len(ran), "deployed": sum(n.outcome.deployed for n in ran),
+                "held": sum(not n.outcome.deployed for n in ran),
+                "failed": [n.error.split(": ", 1)[-1] for n in nights if not n.ran]}
+            print(label, out["variants"][label], flush=True)
+        per_eval = sum(walls) / evals  # a night's whole wall per evaluation (its overheads included)
         window = 3600 * a.window_hours
-        largest = {}
-        for workers in (1, 2, 8, 32):
-            per_site = evaluations_total(sites[0]) * per_eval / workers
-            largest[workers] = int(window // per_site)
-        f = fit(sites, per_eval, 2, window)
-        out = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "sites": a.sites,
-               "budget": a.budget, "ran": len(ran), "failed": [n.line() for n in nights if not n.ran],
-               "held": sum(1 for n in ran if not n.outcome.deployed),
-               "deployed": sum(1 for n in ran if n.outcome.deployed),
-               "fleet_s": round(fleet_s, 1), "single_sum_s": round(sum(single), 1),
-               "ratio": round(fleet_s / sum(single), 3), "seconds_per_evaluation": round(per_eval, 3),
-               "evaluations_per_night": evaluations_total(sites[0]),
-               "largest_fleet_in_window": largest, "fits_on_2": f.fits}
+        per_site = evaluations_total(sites[0]) * per_eval
+        out["seconds_per_evaluation"] = round(per_eval, 3)
+        out["evaluations_per_night"] = evaluations_total(sites[0])
+        out["largest_fleet_in_window"] = {w: int(window // (per_site / w)) for w in (1, 2, 8, 32)}
+        out["fits_on_workers"] = fit(sites, per_eval, a.workers, window).fits
     a.out.write_text(json.dumps(out, indent=1) + "\n")
     print(json.dumps(out, indent=1))
 

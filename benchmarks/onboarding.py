@@ -233,8 +233,11 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
         ev = (f"{11 if r.get('warm_today') else 10} + {r['budget']}") if "today" in r else "-"
         wk = "-"
         if r.get("week_today") is not None and r.get("week_best") is not None:
+            why = (r.get("improved_reason") or "").split(":", 1)[0]
             wk = (f"{r['week_today']:.2f} / {r['week_best']:.2f}, "
-                  + ("passes" if r.get("improved") else "refused"))
+                  + ("passes" if r.get("improved") else
+                     "nothing cheaper" if r.get("best") is not None and r.get("today") is not None
+                     and r["best"] >= r["today"] - 1e-9 else f"refused ({why})"))
         today = f"{r['today']:.2f}" if "today" in r else "-"
         L.append(f"| {r['network']} | {init} | " + ("" if auto_only else f"{auto} | ")
                  + f"{c} | {today} | {best} | {sav} | {wk} | {fe} | {ev} | {r['wall_s']:.0f} s |")

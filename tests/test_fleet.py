@@ -46,11 +46,14 @@ warm_best = 0
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
-    """Three sites; the third's INP deleted after init (as an edit mid-week would)."""
+    """Four sites; the third's INP deleted after init (as an edit mid-week would), the
+    first's store damaged (not SQLite)."""
     d = tmp_path_factory.mktemp("fleet")
     paths = [_site(d, "north", "Europe/Rome"), _site(d, "south", "America/New_York"),
-             _site(d, "west", "UTC")]
+             _site(d, "west", "UTC"), _site(d, "aaa", "UTC")]
     (d / "west.inp").unlink()
+    (d / "runs" / "aaa").mkdir(parents=True)
+    (d / "runs" / "aaa" / "store.sqlite").write_bytes(b"this is not a database" * 100)
     nights = fleet_night(d, today="2026-12-22")
     return d, paths, nights
 
@@ -58,7 +61,10 @@ def fleet(tmp_path_factory):
 def test_every_site_runs_and_a_broken_one_is_its_own(fleet):
     d, paths, nights = fleet
     by = {n.site: n for n in nights}
-    assert [n.config.name for n in nights] == ["north.toml", "south.toml", "west.toml"]
+    assert [n.config.name for n in nights] == ["aaa.toml", "north.toml", "south.toml", "west.toml"]
+    aaa = by["aaa"]  # the damaged store: refused, left as it was, and the next site ran
+    assert aaa.outcome is None and "store.sqlite" in aaa.error
+    assert (d / "runs" / "aaa" / "store.sqlite").read_bytes() == b"this is not a database" * 100
     for name in ("north", "south"):
         o = by[name].outcome
         assert o is not None and o.folder.is_dir() and (o.folder / "run.json").is_file()
@@ -69,7 +75,7 @@ def test_every_site_runs_and_a_broken_one_is_its_own(fleet):
     log = (d / FLEET_LOG).read_text()
     for name in ("north", "south"):
         assert f"site {name} (" in log
-    assert "site west (west.toml): failed" in log and "2 ran, 1 failed" in log
+    assert "site west (west.toml): failed" in log and "2 ran, 2 failed" in log
 
 
 def test_runs_tables_the_last_night_of_every_site(fleet):
@@ -83,10 +89,11 @@ def test_runs_tables_the_last_night_of_every_site(fleet):
             st.close()
         assert rows[f"{name}.toml"].last.id == last.id and rows[f"{name}.toml"].last.night == "2026-12-22"
     assert rows["west.toml"].last is None  # its store was never made: no night yet
+    assert rows["aaa.toml"].last is None and "store.sqlite" in rows["aaa.toml"].error
     r = subprocess.run([sys.executable, "-m", "wdn_control", "runs", "--fleet", str(d)],
                        capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""})
     assert r.returncode == 0, r.stderr
-    for word in ("north", "south", "west", "2026-12-22"):
+    for word in ("north", "south", "west", "aaa", "2026-12-22"):
         assert word in r.stdout
 
 
@@ -94,6 +101,7 @@ def test_the_cli_says_which_site_did_not_run(fleet, tmp_path):
     d, paths, _ = fleet
     # a second fleet folder holding only the broken site: exit 2, its reason, no traceback
     shutil.copy(paths[2], tmp_path / "west.toml")
+    assert paths[2].name == "west.toml"
     r = subprocess.run([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path), "--once"],
                        capture_output=True, text=True)
     clear_error(r, "1 site night(s) did not run: west (west.toml)")
@@ -105,7 +113,7 @@ def test_the_cli_says_which_site_did_not_run(fleet, tmp_path):
 
 def test_the_window_estimate_by_hand(fleet):
     d, paths, _ = fleet
-    sites = [load_site(p) for p in paths[:2]]
+    sites = [load_site(p) for p in paths[:2]]  # north, south
     # each night: 1 deployed + 0 warm + 3 initial + 2 budget = 6 evaluations at most
     f = fit(sites, seconds_per_evaluation=10.0, workers=2, window_s=40.0)
     assert f.evaluations == {"north": 6, "south": 6}
@@ -140,3 +148,39 @@ def test_serve_runs_every_site_on_its_schedule(tmp_path):
     for s in ("north", "south"):
         assert f"site {s}: night done" in text
         assert len(list((tmp_path / "runs" / s / "outbox").glob("20*"))) == 1
+
+
+@pytest.mark.slow
+def test_nights_at_once_share_one_dask_cluster(tmp_path):
+    """``fleet.toml``: two nights at a time on one local Dask cluster the fleet starts
+    (every site's own ``[execution]`` set aside): every night publishes, each site its own."""
+    for name, tz in (("north", "Europe/Rome"), ("south", "Asia/Tokyo"), ("east", "UTC")):
+        _site(tmp_path, name, tz)
+    (tmp_path / "fleet.toml").write_text('[fleet]\nnights_at_once = 2\n\n[execution]\n'
+                                         'executor = "dask"\nworkers = 2\n')
+    nights = fleet_night(tmp_path, today="2026-12-22")
+    assert [n.config.name for n in nights] == ["east.toml", "north.toml", "south.toml"]
+    assert all(n.ran for n in nights), [n.error for n in nights]
+    for n in nights:
+        run = (n.outcome.folder / "run.json").read_text()
+        assert '"executor": "dask"' in run
+    log = (tmp_path / FLEET_LOG).read_text()
+    assert "2 at once, on dask tcp://" in log and "a local Dask cluster of 2 worker(s)" in log
+
+
+@pytest.mark.parametrize("text,key,words", [
+    ("[fleet]\nnights_at_once = 0\n", "[fleet] nights_at_once", "expected an integer >= 1"),
+    ("[fleet]\nnights_at_once = nan\n", "[fleet] nights_at_once", "expected a finite number"),
+    ("[fleet]\nnights = 2\n", "[fleet] nights", "unknown key"),
+    ('[execution]\nexecutor = "spark"\n', "[execution] executor", "expected one of"),
+])
+def test_fleet_toml_mistakes(tmp_path, text, key, words):
+    from wdn_control.errors import ConfigError
+    from wdn_control.model.config.fleet import load_fleet
+
+    p = tmp_path / "fleet.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_fleet(p)
+    msg = str(ei.value)
+    assert str(p) in msg and key in msg and words in msg, msg

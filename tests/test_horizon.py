@@ -78,7 +78,7 @@ def test_the_horizon_follows_the_longest_pattern(week, demo_site):
     assert sev.get("pattern_days") == "info" and "pattern_length" not in sev
     assert "today_not_reproduced" not in sev  # the replay over the week is today's week
     assert any(c.subject == "objective" and c.choice == "7 consecutive days" for c in res.proposal.choices)
-    assert "# [objective]\n# days = 7" in res.toml
+    assert "[objective]\ndays = 7" in res.toml
 
 
 def test_the_week_carries_the_tanks_as_epanet_runs_it(week):

@@ -24,6 +24,7 @@ from wdn_control.onboard.init import init_site
 from wdn_control.optimize.local import coordinate_moves
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.multiday import with_duration
 
 ROOT = Path(__file__).resolve().parents[1]
 LAG_INP = ROOT / "sample_networks" / "net1_lag" / "Net1_lag.inp"
@@ -75,9 +76,10 @@ def lag_site(tmp_path_factory):
     return load_site(d / "site.toml"), res, d
 
 
-def _energy_report(inp: Path):
-    text = inp.read_text().replace("[REPORT]\n", "[REPORT]\n ENERGY YES\n", 1)
-    return parse_energy_report(run_file(text))
+def _energy_report(inp: Path, days: int = 1):
+    """EPANET's energy report of the INP run for ``days`` days (hours ON: the whole run's)."""
+    text = with_duration(inp.read_text().replace("[REPORT]\n", "[REPORT]\n ENERGY YES\n", 1), days * 86400)
+    return parse_energy_report(run_file(text), duration_h=24.0 * days)
 
 
 def test_the_station_is_onboarded_whole_and_today_is_a_point(lag_site):
@@ -87,6 +89,7 @@ def test_the_station_is_onboarded_whole_and_today_is_a_point(lag_site):
     site, res, d = lag_site
     rep = _energy_report(LAG_INP)
     assert rep.pump_hours["9"] > 20 and 9 < rep.pump_hours["9B"] < 12  # the lag runs
+    week = _energy_report(LAG_INP, 7)  # init's horizon: the 7 days the gate checks
     pumps = {p.pump: p for p in site.cfg.pumps}
     assert set(pumps) == {"9", "9B"} and pumps["9B"].lag_of == "9" and pumps["9"].lag_of is None
     assert 'lag_of = "9"' in res.toml
@@ -97,7 +100,7 @@ def test_the_station_is_onboarded_whole_and_today_is_a_point(lag_site):
         assert thr.cost == pytest.approx(today.cost, rel=1e-3)
         hours = {p.pump: p.hours_on for p in thr.per_scenario[0].run.pumps}
         for pid in ("9", "9B"):
-            assert hours[pid] == pytest.approx(rep.pump_hours[pid], abs=0.1)
+            assert hours[pid] == pytest.approx(week.pump_hours[pid] / 7, abs=0.1)
 
 
 def test_a_short_run_proposes_only_ordered_points(lag_site, tmp_path):

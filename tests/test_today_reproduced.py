@@ -78,8 +78,11 @@ def test_net6_plus_today_is_reproduced_with_its_bypass_left_to_todays_controls(t
     pl = {p.pump: p for p in res.proposal.pumps}["PUMP-3829"]
     assert pl.controlled and pl.bypass == ()
     (ch,) = [c for c in res.proposal.choices if c.subject == "pump PUMP-3829 bypass"]
-    assert "NEW_VALVE1" in ch.why and "against today's 8.11 h" in ch.why
+    # init's horizon is the 7 days the gate checks: the hours are their mean day
+    assert "NEW_VALVE1" in ch.why and "against today's 1.16 h" in ch.why
     assert not [f for f in res.proposal.diagnosis.findings if f.code == "today_not_reproduced"]
+    # the rest on one day (a minute-step EPANET run of the week would take minutes)
+    res.path.write_text(res.path.read_text().replace("[objective]\ndays = 7", "[objective]\ndays = 1"))
     site = load_site(res.path)
     with make_evaluator(site) as ev:
         base = ev.baseline()

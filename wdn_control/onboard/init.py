@@ -30,6 +30,7 @@ from wdn_control.model.config import (
     BAND_STEPS,
     Feasibility,
     Grid,
+    ObjectiveSettings,
     PumpControl,
     SiteConfig,
 )
@@ -53,7 +54,15 @@ from wdn_control.onboard.diagnosis import (
     today_infeasible,
     zero_speed_pumps,
 )
-from wdn_control.onboard.plan import Choice, InitResult, Proposal, PumpPlan, grid_text, tariff_periods
+from wdn_control.onboard.plan import (
+    HORIZON_DAYS,
+    Choice,
+    InitResult,
+    Proposal,
+    PumpPlan,
+    grid_text,
+    tariff_periods,
+)
 from wdn_control.onboard.replay import finding, replay_today, why_not_today
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.today import TodayRun, run_today, run_without
@@ -379,7 +388,8 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, _band_of(pl),
                                  bypass_open_setting=pl.bypass_open_setting, lag_of=pl.lag_of))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
-                     tariff=tariff, feasibility=feas, pumps=tuple(pumps))
+                     tariff=tariff, feasibility=feas, pumps=tuple(pumps),
+                     objective=ObjectiveSettings(HORIZON_DAYS))
     return check_config(cfg, info)
 
 
@@ -516,13 +526,13 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
                           "their edges are the tariff's price changes: night is the cheapest "
                           "price's longest run" if len(periods) > 1 else "a flat tariff: one "
                           "period, the whole day"))
-    days = auto_days(info)
-    if days > 1:
-        pid, length = longest_pattern(info)
-        choices.append(Choice("objective", f"{days} consecutive days", (
-            f"demand pattern {pid} covers {length / 3600:g} h: each candidate is evaluated over "
-            f"{days} days, the tanks carried over, the cost their mean day; [objective] days "
-            "sets another horizon")))
+    pid, length = longest_pattern(info)
+    choices.append(Choice("objective", f"{HORIZON_DAYS} consecutive days", (
+        "the days the gate's multi-day check replays: each candidate is evaluated over them, the "
+        "tanks carried over, the cost their mean day, so that the best found is judged on the "
+        "horizon it was learned on"
+        + (f" (demand pattern {pid} covers {length / 3600:g} h)" if auto_days(info) > 1 else "")
+        + "; [objective] days = 1 evaluates one day, seven times faster")))
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from wdn_control.model.config import Feasibility, Grid, Period
+from wdn_control.model.config import MAX_HORIZON_DAYS, Feasibility, Grid, Period
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.sensors import GridProposal
 from wdn_control.model.tariff import Tariff, price_periods
@@ -22,6 +22,10 @@ class Choice:
 
     def as_dict(self) -> dict[str, str]:
         return {"subject": self.subject, "choice": self.choice, "why": self.why}
+
+
+# the objective's days in a site init writes: the days the multi-day check replays
+HORIZON_DAYS = MAX_HORIZON_DAYS
 
 
 @dataclass(frozen=True)

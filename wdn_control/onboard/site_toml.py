@@ -15,10 +15,9 @@ from pathlib import Path
 from wdn_control.errors import InputError
 from wdn_control.fileio import read_csv_text
 from wdn_control.model.config import BAND_STEPS, Grid
-from wdn_control.model.horizon import auto_days, longest_pattern
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
-from wdn_control.onboard.plan import Choice, Proposal, tariff_periods
+from wdn_control.onboard.plan import HORIZON_DAYS, Choice, Proposal, tariff_periods
 
 
 def _s(text: str) -> str:
@@ -209,14 +208,11 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             L.append("")
     L += ["[optimizer]", "initial_design = 10", "budget = 200", 'acquisition = "ei"', "seed = 1",
           'mode = "discrete"', ""]
-    pid, length = longest_pattern(info)
-    days = auto_days(info)
-    L += [_c("Each candidate runs this many consecutive days, the tanks carried from one to"),
-          _c("the next (the multi-day check's run); its cost is their mean day. Left out: the"),
-          _c("days the longest demand pattern not driven by [demand] covers"
-             + ("." if history is not None else
-                f" (here pattern {pid}, {length / 3600:g} h: {days} days)." if days > 1 else " (here 1).")),
-          "# [objective]", f"# days = {days if history is None else 1}", ""]
+    L += [_c("Each candidate runs the days the gate's check replays, the tanks carried from"),
+          _c("one day to the next; its cost is their mean day, so the best found is judged on"),
+          _c("the horizon it was learned on. 1 evaluates one day (seven times faster; a best"),
+          _c("that draws a tank down day after day is then refused by the check)."),
+          "[objective]", f"days = {HORIZON_DAYS}", ""]
     ch: list[Choice] = []
     if history is not None:
         lines, ch = _demand(history, out_dir, load_model(info.path), info)

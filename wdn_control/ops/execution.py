@@ -37,8 +37,9 @@ import re
 import shutil
 import signal
 import tempfile
+import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from concurrent.futures.process import BrokenProcessPool
@@ -447,6 +448,49 @@ def _kill(pid: int | None) -> None:
             pass
 
 
+class _Shared:
+    """One Dask client that several executors of this process use at once (a fleet's
+    nights): distributed's synchronous API does not take one client per thread, and a
+    topic has one handler per client, so the start events are passed on to each."""
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+        self.listeners: list[Callable[[Any], None]] = []
+        self.lock = threading.Lock()
+
+    def dispatch(self, event: Any) -> None:
+        with self.lock:
+            listeners = list(self.listeners)
+        for f in listeners:
+            f(event)
+
+
+_SHARED: dict[str, _Shared] = {}
+
+
+@contextlib.contextmanager
+def shared_dask(address: str) -> Iterator[None]:
+    """While inside, every :class:`DaskExecutor` of scheduler ``address`` in this process
+    submits through one client (a fleet's nights at once on one cluster)."""
+    from distributed import Client
+
+    try:
+        client = Client(address, set_as_default=False)
+    except OSError as exc:
+        raise ClusterLost(f"could not reach the Dask scheduler {address}: {exc}", "start the cluster") from None
+    shared = _Shared(client)
+    client.subscribe_topic(START_TOPIC, shared.dispatch)
+    _SHARED[address] = shared
+    try:
+        yield
+    finally:
+        _SHARED.pop(address, None)
+        try:
+            client.close(timeout=STOP_GRACE_S)
+        except Exception as exc:  # noqa: BLE001 - a lost scheduler: nothing left to close
+            log.debug("closing the shared Dask client: %s", exc)
+
+
 class DaskExecutor:
     """A Dask distributed cluster: ``scheduler`` address, or a ``LocalCluster`` of
     ``workers`` single-threaded worker processes. Each worker keeps its evaluator.
@@ -466,6 +510,13 @@ class DaskExecutor:
         self.started: dict[Any, tuple[str, float]] = {}  # task key -> (worker, when)
         # a task whose worker dies is retried once on another worker, then fails
         dask.config.set({"distributed.scheduler.allowed-failures": 1})
+        self._shared = _SHARED.get(scheduler) if scheduler else None
+        if self._shared is not None:  # a fleet's night among others: their one client
+            self.cluster, self.address, self.client = None, scheduler, self._shared.client
+            with self._shared.lock:
+                self._shared.listeners.append(self._on_start)
+            self.workers = len(self.client.scheduler_info()["workers"]) or workers
+            return
         if scheduler:
             self.cluster = None
             self.address = scheduler
@@ -509,7 +560,7 @@ class DaskExecutor:
         while waiting:
             now = time.monotonic()
             span = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
-            _wait_dask(list(waiting.values()), span)
+            _wait_dask(list(waiting.values()), span, self.client)
             for k in [k for k, f in waiting.items() if f.done()]:
                 f = waiting.pop(k)
                 self.started.pop(f.key, None)
@@ -602,6 +653,10 @@ class DaskExecutor:
                             "the scheduler drops it", w, st)
 
     def close(self) -> None:
+        if self._shared is not None:  # the client and the workers' evaluators are the fleet's
+            with self._shared.lock:
+                self._shared.listeners.remove(self._on_start)
+            return
         lost = self.client.status != "running"
         if not lost:  # the workers' evaluators: projects, temp folders
             self._on_workers(close_worker, "closing the evaluators")
@@ -634,13 +689,15 @@ def _quiet(name: str) -> Iterator[None]:
             c.disabled = False
 
 
-def _wait_dask(futs: list[Any], timeout: float) -> None:
-    """Until one of ``futs`` is done or ``timeout`` s have passed."""
+def _wait_dask(futs: list[Any], timeout: float, client: Any = None) -> None:
+    """Until one of ``futs`` is done or ``timeout`` s have passed (``client``: the one the
+    futures came from, made this thread's current: a fleet's shared one is nobody's default)."""
     from distributed import wait
     from distributed.client import FuturesCancelledError
 
     try:
-        wait(futs, timeout=max(timeout, 0.01), return_when="FIRST_COMPLETED")
+        with client.as_current() if client is not None else contextlib.nullcontext():
+            wait(futs, timeout=max(timeout, 0.01), return_when="FIRST_COMPLETED")
     except (TimeoutError, FuturesCancelledError):  # a cancelled one is looked at by the caller
         pass
 

@@ -15,14 +15,19 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
 from wdn_control.errors import InputError, WdnError
 from wdn_control.fileio import path_problem
+from wdn_control.model.config import ExecutionSettings
+from wdn_control.model.config.fleet import FLEET_FILE, FleetSettings, load_fleet
 from wdn_control.model.site import Site, load_site
+from wdn_control.ops.execution import shared_dask
 from wdn_control.ops.nightly import NightOutcome, evaluations_total, history, run_night, settings
 from wdn_control.ops.service import run_scheduler, setup_logging
 from wdn_control.ops.store import Deployment, RunRow
@@ -45,7 +50,7 @@ def fleet_configs(folder: str | Path) -> tuple[Path, ...]:
         raise InputError(f"{folder}: --fleet: expected a folder of site TOML files (it {why})"
                          if why != "not found" else
                          f"{folder}: --fleet: expected a folder of site TOML files (not found)")
-    found = tuple(sorted(p for p in folder.glob("*.toml") if p.is_file()))
+    found = tuple(sorted(p for p in folder.glob("*.toml") if p.is_file() and p.name != FLEET_FILE))
     if not found:
         raise InputError(f"{folder}: --fleet: no site TOML (*.toml) in the folder")
     return found
@@ -89,49 +94,97 @@ def _fleet_log(folder: Path) -> logging.Handler:
 def fleet_night(folder: str | Path, today: str | None = None,
                 on_site: Callable[[SiteNight], None] | None = None,
                 night: Callable[..., NightOutcome] = run_night) -> tuple[SiteNight, ...]:
-    """Every site's night of a fleet folder, one after the other.
+    """Every site's night of a fleet folder: one after the other, or ``fleet.toml``'s
+    ``nights_at_once`` at a time on its shared executor.
 
     Parameters
     ----------
-    folder : the fleet's folder of site TOMLs.
+    folder : the fleet's folder of site TOMLs (and its optional ``fleet.toml``).
     today : the night's date (ISO) for every site; default: each site's own today.
     on_site : called with each site's night as it ends.
     night : the night's job (:func:`~wdn_control.ops.nightly.run_night`).
     """
     folder = Path(folder)
     configs = fleet_configs(folder)
+    fs = load_fleet(folder / FLEET_FILE)
     handler = _fleet_log(folder)
     log.addHandler(handler)
     log.setLevel(logging.INFO)
-    out = []
+    out: list[SiteNight] = []
     try:
-        log.info("fleet night: %d site(s) in %s", len(configs), folder)
-        for cfg in configs:
-            started, t0 = _now(), time.perf_counter()
-            name, outcome, error = cfg.stem, None, ""
-            try:
-                site = load_site(cfg)
-                name = site.cfg.name
-                setup_logging(settings(site).log, console=False)  # the site's own log, as --once writes it
-                outcome = night(site, today=today)
-            except WdnError as exc:
-                error = str(exc)
-            except KeyboardInterrupt:
-                raise
-            except Exception as exc:  # a crash of one site's night is that site's: the fleet goes on
-                error = f"{type(exc).__name__}: {exc}"
-                log.exception("site %s (%s) crashed", name, cfg.name)
-            sn = SiteNight(cfg, name, outcome, error, started, round(time.perf_counter() - t0, 3))
-            (log.info if sn.ran else log.error)("%s", sn.line())
-            out.append(sn)
-            if on_site is not None:
-                on_site(sn)
+        with _shared_executor(fs) as execution:
+            log.info("fleet night: %d site(s) in %s, %d at once%s", len(configs), folder,
+                     fs.nights_at_once, f", on {execution.executor}"
+                     + (f" {execution.scheduler}" if execution.scheduler else "") if execution else "")
+            one = (lambda cfg: _site_night(cfg, today, night, execution, fs.nights_at_once == 1))
+            if fs.nights_at_once == 1:
+                for cfg in configs:
+                    out.append(_said(one(cfg), on_site))
+            else:
+                with ThreadPoolExecutor(fs.nights_at_once, thread_name_prefix="night") as pool:
+                    for sn in pool.map(one, configs):  # in file order, as each ends
+                        out.append(_said(sn, on_site))
         log.info("fleet night done: %d ran, %d failed", sum(s.ran for s in out),
                  sum(not s.ran for s in out))
     finally:
         log.removeHandler(handler)
         handler.close()
     return tuple(out)
+
+
+def _said(sn: SiteNight, on_site: Callable[[SiteNight], None] | None) -> SiteNight:
+    (log.info if sn.ran else log.error)("%s", sn.line())
+    if on_site is not None:
+        on_site(sn)
+    return sn
+
+
+def _site_night(cfg: Path, today: str | None, night: Callable[..., NightOutcome],
+                execution: ExecutionSettings | None, own_log: bool) -> SiteNight:
+    """One site's night, whatever happens to it (its failure is its result)."""
+    started, t0 = _now(), time.perf_counter()
+    name, outcome, error = cfg.stem, None, ""
+    try:
+        site = load_site(cfg)
+        name = site.cfg.name
+        if execution is not None:
+            site = replace(site, cfg=replace(site.cfg, execution=execution))
+        if own_log:  # the site's own log, as --once writes it (one night at a time only)
+            setup_logging(settings(site).log, console=False)
+        else:
+            settings(site)
+        outcome = night(site, today=today)
+    except WdnError as exc:
+        error = str(exc)
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:  # a crash of one site's night is that site's: the fleet goes on
+        error = f"{type(exc).__name__}: {exc}"
+        log.exception("site %s (%s) crashed", name, cfg.name)
+    return SiteNight(cfg, name, outcome, error, started, round(time.perf_counter() - t0, 3))
+
+
+@contextmanager
+def _shared_executor(fs: FleetSettings) -> Iterator[ExecutionSettings | None]:
+    """The fleet's executor for the night: its ``[execution]``, with a local Dask cluster
+    started for the night where it asks for Dask and names no scheduler (every site's
+    night then submits to that one cluster)."""
+    ex = fs.execution
+    if ex is None or ex.executor != "dask":
+        yield ex
+        return
+    if ex.scheduler:
+        with shared_dask(ex.scheduler):
+            yield ex
+        return
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=ex.n_workers(), threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        log.info("a local Dask cluster of %d worker(s) for the fleet: %s", ex.n_workers(),
+                 cluster.scheduler_address)
+        with shared_dask(cluster.scheduler_address):
+            yield replace(ex, scheduler=cluster.scheduler_address)
 
 
 @dataclass(frozen=True)
