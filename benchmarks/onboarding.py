@@ -251,6 +251,32 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
     return "\n".join(L) + "\n"
 
 
+def horizon_table(week: list[dict], day: dict[str, dict]) -> str:
+    """The two objectives side by side, each best judged by the 7-day check the gate reads:
+    ``week`` rows (``init``'s site, 7 days) and ``day`` rows by network (the same site
+    with ``[objective] days = 1``)."""
+    L = ["| network | today, 7-day check | day objective: best over the check, gate | "
+         "week objective: best, saving, gate |", "| --- | ---: | --- | --- |"]
+
+    def gate(r: dict) -> str:
+        if r.get("improved"):
+            return "passes"
+        if r.get("best") is not None and r.get("today") is not None and r["best"] >= r["today"] - 1e-9:
+            return "nothing cheaper"
+        return "refused: " + (r.get("improved_reason") or "").split(":", 1)[-1].strip().split(" (")[0]
+
+    for r in week:
+        if r.get("week_today") is None:
+            continue
+        d = day.get(r["network"], {})
+        wt = r["week_today"]
+        dc = (f"{d['week_best']:.2f}, {gate(d)}" if d.get("week_best") is not None else "-")
+        sav = 100 * (wt - r["week_best"]) / wt if wt else 0.0
+        wc = f"{r['week_best']:.2f}, {sav:.1f} %, {gate(r)}"
+        L.append(f"| {r['network']} | {wt:.2f} | {dc} | {wc} |")
+    return "\n".join(L) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--budget", type=int, default=200)
@@ -264,6 +290,9 @@ def main() -> None:
     ap.add_argument("--methods", default="",
                     help="compare methods, e.g. default,local,paper (each seed of --seeds)")
     ap.add_argument("--seeds", default="1", help="seeds of --methods, e.g. 1,2")
+    ap.add_argument("--compare", type=Path, default=None,
+                    help="a log of the same sites with [objective] days = 1: print both "
+                         "objectives judged by the 7-day check, beside this log's")
     a = ap.parse_args()
     methods = tuple(m for m in a.methods.split(",") if m)
     seeds = tuple(int(s) for s in a.seeds.split(","))
@@ -289,6 +318,10 @@ def main() -> None:
                 f.write(json.dumps(row) + "\n")
             print(json.dumps(row), flush=True)
     order = [n for n, _, why in cands if not why and n in done]
+    if a.compare is not None:
+        day = {json.loads(x)["network"]: json.loads(x) for x in a.compare.read_text().splitlines() if x.strip()}
+        print(horizon_table([done[n] for n in order], day))
+        return
     text = a.doc.read_text() if a.doc.exists() else ""
     head, mark, rest = text.partition("<!-- table -->")
     _, end, tail = rest.partition("<!-- end table -->")
