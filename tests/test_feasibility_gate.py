@@ -11,7 +11,7 @@ from wdn_control.model.network import check_config
 from wdn_control.model.site import Site
 from wdn_control.ops.gate import gate
 from wdn_control.ops.jobs import optimize_folder, plan_of
-from wdn_control.records.run import ResultRecord, RunRecord
+from wdn_control.records.run import ResultRecord, RunRecord, savings
 
 
 def test_nothing_beats_today_nothing_exported(demo_site, tmp_path):
@@ -65,3 +65,8 @@ def test_improved_by_hand():
     # a tie (100 against 100) does not beat today's control: nothing is exported as optimised
     assert [gate(r, 0.0).passed for r in cases] == [True, False, False, True, False, False]
     assert not gate(run(100, True, 99.5), 0.01).passed and gate(run(100, True, 99), 0.01).passed
+    # a baseline that costs nothing (its stored water pays its energy): a saving, no share
+    g = gate(run(0.0, True, -0.02), 0.0)
+    assert g.passed and "saving 0.02 EUR/day)" in g.reason and "%" not in g.reason
+    assert savings(0.0, -0.02).percent is None and savings(-1.0, -2.0).percent is None
+    assert savings(100.0, 99.0).percent == 1.0

@@ -185,8 +185,9 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
         con.print(Text.assemble(("not improved", "yellow"), f": {run.improved_reason}; keep the current "
                                 "control: no rules exported"))
         return
+    share = f" ({sv.percent:.1f} %)" if sv.percent is not None else ""
     con.print(f"optimised: {run.best.cost:.2f} {cur}/day{_split(run.best)}; saving {sv.per_day:.2f} "
-              f"{cur}/day ({sv.percent:.1f} %), {sv.per_year:.0f} {cur}/year")
+              f"{cur}/day{share}, {sv.per_year:.0f} {cur}/year")
     t = Table(title="Learned thresholds (m at the sensor)", show_edge=False)
     for c in ("pump", "period", "sensor", "window", "ON below", "OFF above"):
         t.add_column(c)

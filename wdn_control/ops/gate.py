@@ -50,7 +50,7 @@ def _verdict(run: RunRecord, margin: float, run_id: int | None, max_drift: float
         return GateRecord(True, f"published: the baseline ({base.label}) is unsafe on tonight's "
                                 f"scenarios and the new rules are safe on all {n}; "
                                 f"{best.cost:.2f} {cur}/day", run_id)
+    share = f", {100 * (base.cost - best.cost) / base.cost:.1f} %" if base.cost > 0 else ""
     return GateRecord(True, f"published: {best.cost:.2f} {cur}/day against {base.cost:.2f} for "
-                            f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day, "
-                            f"{100 * (base.cost - best.cost) / base.cost:.1f} %), safe on all "
-                            f"{n} scenarios", run_id)
+                            f"the {base.label} (saving {base.cost - best.cost:.2f} {cur}/day"
+                            f"{share}), safe on all {n} scenarios", run_id)

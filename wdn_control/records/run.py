@@ -310,12 +310,13 @@ def trace_dict(tr: Trace | None) -> dict[str, Any] | None:
 
 
 def savings(baseline: float, best: float | None) -> Savings | None:
-    """Saving of ``best`` against ``baseline`` (currency per day, per year of 365 days, %)."""
+    """Saving of ``best`` against ``baseline`` (currency per day, per year of 365 days, %;
+    no % where the baseline costs nothing or less: its stored water pays for it)."""
     if best is None or not np.isfinite(baseline):
         return None
     d = baseline - best
-    return Savings(round(d, 4), round(d * 365.0, 2),
-                   round(100.0 * d / baseline, 3) if baseline else None)
+    return Savings(round(d, 4), round(d * 365.0, 2),  # no share of a cost that is not positive
+                   round(100.0 * d / baseline, 3) if baseline > 0 else None)
 
 
 def thresholds_of(space: ThresholdSpace, x: np.ndarray | tuple[float, ...]) -> tuple[ThresholdRecord, ...]:
