@@ -434,19 +434,24 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
                         + next(f"{a:.2f} h" for p, _, a in again.hours if p == pl.pump))))
             plans, rep = untied, again
     # a pump that runs all day with no control is today only while its translation runs it
-    # as today: one that does not (EPANET stops it at a full tank, a threshold does not) and
-    # its station's lags keep today's control
+    # as today; one that does not (EPANET stops it at a full tank, a threshold does not)
+    # keeps today's control, and its lags are then controlled without an order
     off = {p for p, _, _ in rep.differing()} & {pl.pump for pl in plans if pl.always_on and pl.controlled}
     if not rep.reproduced and off:
-        drop = off | {pl.pump for pl in plans if pl.lag_of in off}
-        kept = [replace(pl, controlled=False, lag_of=None, why=pl.why + (
-                    f"; run as those thresholds it ran {next(r for p, _, r in rep.hours if p == pl.pump):.2f} h "
-                    f"against today's {next(t for p, t, _ in rep.hours if p == pl.pump):.2f} h: it keeps "
-                    "today's control" if pl.pump in off else
-                    f"; its lead {pl.lag_of} keeps today's control, so it is controlled alone"))
-                if pl.pump in off else replace(pl, lag_of=None, why=pl.why + (
-                    f"; its lead {pl.lag_of} keeps today's control: no order"))
-                if pl.pump in drop else pl for pl in plans]
+        hours = {p: (t, r) for p, t, r in rep.hours}
+
+        def kept_plan(pl: PumpPlan) -> PumpPlan:
+            if pl.pump in off:
+                t, r = hours[pl.pump]
+                return replace(pl, controlled=False, lag_of=None, why=pl.why + (
+                    f"; run as those thresholds it ran {r:.2f} h against today's {t:.2f} h: it "
+                    "keeps today's control"))
+            if pl.lag_of in off:
+                return replace(pl, lag_of=None, why=pl.why + f"; its lead {pl.lag_of} keeps "
+                               "today's control: no order")
+            return pl
+
+        kept = [kept_plan(pl) for pl in plans]
         try:
             again = replay_today(_site(info, kept, tariff, feas), info)
         except WdnError:
