@@ -7,6 +7,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from conftest import clear_error
 
 from wdn_control.model.site import load_site
 from wdn_control.onboard.init import init_site
-from wdn_control.ops.fleet import FLEET_LOG, fit, fleet_night, fleet_runs
+from wdn_control.ops.fleet import FLEET_LOG, fleet_fit, fleet_night, fleet_runs, pace_s
 from wdn_control.ops.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,14 +112,57 @@ def test_the_cli_says_which_site_did_not_run(fleet, tmp_path):
     clear_error(r, "--fleet: expected a folder of site TOML files")
 
 
-def test_the_window_estimate_by_hand(fleet):
+def test_the_estimate_from_each_sites_last_night(fleet):
+    """Each site's pace is its last night's wall time over its evaluations, read from its
+    store; its night opens at its schedule's next time in its own time zone."""
     d, paths, _ = fleet
     sites = [load_site(p) for p in paths[:2]]  # north, south
-    # each night: 1 deployed + 0 warm + 3 initial + 2 budget = 6 evaluations at most
-    f = fit(sites, seconds_per_evaluation=10.0, workers=2, window_s=40.0)
-    assert f.evaluations == {"north": 6, "south": 6}
-    assert f.seconds == pytest.approx(60.0) and f.cut == ("south",) and not f.fits
-    assert fit(sites, 10.0, 3, 40.0).fits  # 40 s on three workers
+    for s in sites:
+        with Store(d / "runs" / s.cfg.name / "store.sqlite") as st:
+            row = st.runs(s.cfg.name)[-1]
+            k = len(st.evaluations(row.id))
+        took = (datetime.fromisoformat(row.finished_at.replace("Z", "+00:00"))
+                - datetime.fromisoformat(row.started_at.replace("Z", "+00:00"))).total_seconds()
+        assert k == 6 and pace_s(s) == pytest.approx(max(took, 1.0) / k)  # whole seconds kept
+    f = fleet_fit(sites, datetime(2026, 12, 22, 0, 0, tzinfo=timezone.utc), scheduled=True)
+    by = {x.site: x for x in f.sites}
+    # 02:00 in Rome is 01:00 UTC, in New York 07:00 UTC; 1 + 0 + 3 + 2 = 6 evaluations at most
+    assert by["north"].begins == datetime(2026, 12, 22, 1, 0, tzinfo=timezone.utc)
+    assert by["south"].begins == datetime(2026, 12, 22, 7, 0, tzinfo=timezone.utc)
+    assert {x.evaluations for x in f.sites} == {6} and f.fits
+    assert fleet_fit([sites[0]], datetime(2026, 12, 22, 0, 0, tzinfo=timezone.utc), False).fits
+
+
+@pytest.mark.slow
+def test_serve_says_at_its_start_what_tonight_will_cut(fleet, tmp_path):
+    """``serve --fleet`` on the schedule: before any night, fleet.log has the estimate from
+    each site's measured pace; a site whose deadline is shorter than its night is named
+    cut, with the evaluations it would make."""
+    import os
+    import signal
+    import time
+
+    d, _, _ = fleet
+    f = tmp_path / "f"
+    shutil.copytree(d, f)
+    north = f / "north.toml"
+    north.write_text(north.read_text().replace("warm_best = 0\n", "warm_best = 0\ndeadline_minutes = 0.01\n"))
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--fleet", str(f)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "COLUMNS": "200"})
+    log = f / FLEET_LOG
+    t0 = time.time()
+    while time.time() - t0 < 120 and "site south: next night: " not in (log.read_text() if log.exists() else ""):
+        time.sleep(0.3)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    text = log.read_text()
+    assert "estimate: site north: cut at its close" in text and "of 6 evaluations" in text
+    assert "estimate: site south: fits (6 evaluations" in text
+    assert "the fleet's night does not fit: 1 site(s) cut (north)" in text
+    # 02:00 in Rome and in New York, as the next nights the service waits for
+    assert "site north: next night: " in text and "T02:00+01:00" in text and "T02:00-05:00" in text
 
 
 @pytest.mark.slow
@@ -184,3 +228,129 @@ def test_fleet_toml_mistakes(tmp_path, text, key, words):
         load_fleet(p)
     msg = str(ei.value)
     assert str(p) in msg and key in msg and words in msg, msg
+
+
+# -- a fleet's shared Dask cluster, killed under it ----------------------------------------------------
+def _fleet_on(folder: Path, address: str, budget_b: int) -> None:
+    """Three sites a, b, c on the Dask cluster ``address`` (fleet.toml); b's night is long
+    enough to be caught in flight."""
+    for name in ("a", "b", "c"):
+        p = _site(folder, name, "UTC")
+        if name == "b":
+            p.write_text(p.read_text().replace("budget = 2\n", f"budget = {budget_b}\n"))
+    (folder / "fleet.toml").write_text(f'[execution]\nexecutor = "dask"\nscheduler = "{address}"\n'
+                                       "workers = 2\nevaluation_timeout_s = 60\n")
+
+
+def _stored(folder: Path, name: str) -> list[tuple]:
+    with Store(folder / "runs" / name / "store.sqlite") as st:
+        return [(r.id, r.status, e["i"]) for r in st.runs(name) for e in st.evaluations(r.id)]
+
+
+def _when_b_has(folder: Path, n: int, p: subprocess.Popen, limit: float = 240) -> None:
+    import contextlib
+    import time
+
+    t0 = time.time()
+    while time.time() - t0 < limit:
+        assert p.poll() is None, p.communicate()
+        with contextlib.suppress(Exception):  # the store may be being created
+            if len(_stored(folder, "b")) >= n:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"site b has fewer than {n} evaluations after {limit} s")
+
+
+def _every_site_published(folder: Path, budget_b: int) -> None:
+    for name in ("a", "b", "c"):
+        rows = _stored(folder, name)
+        runs = {(r, s) for r, s, _ in rows}
+        assert len(runs) == 1 and next(iter(runs))[1] == "done", (name, runs)  # one run, finished
+        # 1 deployed + 0 warm + 3 initial + budget, each index once: none lost or repeated
+        n = 1 + 3 + (budget_b if name == "b" else 2)
+        assert sorted(i for _, _, i in rows) == list(range(n)), name
+        assert (folder / "runs" / name / "outbox" / "latest" / "run.json").is_file(), name
+
+
+@pytest.mark.slow
+def test_a_killed_scheduler_holds_no_sites_night(tmp_path):
+    """The fleet's Dask scheduler SIGKILLed during site b's night: b resumes on local
+    worker processes from its stored evaluations, c runs there too; every night publishes
+    and no evaluation is lost or repeated."""
+    from test_faults_exec import DaskCluster, env_of, free_port
+
+    (tmp_path / "workers-tmp").mkdir()
+    cluster = DaskCluster(tmp_path / "workers-tmp", free_port()).start()
+    try:
+        _fleet_on(tmp_path, cluster.address, budget_b=30)
+        p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path),
+                              "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env_of(tmp_path))
+        _when_b_has(tmp_path, 6, p)
+        cluster.kill_scheduler()
+        out, err = p.communicate(timeout=300)
+    finally:
+        cluster.stop()
+    assert p.returncode == 0, (out, err)
+    assert "Traceback" not in err and "fleet: 3 of 3 site night(s) ran" in out
+    _every_site_published(tmp_path, 30)
+    log = (tmp_path / FLEET_LOG).read_text()
+    assert f"the fleet's Dask cluster is lost (lost the Dask scheduler {cluster.address}" in log
+    assert "site b: its night resumes on local worker processes" in log
+    assert "3 ran, 0 failed" in log
+
+
+@pytest.mark.slow
+def test_a_killed_worker_holds_no_sites_night(tmp_path):
+    """A Dask worker process SIGKILLed during site b's night: its nanny restarts it, the
+    scheduler runs its evaluation again elsewhere; every night publishes on the cluster,
+    no evaluation lost or repeated."""
+    import os
+    import signal
+
+    from test_faults_exec import DaskCluster, env_of, free_port
+
+    (tmp_path / "workers-tmp").mkdir()
+    cluster = DaskCluster(tmp_path / "workers-tmp", free_port()).start()
+    try:
+        _fleet_on(tmp_path, cluster.address, budget_b=30)
+        pids = cluster.worker_pids()
+        p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path),
+                              "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env_of(tmp_path))
+        _when_b_has(tmp_path, 6, p)
+        os.kill(pids[0], signal.SIGKILL)
+        out, err = p.communicate(timeout=300)
+    finally:
+        cluster.stop()
+    assert p.returncode == 0, (out, err)
+    assert "fleet: 3 of 3 site night(s) ran" in out
+    _every_site_published(tmp_path, 30)
+    log = (tmp_path / FLEET_LOG).read_text()
+    assert "is lost" not in log and "3 ran, 0 failed" in log
+
+
+@pytest.mark.slow
+def test_a_night_ends_at_its_window_close_with_its_best(tmp_path):
+    """A night started 20 s before its window closes, with a budget far larger: it stops at
+    the close and publishes its best so far (the deadline alone would give it an hour)."""
+    from zoneinfo import ZoneInfo
+
+    from wdn_control.ops.nightly import run_night
+
+    p = _site(tmp_path, "north", "Europe/Rome")
+    p.write_text(p.read_text().replace("budget = 2\n", 'budget = 5000\nwindow_start = "23:00"\n'
+                                       'window_end = "05:00"\n'))
+    site = load_site(p)
+    t_start = datetime.now(ZoneInfo("Europe/Rome"))
+    fake_now = datetime(2026, 12, 23, 4, 59, 40, tzinfo=ZoneInfo("Europe/Rome"))
+    import time
+
+    t0 = time.monotonic()
+    out = run_night(site, today="2026-12-22",
+                    clock=lambda: fake_now + (datetime.now(ZoneInfo("Europe/Rome")) - t_start))
+    took = time.monotonic() - t0
+    assert out.stopped == "deadline" and (out.folder / "run.json").is_file()
+    with Store(tmp_path / "runs" / "north" / "store.sqlite") as st:
+        n = len(st.evaluations(st.runs("north")[-1].id))
+    assert 4 <= n < 5000 and took < 90, (n, took)

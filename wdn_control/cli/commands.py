@@ -244,10 +244,11 @@ def nightly(
 def _fleet_night(folder: Path) -> None:
     """``nightly --fleet DIR --once``: each site's line as its night ends; exit 2 when a
     site's night did not run (its reason said), after every other site's ran."""
-    from wdn_control.cli.render import render_site_night
+    from wdn_control.cli.render import render_fit, render_site_night
     from wdn_control.ops.fleet import fleet_night
 
-    nights = fleet_night(folder, on_site=lambda sn: render_site_night(out, sn))
+    nights = fleet_night(folder, on_site=lambda sn: render_site_night(out, sn),
+                         on_fit=lambda f: render_fit(out, f))
     failed = [n for n in nights if not n.ran]
     out.print(f"fleet: {len(nights) - len(failed)} of {len(nights)} site night(s) ran; log: "
               f"{folder / 'fleet.log'}", markup=False)

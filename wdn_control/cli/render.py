@@ -280,6 +280,15 @@ def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence
     con.print(t)
 
 
+def render_fit(con: Console, f: Any) -> None:
+    """The fleet's estimate before its nights (``nightly --fleet``): its verdict, and the
+    line of each site it cuts, as plain text."""
+    con.print(Text(f.summary(), "" if f.fits else "yellow"), soft_wrap=True)
+    for sf in f.sites:
+        if sf.status not in ("fits", "not estimated"):
+            con.print(Text("  " + sf.line(), "yellow"), soft_wrap=True)
+
+
 def render_site_night(con: Console, sn: Any) -> None:
     """One site's line of a fleet's night (``nightly --fleet``), as plain text."""
     con.print(Text(sn.line(), "" if sn.ran else "red"), soft_wrap=True)

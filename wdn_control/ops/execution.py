@@ -457,6 +457,21 @@ class _Shared:
         self.client = client
         self.listeners: list[Callable[[Any], None]] = []
         self.lock = threading.Lock()
+        self.closed = False
+
+    def close(self) -> None:
+        """Close the client once; a lost scheduler's client quietly (its reconnecting would
+        log a traceback beside the error that already says so)."""
+        with self.lock:
+            if self.closed:
+                return
+            self.closed = True
+        lost = self.client.status != "running"
+        with _quiet("distributed") if lost else contextlib.nullcontext():
+            try:
+                self.client.close(timeout=STOP_GRACE_S)
+            except Exception as exc:  # noqa: BLE001 - a lost scheduler: nothing left to close
+                log.debug("closing the shared Dask client: %s", exc)
 
     def dispatch(self, event: Any) -> None:
         with self.lock:
@@ -485,10 +500,7 @@ def shared_dask(address: str) -> Iterator[None]:
         yield
     finally:
         _SHARED.pop(address, None)
-        try:
-            client.close(timeout=STOP_GRACE_S)
-        except Exception as exc:  # noqa: BLE001 - a lost scheduler: nothing left to close
-            log.debug("closing the shared Dask client: %s", exc)
+        shared.close()
 
 
 class DaskExecutor:
@@ -552,7 +564,7 @@ class DaskExecutor:
 
         tasks = split(self.job, xs, self.workers)
         futs = self.client.map(dask_task, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
-                               pure=False)
+                               pure=False, priority=priority(deadline))
         done: list[EvaluationResult | None] = [None] * len(tasks)
         waiting = dict(enumerate(futs))
         no_worker: float | None = None  # since when the scheduler has had no worker
@@ -656,6 +668,8 @@ class DaskExecutor:
         if self._shared is not None:  # the client and the workers' evaluators are the fleet's
             with self._shared.lock:
                 self._shared.listeners.remove(self._on_start)
+            if self.client.status != "running":  # lost: no other night can use it either
+                self._shared.close()
             return
         lost = self.client.status != "running"
         if not lost:  # the workers' evaluators: projects, temp folders
@@ -687,6 +701,13 @@ def _quiet(name: str) -> Iterator[None]:
         lg.disabled = was
         for c in kids:
             c.disabled = False
+
+
+def priority(deadline: float | None) -> int:
+    """A batch's Dask priority: the nearer its night's deadline (``time.monotonic()``),
+    the sooner it runs, so that nights sharing one cluster (a fleet's) end in the order
+    they must; a night without a deadline comes last."""
+    return -(2**40) if deadline is None else -int(deadline)
 
 
 def _wait_dask(futs: list[Any], timeout: float, client: Any = None) -> None:

@@ -6,31 +6,37 @@ ended. A site's failure (a config edited into an error, an INP deleted, a store 
 will not open, a network EPANET cannot run) is that site's line, with its reason, and the
 next site runs: nothing one site does reaches another's files.
 
-``fit`` answers before the night whether the fleet fits its window: each site's
-evaluations (:func:`~wdn_control.ops.nightly.evaluations_total`) times the seconds an
-evaluation takes, over the workers, against the window; what does not fit is named.
+``fit`` answers before the night whether the fleet fits: each site's night on one
+timeline, from when it opens (or the night before it ends) for its evaluations
+(:func:`~wdn_control.ops.nightly.evaluations_total`) at its last night's pace, against
+its close (its deadline or its window's); what would be cut is named. The service logs
+it when it starts and ``nightly --fleet --once`` prints it first.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 from wdn_control.errors import InputError, WdnError
 from wdn_control.fileio import path_problem
 from wdn_control.model.config import ExecutionSettings
 from wdn_control.model.config.fleet import FLEET_FILE, FleetSettings, load_fleet
 from wdn_control.model.site import Site, load_site
-from wdn_control.ops.execution import shared_dask
+from wdn_control.ops.custody import reader_store
+from wdn_control.ops.execution import ClusterLost, shared_dask
 from wdn_control.ops.nightly import NightOutcome, evaluations_total, history, run_night, settings
 from wdn_control.ops.service import run_scheduler, setup_logging
 from wdn_control.ops.store import Deployment, RunRow
+from wdn_control.ops.window import window_close
 
 log = logging.getLogger("wdn_control.ops.fleet")
 FLEET_LOG = "fleet.log"
@@ -93,7 +99,8 @@ def _fleet_log(folder: Path) -> logging.Handler:
 
 def fleet_night(folder: str | Path, today: str | None = None,
                 on_site: Callable[[SiteNight], None] | None = None,
-                night: Callable[..., NightOutcome] = run_night) -> tuple[SiteNight, ...]:
+                night: Callable[..., NightOutcome] = run_night,
+                on_fit: Callable[[Fit], None] | None = None) -> tuple[SiteNight, ...]:
     """Every site's night of a fleet folder: one after the other, or ``fleet.toml``'s
     ``nights_at_once`` at a time on its shared executor.
 
@@ -103,6 +110,8 @@ def fleet_night(folder: str | Path, today: str | None = None,
     today : the night's date (ISO) for every site; default: each site's own today.
     on_site : called with each site's night as it ends.
     night : the night's job (:func:`~wdn_control.ops.nightly.run_night`).
+    on_fit : called with the estimate of the nights run now (:func:`fleet_fit`) before
+        they start; it is also logged.
     """
     folder = Path(folder)
     configs = fleet_configs(folder)
@@ -112,11 +121,24 @@ def fleet_night(folder: str | Path, today: str | None = None,
     log.setLevel(logging.INFO)
     out: list[SiteNight] = []
     try:
+        loaded = []
+        for cfg in configs:
+            try:
+                site = load_site(cfg)
+                settings(site)
+            except WdnError:  # said as that site's night fails below
+                continue
+            loaded.append(site)
+        f = fleet_fit(loaded, datetime.now(timezone.utc), scheduled=False)
+        say_fit(f)
+        if on_fit is not None:
+            on_fit(f)
         with _shared_executor(fs) as execution:
             log.info("fleet night: %d site(s) in %s, %d at once%s", len(configs), folder,
                      fs.nights_at_once, f", on {execution.executor}"
                      + (f" {execution.scheduler}" if execution.scheduler else "") if execution else "")
-            one = (lambda cfg: _site_night(cfg, today, night, execution, fs.nights_at_once == 1))
+            fleet_ex = FleetExecutor(execution)
+            one = (lambda cfg: _site_night(cfg, today, night, fleet_ex, fs.nights_at_once == 1))
             if fs.nights_at_once == 1:
                 for cfg in configs:
                     out.append(_said(one(cfg), on_site))
@@ -140,20 +162,18 @@ def _said(sn: SiteNight, on_site: Callable[[SiteNight], None] | None) -> SiteNig
 
 
 def _site_night(cfg: Path, today: str | None, night: Callable[..., NightOutcome],
-                execution: ExecutionSettings | None, own_log: bool) -> SiteNight:
+                execution: FleetExecutor, own_log: bool) -> SiteNight:
     """One site's night, whatever happens to it (its failure is its result)."""
     started, t0 = _now(), time.perf_counter()
     name, outcome, error = cfg.stem, None, ""
     try:
         site = load_site(cfg)
         name = site.cfg.name
-        if execution is not None:
-            site = replace(site, cfg=replace(site.cfg, execution=execution))
         if own_log:  # the site's own log, as --once writes it (one night at a time only)
             setup_logging(settings(site).log, console=False)
         else:
             settings(site)
-        outcome = night(site, today=today)
+        outcome = execution.run(site, night, today=today)
     except WdnError as exc:
         error = str(exc)
     except KeyboardInterrupt:
@@ -162,6 +182,47 @@ def _site_night(cfg: Path, today: str | None, night: Callable[..., NightOutcome]
         error = f"{type(exc).__name__}: {exc}"
         log.exception("site %s (%s) crashed", name, cfg.name)
     return SiteNight(cfg, name, outcome, error, started, round(time.perf_counter() - t0, 3))
+
+
+class FleetExecutor:
+    """The fleet's executor for its nights (``fleet.toml``'s ``[execution]``; None: each
+    site's own). When its Dask cluster is lost (the scheduler killed, unreachable, or left
+    with no worker), the nights from then on run on local worker processes, and the night
+    it was lost in resumes there from its stored evaluations: one cluster's loss holds no
+    site's night."""
+
+    def __init__(self, settings: ExecutionSettings | None) -> None:
+        self.settings = settings
+        self._lock = threading.Lock()
+
+    def site(self, site: Site) -> Site:
+        """The site on the fleet's executor now."""
+        ex = self.settings
+        return site if ex is None else replace(site, cfg=replace(site.cfg, execution=ex))
+
+    def run(self, site: Site, night: Callable[..., NightOutcome], **kw: object) -> NightOutcome:
+        """``night(site, **kw)`` on the fleet's executor, once more on local processes if
+        the cluster is lost under it."""
+        ex = self.settings
+        try:
+            return night(self.site(site), **kw)
+        except ClusterLost as exc:
+            if not self._fall_back(ex, exc.what):
+                raise
+            log.warning("site %s: its night resumes on local worker processes", site.cfg.name)
+            return night(self.site(site), **kw)
+
+    def _fall_back(self, lost: ExecutionSettings | None, why: str) -> bool:
+        with self._lock:
+            if self.settings is not lost:  # another night already fell back
+                return self.settings is not None and self.settings.executor != "dask"
+            if lost is None or lost.executor != "dask":
+                return False
+            self.settings = ExecutionSettings("processes", lost.workers, None, lost.batch,
+                                              lost.evaluation_timeout_s)
+            log.warning("the fleet's Dask cluster is lost (%s): the nights from now on run on %d "
+                        "local worker process(es)", why, self.settings.n_workers())
+            return True
 
 
 @contextmanager
@@ -215,49 +276,179 @@ def fleet_runs(folder: str | Path) -> tuple[SiteRuns, ...]:
 
 
 @dataclass(frozen=True)
-class Fit:
-    """Whether a fleet's night fits its window."""
+class Planned:
+    """One site's night as the estimate sees it.
 
-    evaluations: dict[str, int]  # per site, at most
-    seconds: float  # the fleet's night on ``workers`` workers
-    window_s: float
-    workers: int
-    cut: tuple[str, ...]  # the sites (in file order) that would not start within the window
+    Parameters
+    ----------
+    site : the site's name.
+    evaluations : at most, tonight (:func:`~wdn_control.ops.nightly.evaluations_total`).
+    pace_s : seconds per evaluation, as its last night ran (None: no night measured yet).
+    opens : when its night is scheduled (aware).
+    closes : when it must end: its deadline or its window's close, whichever first
+        (None: scheduled outside its window, so the service will not start it).
+    """
+
+    site: str
+    evaluations: int
+    pace_s: float | None
+    opens: datetime
+    closes: datetime | None
+
+
+@dataclass(frozen=True)
+class SiteFit:
+    """One site's night on the fleet's timeline (one night at a time, in start order)."""
+
+    site: str
+    status: str  # "fits", "cut", "not started", "outside its window", "not estimated"
+    begins: datetime | None
+    ends: datetime | None
+    evaluations: int
+    done: int  # evaluations it makes before it must end
+
+    def line(self) -> str:
+        if self.status in ("outside its window", "not estimated"):
+            why = ("scheduled outside its window: the service will not start it"
+                   if self.status == "outside its window" else
+                   "no night measured yet (its first night measures its pace)")
+            return f"site {self.site}: {why}"
+        b, e = self.begins.strftime("%H:%M %Z"), self.ends.strftime("%H:%M %Z")
+        if self.status == "fits":
+            return f"site {self.site}: fits ({self.evaluations} evaluations, {b} to {e})"
+        if self.status == "not started":
+            return f"site {self.site}: cut: the nights before it run past its close ({e})"
+        return (f"site {self.site}: cut at its close ({e}) after about {self.done} of "
+                f"{self.evaluations} evaluations (from {b})")
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Whether a fleet's night fits: each site's night on one timeline."""
+
+    sites: tuple[SiteFit, ...]
+
+    @property
+    def cut(self) -> tuple[str, ...]:
+        """The sites whose night would end before its evaluations are done, or not start."""
+        return tuple(s.site for s in self.sites if s.status in ("cut", "not started", "outside its window"))
 
     @property
     def fits(self) -> bool:
         return not self.cut
 
+    def summary(self) -> str:
+        if self.fits:
+            known = sum(s.status == "fits" for s in self.sites)
+            return (f"the fleet's night fits: {known} of {len(self.sites)} site(s) estimated, "
+                    "every one within its window")
+        return f"the fleet's night does not fit: {len(self.cut)} site(s) cut ({', '.join(self.cut)})"
 
-def fit(sites: Sequence[Site], seconds_per_evaluation: float, workers: int, window_s: float) -> Fit:
-    """The fleet's night estimated: each site's evaluations at most x the seconds one
-    takes, over the workers, summed in file order; the sites past the window are cut.
 
-    Parameters
-    ----------
-    seconds_per_evaluation : measured on this machine (s).
-    workers : evaluations running at once.
-    window_s : the night's window (s).
+def fit(planned: Sequence[Planned]) -> Fit:
+    """The fleet's night estimated before it runs: the nights one after another in the order
+    they open, each from when it opens or the one before it ends, lasting its evaluations x
+    its pace, and cut at its close. A pure function of its records.
+
+    The pace is per evaluation as the site's last night ran on the fleet's workers (its
+    optimizer's time included); nights at once share those workers, so running two at
+    once shortens no fleet's night: the estimate is the same.
     """
-    if workers < 1 or seconds_per_evaluation < 0 or window_s <= 0:
-        raise ValueError("expected workers >= 1, seconds >= 0 and a window > 0")
-    evals = {s.cfg.name: evaluations_total(s) for s in sites}
-    t, cut = 0.0, []
-    for name, n in evals.items():
-        t += n * seconds_per_evaluation / workers
-        if t > window_s:
-            cut.append(name)
-    return Fit(evals, t, window_s, workers, tuple(cut))
+    out: list[SiteFit] = []
+    free: datetime | None = None
+    for p in sorted(planned, key=lambda p: p.opens):
+        if p.closes is None:
+            out.append(SiteFit(p.site, "outside its window", None, None, p.evaluations, 0))
+            continue
+        if p.pace_s is None:
+            out.append(SiteFit(p.site, "not estimated", None, None, p.evaluations, 0))
+            continue
+        begins = p.opens if free is None or free <= p.opens else free
+        if begins >= p.closes:
+            out.append(SiteFit(p.site, "not started", begins, p.closes, p.evaluations, 0))
+            continue
+        need = timedelta(seconds=p.evaluations * p.pace_s)
+        if begins + need <= p.closes:
+            ends, status, done = begins + need, "fits", p.evaluations
+        else:
+            ends, status = p.closes, "cut"
+            done = int((p.closes - begins).total_seconds() // p.pace_s) if p.pace_s > 0 else p.evaluations
+        free = ends
+        out.append(SiteFit(p.site, status, begins, ends, p.evaluations, done))
+    return Fit(tuple(out))
+
+
+def pace_s(site: Site) -> float | None:
+    """Seconds per evaluation of the site's last finished night (its wall time over its
+    evaluations; the store's times are whole seconds, a night within one counts one), from
+    its store read-only; None without one."""
+    n = settings(site)
+    if not n.store.is_file():
+        return None
+    try:
+        with reader_store(n.store, site.cfg.name, n.outbox) as st:
+            for row in reversed(st.runs(site.cfg.name)):
+                if row.finished_at and row.status != "running":
+                    k = len(st.evaluations(row.id))
+                    # the store keeps whole seconds: a night within one counts one
+                    took = max(1.0, (_parse(row.finished_at) - _parse(row.started_at)).total_seconds())
+                    if k:
+                        return took / k
+    except (WdnError, ValueError):  # a store that cannot be read: not measured
+        return None
+    return None
+
+
+def _parse(t: str) -> datetime:
+    d = datetime.fromisoformat(t.replace("Z", "+00:00"))
+    return d if d.tzinfo else d.replace(tzinfo=timezone.utc)
+
+
+def planned(site: Site, opens: datetime, pace: float | None) -> Planned:
+    """The site's night opening at ``opens`` (aware), as :func:`fit` takes it."""
+    n = settings(site)
+    local = opens.astimezone(ZoneInfo(n.timezone))
+    closes: datetime | None = local + timedelta(minutes=n.deadline_minutes)
+    if n.window is not None:
+        c = window_close(n.window, local)
+        closes = None if c is None else min(c, closes)
+    return Planned(site.cfg.name, evaluations_total(site), pace, local, closes)
+
+
+def next_opens(site: Site, after: datetime) -> datetime:
+    """When the site's schedule next fires after ``after`` (aware)."""
+    from apscheduler.triggers.cron import CronTrigger
+
+    n = settings(site)
+    trig = CronTrigger.from_crontab(n.schedule, timezone=n.timezone)
+    return trig.get_next_fire_time(None, after)
+
+
+def fleet_fit(sites: Sequence[Site], now: datetime, scheduled: bool) -> Fit:
+    """The estimate for tonight: each site opening at its next scheduled time after
+    ``now`` (``scheduled``) or now (a night run by hand), at its last night's pace (a site
+    not measured yet takes the median of the others')."""
+    paces = {s.cfg.name: pace_s(s) for s in sites}
+    known = sorted(v for v in paces.values() if v is not None)
+    median = known[len(known) // 2] if known else None
+    return fit([planned(s, next_opens(s, now) if scheduled else now,
+                        paces[s.cfg.name] if paces[s.cfg.name] is not None else median)
+                for s in sites])
 
 
 def serve_fleet(folder: str | Path, every_s: float | None = None) -> int:
     """Every site of a fleet folder on its own schedule and time zone, in one service
-    (``fleet.log`` in the folder), until SIGTERM/SIGINT; nights run one at a time, a
-    night whose hour came while another ran starts when it ends (within its
-    ``misfire_grace_minutes``). A site whose config does not load is logged, not served;
-    the others are. Returns the number of nights run."""
+    (``fleet.log`` in the folder), until SIGTERM/SIGINT, on the fleet's executor
+    (``fleet.toml``); ``nights_at_once`` nights run at a time, a night whose hour came
+    while others ran starts when one ends (within its ``misfire_grace_s``), and none starts
+    outside its window. The estimate of the next nights (:func:`fleet_fit`) is logged at
+    the start and every 24 h after. A site
+    whose config does not load is logged, not served; the others are. Returns the number of
+    nights run."""
+    folder = Path(folder)
     configs = fleet_configs(folder)
-    setup_logging(Path(folder) / FLEET_LOG)
+    fs = load_fleet(folder / FLEET_FILE)
+    setup_logging(folder / FLEET_LOG)
     sites = []
     for cfg in configs:
         try:
@@ -267,11 +458,32 @@ def serve_fleet(folder: str | Path, every_s: float | None = None) -> int:
             log.error("site %s not served: %s", cfg.name, exc)
             continue
         sites.append(site)
-        log.info("serving site %s (%s): %s (%s)", site.cfg.name, cfg.name,
-                 f"every {every_s:g} s" if every_s else n.schedule, n.timezone)
+        log.info("serving site %s (%s): %s (%s)%s", site.cfg.name, cfg.name,
+                 f"every {every_s:g} s" if every_s else n.schedule, n.timezone,
+                 f", window {n.window.text()}" if n.window else "")
     if not sites:
         raise WdnError(f"{folder}: no site of the fleet can be served (see {FLEET_LOG})")
-    return run_scheduler(sites, every_s, "UTC", fleet=True)
+    def estimate() -> None:
+        try:
+            say_fit(fleet_fit(sites, datetime.now(timezone.utc), scheduled=True))
+        except WdnError as exc:  # a store gone since: said, the service goes on
+            log.warning("estimate: not made: %s", exc)
+
+    if not every_s:
+        estimate()
+    with _shared_executor(fs) as execution:
+        fleet_ex = FleetExecutor(execution)
+        return run_scheduler(sites, every_s, "UTC", fleet=True, at_once=fs.nights_at_once,
+                             night=lambda site, **kw: fleet_ex.run(site, run_night, **kw),
+                             daily=None if every_s else estimate)
 
 
-__all__ = ["FLEET_LOG", "Fit", "SiteNight", "SiteRuns", "fit", "fleet_configs", "fleet_night", "fleet_runs", "serve_fleet"]
+def say_fit(f: Fit) -> None:
+    """The estimate, in the fleet's log: a line per site, then the verdict."""
+    for sf in f.sites:
+        (log.info if sf.status in ("fits", "not estimated") else log.warning)("estimate: %s", sf.line())
+    (log.info if f.fits else log.warning)("estimate: %s", f.summary())
+
+
+__all__ = ["FLEET_LOG", "Fit", "Planned", "SiteFit", "SiteNight", "SiteRuns", "fit", "fleet_configs",
+           "fleet_fit", "fleet_night", "fleet_runs", "next_opens", "pace_s", "planned", "serve_fleet"]

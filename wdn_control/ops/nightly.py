@@ -56,6 +56,7 @@ from wdn_control.ops.publish import (
     sweep_outbox,
 )
 from wdn_control.ops.store import Deployment, RunRow, Store, StoreJournal, night_lock
+from wdn_control.ops.window import night_deadline_s
 from wdn_control.optimize.loop import Progress, StopSignal
 from wdn_control.records.run import (
     GateRecord,
@@ -115,6 +116,16 @@ def night_of(tz: str, clock: Callable[[], datetime] | None = None) -> str:
     (an aware datetime; default: now)."""
     t = clock() if clock is not None else datetime.now(ZoneInfo(tz))
     return t.astimezone(ZoneInfo(tz)).strftime("%Y-%m-%d")
+
+
+def _deadline_s(n: NightlySettings, clock: Callable[[], datetime] | None) -> float:
+    now = clock() if clock is not None else datetime.now(ZoneInfo(n.timezone))
+    now = now.astimezone(ZoneInfo(n.timezone))
+    s = night_deadline_s(n, now)
+    if s < 60.0 * n.deadline_minutes:
+        log.info("the window %s closes in %.0f min: the night ends then at the latest",
+                 n.window.text() if n.window else "", s / 60.0)
+    return s
 
 
 def recover(store: Store, site_name: str, outbox: Path) -> list[str]:
@@ -222,7 +233,8 @@ def _resumable(store: Store, site: Site, night: str, resume: bool | None,
 
 def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = None,
               on_eval: Progress | None = None, today: str | None = None,
-              again: bool = False, fresh_store: bool = False) -> NightOutcome:
+              again: bool = False, fresh_store: bool = False,
+              clock: Callable[[], datetime] | None = None) -> NightOutcome:
     """The whole night's job, now.
 
     Parameters
@@ -237,6 +249,8 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
         default: a second start of the same night does nothing and says so.
     fresh_store : start a new, empty store although the outbox holds earlier nights
         (default: a missing store is then refused, ops/custody).
+    clock : now, an aware datetime (default: the machine's clock): a night started inside
+        the site's window ends at its close at the latest (ops/window).
     """
     n = settings(site)
     name = site.cfg.name
@@ -287,7 +301,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             plan = replace(plan_of(site, budget=n.budget), warm=tuple(warm), baseline_x=base_x,
                            baseline_label=(f"deployed rules (run {deployed.run_id})" if deployed
                                            else "current control"),
-                           before=night, deadline_s=60.0 * n.deadline_minutes, demand=demand)
+                           before=night, deadline_s=_deadline_s(n, clock), demand=demand)
             out = optimize_job(site, StoreJournal(store, run_id, space.names), plan,
                                on_eval=on_eval, stop=stop)
             if out.stopped == "interrupted":

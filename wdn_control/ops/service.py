@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 from apscheduler.executors.pool import ThreadPoolExecutor
 from apscheduler.schedulers.blocking import BlockingScheduler
@@ -32,7 +33,8 @@ from apscheduler.triggers.interval import IntervalTrigger
 
 from wdn_control.errors import WdnError
 from wdn_control.model.site import Site
-from wdn_control.ops.nightly import night_of, run_night, settings
+from wdn_control.ops.nightly import NightOutcome, night_of, run_night, settings
+from wdn_control.ops.window import seconds_left
 
 log = logging.getLogger("wdn_control.ops.service")
 
@@ -90,16 +92,23 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 
 def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
-              clock: Callable[[], datetime] | None = None, who: str = "") -> Callable[[], None]:
+              clock: Callable[[], datetime] | None = None, who: str = "",
+              run: Callable[..., NightOutcome] = run_night) -> Callable[[], None]:
     """The scheduler's job: tonight's night (keyed by ``clock``'s date in the site's time
     zone), its outcome logged (prefixed ``who``: a fleet names the site); ``nights['ok']``
-    counts the nights run. A night that fails, for any reason, is logged and the service
+    counts the nights run; ``run`` is the night (a fleet's runs it on its executor). A night that fails, for any reason, is logged and the service
     goes on: in a fleet, one site's failure is no other site's."""
     n = settings(site)
 
     def night() -> None:
+        now = (clock() if clock is not None else datetime.now(ZoneInfo(n.timezone))).astimezone(
+            ZoneInfo(n.timezone))
+        if n.window is not None and seconds_left(n, now) is None:
+            log.warning("%snight not started: it is %s (%s), outside its window %s", who,
+                        now.strftime("%H:%M"), n.timezone, n.window.text())
+            return
         try:
-            out = run_night(site, stop=stop, today=night_of(n.timezone, clock))
+            out = run(site, stop=stop, today=night_of(n.timezone, clock), clock=clock)
             if out.stopped == "already ran":
                 return
             nights["ok"] += 1
@@ -130,19 +139,25 @@ def serve(site: Site, every_s: float | None = None) -> int:
     return run_scheduler([site], every_s, n.timezone)
 
 
-def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool = False) -> int:
-    """The scheduler over ``sites`` (one job each, its own trigger and time zone)."""
+def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool = False,
+                  at_once: int = 1, night: Callable[..., NightOutcome] = run_night,
+                  daily: Callable[[], None] | None = None) -> int:
+    """The scheduler over ``sites`` (one job each, its own trigger and time zone), ``at_once``
+    nights at a time; ``daily`` runs every 24 h from the start (a fleet's estimate)."""
     stop = threading.Event()
     nights = {"ok": 0}
-    # one night at a time: a fleet's nights share the machine's workers, never oversubscribe them
-    sched = BlockingScheduler(timezone=tz, executors={"default": ThreadPoolExecutor(1)})
+    # a fleet's nights share the workers (one at a time by default): never oversubscribe them
+    sched = BlockingScheduler(timezone=tz, executors={"default": ThreadPoolExecutor(at_once)})
     for site in sites:
         n = settings(site)
-        night = night_job(site, stop, nights, who=f"site {site.cfg.name}: " if fleet else "")
+        job = night_job(site, stop, nights, who=f"site {site.cfg.name}: " if fleet else "", run=night)
         trigger = (IntervalTrigger(seconds=every_s, timezone=n.timezone) if every_s
                    else CronTrigger.from_crontab(n.schedule, timezone=n.timezone))
-        sched.add_job(night, trigger, id=f"nightly-{site.cfg.name}", coalesce=True, max_instances=1,
+        sched.add_job(job, trigger, id=f"nightly-{site.cfg.name}", coalesce=True, max_instances=1,
                       misfire_grace_time=n.misfire_grace_s, replace_existing=True)
+
+    if daily is not None:
+        sched.add_job(daily, IntervalTrigger(hours=24), id="daily", coalesce=True, max_instances=1)
 
     def on_signal(signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
@@ -157,6 +172,12 @@ def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    now = datetime.now(ZoneInfo("UTC"))
+    for job in sched.get_jobs():
+        if job.id.startswith("nightly-"):
+            nxt = job.trigger.get_next_fire_time(None, now)
+            log.info("%snext night: %s", f"site {job.id[len('nightly-'):]}: " if fleet else "",
+                     nxt.isoformat(timespec="minutes") if nxt else "none")
     sched.start()
     # the scheduler's worker thread may still be finishing a night: let it checkpoint
     for t in threading.enumerate():

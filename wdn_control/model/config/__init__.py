@@ -28,6 +28,7 @@ from wdn_control.model.config.records import (
     Feasibility,
     Grid,
     NightlySettings,
+    NightWindow,
     ObjectiveSettings,
     OptimizerSettings,
     Period,
@@ -45,7 +46,7 @@ __all__ = [
     "ACQUISITIONS", "BAND_STEPS", "DEFAULT_PERIODS", "DELIMITERS", "FEASIBILITY_RULES",
     "MAX_EVALUATIONS", "MAX_GRID_LEVELS", "MAX_HORIZON_DAYS", "MAX_PRICE", "METHODS", "MODES", "PRESSURE_UNITS",
     "SECTIONS", "DemandColumn", "DemandSettings", "ExecutionSettings", "ExportSettings",
-    "Feasibility", "Grid", "NightlySettings", "ObjectiveSettings", "OptimizerSettings", "Period", "PumpControl",
+    "Feasibility", "Grid", "NightlySettings", "NightWindow", "ObjectiveSettings", "OptimizerSettings", "Period", "PumpControl",
     "SimulationSettings", "SiteConfig", "StorageSettings", "TankLimits", "TankStorage",
     "did_you_mean", "load_config",
 ]

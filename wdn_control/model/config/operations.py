@@ -7,7 +7,7 @@ from pathlib import Path
 from wdn_control.model.config.keys import Key, keyed
 from wdn_control.model.config.optimizer import MAX_EVALUATIONS
 from wdn_control.model.config.reader import TableReader
-from wdn_control.model.config.records import ExecutionSettings, NightlySettings
+from wdn_control.model.config.records import ExecutionSettings, NightlySettings, NightWindow
 
 _N = NightlySettings(Path("."), Path("."), Path("."), Path("."))
 _E = ExecutionSettings()
@@ -28,6 +28,12 @@ NIGHTLY_KEYS = keyed(
         bound_why="each evaluation is a full simulation of every demand day"),
     Key("deadline_minutes", "number", "The night stops with its best so far after this long.",
         _N.deadline_minutes, "min", 0.0, above=True),
+    Key("window_start", 'clock time "HH:MM"', "The night's window opens, in `timezone`: the "
+        "service starts no night outside its window (with `window_end`).", None,
+        none="no window: the night ends at its deadline alone"),
+    Key("window_end", 'clock time "HH:MM"', "The night's window closes (before `window_start`: "
+        "the next day): a night still searching then publishes its best so far.", None,
+        none="no window"),
     Key("gate_margin", "number", "Publish only if the candidate is this share cheaper than "
         "the deployed rules.", _N.gate_margin, "share of the baseline cost", 0.0, 1.0),
     Key("manual_approval", "true or false", "A night that passes the gate waits for "
@@ -70,6 +76,16 @@ def read_nightly(r: TableReader, base: Path) -> NightlySettings | None:
     if len(sched.split()) != 5:
         raise r.fail("schedule", f'expected a crontab line with 5 fields ("0 2 * * *"), got {sched!r}')
     tz = r.timezone()
+    window = None
+    if ("window_start" in r.table) != ("window_end" in r.table):
+        given, missing = (("window_start", "window_end") if "window_start" in r.table
+                          else ("window_end", "window_start"))
+        raise r.fail(missing, f"expected {missing} beside {given} (a window has both ends)")
+    if "window_start" in r.table:
+        window = NightWindow(r.clock("window_start"), r.clock("window_end", allow_24=True))
+        if window.start_s == window.end_s % 86400:
+            raise r.fail("window_end", "expected a window_end other than window_start (the window "
+                         "would be empty)")
     return NightlySettings(
         store=store, outbox=path("outbox"), workdir=path("workdir"), log=path("log"),
         schedule=sched, timezone=tz, budget=r.integer("budget"),
@@ -78,7 +94,7 @@ def read_nightly(r: TableReader, base: Path) -> NightlySettings | None:
         manual_approval=r.get("manual_approval", bool),
         misfire_grace_s=r.integer("misfire_grace_s"),
         warm_best=r.integer("warm_best"),
-        max_drift_m_per_day=r.number("max_drift_m_per_day"))
+        max_drift_m_per_day=r.number("max_drift_m_per_day"), window=window)
 
 
 def read_execution(r: TableReader) -> ExecutionSettings:

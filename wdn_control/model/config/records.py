@@ -288,6 +288,20 @@ class ExecutionSettings:
 
 
 @dataclass(frozen=True)
+class NightWindow:
+    """The hours a night may run, local clock time (s after midnight); an end at or before
+    the start is on the next day."""
+
+    start_s: int
+    end_s: int
+
+    def text(self) -> str:
+        def hm(s: int) -> str:
+            return f"{s // 3600:02d}:{s % 3600 // 60:02d}"
+        return f"{hm(self.start_s)}-{hm(self.end_s)}"
+
+
+@dataclass(frozen=True)
 class NightlySettings:
     """The nightly job: where it keeps its store and publishes, when and how long it runs."""
 
@@ -304,6 +318,7 @@ class NightlySettings:
     misfire_grace_s: int = 3600
     warm_best: int = 3
     max_drift_m_per_day: float = 0.1  # the gate: how fast a tank may fall over the multi-day check
+    window: NightWindow | None = None  # None: the night ends at its deadline alone
 
 
 @dataclass(frozen=True)
