@@ -85,6 +85,8 @@ def test_the_fleet_timeline_by_hand():
     assert "3 site(s) cut (b, f, c)" in f.summary()
     assert "after about 200 of 300 evaluations" in by["b"].line()
     assert fit([Planned("a", 100, 36.0, t0, t0 + 6 * h)]).fits
+    assert "not estimated" in fit([Planned("e", 10, None, t0, t0 + h)]).summary()
+    assert "not estimated" in fit([]).summary()
 
 
 def test_the_nearest_deadline_runs_first_on_a_shared_cluster():

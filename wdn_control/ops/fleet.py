@@ -340,6 +340,8 @@ class Fit:
     def summary(self) -> str:
         if self.fits:
             known = sum(s.status == "fits" for s in self.sites)
+            if not known:
+                return "the fleet's night is not estimated: no site has a measured night yet"
             return (f"the fleet's night fits: {known} of {len(self.sites)} site(s) estimated, "
                     "every one within its window")
         return f"the fleet's night does not fit: {len(self.cut)} site(s) cut ({', '.join(self.cut)})"
