@@ -354,3 +354,21 @@ def test_a_night_ends_at_its_window_close_with_its_best(tmp_path):
     with Store(tmp_path / "runs" / "north" / "store.sqlite") as st:
         n = len(st.evaluations(st.runs("north")[-1].id))
     assert 4 <= n < 5000 and took < 90, (n, took)
+
+
+@pytest.mark.slow
+def test_an_unreachable_cluster_runs_the_fleet_here(tmp_path):
+    """fleet.toml names a scheduler nobody listens on: the fleet says so once and every
+    site's night runs on local worker processes and publishes."""
+    from test_faults_exec import DASK_CONNECT, env_of, free_port
+
+    address = f"tcp://127.0.0.1:{free_port()}"
+    _fleet_on(tmp_path, address, budget_b=2)
+    r = subprocess.run([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path), "--once"],
+                       capture_output=True, text=True, timeout=600, env=env_of(tmp_path, {DASK_CONNECT: "3s"}))
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert "fleet: 3 of 3 site night(s) ran" in r.stdout and "Traceback" not in r.stderr
+    _every_site_published(tmp_path, 2)
+    log = (tmp_path / FLEET_LOG).read_text()
+    assert f"the fleet's Dask cluster cannot be reached (could not reach the Dask scheduler {address}" in log
+    assert "on processes" in log

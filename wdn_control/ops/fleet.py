@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -218,24 +218,37 @@ class FleetExecutor:
                 return self.settings is not None and self.settings.executor != "dask"
             if lost is None or lost.executor != "dask":
                 return False
-            self.settings = ExecutionSettings("processes", lost.workers, None, lost.batch,
-                                              lost.evaluation_timeout_s)
+            self.settings = on_this_machine(lost)
             log.warning("the fleet's Dask cluster is lost (%s): the nights from now on run on %d "
                         "local worker process(es)", why, self.settings.n_workers())
             return True
+
+
+def on_this_machine(ex: ExecutionSettings) -> ExecutionSettings:
+    """A lost cluster's settings as local worker processes (its workers, batch, timeout)."""
+    return ExecutionSettings("processes", ex.workers, None, ex.batch, ex.evaluation_timeout_s)
 
 
 @contextmanager
 def _shared_executor(fs: FleetSettings) -> Iterator[ExecutionSettings | None]:
     """The fleet's executor for the night: its ``[execution]``, with a local Dask cluster
     started for the night where it asks for Dask and names no scheduler (every site's
-    night then submits to that one cluster)."""
+    night then submits to that one cluster); a named scheduler that cannot be reached
+    gives local worker processes (:func:`on_this_machine`), said in the log."""
     ex = fs.execution
     if ex is None or ex.executor != "dask":
         yield ex
         return
     if ex.scheduler:
-        with shared_dask(ex.scheduler):
+        with ExitStack() as stack:
+            try:
+                stack.enter_context(shared_dask(ex.scheduler))
+            except ClusterLost as exc:  # tonight's nights still run: here
+                local = on_this_machine(ex)
+                log.warning("the fleet's Dask cluster cannot be reached (%s): the nights run on %d "
+                            "local worker process(es)", exc.what, local.n_workers())
+                yield local
+                return
             yield ex
         return
     from distributed import LocalCluster
