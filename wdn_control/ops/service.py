@@ -96,8 +96,9 @@ def night_job(site: Site, stop: threading.Event, nights: dict[str, int],
               run: Callable[..., NightOutcome] = run_night) -> Callable[[], None]:
     """The scheduler's job: tonight's night (keyed by ``clock``'s date in the site's time
     zone), its outcome logged (prefixed ``who``: a fleet names the site); ``nights['ok']``
-    counts the nights run; ``run`` is the night (a fleet's runs it on its executor). A night that fails, for any reason, is logged and the service
-    goes on: in a fleet, one site's failure is no other site's."""
+    counts the nights run; ``run`` is the night (a fleet's runs it on its executor). No night
+    starts outside the site's window. A night that fails, for any reason, is logged and the
+    service goes on: in a fleet, one site's failure is no other site's."""
     n = settings(site)
 
     def night() -> None:
@@ -147,7 +148,9 @@ def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool
     stop = threading.Event()
     nights = {"ok": 0}
     # a fleet's nights share the workers (one at a time by default): never oversubscribe them
-    sched = BlockingScheduler(timezone=tz, executors={"default": ThreadPoolExecutor(at_once)})
+    # the daily estimate has a thread of its own: it never waits for a night to end
+    sched = BlockingScheduler(timezone=tz, executors={"default": ThreadPoolExecutor(at_once),
+                                                      "side": ThreadPoolExecutor(1)})
     for site in sites:
         n = settings(site)
         job = night_job(site, stop, nights, who=f"site {site.cfg.name}: " if fleet else "", run=night)
@@ -157,7 +160,8 @@ def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool
                       misfire_grace_time=n.misfire_grace_s, replace_existing=True)
 
     if daily is not None:
-        sched.add_job(daily, IntervalTrigger(hours=24), id="daily", coalesce=True, max_instances=1)
+        sched.add_job(daily, IntervalTrigger(hours=24), id="daily", coalesce=True, max_instances=1,
+                      executor="side", misfire_grace_time=None)
 
     def on_signal(signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
