@@ -119,3 +119,11 @@ window_end = "05:00"
         job()
     assert not called and not (tmp_path / "s.sqlite").exists()
     assert "night not started: it is 14:00 (Europe/Rome), outside its window 23:00-05:00" in caplog.text
+    # the estimate: scheduled at 14:00 it will not start; by hand it has its deadline alone
+    from wdn_control.ops.fleet import planned
+
+    two = at(2026, 12, 22, 14, 0)
+    assert planned(site, two, 1.0).closes is None
+    assert planned(site, two, 1.0, scheduled=False).closes == two + timedelta(minutes=60)
+    late = at(2026, 12, 23, 4, 30)  # inside: the close, half an hour on, comes first
+    assert planned(site, late, 1.0).closes == at(2026, 12, 23, 5, 0)

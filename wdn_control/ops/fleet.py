@@ -419,14 +419,18 @@ def _parse(t: str) -> datetime:
     return d if d.tzinfo else d.replace(tzinfo=timezone.utc)
 
 
-def planned(site: Site, opens: datetime, pace: float | None) -> Planned:
-    """The site's night opening at ``opens`` (aware), as :func:`fit` takes it."""
+def planned(site: Site, opens: datetime, pace: float | None, scheduled: bool = True) -> Planned:
+    """The site's night opening at ``opens`` (aware), as :func:`fit` takes it; a night
+    started by hand (not ``scheduled``) outside its window has its deadline alone."""
     n = settings(site)
     local = opens.astimezone(ZoneInfo(n.timezone))
     closes: datetime | None = local + timedelta(minutes=n.deadline_minutes)
     if n.window is not None:
         c = window_close(n.window, local)
-        closes = None if c is None else min(c, closes)
+        if c is not None:
+            closes = min(c, closes)
+        elif scheduled:
+            closes = None
     return Planned(site.cfg.name, evaluations_total(site), pace, local, closes)
 
 
@@ -447,7 +451,7 @@ def fleet_fit(sites: Sequence[Site], now: datetime, scheduled: bool) -> Fit:
     known = sorted(v for v in paces.values() if v is not None)
     median = known[len(known) // 2] if known else None
     return fit([planned(s, next_opens(s, now) if scheduled else now,
-                        paces[s.cfg.name] if paces[s.cfg.name] is not None else median)
+                        paces[s.cfg.name] if paces[s.cfg.name] is not None else median, scheduled)
                 for s in sites])
 
 
