@@ -76,6 +76,7 @@ def candidates() -> list[tuple[str, Path, str]]:
 # --methods -> the [optimizer] settings of each; svm-local: the constrained method with
 # the paper's SVM region as its filter, no trust region, the local fallback
 METHODS = {"default": {"method": "auto"}, "local": {"method": "local"}, "paper": {"method": "paper"},
+           "hybrid": {"method": "local-then-model"},  # the compass, then the default's model
            "default-wide": {"method": "auto", "design_near_today": 0.0},  # design over the whole space
            "svm-local": {"method": "constrained", "feasibility_rule": "svm", "trust_region": False}}
 

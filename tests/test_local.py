@@ -94,3 +94,30 @@ def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
         assert run["optimizer"].startswith("constrained") and src["initial"] == 5
     rows = [json.loads(ln) for ln in (out / "evaluations.jsonl").read_text().splitlines()]
     assert count_sources(r["phase"] for r in rows) == src
+
+
+def test_local_then_model_follows_the_compass_then_hands_over_and_resumes_exactly():
+    """``local-then-model`` on the bowl: its first proposals are the compass's own (the
+    same seed, the same moves), so its best at the hand-over is the compass's there; after
+    the cap the model proposes (the rest of the design first), every point new, and a
+    resumed run proposes what the uninterrupted one did."""
+    from wdn_control.optimize.methods import make_optimizer
+
+    sp = _space(2)
+    today = np.array([0.5, 1.0, 2.0, 2.5])
+
+    def hybrid():
+        return make_optimizer(sp, "ei", 3, 4, [today], method="local-then-model", cap=12, n_trees=10)
+
+    local = _run(CompassSearch(sp, 3, [today]), 12)
+    trials = _run(hybrid(), 24)
+    assert [t.x for t in trials[:12]] == [t.x for t in local]  # the compass, move for move
+    assert {t.phase for t in trials[1:12]} == {"local"}
+    after = [t.phase for t in trials[12:]]
+    assert after[:4] == ["initial"] * 4 and set(after[4:]) <= {"smbo", "fallback"}
+    assert len({t.x for t in trials}) == len(trials)
+    assert min(t.cost for t in trials if t.feasible) <= min(t.cost for t in local if t.feasible)
+    again = hybrid()
+    for t in trials[:18]:
+        again.tell(t)
+    assert tuple(again.ask().x) == trials[18].x

@@ -262,6 +262,8 @@ def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
     ended above local search from today's control (6,962.15 and 6,963.00 against
     6,932.89 and 6,942.70 EUR/day), the margin rule with the fallback below it (6,910.62
     and 6,895.01; docs/benchmarks.md)."""
+    if o.method == "local-then-model":  # its model is the default's
+        return replace(o, feasibility_rule="threshold", trust_region=False)
     if o.method != "auto":
         return o
     return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
@@ -272,9 +274,10 @@ def method_label(o: OptimizerSettings, dim: int) -> str:
     r = resolved_method(o, dim)
     if o.acquisition == "random" and r.method != "local":
         return "random search"
-    if r.method != "constrained":
-        return r.method
-    return f"constrained ({r.feasibility_rule} rule{', trust region' if r.trust_region else ''})"
+    model = f"constrained ({r.feasibility_rule} rule{', trust region' if r.trust_region else ''})"
+    if r.method == "local-then-model":
+        return f"local, then {model}"
+    return r.method if r.method != "constrained" else model
 
 
 def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:
@@ -290,7 +293,8 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                      "feasibility": Feasibility(o.feasibility_rule, o.gamma, o.p_min)}
     log.info("optimizer: %s", method_label(o, space.dim))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
-                          method=o.method, near=o.design_near_today, **knobs)
+                          method=o.method, near=o.design_near_today,
+                          cap=len(warm) + o.initial_design + o.budget // 2, **knobs)
 
 
 WEEK_CANDIDATES = 5  # the cheapest feasible candidates the multi-day check may try
