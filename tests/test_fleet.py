@@ -133,31 +133,38 @@ def test_the_estimate_from_each_sites_last_night(fleet):
     assert fleet_fit([sites[0]], datetime(2026, 12, 22, 0, 0, tzinfo=timezone.utc), False).fits
 
 
+def _serve_until(folder: Path, done, *args: str, limit: float = 240) -> str:
+    """``serve --fleet folder`` until ``done(fleet.log's text)``, then SIGTERM: it exits 0;
+    returns the log."""
+    import os
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--fleet", str(folder), *args],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "COLUMNS": "200"})
+    log = folder / FLEET_LOG
+    t0 = time.time()
+    while time.time() - t0 < limit and not done(log.read_text() if log.exists() else ""):
+        assert p.poll() is None, p.communicate()
+        time.sleep(0.3)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    return log.read_text()
+
+
 @pytest.mark.slow
 def test_serve_says_at_its_start_what_tonight_will_cut(fleet, tmp_path):
     """``serve --fleet`` on the schedule: before any night, fleet.log has the estimate from
     each site's measured pace; a site whose deadline is shorter than its night is named
     cut, with the evaluations it would make."""
-    import os
-    import signal
-    import time
-
     d, _, _ = fleet
     f = tmp_path / "f"
     shutil.copytree(d, f)
     north = f / "north.toml"
     north.write_text(north.read_text().replace("warm_best = 0\n", "warm_best = 0\ndeadline_minutes = 0.01\n"))
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--fleet", str(f)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "COLUMNS": "200"})
-    log = f / FLEET_LOG
-    t0 = time.time()
-    while time.time() - t0 < 120 and "site south: next night: " not in (log.read_text() if log.exists() else ""):
-        time.sleep(0.3)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 0, err
-    text = log.read_text()
+    text = _serve_until(f, lambda log: "site south: next night: " in log)
     assert "estimate: site north: cut at its close" in text and "of 6 evaluations" in text
     assert "estimate: site south: fits (6 evaluations" in text
     assert "the fleet's night does not fit: 1 site(s) cut (north)" in text
@@ -169,25 +176,11 @@ def test_serve_says_at_its_start_what_tonight_will_cut(fleet, tmp_path):
 def test_serve_runs_every_site_on_its_schedule(tmp_path):
     """``serve --fleet`` with a 1-s trigger: both sites' nights run (one at a time) and a
     site whose config does not load is logged, not served; SIGTERM ends the service."""
-    import os
-    import signal
-    import time
-
     _site(tmp_path, "north", "Europe/Rome")
     _site(tmp_path, "south", "Asia/Tokyo")
     (tmp_path / "broken.toml").write_text("[site]\nname = 'x'\n")
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--fleet", str(tmp_path), "--every", "1"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "COLUMNS": "200"})
-    log = tmp_path / FLEET_LOG
-    t0 = time.time()
-    while time.time() - t0 < 240 and not all(
-            f"site {s}: night done" in (log.read_text() if log.exists() else "") for s in ("north", "south")):
-        time.sleep(0.5)
-    p.send_signal(signal.SIGTERM)
-    _, errtext = p.communicate(timeout=300)
-    assert p.returncode == 0, errtext
-    text = log.read_text()
+    text = _serve_until(tmp_path, lambda log: all(f"site {s}: night done" in log for s in ("north", "south")),
+                        "--every", "1")
     assert "site broken.toml not served" in text and "serving site north (north.toml)" in text
     for s in ("north", "south"):
         assert f"site {s}: night done" in text
