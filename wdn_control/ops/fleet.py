@@ -121,8 +121,8 @@ def fleet_night(folder: str | Path, today: str | None = None,
     log.setLevel(logging.INFO)
     out: list[SiteNight] = []
     try:
-        loaded = []
-        for cfg in configs:
+        loaded = []  # for the estimate only: each night loads its site again when it starts,
+        for cfg in configs:  # so that an edit made while earlier sites ran is the one it runs
             try:
                 site = load_site(cfg)
                 settings(site)

@@ -54,7 +54,7 @@ class LocalThenModel(_AskTell):
                                           seen) is not None):
             return self.compass.ask()
         for x in self.design:  # the model's design, once, where not evaluated already
-            if np.round(x, 9).tobytes() not in seen.keys:
+            if _Seen._key(x) not in seen.keys:
                 return Proposal(x, "initial")
         return self.model.ask()
 
