@@ -12,11 +12,13 @@ run's), ``latest`` valid.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -26,6 +28,7 @@ from conftest import NET3_INP, ROOT, fake_runs, nightly_site
 from wdn_control.errors import InputError
 from wdn_control.model.site import load_site
 from wdn_control.ops.nightly import run_night
+from wdn_control.ops.service import Stopper
 from wdn_control.ops.store import Store
 
 SERIAL = ('executor = "processes"', 'executor = "serial"')
@@ -329,6 +332,34 @@ def _count(db: Path) -> int:
         return len(stored(db))
     except Exception:  # noqa: BLE001 - the store is being created
         return 0
+
+
+def test_a_second_signal_nested_in_the_first_is_a_second_signal():
+    """A signal handler runs between two bytecodes of the main thread, inside the handler
+    of the first signal too: a SIGTERM taken while the first one's log line is written is
+    the second (stop at once), and the scheduler is shut down once."""
+    stop = threading.Event()
+    calls: list[str] = []
+    stopper = Stopper(stop, lambda: calls.append("at once"), first=lambda: calls.append("shutdown"))
+
+    class SecondSignalNow(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if record.getMessage().startswith("signal SIGTERM: stopping after"):
+                stopper(signal.SIGTERM, None)
+
+    lg = logging.getLogger("wdn_control.ops.service")
+    h, level = SecondSignalNow(), lg.level
+    lg.addHandler(h)
+    lg.setLevel(logging.INFO)
+    try:
+        stopper(signal.SIGTERM, None)
+    finally:
+        lg.removeHandler(h)
+        lg.setLevel(level)
+    assert stop.is_set()
+    assert calls == ["at once", "shutdown"]
+    stopper(signal.SIGINT, None)  # a third: at once again, never a second shutdown
+    assert calls == ["at once", "shutdown", "at once"]
 
 
 @pytest.mark.slow

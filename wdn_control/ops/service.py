@@ -66,6 +66,35 @@ def setup_logging(logfile: Path, console: bool = True) -> list[logging.Handler]:
     return handlers
 
 
+class Stopper:
+    """The handler of SIGTERM and SIGINT: the first sets ``stop`` and calls ``first`` (the
+    scheduler's shutdown), a second calls ``second`` (stop at once).
+
+    A Python signal handler runs between two bytecodes of the main thread, in the middle
+    of the one before it too: a second signal that arrives while the first is still being
+    handled runs nested in it. ``stop`` is therefore set before anything else, so that
+    the nested one is a second signal, and ``first`` runs once.
+    """
+
+    def __init__(self, stop: threading.Event, second: Callable[[], None],
+                 first: Callable[[], object] | None = None) -> None:
+        self.stop, self.second, self.first = stop, second, first
+        self._first_done = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self.stop.is_set():
+            log.warning("second signal (%s): stopping at once; the night resumes from its "
+                        "stored evaluations", name)
+            self.second()
+            return
+        self.stop.set()
+        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
+        if self.first is not None and not self._first_done:
+            self._first_done = True
+            self.first()
+
+
 @contextmanager
 def stop_on_signals() -> Iterator[threading.Event]:
     """SIGTERM and SIGINT as an operator expects, in ``nightly --once`` as in ``serve``:
@@ -74,15 +103,10 @@ def stop_on_signals() -> Iterator[threading.Event]:
     are kept). The previous handlers come back on exit."""
     stop = threading.Event()
 
-    def on_signal(signum: int, frame: object) -> None:
-        name = signal.Signals(signum).name
-        if stop.is_set():
-            log.warning("second signal (%s): stopping at once; the night resumes from its "
-                        "stored evaluations", name)
-            raise KeyboardInterrupt
-        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
-        stop.set()
+    def second() -> None:
+        raise KeyboardInterrupt
 
+    on_signal = Stopper(stop, second)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield stop
@@ -163,17 +187,15 @@ def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool
         sched.add_job(daily, IntervalTrigger(hours=24), id="daily", coalesce=True, max_instances=1,
                       executor="side", misfire_grace_time=None)
 
-    def on_signal(signum: int, frame: object) -> None:
-        name = signal.Signals(signum).name
-        if stop.is_set():  # the scheduler is already down; a night may still be finishing
-            log.warning("second signal (%s): stopping at once; the night resumes from its "
-                        "stored evaluations", name)
-            logging.shutdown()
-            os._exit(130)  # the night's thread cannot be interrupted otherwise; a kill is safe
-        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
-        stop.set()
-        sched.shutdown(wait=False)
+    def at_once() -> None:  # the night's thread cannot be interrupted otherwise; a kill is safe
+        logging.shutdown()
+        os._exit(130)
 
+    def shut() -> None:
+        if sched.running:
+            sched.shutdown(wait=False)
+
+    on_signal = Stopper(stop, at_once, first=shut)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     now = datetime.now(ZoneInfo("UTC"))
