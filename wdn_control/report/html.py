@@ -137,6 +137,7 @@ PLOTLY_CONFIG = {"displaylogo": False, "showSendToCloud": False, "showEditInChar
 
 
 @lru_cache(maxsize=1)
+@lru_cache(maxsize=1)
 def plotly_gz_b64() -> str:
     """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header)."""
     return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 9, mtime=0)).decode("ascii")
@@ -175,7 +176,7 @@ class Chart:
 
 def _layout(fig: go.Figure, ytitle: str, height: int = 320, xtitle: str = "hour of the day") -> go.Figure:
     fig.update_layout(height=height, margin=dict(l=56, r=16, t=16, b=40), xaxis_title=xtitle,
-                      yaxis_title=ytitle, template="plotly_white",
+                      yaxis_title=ytitle,
                       legend=dict(orientation="h", y=-0.22, yanchor="top", x=0))
     if xtitle.startswith("hour"):
         fig.update_xaxes(range=[0, 24], dtick=3)
@@ -417,8 +418,17 @@ def _table(headers: list[str], rows: list[list[Any]], tid: str, caption: str) ->
             f"<thead><tr>{h}</tr></thead><tbody>{body}</tbody></table></div>")
 
 
+@lru_cache(maxsize=1)
+def _template() -> dict[str, Any]:
+    """plotly's "plotly_white" template as JSON, read once: set on each figure as it is
+    written rather than on the figure object, where plotly validates and copies it anew for
+    every figure (half of a report's time)."""
+    return json.loads(pio.to_json(go.Figure(layout={"template": "plotly_white"})))["layout"]["template"]
+
+
 def _chart_html(i: int, c: Chart) -> str:
     fig = json.loads(pio.to_json(c.fig, validate=False))
+    fig.setdefault("layout", {})["template"] = _template()
     data = json.dumps({"data": fig.get("data", []), "layout": fig.get("layout", {})},
                       separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
     label = html.escape(f"{c.title}. {c.summary}", quote=True)
