@@ -21,11 +21,17 @@ def _cli(*args, timeout=300):
                           text=True, timeout=timeout, env=env)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("cmd", COMMANDS)
 def test_help(cmd):
-    r = _cli(cmd, "--help")
-    assert r.returncode == 0 and "Usage" in r.stdout and len(r.stdout) > 100
+    """In this process, through the app itself (typer's runner): a process of its own
+    for each command would import WNTR again for each; ``python -m wdn_control --help``
+    in a process of its own is the next test."""
+    from typer.testing import CliRunner
+
+    from wdn_control.cli.commands import app
+
+    r = CliRunner().invoke(app, [cmd, "--help"], env={"COLUMNS": "200"})
+    assert r.exit_code == 0 and "Usage" in r.output and len(r.output) > 100, r.output
 
 
 @pytest.mark.slow
