@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,13 @@ def _load() -> ctypes.CDLL:
 
 _LIB = _load()
 
+# EPANET's projects run side by side in threads, but its INP reader does not: two
+# EN_open at once in one process fail now and then ("Error 213: invalid option value
+# Duration" on a valid file; tests/test_simulator_threads.py). Opening and closing take
+# this lock; the runs do not. Re-entrant: a project freed by the garbage collector
+# inside the locked section closes in the same thread.
+_OPEN = threading.RLock()
+
 
 def error_text(code: int) -> str:
     """EPANET's own message for an error or warning code."""
@@ -123,14 +131,16 @@ class Project:
     def __init__(self, inp: str | os.PathLike[str],
                  report: str | os.PathLike[str] | None = None) -> None:
         self._h = ctypes.c_void_p()
-        self._check(_LIB.EN_createproject(ctypes.byref(self._h)))
         rpt = os.fsencode(report) if report is not None else os.fsencode(os.devnull)
-        code = _LIB.EN_open(self._h, os.fsencode(inp), rpt, b"")
+        with _OPEN:
+            self._check(_LIB.EN_createproject(ctypes.byref(self._h)))
+            code = _LIB.EN_open(self._h, os.fsencode(inp), rpt, b"")
+            if code > 100:
+                msg = error_text(code)
+                _LIB.EN_close(self._h)  # flushes the report, where EPANET names the lines
+                _LIB.EN_deleteproject(self._h)
+                self._h = None
         if code > 100:
-            msg = error_text(code)
-            _LIB.EN_close(self._h)  # flushes the report, where EPANET names the lines
-            _LIB.EN_deleteproject(self._h)
-            self._h = None
             raise EpanetError(code, msg)
         self._hyd_open = False
         self._i = ctypes.c_int()
@@ -147,11 +157,12 @@ class Project:
     def close(self) -> None:
         """Release the project (idempotent)."""
         if self._h:
-            if self._hyd_open:
-                _LIB.EN_closeH(self._h)
-            _LIB.EN_close(self._h)
-            _LIB.EN_deleteproject(self._h)
-            self._h = None
+            with _OPEN:
+                if self._hyd_open:
+                    _LIB.EN_closeH(self._h)
+                _LIB.EN_close(self._h)
+                _LIB.EN_deleteproject(self._h)
+                self._h = None
 
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order
         try:
