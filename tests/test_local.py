@@ -99,8 +99,8 @@ def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
 def test_local_then_model_follows_the_compass_then_hands_over_and_resumes_exactly():
     """``local-then-model`` on the bowl: its first proposals are the compass's own (the
     same seed, the same moves), so its best at the hand-over is the compass's there; after
-    the cap the model proposes (the rest of the design first), every point new, and a
-    resumed run proposes what the uninterrupted one did."""
+    the cap the rest of the design is evaluated, then the model and the compass's moves
+    take turns, every point new, and a resumed run proposes what the uninterrupted one did."""
     from wdn_control.optimize.methods import make_optimizer
 
     sp = _space(2)
@@ -114,7 +114,8 @@ def test_local_then_model_follows_the_compass_then_hands_over_and_resumes_exactl
     assert [t.x for t in trials[:12]] == [t.x for t in local]  # the compass, move for move
     assert {t.phase for t in trials[1:12]} == {"local"}
     after = [t.phase for t in trials[12:]]
-    assert after[:4] == ["initial"] * 4 and set(after[4:]) <= {"smbo", "fallback"}
+    assert after[:4] == ["initial"] * 4 and set(after[4:]) <= {"smbo", "fallback", "local"}
+    assert {"smbo", "fallback"} & set(after[4:]) and "local" in after[4:]  # both take turns
     assert len({t.x for t in trials}) == len(trials)
     assert min(t.cost for t in trials if t.feasible) <= min(t.cost for t in local if t.feasible)
     again = hybrid()
