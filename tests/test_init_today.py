@@ -156,3 +156,31 @@ def test_kys4_translation_is_todays_control(tmp_path):
     start = next(t.init_level_m for t in site.info.tanks if t.id == "T-2")
     assert t2["today"] > start + 1.0
     assert t2["rules"] == pytest.approx(t2["today"], abs=0.01)
+
+
+def test_a_control_level_above_the_tank_keeps_the_grid_within_the_tank(tmp_path):
+    """Net1 with tank 2's maximum cut from 150 to 130 ft: today's ``CLOSED IF NODE 2 ABOVE
+    140`` is never reached (the pump stops when EPANET finds the tank full). init warns,
+    keeps the grids within one step of the tank's top, and takes today's OFF level as the
+    level just above it, which runs as today's control does (the baseline engine runs the
+    INP's own 140 ft)."""
+    inp = tmp_path / "tight.inp"
+    text = NET1.read_text()
+    line = next(ln for ln in text.splitlines() if ln.split()[:1] == ["2"] and "150" in ln)
+    inp.write_text(text.replace(line, line.replace("150", "130")))
+    res = init_site(inp, tmp_path / "site.toml")
+    (pl,) = res.proposal.pumps
+    top = 130 * FT
+    warn = [f for f in res.proposal.diagnosis.findings if f.code == "control_level_out_of_range"]
+    assert len(warn) == 1 and "42.67 m (140 ft)" in warn[0].what and "39.62 m (130 ft)" in warn[0].what
+    step = pl.grids.upper.step_m
+    assert top < pl.grids.upper.max_m <= top + step + 1e-9  # no level far above the top
+    on, off = pl.today_m
+    assert on == pytest.approx(110 * FT) and top < off <= top + step + 1e-9
+    # the same on the lattice of today's level: whole steps below 140 ft
+    assert (140 * FT - off) / step == pytest.approx(round((140 * FT - off) / step), abs=1e-6)
+    x, base, r = _point_is_today(res.path, 110 * FT, off)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=3e-4)
+    (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)

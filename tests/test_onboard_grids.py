@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from wdn_control.model.sensors import beside_tank_grids, junction_grids, tank_grids, through
+from wdn_control.model.sensors import beside_tank_grids, junction_grids, reachable_pair, tank_grids, through
 
 
 def test_junction_grid_widens_today_by_half_its_span():
@@ -65,3 +65,16 @@ def test_a_tank_modelled_thousands_of_metres_deep_gets_a_grid_a_site_may_hold():
     assert t.lower.step_m == 10.0 and abs((12.3 - t.lower.min_m) / 10.0 % 1) < 1e-9
     assert tank_grids(0.0, 99.0).lower.step_m == 0.1 and tank_grids(0.0, 101.0).lower.step_m == 0.2
     assert junction_grids(0.0, 2000.0).lower.step_m == 5.0  # 2 m: 1,003 levels, over a tenth
+
+
+def test_a_level_beyond_the_tank_is_moved_to_just_past_its_edge_by_whole_steps():
+    """By hand: a tank of 30.48-39.62 m, step 0.1 m. OFF at 42.672 m is 30.52 steps above
+    the top: 30 steps down, 39.672 m (0.052 m above the top). ON at 29.0 m is 14.8 steps
+    below the bottom: 14 steps up, 30.4 m. A pair within the range is left as it is, and
+    so is one whose ON level is above the top (the pump runs whatever the level)."""
+    assert reachable_pair((33.528, 42.672), 30.48, 39.624, 0.1) == pytest.approx((33.528, 39.672))
+    assert reachable_pair((29.0, 35.0), 30.48, 39.624, 0.1) == pytest.approx((30.4, 35.0))
+    assert reachable_pair((33.0, 39.0), 30.48, 39.624, 0.1) == (33.0, 39.0)
+    assert reachable_pair((40.0, 41.0), 30.48, 39.624, 0.1) == (40.0, 41.0)
+    g = tank_grids(30.48, 39.624, pair=(33.528, 42.672))
+    assert g.upper.max_m == pytest.approx(39.672) and g.lower.min_m >= 30.48 - 1e-9

@@ -100,11 +100,15 @@ def tank_grids(min_level_m: float, max_level_m: float,
     Parameters
     ----------
     min_level_m, max_level_m : the tank's levels above its bottom, m.
-    today : thresholds today's control uses on this tank (kept inside the grids).
-    pair : the pump's own ON-below and OFF-above levels today, m.
+    today : thresholds today's control uses on this tank (kept inside the grids; one
+        beyond the tank's range is never reached and widens nothing).
+    pair : the pump's own ON-below and OFF-above levels today, m; a level beyond the
+        tank's range is taken as :func:`reachable_pair` moves it.
     """
-    lo, hi = min((min_level_m, *today, *(pair or ()))), max((max_level_m, *today, *(pair or ())))
-    step = fit_step(hi - lo, FINE_STEP_M)
+    inside = tuple(min(max(v, min_level_m), max_level_m) for v in today)
+    step = fit_step(max_level_m - min_level_m, FINE_STEP_M)
+    pair = reachable_pair(pair, min_level_m, max_level_m, step) if pair is not None else None
+    lo, hi = min((min_level_m, *inside, *(pair or ()))), max((max_level_m, *inside, *(pair or ())))
     why = (f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to maximum level), "
            f"step {step:g} m")
     if pair is not None:
@@ -114,6 +118,34 @@ def tank_grids(min_level_m: float, max_level_m: float,
     b = max(float(np.floor(hi / step + 1e-6) * step), a + step)
     g = Grid(round(a, 3), round(b, 3), step)
     return GridProposal(g, g, why)
+
+
+def reachable_pair(pair: tuple[float, float], min_level_m: float, max_level_m: float,
+                   step_m: float) -> tuple[float, float]:
+    """Today's ON-below and OFF-above tank levels, each moved by whole grid steps to just
+    past the tank's range where it lies beyond it (m).
+
+    A tank's level stays within its minimum and maximum (EPANET closes the links that would
+    take it past them), so an OFF level above the maximum is never reached, and neither is
+    an ON level below the minimum: the level one step or less beyond the edge acts the
+    same and keeps the grid, and what an operator reads of it, at the tank's own range.
+    A pair whose ON level lies above the maximum (the pump runs whatever the level) is
+    returned as it is.
+
+    Parameters
+    ----------
+    pair : (ON below, OFF above), m above the tank's bottom.
+    min_level_m, max_level_m : the tank's range, m.
+    step_m : the grid step, m.
+    """
+    on, off = pair
+    if on >= max_level_m or off <= min_level_m:
+        return pair
+    if off > max_level_m:
+        off -= (np.ceil((off - max_level_m) / step_m - 1e-9) - 1) * step_m
+    if on < min_level_m:
+        on += (np.ceil((min_level_m - on) / step_m - 1e-9) - 1) * step_m
+    return (round(float(on), 9), round(float(off), 9))
 
 
 def junction_grids(p_min_m: float, p_max_m: float, today: tuple[float, ...] = (),

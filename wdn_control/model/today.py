@@ -20,6 +20,7 @@ from wntr.network.controls import Comparison, Control
 from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
 from wdn_control.model.problem import ThresholdSpace
+from wdn_control.model.sensors import reachable_pair
 
 _BELOW = (Comparison.lt, Comparison.le)
 _ABOVE = (Comparison.gt, Comparison.ge)
@@ -83,7 +84,9 @@ def today_point(space: ThresholdSpace,
     ``wn`` is the network's model or its INP path. It is one when every controlled pump's
     controls translate
     (:func:`today_thresholds`) onto the sensor the site configures for it; the values
-    are today's in every period, whether or not they fall on the grid.
+    are today's in every period, whether or not they fall on the grid, but for a tank
+    level beyond the tank's range, taken as the level that acts the same just beyond it
+    (:func:`~wdn_control.model.sensors.reachable_pair`, at the grid's step).
     """
     if not isinstance(wn, wntr.network.WaterNetworkModel):
         wn = read_network(wn)
@@ -97,7 +100,12 @@ def today_point(space: ThresholdSpace,
             t = _always_on(wn, space, j)
         if t is None or t.sensor != q.sensor or t.sensor_is_tank != q.sensor_is_tank:
             return None
-        x[j], x[j + space.tau] = t.on_below_m, t.off_above_m
+        pair = (t.on_below_m, t.off_above_m)
+        if t.sensor_is_tank:  # a level beyond the tank's range, as its grid takes it
+            tank, lv = wn.get_node(t.sensor), np.asarray(space.levels[j + space.tau], float)
+            if lv.size > 1:
+                pair = reachable_pair(pair, tank.min_level, tank.max_level, float(lv[1] - lv[0]))
+        x[j], x[j + space.tau] = pair
     return x
 
 

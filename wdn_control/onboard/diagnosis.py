@@ -19,6 +19,7 @@ import wntr
 from wdn_control.model.config import MAX_HORIZON_DAYS
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.tariff import DAY_S, Tariff
+from wdn_control.model.units import US_FLOW_UNITS, length_from_metres
 from wdn_control.onboard.today import TodayRun
 from wdn_control.simulation.results import Violation
 
@@ -133,6 +134,35 @@ def tanks_at_minimum(info: NetworkInfo) -> list[Finding]:
         + "): any draw at 00:00 touches the minimum", _ids([t.id for t in bad]), "00:00",
         "set the tank's initial level (in [TANKS]) to what it holds at midnight, or lower its "
         "minimum level")]
+
+
+def levels_out_of_range(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
+    """Controls on a tank's level beyond its range: a level the tank never reaches."""
+    out = []
+    for name, ctl in wn.controls():
+        cond = getattr(ctl, "condition", None)
+        src, attr = getattr(cond, "_source_obj", None), getattr(cond, "_source_attr", None)
+        value = getattr(cond, "_threshold", None)
+        if attr != "level" or value is None or src is None or src.name not in wn.tank_name_list:
+            continue
+        lo, hi = float(src.min_level), float(src.max_level)
+        if lo - 1e-6 <= float(value) <= hi + 1e-6:
+            continue
+        us = str(wn.options.hydraulic.inpfile_units).upper() in US_FLOW_UNITS
+
+        def lvl(m: float) -> str:  # metres, and the INP's feet where it has them
+            return f"{m:.2f} m" + (f" ({length_from_metres(m, 'ft'):.4g} ft)" if us else "")
+
+        side = f"above its maximum level {lvl(hi)}" if value > hi else f"below its minimum level {lvl(lo)}"
+        out.append(Finding(
+            WARNING, "control_level_out_of_range",
+            f"{name} acts at tank {src.name}'s level {lvl(float(value))}, {side}: the tank "
+            "never reaches it (EPANET closes the tank's links at its limits), so the pump is "
+            "switched by the full or empty tank instead; a pump's thresholds on this tank are "
+            "learned within its range, today's level taken as the one just beyond it",
+            (src.name,), "", "check the control's level and the tank's [TANKS] MinLevel and MaxLevel "
+            "(in the INP's length unit)"))
+    return out
 
 
 def snapshot(info: NetworkInfo) -> list[Finding]:
@@ -400,7 +430,8 @@ def diagnose(wn: wntr.network.WaterNetworkModel, info: NetworkInfo, today: Today
              tariff: Tariff | None = None) -> list[Finding]:
     """Every check on the model and on today's 24-h run, fatal findings first."""
     found = (no_pumps(info, wn) + run_failed(today) + unconnected(wn) + time_steps(info, tariff)
-             + zero_speed(wn) + never_run(today, info) + tanks_at_minimum(info) + snapshot(info)
+             + zero_speed(wn) + never_run(today, info) + tanks_at_minimum(info)
+             + levels_out_of_range(wn) + snapshot(info)
              + short_duration(info) + pressures(today, info) + warnings_today(today)
              + diameters(wn) + demand_patterns(wn, info) + unbalanced_stop(wn))
     return sorted(found, key=lambda f: f.severity != FATAL)

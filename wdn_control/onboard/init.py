@@ -41,6 +41,7 @@ from wdn_control.model.sensors import (
     GridProposal,
     beside_tank_grids,
     junction_grids,
+    reachable_pair,
     tank_grids,
 )
 from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
@@ -163,6 +164,8 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
     if kind == "tank":
         t = tanks[node]
         grids = tank_grids(t.min_level_m, t.max_level_m, values, pair if exact else None)
+        if pair is not None:  # as the grids take it: within one step of the tank's range
+            pair = reachable_pair(pair, t.min_level_m, t.max_level_m, grids.upper.step_m)
         rng = (t.min_level_m, t.max_level_m)
         if today.ok:
             rng = _range(today, node)
