@@ -87,7 +87,7 @@ OURS = [f"{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb"
 # the constrained method: margins learned by a forest (constrained acquisition)
 NEW = [f"c{a}-{m}" for m in ("discrete", "relaxed") for a in ("ei", "aei", "lcb")]
 PEERS = ["random-discrete", "smac-discrete", "optuna-discrete", "skopt-discrete",
-         "local-discrete"]  # local: compass search from today's control (optimize/local.py)
+         "local-discrete", "hybrid-discrete"]  # local: compass search from today's control (optimize/local.py)
 N_INIT, BUDGET = 10, 200
 LOCAL_POINTS = 0  # the paper's focus search alone; --local-points N adds local search
 DEFAULT_TRUST = inspect.signature(ConstrainedSMBO).parameters["trust"].default
@@ -126,6 +126,12 @@ def run_ours(ev: Evaluator, method: str, design: int, log: Path,
         opt = RandomSearch(space, design, init)
     elif acq == "local":  # from today's control where given: the design's points go to moves
         opt = CompassSearch(space, design, init[:len(warm)] if warm else init)
+    elif acq == "hybrid":  # method = "local-then-model", as a site runs it (cap: half the budget)
+        from wdn_control.optimize.methods import make_optimizer
+
+        opt = make_optimizer(space, "ei", design, N_INIT, warm, method="local-then-model",
+                             cap=len(init) + BUDGET // 2, focus=FocusSearch(), trust=TRUST,
+                             feasibility=FEASIBILITY)
     elif acq.startswith("c") and acq[1:] in ("ei", "aei", "lcb"):
         opt = ConstrainedSMBO(space, acq[1:], design, init, focus=FocusSearch(), trust=TRUST,
                               feasibility=FEASIBILITY)
@@ -249,7 +255,7 @@ def one(site_name: str, method: str, design: int, tmp: Path) -> dict:
             "best_seen": bs, "feasible": sum(t.feasible for t in trials),
             "evaluations": len(trials), "wall_s": wall,
             "sim_s": sum(t.wall_s for t in trials),
-            **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt", "local")
+            **({} if method.split("-")[0] in ("random", "smac", "optuna", "skopt", "local", "hybrid")
                else {"local_points": LOCAL_POINTS}),
             **({"variant": variant()} if method.startswith("c") else {})}
 

@@ -37,6 +37,9 @@ VARIANTS = {"auto": {"method": "auto"},
             "constrained": {"method": "constrained"},
             "svm-tr": {"method": "constrained", "feasibility_rule": "svm", "trust_region": True},
             "local": {"method": "local"},
+            "hybrid": {"method": "local-then-model"},
+            # the default before 2026-12-23: the constrained method alone at every size
+            "constrained-auto": {"method": "constrained", "feasibility_rule": "threshold", "trust_region": False},
             "auto-wide": {"method": "auto", "design_near_today": 0.0}}  # the design over the whole space
 
 

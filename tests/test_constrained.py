@@ -382,8 +382,9 @@ def test_make_optimizer_passes_the_feasibility_rule_to_the_constrained_method_on
 def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     """``[optimizer] feasibility_rule``, ``p_min`` and ``trust_region`` reach the optimizer
     a run builds (the paper's method ignores them). The default, ``method = "auto"``, is
-    the constrained method with its margin rule, no trust region and the local fallback at
-    every size, whatever the site's own ``feasibility_rule`` and ``trust_region`` say."""
+    ``local-then-model`` from today's control or up to 20 thresholds, else the constrained
+    method; its model is always the margin rule, no trust region and the local fallback,
+    whatever the site's own ``feasibility_rule`` and ``trust_region`` say."""
     from dataclasses import replace
 
     from wdn_control.model.config import OptimizerSettings
@@ -400,13 +401,20 @@ def test_the_site_config_chooses_the_constrained_rule_and_trust_region():
     assert c.trust == TrustRegion(perturb_target=0.4)
     assert OptimizerSettings().method == "auto"
     odd = replace(OptimizerSettings(), feasibility_rule="product", trust_region=True)
-    for pumps, dims in ((2, 8), (5, 20), (12, 48)):
+    from wdn_control.optimize.hybrid import LocalThenModel
+
+    for pumps, dims in ((2, 8), (5, 20), (6, 24), (12, 48)):
         big = space_of(pumps, True, DEFAULT_PERIODS)
         assert big.dim == dims
+        today = [big.space.lower_bounds.copy()]
         for settings in (OptimizerSettings(), odd):
-            d = _optimizer(big, settings, [])
-            assert isinstance(d, ConstrainedSMBO) and d.fallback == "local"
-            assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
+            for warm in ([], today):
+                d = _optimizer(big, settings, warm)
+                if warm or dims <= 20:  # the compass first, the constrained model beside it
+                    assert isinstance(d, LocalThenModel) and d.cap == len(warm) + 10 + 100
+                    d = d.model
+                assert isinstance(d, ConstrainedSMBO) and d.fallback == "local"
+                assert d.feasibility == Feasibility("threshold", 1.0, 0.5) and d.trust is None
     # an explicit method is taken as it is, whatever the size
     assert _optimizer(big, replace(OptimizerSettings(), method="paper"), []).__class__.__name__ == "SMBO"
 

@@ -10,9 +10,9 @@ from epanet import toolkit as tk
 from epanet_reference import epanet_energy_report
 
 from wdn_control.model.network import describe, load_model
+from wdn_control.model.site import load_site
 from wdn_control.onboard.init import init_site
 from wdn_control.ops.jobs import evaluate_job
-from wdn_control.model.site import load_site
 
 
 def epanet_saved(src, out):

@@ -96,12 +96,16 @@ def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
     assert count_sources(r["phase"] for r in rows) == src
 
 
-def test_local_then_model_follows_the_compass_then_hands_over_and_resumes_exactly():
-    """``local-then-model`` on the bowl: its first proposals are the compass's own (the
-    same seed, the same moves), so its best at the hand-over is the compass's there; after
-    the cap the rest of the design is evaluated, then the model and the compass's moves
-    take turns, every point new, and a resumed run proposes what the uninterrupted one did."""
+def test_local_then_model_is_the_compass_until_its_moves_run_out_then_takes_turns():
+    """``local-then-model`` on the bowl: while the compass has a move of one threshold left
+    around its incumbent, it proposes the compass's own (the same seed, the same moves), so
+    its best there is local search's; once none is left (at the bowl's optimum) the rest
+    of the design is evaluated, then the model and the compass's moves of two or three
+    thresholds take turns, every point new, and a resumed run proposes what the
+    uninterrupted one did."""
+    from wdn_control.optimize.local import compass_poll
     from wdn_control.optimize.methods import make_optimizer
+    from wdn_control.optimize.optimizer import _Seen
 
     sp = _space(2)
     today = np.array([0.5, 1.0, 2.0, 2.5])
@@ -109,16 +113,21 @@ def test_local_then_model_follows_the_compass_then_hands_over_and_resumes_exactl
     def hybrid():
         return make_optimizer(sp, "ei", 3, 4, [today], method="local-then-model", cap=12, n_trees=10)
 
-    local = _run(CompassSearch(sp, 3, [today]), 12)
-    trials = _run(hybrid(), 24)
-    assert [t.x for t in trials[:12]] == [t.x for t in local]  # the compass, move for move
-    assert {t.phase for t in trials[1:12]} == {"local"}
-    after = [t.phase for t in trials[12:]]
+    compass = CompassSearch(sp, 3, [today])
+    local = _run(compass, 60)
+    trials = _run(hybrid(), 60)
+    k = next(i for i, t in enumerate(trials) if i and t.phase == "initial")  # the hand-over
+    assert k > 12  # the cap does not stop a compass that still has moves
+    assert [t.x for t in trials[:k]] == [t.x for t in local[:k]]  # the compass, move for move
+    assert {t.phase for t in trials[1:k]} == {"local"}
+    seen = _Seen(np.array([t.x for t in trials[:k]]))
+    assert compass_poll(sp, trials[:k], compass.steps, compass.order, seen) is None  # none left
+    assert min(t.cost for t in trials[:k] if t.feasible) == pytest.approx(0.0)
+    after = [t.phase for t in trials[k:]]
     assert after[:4] == ["initial"] * 4 and set(after[4:]) <= {"smbo", "fallback", "local"}
     assert {"smbo", "fallback"} & set(after[4:]) and "local" in after[4:]  # both take turns
     assert len({t.x for t in trials}) == len(trials)
-    assert min(t.cost for t in trials if t.feasible) <= min(t.cost for t in local if t.feasible)
     again = hybrid()
-    for t in trials[:18]:
+    for t in trials[:k + 7]:
         again.tell(t)
-    assert tuple(again.ask().x) == trials[18].x
+    assert tuple(again.ask().x) == trials[k + 7].x

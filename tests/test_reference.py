@@ -84,10 +84,10 @@ def test_demand_charge_against_epanet(demo_site, tmp_path):
     """
     from dataclasses import replace
 
-    from wdn_control.model.site import Site
-    from wdn_control.simulation.evaluator import Evaluator
     from wdn_control.model.config import Period
+    from wdn_control.model.site import Site
     from wdn_control.model.tariff import DAY_S
+    from wdn_control.simulation.evaluator import Evaluator
     dc = 2.5
     # one whole-day period: the standalone INP is the evaluator's own controls, so the peak
     # is the same instant's (rules checked every 2 s would add 2-s overlaps)

@@ -57,3 +57,23 @@ def test_pressure_units_round_trip():
     assert to_metres(1.0, "bar") == pytest.approx(10.1971621, rel=1e-7)
     # WNTR's own factor, which is EPANET's (0.4333 psi per foot of water)
     assert to_metres(100.0, "psi") == pytest.approx(100 * 0.3048 / 0.4333, rel=1e-9)
+
+
+def test_inp_unit_factors_are_wntrs_to_the_last_bit():
+    """The INP unit factors held in ``model/units`` (so that a config or a simulator does
+    not import WNTR) against WNTR's own ``to_si``/``from_si``, every flow unit."""
+    from wntr.epanet.util import FlowUnits, HydParam, from_si, to_si
+
+    from wdn_control.model.units import inp_units
+
+    for fu in FlowUnits:
+        u = inp_units(fu.name)
+        got = (u.pressure_m, u.length_m, u.flow_m3s, u.volume_m3)
+        want = tuple(float(to_si(fu, 1.0, p)) for p in
+                     (HydParam.Pressure, HydParam.Length, HydParam.Flow, HydParam.Volume))
+        assert got == want, fu
+        assert 1.0 / u.pressure_m == float(from_si(fu, 1.0, HydParam.Pressure)), fu
+        assert 1.0 / u.length_m == float(from_si(fu, 1.0, HydParam.Length)), fu
+    assert to_metres(1.0, "psi") == float(to_si(FlowUnits.GPM, 1.0, HydParam.Pressure))
+    with pytest.raises(ValueError, match="unknown flow unit 'XYZ'"):
+        inp_units("XYZ")

@@ -16,9 +16,9 @@ from typing import Optional
 import typer
 
 from wdn_control import __version__
+from wdn_control.cli.console import PlainConsole
 from wdn_control.errors import WdnError
 from wdn_control.fileio import json_text
-from wdn_control.cli.console import PlainConsole
 from wdn_control.model.config import ACQUISITIONS, MODES, PRESSURE_UNITS
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
@@ -220,9 +220,7 @@ def nightly(
     from wdn_control.cli.render import OptimizeProgress, render_night
     from wdn_control.model.site import load_site
     from wdn_control.ops.nightly import evaluations_total, run_night, settings
-    from wdn_control.ops.service import setup_logging
-
-    from wdn_control.ops.service import stop_on_signals
+    from wdn_control.ops.service import setup_logging, stop_on_signals
 
     with _guarded("interrupted: the evaluations so far are stored; run again to resume"):
         if not once:
@@ -266,8 +264,8 @@ def serve(
 ) -> None:
     """Run the nightly job on its schedule (APScheduler) until SIGTERM or SIGINT."""
     from wdn_control.model.site import load_site
-    from wdn_control.ops.service import serve as run_service
     from wdn_control.ops.fleet import serve_fleet
+    from wdn_control.ops.service import serve as run_service
 
     with _guarded():
         if (config is None) == (fleet is None):

@@ -8,7 +8,6 @@ import re
 from rich.console import Console
 from rich.segment import Segment
 
-
 # C0 and C1 control characters but tab and newline: an id from an INP or a CSV that holds
 # ESC could otherwise move the cursor, recolour or retitle the operator's terminal
 _CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")

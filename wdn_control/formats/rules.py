@@ -38,12 +38,10 @@ import re
 from dataclasses import dataclass
 from functools import lru_cache
 
-from wntr.epanet.util import FlowUnits, HydParam, from_si
-
 from wdn_control.model.config import Period
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
-from wdn_control.model.units import from_metres, inp_pressure_unit, length_from_metres, level_unit
+from wdn_control.model.units import from_metres, inp_pressure_unit, inp_units, length_from_metres, level_unit
 
 MAX_ID = 31  # EPANET's MAXID
 # The rule time step of a standalone INP whose thresholds change with the clock (rules),
@@ -105,12 +103,12 @@ def rule_id(pump: str, period: str, kind: str) -> str:
 
 @lru_cache(maxsize=None)
 def _per_metre(flow_units: str) -> float:
-    return float(from_si(FlowUnits[flow_units], 1.0, HydParam.Pressure))
+    return 1.0 / inp_units(flow_units).pressure_m
 
 
 @lru_cache(maxsize=None)
 def _length_per_metre(flow_units: str) -> float:
-    return float(from_si(FlowUnits[flow_units], 1.0, HydParam.Length))
+    return 1.0 / inp_units(flow_units).length_m
 
 
 def pressure_to_inp(value_m: float, flow_units: str) -> float:

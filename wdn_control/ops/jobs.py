@@ -253,25 +253,33 @@ class OptimizeOutcome:
     resumed: int
 
 
-def resolved_method(o: OptimizerSettings, dim: int) -> OptimizerSettings:
-    """The settings with ``method = "auto"`` made concrete: the constrained method with its
-    margin rule (``threshold``), no trust region, and the local fallback, at every size
-    of space ``dim``. Above 20 thresholds it
-    was the paper's SVM region with a trust region; on Net6 through ``init`` (38
-    thresholds, 10 + 60 evaluations) that had 10-13 of 71 evaluations feasible and
-    ended above local search from today's control (6,962.15 and 6,963.00 against
-    6,932.89 and 6,942.70 EUR/day), the margin rule with the fallback below it (6,910.62
-    and 6,895.01; docs/benchmarks.md)."""
+LOCAL_FIRST_MAX_DIM = 20  # "auto" starts with the compass up to this many thresholds, or from today's control
+
+
+def resolved_method(o: OptimizerSettings, dim: int, warm: bool = False) -> OptimizerSettings:
+    """The settings with ``method = "auto"`` made concrete.
+
+    With today's control among the starting points (``warm``), or a space of at most
+    :data:`LOCAL_FIRST_MAX_DIM` thresholds (``dim``): ``local-then-model``, the compass
+    from the best known point while it has moves of one threshold, then the constrained
+    SMBO (margin rule, no trust region) and the compass's wider moves in turn. Until the
+    compass's moves run out its run is local search's, so it does not end above it: on
+    the onboarding networks it is at or below local search on every one, and lower where
+    the model finds another basin (docs/benchmarks.md). Otherwise, a large space from a
+    random design, where the design's best is a poor start for a compass and a sweep of
+    its moves outlasts a night: the constrained SMBO alone (on the Net6 protocol, 48
+    thresholds, 6,665 EUR/day on the mean against local search's 6,731)."""
     if o.method == "local-then-model":  # its model is the default's
         return replace(o, feasibility_rule="threshold", trust_region=False)
     if o.method != "auto":
         return o
-    return replace(o, method="constrained", feasibility_rule="threshold", trust_region=False)
+    method = "local-then-model" if warm or dim <= LOCAL_FIRST_MAX_DIM else "constrained"
+    return replace(o, method=method, feasibility_rule="threshold", trust_region=False)
 
 
-def method_label(o: OptimizerSettings, dim: int) -> str:
+def method_label(o: OptimizerSettings, dim: int, warm: bool = False) -> str:
     """The method a run uses, in words: ``constrained (threshold rule, trust region)``."""
-    r = resolved_method(o, dim)
+    r = resolved_method(o, dim, warm)
     if o.acquisition == "random" and r.method != "local":
         return "random search"
     model = f"constrained ({r.feasibility_rule} rule{', trust region' if r.trust_region else ''})"
@@ -281,7 +289,7 @@ def method_label(o: OptimizerSettings, dim: int) -> str:
 
 
 def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarray]) -> Optimizer:
-    o = resolved_method(o, space.dim)
+    o = resolved_method(o, space.dim, bool(warm))
     knobs: dict[str, Any] = {}
     if o.acquisition != "random":
         knobs = {"n_trees": o.n_trees, "lcb_beta": o.lcb_beta, "aei_noise": o.aei_noise,
@@ -291,7 +299,7 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                                         perturb_target=o.trust_perturb_target)
                             if o.trust_region else None),
                      "feasibility": Feasibility(o.feasibility_rule, o.gamma, o.p_min)}
-    log.info("optimizer: %s", method_label(o, space.dim))
+    log.info("optimizer: %s", method_label(o, space.dim, bool(warm)))
     return make_optimizer(space, o.acquisition, o.seed, o.initial_design, list(warm),
                           method=o.method, near=o.design_near_today,
                           cap=len(warm) + o.initial_design + o.budget // 2, **knobs)
@@ -409,7 +417,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
             feasible_evaluations=sum(r.trial.feasible for r in loop.records),
             lost_evaluations=lost, lost_reason=lost_why,
             proposal_sources=count_sources(r.trial.phase for r in loop.records),
-            optimizer=method_label(o, space.dim),
+            optimizer=method_label(o, space.dim, bool(warm)),
             execution={"executor": ex.executor, "workers": executor.workers,
                        "batch": ex.batch_size(), "evaluation_timeout_s": ex.evaluation_timeout_s},
             coordinates=ev.space.names,

@@ -31,12 +31,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from wntr.epanet.util import FlowUnits, HydParam, to_si
 
 from wdn_control import epanet
 from wdn_control.formats.inpfile import TARIFF_PATTERN, InpText
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.tariff import DAY_S
+from wdn_control.model.units import inp_units
 from wdn_control.simulation.results import (
     DayRun,
     PumpStats,
@@ -113,11 +113,9 @@ class Simulator:
         path.write_text(inp.text)
         self.p = epanet.Project(path)
         p = self.p
-        fu = FlowUnits[info.flow_units]
-        self._pf = float(to_si(fu, 1.0, HydParam.Pressure))  # INP pressure unit -> m
-        self._hf = float(to_si(fu, 1.0, HydParam.Length))  # INP length unit -> m
-        self._qf = float(to_si(fu, 1.0, HydParam.Flow))  # INP flow unit -> m³/s
-        self._vf = float(to_si(fu, 1.0, HydParam.Volume))  # INP volume unit -> m³
+        u = inp_units(info.flow_units)
+        self._pf, self._hf = u.pressure_m, u.length_m  # INP pressure, length unit -> m
+        self._qf, self._vf = u.flow_m3s, u.volume_m3  # INP flow -> m³/s, volume -> m³
         self.n_nodes, self.n_links = p.count(epanet.NODECOUNT), p.count(epanet.LINKCOUNT)
         self.pump_ids = tuple(x.id for x in info.pumps)
         self.pump_idx = np.array([p.link_index(x) - 1 for x in self.pump_ids], dtype=int)

@@ -7,7 +7,8 @@ from wdn_control.model.config.reader import TableReader
 from wdn_control.model.config.records import OptimizerSettings
 
 ACQUISITIONS = ("ei", "aei", "lcb", "random")
-# local: compass search (optimize/local.py); local-then-model: it, then the default's model
+# local: compass search (optimize/local.py); local-then-model: it, then the constrained
+# model beside it (optimize/hybrid.py), the default's choice from today's control
 METHODS = ("auto", "constrained", "paper", "local", "local-then-model")
 FEASIBILITY_RULES = ("threshold", "product", "svm")  # the constrained method's (optimize/constrained.py)
 MODES = ("discrete", "relaxed")
@@ -47,12 +48,13 @@ OPTIMIZER_KEYS = keyed(
         "(0: the focus search alone).", _D.local_points, lo=0),
     Key("local_anchors", "integer", "Best points those candidates are drawn around.",
         _D.local_anchors, lo=1),
-    Key("method", "one of", '"auto": the constrained method with its margin rule and local '
-        'fallback; "local": compass search from today\'s control; "local-then-model": that '
-        "compass while it has moves (at most half the budget), then the default's model on "
-        'everything evaluated (under trial); "paper": forest + SVM region + focus search, as '
-        'published; "constrained": the constraint-aware SMBO with the settings below.',
-        _D.method, choices=METHODS),
+    Key("method", "one of", '"auto": "local-then-model" from today\'s control or up to 20 '
+        'thresholds, else the constrained method with its margin rule and local fallback; '
+        '"local": compass search from today\'s control; "local-then-model": that compass while '
+        "it has moves of one threshold, then the constrained model (margin rule) and the "
+        'compass\'s moves of two or three thresholds in turn; "paper": forest + SVM region + '
+        'focus search, as published; "constrained": the constraint-aware SMBO with the '
+        "settings below.", _D.method, choices=METHODS),
     Key("trust_region", "true or false", "The constrained method's trust region.",
         _D.trust_region),
     Key("trust_failure_tol", "integer", "Proposals without improvement before the trust "

@@ -179,8 +179,9 @@ class OptimizerSettings:
     focus_restarts: int = 3
     local_points: int = 0  # 0: the paper's focus search alone
     local_anchors: int = 5
-    # "auto" (the default): the constrained method with its margin rule and its local
-    # fallback, no trust region, at every size (ops/jobs.py: resolved_method; the site's
+    # "auto" (the default): "local-then-model" from today's control or up to 20
+    # thresholds, else the constrained method; either way its model is the margin rule with
+    # its local fallback, no trust region (ops/jobs.py: resolved_method; the site's
     # feasibility_rule, trust_region and trust_perturb_target apply only with method =
     # "constrained"); "local": compass search from today's control;
     # "paper": forest + SVM region + focus search, as published;
