@@ -148,9 +148,15 @@ def nightly_site(tmp_path: Path, *replace: tuple[str, str], budget: int, margin:
     Its forests have ``n_trees`` trees (the demo's default is 100): what a fault test
     checks (a resumed night equal to the uninterrupted one, a clear refusal) does not
     depend on the model's quality, and a night of 20 trees costs half as much. A test
-    that needs the optimizer to find cheaper rules asks for 100."""
+    that needs the optimizer to find cheaper rules asks for 100.
+
+    Its method is the constrained SMBO, not the default's compass first: the custody
+    tests need a night that publishes, and from five random points four proposals of the
+    model publish on this site, where four compass moves from the design's best find a
+    cheaper day that the 7-day check refuses."""
     text = site_text(("scenarios = 7", "scenarios = 3"),
-                     ("initial_design = 10", f"initial_design = 5\nn_trees = {n_trees}"),
+                     ("initial_design = 10",
+                      f'initial_design = 5\nn_trees = {n_trees}\nmethod = "constrained"'),
                      ("workers = 0 ", "workers = 2 "), *replace)
     text = text.split("\n[nightly]", 1)[0]  # the demo's own [nightly] (last table) is replaced
     text += f"""

@@ -91,7 +91,9 @@ def test_run_json_counts_where_proposals_came_from(demo_site, tmp_path, method):
         # no today's point on the demo (pump 10 runs on a clock): the design, then moves
         assert run["optimizer"] == "local" and src == {"initial": 5, "local": 4}
     else:
-        assert run["optimizer"].startswith("constrained") and src["initial"] == 5
+        # the default on 8 thresholds: the compass from the design's best first
+        assert run["optimizer"] == "local, then constrained (threshold rule)"
+        assert src == {"initial": 5, "local": 4}
     rows = [json.loads(ln) for ln in (out / "evaluations.jsonl").read_text().splitlines()]
     assert count_sources(r["phase"] for r in rows) == src
 
