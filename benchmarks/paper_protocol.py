@@ -1,4 +1,5 @@
-"""The paper's protocol (Candelieri et al., §4.2) on a site, with peers at the same budget.
+"""The paper's protocol (§4.2 of the method's paper, docs/design.md) on a site, with peers
+at the same budget.
 
 For each of ``--designs`` initial designs (a 10-point Latin hypercube per design seed,
 the same for every method): RF-SMBO with EI, AEI and LCB, in discrete and relaxed mode,
