@@ -253,15 +253,16 @@ class OptimizeOutcome:
     resumed: int
 
 
-LOCAL_FIRST_MAX_DIM = 20  # "auto" starts with the compass up to this many thresholds, or from today's control
+LOCAL_FIRST_MAX_DIM = 20  # "auto": the compass first up to this many thresholds, or from a known point
 
 
 def resolved_method(o: OptimizerSettings, dim: int, warm: bool = False) -> OptimizerSettings:
     """The settings with ``method = "auto"`` made concrete.
 
-    With today's control among the starting points (``warm``), or a space of at most
-    :data:`LOCAL_FIRST_MAX_DIM` thresholds (``dim``): ``local-then-model``, the compass
-    from the best known point while it has moves of one threshold, then the constrained
+    With a known point to start from (``warm``: today's control, at night the deployed
+    rules), or a space of at most :data:`LOCAL_FIRST_MAX_DIM` thresholds (``dim``):
+    ``local-then-model``, the compass from the best known point while it has moves of one
+    threshold, then the constrained
     SMBO (margin rule, no trust region) and the compass's wider moves in turn. Until the
     compass's moves run out its run is local search's, so it does not end above it: on
     the onboarding networks it is at or below local search on every one, and lower where
