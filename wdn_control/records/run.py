@@ -140,7 +140,7 @@ class RunRecord:
     # where each evaluation's point came from (the optimizer's phase): initial, model,
     # trust, fallback, explore, local, random -> count (optimize/sources.py)
     proposal_sources: Mapping[str, int] = field(default_factory=dict)
-    optimizer: str = ""  # the method as run: "constrained (threshold rule)", "paper", "local"
+    optimizer: str = ""  # the method as run: "local, then constrained (threshold rule)", "paper", "local"
     execution: Mapping[str, Any] = field(default_factory=dict)
     coordinates: tuple[str, ...] = ()
     gate: GateRecord | None = None
