@@ -138,6 +138,11 @@ def tanks_at_minimum(info: NetworkInfo) -> list[Finding]:
 
 def levels_out_of_range(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
     """Controls on a tank's level beyond its range: a level the tank never reaches."""
+    us = str(wn.options.hydraulic.inpfile_units).upper() in US_FLOW_UNITS
+
+    def lvl(m: float) -> str:  # metres, and the INP's feet where it has them
+        return f"{m:.2f} m" + (f" ({length_from_metres(m, 'ft'):.4g} ft)" if us else "")
+
     out = []
     for name, ctl in wn.controls():
         cond = getattr(ctl, "condition", None)
@@ -148,11 +153,6 @@ def levels_out_of_range(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
         lo, hi = float(src.min_level), float(src.max_level)
         if lo - 1e-6 <= float(value) <= hi + 1e-6:
             continue
-        us = str(wn.options.hydraulic.inpfile_units).upper() in US_FLOW_UNITS
-
-        def lvl(m: float) -> str:  # metres, and the INP's feet where it has them
-            return f"{m:.2f} m" + (f" ({length_from_metres(m, 'ft'):.4g} ft)" if us else "")
-
         side = f"above its maximum level {lvl(hi)}" if value > hi else f"below its minimum level {lvl(lo)}"
         out.append(Finding(
             WARNING, "control_level_out_of_range",
