@@ -202,3 +202,34 @@ def test_evaluation_that_kills_every_worker_is_recorded_failed(demo_job, monkeyp
         assert not r.feasible and r.label == "failed"
         assert any("lost twice" in why and "worker process died" in why for why in r.reasons)
     assert not os.path.exists(px.temp_root)
+
+
+def test_what_a_lost_scheduler_raises_is_told_from_an_evaluations_error():
+    """distributed's errors of a connection gone (a reset during a gather, the client's loop
+    stopped) are a lost cluster; any other error is not, and is raised as it is."""
+    from distributed.comm.core import CommClosedError
+
+    from wdn_control.ops.execution import _comm_lost
+
+    reset = CommClosedError("in <TCP (closed) ConnectionPool.gather>: ConnectionResetError: "
+                            "[Errno 104] Connection reset by peer")
+    assert _comm_lost(reset) and _comm_lost(ConnectionResetError(104, "reset"))
+    assert _comm_lost(RuntimeError("IOLoop is closed"))
+    assert not _comm_lost(RuntimeError("something else")) and not _comm_lost(ValueError("x"))
+
+
+@pytest.mark.slow
+def test_a_night_on_a_fleet_client_another_night_lost_is_told_the_cluster_is_lost(demo_job):
+    """A fleet's shared client closed by another night's loss: the next night's executor
+    says the cluster is lost (what the fleet falls back on), not distributed's 'IOLoop is
+    closed'."""
+    from distributed import LocalCluster
+
+    from wdn_control.ops.execution import _SHARED, ClusterLost, shared_dask
+
+    _, job = demo_job
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        with shared_dask(cluster.scheduler_address):
+            _SHARED[cluster.scheduler_address].close()
+            with pytest.raises(ClusterLost, match="lost the Dask scheduler"):
+                DaskExecutor(job, 1, cluster.scheduler_address)

@@ -503,6 +503,16 @@ def shared_dask(address: str) -> Iterator[None]:
         shared.close()
 
 
+def _comm_lost(exc: BaseException) -> bool:
+    """Whether ``exc`` is what distributed raises when the scheduler went away under a
+    call: its connection closed or reset (``CommClosedError``, ``ConnectionError``), or the
+    client's event loop already stopped by the loss."""
+    from distributed.comm.core import CommClosedError
+
+    return (isinstance(exc, (CommClosedError, ConnectionError))
+            or (isinstance(exc, RuntimeError) and "IOLoop is closed" in str(exc)))
+
+
 class DaskExecutor:
     """A Dask distributed cluster: ``scheduler`` address, or a ``LocalCluster`` of
     ``workers`` single-threaded worker processes. Each worker keeps its evaluator.
@@ -525,9 +535,13 @@ class DaskExecutor:
         self._shared = _SHARED.get(scheduler) if scheduler else None
         if self._shared is not None:  # a fleet's night among others: their one client
             self.cluster, self.address, self.client = None, scheduler, self._shared.client
-            with self._shared.lock:
-                self._shared.listeners.append(self._on_start)
-            self.workers = len(self.client.scheduler_info()["workers"]) or workers
+            shared, self._shared = self._shared, None  # until it is found alive
+            if shared.closed or self.client.status != "running":  # lost under another night
+                raise self._lost(f"client {self.client.status}")
+            self.workers = len(self._present()) or workers
+            self._shared = shared
+            with shared.lock:
+                shared.listeners.append(self._on_start)
             return
         if scheduler:
             self.cluster = None
@@ -543,7 +557,7 @@ class DaskExecutor:
             self.client = Client(self.cluster)
             self.address = self.cluster.scheduler_address
         self.client.subscribe_topic(START_TOPIC, self._on_start)
-        self.workers = len(self.client.scheduler_info()["workers"]) or workers
+        self.workers = len(self._present()) or workers
         self._on_workers(sweep_temp, "removing dead processes' temp folders")
 
     def _on_start(self, event: tuple[float, dict[str, Any]]) -> None:
@@ -563,8 +577,13 @@ class DaskExecutor:
         from distributed.client import FutureCancelledError
 
         tasks = split(self.job, xs, self.workers)
-        futs = self.client.map(dask_task, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
-                               pure=False, priority=priority(deadline))
+        try:
+            futs = self.client.map(dask_task, [t[1] for t in tasks], [xs[i] for i, _ in tasks],
+                                   pure=False, priority=priority(deadline))
+        except Exception as exc:
+            if not _comm_lost(exc):
+                raise
+            raise self._lost(f"submitting the batch: {type(exc).__name__}: {exc}") from None
         done: list[EvaluationResult | None] = [None] * len(tasks)
         waiting = dict(enumerate(futs))
         no_worker: float | None = None  # since when the scheduler has had no worker
@@ -572,7 +591,13 @@ class DaskExecutor:
         while waiting:
             now = time.monotonic()
             span = POLL_S if deadline is None else max(0.0, min(POLL_S, deadline - now))
-            _wait_dask(list(waiting.values()), span, self.client)
+            try:
+                _wait_dask(list(waiting.values()), span, self.client)
+            except Exception as exc:
+                if not _comm_lost(exc):
+                    raise
+                self._cancel(waiting)
+                raise self._lost(f"waiting on the batch: {type(exc).__name__}: {exc}") from None
             for k in [k for k, f in waiting.items() if f.done()]:
                 f = waiting.pop(k)
                 self.started.pop(f.key, None)
@@ -584,6 +609,11 @@ class DaskExecutor:
                 except FutureCancelledError as exc:  # only the client cancels: the scheduler is gone
                     self._cancel(waiting)
                     raise self._lost(exc.reason) from None
+                except Exception as exc:
+                    if not _comm_lost(exc):
+                        raise
+                    self._cancel(waiting)  # the scheduler died while the result was fetched
+                    raise self._lost(f"fetching a result: {type(exc).__name__}: {exc}") from None
             if self.client.status != "running":
                 self._cancel(waiting)
                 raise self._lost(f"client {self.client.status}")
