@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import forkcli
 import pytest
 from conftest import DEMO, NET3_INP
 from epanet_reference import epanet_energy_report
@@ -15,10 +16,9 @@ COMMANDS = ["info", "init", "check", "evaluate", "scenarios", "optimize", "expor
             "deploy", "rollback"]
 
 
-def _cli(*args, timeout=300):
+def _cli(*args, timeout=300, fork=True):
     env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return forkcli.run([*args], capture_output=True, text=True, timeout=timeout, env=env, fork=fork)
 
 
 @pytest.mark.parametrize("cmd", COMMANDS)
@@ -111,7 +111,7 @@ def test_python_m_and_script_agree():
     exe = Path(sys.executable).parent / "wdn-control"
     assert exe.exists(), "the console script is installed beside the interpreter"
     r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip() == _cli("--version").stdout.strip()
+    assert r.returncode == 0 and r.stdout.strip() == _cli("--version", fork=False).stdout.strip()
 
 
 def test_progress_eta_is_this_runs_time_per_evaluation(demo_eval):
@@ -174,11 +174,11 @@ def test_no_wntr_warning_reaches_the_operator(tmp_path):
     inp = tmp_path / "unused.inp"
     inp.write_text(text.replace("[CURVES]", "[CURVES]\n UNUSED_CURVE  0  100\n UNUSED_CURVE  50  80\n", 1))
     site = tmp_path / "site.toml"
-    r = _cli("init", str(inp), "--out", str(site))
+    r = _cli("init", str(inp), "--out", str(site), fork=False)  # WNTR imported here too
     assert r.returncode == 0, r.stderr
     for args in (("check", "--config", str(site)), ("evaluate", "--config", str(site)),
                  ("optimize", "--config", str(site), "--budget", "2", "--out", str(tmp_path / "run"))):
-        r2 = _cli(*args)
+        r2 = _cli(*args, fork=False)
         assert r2.returncode in (0, 1), r2.stderr
         for res in (r, r2):
             assert "Warning" not in res.stderr and "warnings.warn" not in res.stderr, res.stderr
@@ -214,7 +214,7 @@ def test_no_control_character_of_an_id_reaches_the_terminal(tmp_path):
         lines.append(re.sub(r"^Link 10 ", f"Link {bad} ", ln))
     inp.write_text("\n".join(lines) + "\n")
     env = {**os.environ, "COLUMNS": "200", "FORCE_COLOR": "1", "TERM": "xterm-256color"}
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "info", str(inp)], capture_output=True,
+    r = forkcli.run(["info", str(inp)], capture_output=True,
                        timeout=300, env=env)
     assert r.returncode == 0, r.stderr.decode()
     out = r.stdout.decode()

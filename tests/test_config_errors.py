@@ -3,9 +3,7 @@ expected; exit code 2; no traceback."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
+import forkcli
 import pytest
 from conftest import NET3_INP, site_text
 
@@ -101,7 +99,7 @@ def test_bad_inp(tmp_path, kind, expect):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=120)
 
 

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from dataclasses import replace
 
+import forkcli
 import numpy as np
 import pandas as pd
 import pytest
@@ -221,7 +220,7 @@ def test_scada_csv_round_trip(demo_site, demo_out, unit, tmp_path):
 
 def _cli(*args):
     env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=300, env=env)
 
 

@@ -23,6 +23,7 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
+import forkcli
 import numpy as np
 import pytest
 from conftest import clear_error, consistent, fake_runs, nightly_site, shared_folder
@@ -48,7 +49,7 @@ def cli(*args, fault: str | None = None, env_extra: dict | None = None, timeout=
     env.pop("WDN_FAULT", None)
     if fault:
         env["WDN_FAULT"] = fault
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=timeout, env=env, **kw)
 
 

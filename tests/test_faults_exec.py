@@ -25,6 +25,7 @@ import threading
 import time
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 from conftest import clear_error, consistent, nightly_site, shared_folder
@@ -67,13 +68,13 @@ def env_of(tmp: Path, extra: dict | None = None) -> dict:
 
 
 def night(cfg: Path, tmp: Path, extra: dict | None = None, timeout: float = 300):
-    return subprocess.run([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg),
+    return forkcli.run(["nightly", "--config", str(cfg),
                            "--once"], check=False, capture_output=True, text=True, timeout=timeout,
                           env=env_of(tmp, extra))
 
 
 def start_night(cfg: Path, tmp: Path, extra: dict | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg),
+    return forkcli.Popen(["nightly", "--config", str(cfg),
                              "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env_of(tmp, extra))
 

@@ -22,6 +22,7 @@ import threading
 import time
 from pathlib import Path
 
+import forkcli
 import pytest
 from conftest import NET3_INP, ROOT, fake_runs, nightly_site
 
@@ -61,7 +62,7 @@ def drive(cfg: Path, night: str, fault: str | None = None, fresh: bool = False,
 
 
 def cli(*args: str, fault: str | None = None, timeout: int = 600):
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=timeout, env=env(fault))
 
 
@@ -232,7 +233,7 @@ def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
     rcfg = site(ref, budget=8, executor="processes")
     assert cli("nightly", "--config", str(rcfg), "--once").returncode == 0
     db = tmp_path / "store.sqlite"
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg),
+    p = forkcli.Popen(["nightly", "--config", str(cfg),
                           "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env())
     t0 = time.time()
@@ -304,7 +305,7 @@ def test_sigterm_stops_nightly_once_resumably(tmp_path, signals):
     tmp.mkdir()
     cfg = site(tmp_path, budget=40, executor="processes")
     db = tmp_path / "store.sqlite"
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg),
+    p = forkcli.Popen(["nightly", "--config", str(cfg),
                           "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**env(), "TMPDIR": str(tmp)})
     t0 = time.time()
@@ -366,7 +367,7 @@ def test_a_second_signal_nested_in_the_first_is_a_second_signal():
 def test_a_second_sigterm_to_serve_ends_it_without_a_traceback(tmp_path):
     cfg = site(tmp_path, budget=40, executor="serial")  # still running at the signals
     db = tmp_path / "store.sqlite"
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg),
+    p = forkcli.Popen(["serve", "--config", str(cfg),
                           "--every", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env())
     t0 = time.time()

@@ -19,12 +19,12 @@ import shutil
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 from conftest import clear_error, nightly_site
@@ -51,14 +51,14 @@ def cli(*args, fault: str | None = None, timeout=600, **kw):
     env.pop("WDN_FAULT", None)
     if fault:
         env["WDN_FAULT"] = fault
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], check=False, capture_output=True,
+    return forkcli.run([*args], check=False, capture_output=True,
                           text=True, timeout=timeout, env=env, **kw)
 
 
 def popen_night(cfg: Path) -> subprocess.Popen:
     env = {**os.environ, "COLUMNS": "200"}
     env.pop("WDN_FAULT", None)
-    return subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
+    return forkcli.Popen(["nightly", "--config", str(cfg), "--once"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 

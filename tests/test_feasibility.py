@@ -3,9 +3,7 @@ construction, and a candidate is held to what today's control does on that same 
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
+import forkcli
 import numpy as np
 import pytest
 from conftest import ROOT, site_text
@@ -151,7 +149,7 @@ def test_net6_current_control_feasible_on_all_7_scenarios(net6_site):
 
 @pytest.mark.slow
 def test_cli_evaluate_net6_feasible():
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+    r = forkcli.run(["evaluate", "--config",
                         str(ROOT / "deployments" / "net6" / "site.toml"), "--json"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+import forkcli
 import pytest
 from conftest import clear_error
 
@@ -91,7 +91,7 @@ def test_runs_tables_the_last_night_of_every_site(fleet):
         assert rows[f"{name}.toml"].last.id == last.id and rows[f"{name}.toml"].last.night == "2026-12-22"
     assert rows["west.toml"].last is None  # its store was never made: no night yet
     assert rows["aaa.toml"].last is None and "store.sqlite" in rows["aaa.toml"].error
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "runs", "--fleet", str(d)],
+    r = forkcli.run(["runs", "--fleet", str(d)],
                        capture_output=True, text=True, env={"COLUMNS": "200", "PATH": ""})
     assert r.returncode == 0, r.stderr
     for word in ("north", "south", "west", "aaa", "2026-12-22"):
@@ -103,11 +103,11 @@ def test_the_cli_says_which_site_did_not_run(fleet, tmp_path):
     # a second fleet folder holding only the broken site: exit 2, its reason, no traceback
     shutil.copy(paths[2], tmp_path / "west.toml")
     assert paths[2].name == "west.toml"
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path), "--once"],
+    r = forkcli.run(["nightly", "--fleet", str(tmp_path), "--once"],
                        capture_output=True, text=True)
     clear_error(r, "1 site night(s) did not run: west (west.toml)")
     assert "west.inp" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "runs", "--fleet", str(tmp_path / "nope")],
+    r = forkcli.run(["runs", "--fleet", str(tmp_path / "nope")],
                        capture_output=True, text=True)
     clear_error(r, "--fleet: expected a folder of site TOML files")
 
@@ -140,7 +140,7 @@ def _serve_until(folder: Path, done, *args: str, limit: float = 240) -> str:
     import signal
     import time
 
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--fleet", str(folder), *args],
+    p = forkcli.Popen(["serve", "--fleet", str(folder), *args],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env={**os.environ, "COLUMNS": "200"})
     log = folder / FLEET_LOG
@@ -276,7 +276,7 @@ def test_a_killed_scheduler_holds_no_sites_night(tmp_path):
     cluster = DaskCluster(tmp_path / "workers-tmp", free_port()).start()
     try:
         _fleet_on(tmp_path, cluster.address, budget_b=30)
-        p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path),
+        p = forkcli.Popen(["nightly", "--fleet", str(tmp_path),
                               "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=env_of(tmp_path))
         _when_b_has(tmp_path, 6, p)
@@ -308,7 +308,7 @@ def test_a_killed_worker_holds_no_sites_night(tmp_path):
     try:
         _fleet_on(tmp_path, cluster.address, budget_b=30)
         pids = cluster.worker_pids()
-        p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path),
+        p = forkcli.Popen(["nightly", "--fleet", str(tmp_path),
                               "--once"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=env_of(tmp_path))
         _when_b_has(tmp_path, 6, p)
@@ -357,7 +357,7 @@ def test_an_unreachable_cluster_runs_the_fleet_here(tmp_path):
 
     address = f"tcp://127.0.0.1:{free_port()}"
     _fleet_on(tmp_path, address, budget_b=2)
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "nightly", "--fleet", str(tmp_path), "--once"],
+    r = forkcli.run(["nightly", "--fleet", str(tmp_path), "--once"],
                        capture_output=True, text=True, timeout=600, env=env_of(tmp_path, {DASK_CONNECT: "3s"}))
     assert r.returncode == 0, (r.stdout, r.stderr)
     assert "fleet: 3 of 3 site night(s) ran" in r.stdout and "Traceback" not in r.stderr

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 import wntr
@@ -33,7 +32,7 @@ NET6 = Path(wntr.__file__).parent / "library" / "networks" / "Net6.inp"
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=300, env={**os.environ, "COLUMNS": "200"})
 
 

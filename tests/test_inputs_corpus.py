@@ -5,11 +5,10 @@ column or line, with what was found and what was expected."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
+import forkcli
 import pytest
 from conftest import ROOT
 from typer.testing import CliRunner
@@ -75,7 +74,7 @@ def test_corpus_case(case, tmp_path):
 def test_markup_like_text_through_the_real_entry_point(name, tmp_path):
     """``python -m wdn_control`` prints ids and paths that look like rich markup as they are."""
     case = next(c for c in CASES if c["file"] == name)
-    r = subprocess.run([sys.executable, "-m", "wdn_control", *command(case, tmp_path)],
+    r = forkcli.run([*command(case, tmp_path)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert all(f in r.stderr for f in case["expect"]), r.stderr

@@ -9,10 +9,10 @@ import re
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import forkcli
 import pytest
 from conftest import nightly_site
 
@@ -28,7 +28,7 @@ def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str
 
 def cli(*args, timeout=600, **kw):
     env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=timeout, env=env, **kw)
 
 
@@ -95,7 +95,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert r.returncode == 0 and (tmp_path / "held.txt").read_text().startswith("; UNAPPROVED:")
     r = cli("runs", "--config", str(cfg3))
     assert r.returncode == 0 and "failed" in r.stdout and "passed" in r.stdout and "current" in r.stdout
-    narrow = subprocess.run([sys.executable, "-m", "wdn_control", "runs", "--config", str(cfg3)],
+    narrow = forkcli.run(["runs", "--config", str(cfg3)],
                             capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
     night = json.loads((out3.folder / "run.json").read_text())["night"]
     assert night in narrow.stdout and "failed" in narrow.stdout, narrow.stdout  # never "2026-12…"
@@ -138,7 +138,7 @@ def test_second_concurrent_night_refused(tmp_path):
 def test_sigkill_halfway_resumes_every_evaluation_once(tmp_path):
     cfg = make_site(tmp_path, budget=24)  # killed at 12 of 29 evaluations or later
     env = {**os.environ, "COLUMNS": "200"}
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
+    p = forkcli.Popen(["nightly", "--config", str(cfg), "--once"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     db = tmp_path / "store.sqlite"
     t0 = time.time()
@@ -175,7 +175,7 @@ def test_serve_runs_the_job_and_stops_on_sigterm(tmp_path):
     # 0.5 m) finds rules cheaper than today's control, so that one night publishes
     cfg = make_site(tmp_path, budget=8)
     env = {**os.environ, "COLUMNS": "200"}
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "serve", "--config", str(cfg), "--every", "1"],
+    p = forkcli.Popen(["serve", "--config", str(cfg), "--every", "1"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     log = tmp_path / "nightly.log"
     t0 = time.time()

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import tempfile
 import tomllib
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 import wntr
@@ -34,7 +33,7 @@ WNTR_TESTS = Path(wntr.__file__).parent / "tests" / "networks_for_testing"
 
 def _cli(*args, timeout=300, columns=200):
     env = {**os.environ, "COLUMNS": str(columns)}
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, timeout=timeout, env=env)
 
 

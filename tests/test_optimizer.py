@@ -7,9 +7,9 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
+import forkcli
 import numpy as np
 import pytest
 from conftest import DEMO, shared_folder
@@ -189,7 +189,7 @@ def test_explores_when_nothing_feasible():
 
 def _cli(*args, **kw):
     env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.run([sys.executable, "-m", "wdn_control", *args], capture_output=True,
+    return forkcli.run([*args], capture_output=True,
                           text=True, env=env, **kw)
 
 
@@ -250,7 +250,7 @@ def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
     env = {**os.environ, "COLUMNS": "200"}
     # as from a terminal: a shell without job control starts background jobs with SIGINT
     # ignored, and Python then installs no KeyboardInterrupt handler
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "optimize", "--config", str(DEMO),
+    p = forkcli.Popen(["optimize", "--config", str(DEMO),
                           "--budget", "200", "--out", str(out)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

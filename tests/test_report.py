@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import subprocess
 
+import forkcli
 import pytest
 
 from wdn_control.records.run import RunRecord
@@ -75,14 +76,13 @@ def test_report_stays_self_contained_in_chromium(chromium, demo_report, tmp_path
 
 @pytest.mark.slow
 def test_report_command(demo_report, tmp_path):
-    import sys
     out, _ = demo_report
     target = tmp_path / "r.html"
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "report", "--run", str(out), "--out",
+    r = forkcli.run(["report", "--run", str(out), "--out",
                         str(target), "--unit", "psi"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "psi" in target.read_text()
-    bad = subprocess.run([sys.executable, "-m", "wdn_control", "report", "--run", str(tmp_path / "none")],
+    bad = forkcli.run(["report", "--run", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "no such run folder" in bad.stderr and "Traceback" not in bad.stderr
 

@@ -4,9 +4,8 @@ robust objective."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
+import forkcli
 import numpy as np
 import pandas as pd
 import pytest
@@ -188,7 +187,7 @@ def test_infeasible_on_one_scenario_is_infeasible_and_says_which(demo_site, thre
 @pytest.mark.slow
 def test_scenarios_command():
     env = {**os.environ, "COLUMNS": "200"}
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "scenarios", "--config", str(DEMO)],
+    r = forkcli.run(["scenarios", "--config", str(DEMO)],
                        capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 0, r.stderr
     for text in ("Demand scenarios", "weights sum to 1.000000", "cleaning report", "2026-10-07",

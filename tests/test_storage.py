@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
+import forkcli
 import numpy as np
 import pytest
 
@@ -155,20 +154,20 @@ def test_storage_config_errors_name_the_key(tmp_path):
     (tmp_path / "net.inp").write_text(INP)
     bad = SITE + '\n[storage.tanks.T9]\npumps = ["PU1"]\n'
     (tmp_path / "bad.toml").write_text(bad)
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+    r = forkcli.run(["evaluate", "--config",
                         str(tmp_path / "bad.toml")], capture_output=True, text=True)
     assert r.returncode == 2 and "[storage] tanks.T9" in r.stderr and "unknown tank" in r.stderr
     assert "Traceback" not in r.stderr
     bad = SITE + '\n[storage.tanks.T1]\npumps = ["PX"]\n'
     (tmp_path / "bad2.toml").write_text(bad)
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+    r = forkcli.run(["evaluate", "--config",
                         str(tmp_path / "bad2.toml")], capture_output=True, text=True)
     assert r.returncode == 2 and "[storage] tanks.T1.pumps" in r.stderr and "'PX'" in r.stderr
 
 
 @pytest.mark.slow
 def test_run_json_keeps_raw_and_adjusted(site_dir):
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+    r = forkcli.run(["evaluate", "--config",
                         str(site_dir / "site.toml"), "--json"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import forkcli
 import numpy as np
 import pytest
 from epanet_reference import epanet_status_log
@@ -206,13 +207,11 @@ def test_evaluate_json_of_a_failing_candidate_is_strict_json(tmp_path):
     """`evaluate --json` on the crawling candidate: the failed day's cost is null, never a
     bare NaN that JSON readers refuse."""
     import json
-    import subprocess
-    import sys
 
     site = _crawling_site(tmp_path)
     pump = site.cfg.pumps[0].pump
     (tmp_path / "slow.csv").write_text(f"pump,period,on_below_m,off_above_m\n{pump},all,5.0,5.01\n")
-    r = subprocess.run([sys.executable, "-m", "wdn_control", "evaluate", "--config",
+    r = forkcli.run(["evaluate", "--config",
                         str(tmp_path / "site.toml"), "--thresholds", str(tmp_path / "slow.csv"),
                         "--json"], capture_output=True, text=True, timeout=300)
     assert "Traceback" not in r.stderr, r.stderr

@@ -1,0 +1,331 @@
+"""``python -m wdn_control ...`` as a real process of its own, forked from one that has
+already imported the CLI's heavy dependencies (WNTR and what it pulls in, scikit-learn,
+plotly), so that a test does not pay their import (1.5–3 s) for every command it runs.
+
+The child is a whole process: its own pid, its own file descriptors 0, 1 and 2 (pipes
+the test reads, or its files), its environment and working folder as given, the signal
+dispositions of a fresh interpreter, and the interpreter's normal shutdown (atexit,
+the multiprocessing and executor finalizers) when the command returns. A signal sent to
+it, a ``SIGKILL`` injected by ``WDN_FAULT``, its exit code: all as with ``subprocess``.
+Only the imports are shared, and none of this project's modules is among them: every
+one is imported by the child, after its environment is set.
+
+Where that would not hold, the command runs as a plain subprocess instead: a different
+``PYTHON*``, locale or thread setting in the environment (read at interpreter start or at
+a preloaded module's import; Dask is not preloaded, so its settings are the child's),
+a ``preexec_fn``, ``fork=False``, or ``WDN_FORK=0`` for the whole run.
+
+Use :func:`run` and :class:`Popen` like their ``subprocess`` namesakes, with the CLI's
+arguments only (no ``sys.executable -m wdn_control``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import pickle
+import select
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+PIPE, STDOUT, DEVNULL = subprocess.PIPE, subprocess.STDOUT, subprocess.DEVNULL
+
+# read at interpreter start or at a preloaded module's import: a child whose environment
+# differs in one of them runs as a plain subprocess
+_START_KEYS = ("PYTHON", "LANG", "LC_", "OMP_", "OPENBLAS_", "MKL_", "MPL")
+
+_SERVER = r'''
+import os, pickle, signal, socket, struct, sys, threading
+
+def _recv(conn, n):
+    b = b""
+    while len(b) < n:
+        part = conn.recv(n - len(b))
+        if not part:
+            raise EOFError
+        b += part
+    return b
+
+def _reap(pid, conn):
+    _, status = os.waitpid(pid, 0)
+    try:
+        conn.sendall(struct.pack("!i", os.waitstatus_to_exitcode(status)))
+    except OSError:
+        pass
+    conn.close()
+
+def _orphaned():
+    while os.read(0, 1024):  # the test process gone (its end of the pipe closed): so is this
+        pass
+    os._exit(0)
+
+def serve(path):
+    import importlib
+    for m in sys.argv[2:]:
+        importlib.import_module(m)
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    srv.bind(path)
+    srv.listen(64)
+    threading.Thread(target=_orphaned, daemon=True).start()
+    os.write(1, b"ready\n")
+    while True:
+        conn, _ = srv.accept()
+        n, = struct.unpack("!I", _recv(conn, 4))
+        msg, fds, _, _ = socket.recv_fds(conn, n, 3)
+        while len(msg) < n:
+            msg += _recv(conn, n - len(msg))
+        pid = os.fork()
+        if pid == 0:
+            srv.close()
+            conn.close()
+            for i, fd in enumerate(fds):
+                os.dup2(fd, i)
+                os.close(fd)
+            return pickle.loads(msg)
+        for fd in fds:
+            os.close(fd)
+        conn.sendall(struct.pack("!i", pid))
+        threading.Thread(target=_reap, args=(pid, conn), daemon=True).start()
+
+def child(req):
+    if req["new_session"]:
+        os.setsid()
+    os.environ.clear()
+    os.environ.update(req["env"])
+    os.chdir(req["cwd"])
+    import tempfile
+    tempfile.tempdir = None
+    # fresh standard streams on the new 0, 1 and 2, buffered as a new interpreter's
+    enc, err = sys.stdout.encoding, sys.stdout.errors
+    sys.stdin = sys.__stdin__ = open(0, "r", closefd=False, encoding=enc, errors=err)
+    sys.stdout = sys.__stdout__ = open(1, "w", closefd=False, encoding=enc, errors=err)
+    sys.stderr = sys.__stderr__ = open(2, "w", buffering=1, closefd=False, encoding=enc,
+                                       errors="backslashreplace")
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    sys.path[0] = os.getcwd()  # as "python -m" has it
+    sys.argv = ["-m", *req["args"]]
+
+child(serve(sys.argv[1]))
+del child, serve
+import runpy
+runpy.run_module("wdn_control", run_name="__main__", alter_sys=True)
+'''
+
+_PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "wntr",
+            "typer", "rich.console", "plotly.graph_objects", "tomllib", "sqlite3")
+
+
+class _Server:
+    """The process the children are forked from: one per test process, started on the
+    first command."""
+
+    def __init__(self) -> None:
+        self.folder = tempfile.mkdtemp(prefix="wdn-forkcli-")
+        self.path = str(Path(self.folder) / "s")
+        env = {**os.environ}
+        self.start_env = _start_env(env)
+        self.proc = subprocess.Popen([sys.executable, "-c", _SERVER, self.path, *_PRELOAD],
+                                     stdin=PIPE, stdout=PIPE, env=env, cwd=self.folder)
+        line = self.proc.stdout.readline()
+        if line.strip() != b"ready":
+            raise RuntimeError(f"the fork server did not start ({line!r})")
+        atexit.register(self.close)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        for p in Path(self.folder).glob("*"):
+            p.unlink()
+        os.rmdir(self.folder)
+
+
+_server: _Server | None = None
+_lock = threading.Lock()
+
+
+def _start_env(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k.startswith(_START_KEYS)}
+
+
+def _server_for(env: dict[str, str]) -> _Server | None:
+    global _server
+    if os.environ.get("WDN_FORK", "1") == "0" or not hasattr(os, "fork"):
+        return None
+    with _lock:
+        if _server is None or _server.proc.poll() is not None:
+            _server = _Server()
+        return _server if _start_env(env) == _server.start_env else None
+
+
+class Popen:
+    """``subprocess.Popen([sys.executable, "-m", "wdn_control", *args], ...)``, forked
+    from the server where it can be (see the module's docstring)."""
+
+    def __init__(self, args: list[str], *, stdin: Any = None, stdout: Any = None, stderr: Any = None,
+                 text: bool = False, env: dict[str, str] | None = None, cwd: str | Path | None = None,
+                 start_new_session: bool = False, preexec_fn: Any = None, fork: bool = True) -> None:
+        self.args = [sys.executable, "-m", "wdn_control", *map(str, args)]
+        env = dict(os.environ if env is None else env)
+        # a preexec_fn (a closure of the test's) cannot be sent to the server: plain
+        server = _server_for(env) if fork and preexec_fn is None else None
+        self._plain: subprocess.Popen | None = None
+        self._rc: int | None = None
+        if server is None:
+            self._plain = subprocess.Popen(self.args, stdin=stdin, stdout=stdout, stderr=stderr,
+                                           text=text, env=env, cwd=cwd, start_new_session=start_new_session,
+                                           preexec_fn=preexec_fn)
+            self.pid, self.stdout, self.stderr = self._plain.pid, self._plain.stdout, self._plain.stderr
+            return
+        mine: list[int] = []  # the child's ends, closed here once it has them
+        fds = []
+        for i, want in enumerate((stdin, stdout, stderr)):
+            fds.append(self._fd(i, want, mine, fds))
+        self.stdout = self._reader(self._out_r) if stdout == PIPE else None
+        self.stderr = self._reader(self._err_r) if stderr == PIPE else None
+        self.text = text
+        req = pickle.dumps(dict(args=list(map(str, args)), env=env, cwd=str(cwd or os.getcwd()),
+                                new_session=start_new_session))
+        self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._conn.connect(server.path)
+        self._conn.sendall(struct.pack("!I", len(req)))
+        socket.send_fds(self._conn, [req], fds)
+        for fd in mine:
+            os.close(fd)
+        self.pid = struct.unpack("!i", self._recv(4))[0]
+        self._rc: int | None = None
+        self._readers: list[threading.Thread] = []
+        self._got: dict[str, bytes] = {}
+
+    # -- the child's file descriptors -------------------------------------------------------
+    _out_r = _err_r = -1
+
+    def _fd(self, i: int, want: Any, mine: list[int], so_far: list[int]) -> int:
+        if want == PIPE:
+            if i == 0:
+                raise ValueError("stdin=PIPE is not supported: pass input through a file")
+            r, w = os.pipe()
+            if i == 1:
+                self._out_r = r
+            else:
+                self._err_r = r
+            mine.append(w)
+            return w
+        if want == STDOUT and i == 2:
+            return so_far[1]
+        if want is None or want == DEVNULL:
+            fd = os.open(os.devnull, os.O_RDWR) if (want == DEVNULL or i == 0) else os.dup(i)
+            mine.append(fd)
+            return fd
+        return want if isinstance(want, int) else want.fileno()
+
+    def _reader(self, fd: int):
+        return os.fdopen(fd, "rb")
+
+    # -- the subprocess.Popen interface ------------------------------------------------------
+    @property
+    def returncode(self) -> int | None:
+        return self._plain.returncode if self._plain is not None else self._rc
+
+    def _recv(self, n: int) -> bytes:
+        b = b""
+        while len(b) < n:
+            part = self._conn.recv(n - len(b))
+            if not part:
+                raise RuntimeError("the fork server is gone")
+            b += part
+        return b
+
+    def poll(self) -> int | None:
+        if self._plain is not None:
+            return self._plain.poll()
+        if self._rc is None and select.select([self._conn], [], [], 0)[0]:
+            self._rc = struct.unpack("!i", self._recv(4))[0]
+            self._conn.close()
+        return self._rc
+
+    def wait(self, timeout: float | None = None) -> int:
+        if self._plain is not None:
+            return self._plain.wait(timeout)
+        if self._rc is None:
+            if not select.select([self._conn], [], [], timeout)[0]:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            self.poll()
+        assert self._rc is not None
+        return self._rc
+
+    def communicate(self, input: Any = None, timeout: float | None = None) -> tuple[Any, Any]:
+        if self._plain is not None:
+            return self._plain.communicate(input, timeout)
+        if input is not None:
+            raise ValueError("input is not supported")
+        if not self._readers:
+            for name, f in (("out", self.stdout), ("err", self.stderr)):
+                if f is not None:
+                    t = threading.Thread(target=self._drain, args=(name, f), daemon=True)
+                    t.start()
+                    self._readers.append(t)
+        end = None if timeout is None else time.monotonic() + timeout
+        for t in self._readers:
+            t.join(None if end is None else max(0.0, end - time.monotonic()))
+            if t.is_alive():
+                raise subprocess.TimeoutExpired(self.args, timeout)
+        self.wait(None if end is None else max(0.0, end - time.monotonic()))
+        return self._decoded("out", self.stdout), self._decoded("err", self.stderr)
+
+    def _drain(self, name: str, f: Any) -> None:
+        self._got[name] = f.read()
+        f.close()
+
+    def _decoded(self, name: str, f: Any) -> Any:
+        if f is None:
+            return None
+        b = self._got.get(name, b"")
+        if not self.text:
+            return b
+        return b.decode().replace("\r\n", "\n")
+
+    def send_signal(self, sig: int) -> None:
+        if self._plain is not None:
+            return self._plain.send_signal(sig)
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        import signal
+
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        import signal
+
+        self.send_signal(signal.SIGKILL)
+
+
+def run(args: list[str], *, capture_output: bool = False, text: bool = False, timeout: float | None = None,
+        env: dict[str, str] | None = None, cwd: str | Path | None = None, check: bool = False,
+        stdout: Any = None, stderr: Any = None, preexec_fn: Any = None,
+        fork: bool = True) -> subprocess.CompletedProcess:
+    """``subprocess.run([sys.executable, "-m", "wdn_control", *args], ...)``."""
+    if capture_output:
+        stdout = stderr = PIPE
+    p = Popen(args, stdout=stdout, stderr=stderr, text=text, env=env, cwd=cwd, preexec_fn=preexec_fn,
+              fork=fork)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.communicate()
+        raise
+    r = subprocess.CompletedProcess(p.args, p.wait(), out, err)
+    if check:
+        r.check_returncode()
+    return r
