@@ -136,7 +136,8 @@ def running(pid: int) -> bool:
 
 
 def pool_workers(pid: int) -> list[int]:
-    """The nightly process's pool workers (spawned: ``multiprocessing.spawn``)."""
+    """Process ``pid``'s pool workers: the children of its fork server (which are forks of
+    it, so have its command line), or its own spawned ones (``multiprocessing.spawn``)."""
     out = []
     for c in children(pid):
         try:
@@ -145,6 +146,8 @@ def pool_workers(pid: int) -> list[int]:
             continue
         if b"spawn_main" in cmd:
             out.append(c)
+        elif b"multiprocessing.forkserver" in cmd:
+            out.extend(children(c))
     return out
 
 

@@ -206,19 +206,6 @@ def test_days_appended_after_the_night_do_not_stop_its_resume(tmp_path):
 
 
 # -- 8: the INP edited while the night runs -------------------------------------------------
-def _children(pid: int) -> list[int]:
-    out = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                stat = (p / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(p.name))
-    return out
-
-
 @pytest.mark.slow
 def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
     """Two workers; the INP's demand doubled once evaluations are stored, then a worker
@@ -242,8 +229,9 @@ def test_an_inp_edited_mid_night_reaches_no_evaluation_and_no_export(tmp_path):
     text = inp.read_text()
     assert "Demand Multiplier  \t1.0" in text
     inp.write_text(text.replace("Demand Multiplier  \t1.0", "Demand Multiplier  \t2.0"))
-    workers = [c for c in _children(p.pid)
-               if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text(errors="replace")]
+    from test_faults_exec import pool_workers
+
+    workers = pool_workers(p.pid)
     assert workers, "the night runs on a process pool"
     os.kill(workers[0], signal.SIGKILL)  # its replacement starts after the edit
     out, err = p.communicate(timeout=600)

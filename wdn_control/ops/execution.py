@@ -197,13 +197,19 @@ def close_worker() -> int:
     return len(cache)
 
 
-def _worker_init(parent: int, temp_root: str, starts: Any = None) -> None:
-    """A pool worker: its temp folders under the pool's, SIGINT left to the parent (a
-    Ctrl-C stops the run there, after the batch in flight, without a traceback from each
-    worker), an exit of its own when the parent is killed, and ``starts``: the queue where
-    it says which task it has started."""
+def _worker_init(parent: int, temp_root: str, starts: Any = None,
+                 env: dict[str, str] | None = None) -> None:
+    """A pool worker: the parent's environment as it is now (``env``; a worker forked
+    from the fork server would otherwise have the server's, from when it started), its
+    temp folders under the pool's, SIGINT left to the parent (a Ctrl-C stops the run there,
+    after the batch in flight, without a traceback from each worker), an exit of its own
+    when the parent is killed, and ``starts``: the queue where it says which task it has
+    started."""
     from wdn_control.simulation import simulator
 
+    if env is not None:
+        os.environ.clear()
+        os.environ.update(env)
     simulator.TEMP_ROOT = temp_root
     _WORKER["starts"] = starts
     if starts is not None:  # up: a fresh pool's imports are not a hung evaluation's time
@@ -213,16 +219,30 @@ def _worker_init(parent: int, temp_root: str, starts: Any = None) -> None:
 
 
 def _watch_parent(parent: int) -> None:
-    """A worker whose parent was killed exits instead of lingering."""
+    """A worker whose parent was killed exits instead of lingering. Its own parent is
+    ``parent`` (spawned) or the fork server, which exits with ``parent``: either way the
+    worker is orphaned then."""
     import threading
     import time
 
+    mine = os.getppid()
+
     def watch() -> None:
-        while os.getppid() == parent:
+        while os.getppid() == mine and _alive(parent):
             time.sleep(1.0)
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's (a reused pid): the orphaning still shows
+        return True
+    return True
 
 
 def split(job: Job, xs: list[np.ndarray], workers: int) -> list[tuple[int, Job]]:
@@ -261,6 +281,24 @@ class SerialExecutor:
         pass
 
 
+# what a worker imports, once, in the fork server (WNTR, scipy and scikit-learn: 1.5-3 s)
+WORKER_PRELOAD = ["wdn_control.ops.execution", "wdn_control.model.site"]
+
+
+def worker_context() -> Any:
+    """The pool workers' start method: forked from a fork server (a fresh interpreter,
+    started once per process, that has imported :data:`WORKER_PRELOAD`), so that a new or
+    replacing worker is up in a fraction of a second; spawned where there is no fork
+    server (not POSIX). Never a fork of this process: a worker must not inherit its open
+    EPANET projects or the nightly lock (a forked child would hold the lock after the
+    parent is killed)."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(WORKER_PRELOAD)  # read when the server starts: the first pool
+    return ctx
+
+
 def _hung_reason(timeout_s: float) -> str:
     return f"worker did not answer within {timeout_s:g} s: killed and replaced"
 
@@ -275,24 +313,25 @@ class ProcessExecutor:
 
     name = "processes"
 
-    def __init__(self, job: Job, workers: int, timeout_s: float = EVALUATION_TIMEOUT_S) -> None:
+    def __init__(self, job: Job, workers: int, timeout_s: float = EVALUATION_TIMEOUT_S,
+                 context: Any = None) -> None:
         from wdn_control.simulation.simulator import TEMP_PREFIX
 
         self.job, self.workers, self.timeout_s = job, workers, timeout_s
         # the workers' temp folders, removed by close() whatever became of the workers
         self.temp_root = tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-pool-")
-        self._ctx = mp.get_context("spawn")
+        # context: a multiprocessing start method's (the benchmark compares them)
+        self._ctx = worker_context() if context is None else context
         self._tokens = itertools.count()
         self.pool: ProcessPoolExecutor | None = self._pool()
 
     def _pool(self) -> ProcessPoolExecutor:
-        # spawn, not fork: a worker must not inherit the parent's open EPANET projects or
-        # the nightly lock (a forked child would hold the lock after the parent is killed)
         self._starts = self._ctx.Queue()
         self._up = False  # has a worker of this pool come up (its imports done)?
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
                                    initializer=_worker_init,
-                                   initargs=(os.getpid(), self.temp_root, self._starts))
+                                   initargs=(os.getpid(), self.temp_root, self._starts,
+                                             dict(os.environ)))
 
     def evaluate_batch(self, xs: list[np.ndarray], deadline: float | None = None) -> list[EvaluationResult]:
         tasks = split(self.job, xs, self.workers)
