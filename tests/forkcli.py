@@ -189,9 +189,9 @@ class Popen:
         fds = []
         for i, want in enumerate((stdin, stdout, stderr)):
             fds.append(self._fd(i, want, mine, fds))
+        self.text = text
         self.stdout = self._reader(self._out_r) if stdout == PIPE else None
         self.stderr = self._reader(self._err_r) if stderr == PIPE else None
-        self.text = text
         req = pickle.dumps(dict(args=list(map(str, args)), env=env, cwd=str(cwd or os.getcwd()),
                                 new_session=start_new_session))
         self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -203,7 +203,7 @@ class Popen:
         self.pid = struct.unpack("!i", self._recv(4))[0]
         self._rc: int | None = None
         self._readers: list[threading.Thread] = []
-        self._got: dict[str, bytes] = {}
+        self._got: dict[str, Any] = {}  # what each pipe gave: str when text, else bytes
 
     # -- the child's file descriptors -------------------------------------------------------
     _out_r = _err_r = -1
@@ -228,7 +228,7 @@ class Popen:
         return want if isinstance(want, int) else want.fileno()
 
     def _reader(self, fd: int):
-        return os.fdopen(fd, "rb")
+        return os.fdopen(fd, "r") if self.text else os.fdopen(fd, "rb")
 
     # -- the subprocess.Popen interface ------------------------------------------------------
     @property
@@ -288,10 +288,7 @@ class Popen:
     def _decoded(self, name: str, f: Any) -> Any:
         if f is None:
             return None
-        b = self._got.get(name, b"")
-        if not self.text:
-            return b
-        return b.decode().replace("\r\n", "\n")
+        return self._got.get(name, "" if self.text else b"")
 
     def send_signal(self, sig: int) -> None:
         if self._plain is not None:
