@@ -11,6 +11,7 @@ run's), ``latest`` valid.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
@@ -323,32 +324,55 @@ def _count(db: Path) -> int:
         return 0
 
 
-def test_a_second_signal_nested_in_the_first_is_a_second_signal():
-    """A signal handler runs between two bytecodes of the main thread, inside the handler
-    of the first signal too: a SIGTERM taken while the first one's log line is written is
-    the second (stop at once), and the scheduler is shut down once."""
+def test_signals_taken_inside_a_log_write_write_nothing_there(monkeypatch):
+    """A signal handler runs between two bytecodes of the main thread, inside a handler's
+    write to the console too, where a second write fails ("reentrant call inside
+    BufferedWriter", a traceback on the console). Two SIGTERMs taken inside such a write:
+    the first shuts the scheduler down once, the second is a second signal (at once), no
+    write is re-entered, and both lines are written after the write they interrupted."""
+    from wdn_control.ops import service
+
+    monkeypatch.setattr(service, "SAY_WAIT_S", 0.2)  # the write they wait on is this test's
     stop = threading.Event()
     calls: list[str] = []
     stopper = Stopper(stop, lambda: calls.append("at once"), first=lambda: calls.append("shutdown"))
 
-    class SecondSignalNow(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            if record.getMessage().startswith("signal SIGTERM: stopping after"):
-                stopper(signal.SIGTERM, None)
+    class Console(io.StringIO):
+        inside = False
 
+        def write(self, text: str) -> int:
+            if self.inside:
+                raise RuntimeError("reentrant call inside <_io.BufferedWriter name=2>")
+            self.inside = True
+            try:
+                if "the night goes on" in text:  # both signals land inside this write
+                    stopper(signal.SIGTERM, None)
+                    stopper(signal.SIGTERM, None)
+                return super().write(text)
+            finally:
+                self.inside = False
+
+    console = Console()
     lg = logging.getLogger("wdn_control.ops.service")
-    h, level = SecondSignalNow(), lg.level
+    h, level = logging.StreamHandler(console), lg.level
     lg.addHandler(h)
     lg.setLevel(logging.INFO)
     try:
-        stopper(signal.SIGTERM, None)
+        lg.info("the night goes on")
+        t0 = time.time()
+        while "second signal" not in console.getvalue() and time.time() - t0 < 10:
+            time.sleep(0.01)
     finally:
         lg.removeHandler(h)
         lg.setLevel(level)
     assert stop.is_set()
-    assert calls == ["at once", "shutdown"]
+    assert calls == ["shutdown", "at once"]
+    lines = console.getvalue().splitlines()
+    assert lines[0] == "the night goes on", lines
+    assert lines[1].startswith("signal SIGTERM: stopping after the batch"), lines
+    assert lines[2].startswith("second signal (SIGTERM): stopping at once"), lines
     stopper(signal.SIGINT, None)  # a third: at once again, never a second shutdown
-    assert calls == ["at once", "shutdown", "at once"]
+    assert calls == ["shutdown", "at once", "at once"]
 
 
 @pytest.mark.slow

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import signal
 import threading
 from collections.abc import Callable, Iterator
@@ -37,6 +38,8 @@ from wdn_control.ops.nightly import NightOutcome, night_of, run_night, settings
 from wdn_control.ops.window import seconds_left
 
 log = logging.getLogger("wdn_control.ops.service")
+
+SAY_WAIT_S = 2.0  # a signal's log line: how long its handler waits for it to be written
 
 
 _OURS = "_wdn_control_handler"
@@ -74,22 +77,45 @@ class Stopper:
     of the one before it too: a second signal that arrives while the first is still being
     handled runs nested in it. ``stop`` is therefore set before anything else, so that
     the nested one is a second signal, and ``first`` runs once.
+
+    The handler writes no log line itself: the main thread may be inside a handler's write
+    to the console or the log file, and a write from the signal handler would fail there
+    ("reentrant call inside BufferedWriter", with a traceback). Its lines are put on a
+    queue (``SimpleQueue.put`` may be called from a signal handler) and written by a
+    thread of its own; the handler waits for them at most :data:`SAY_WAIT_S`, so that they
+    come before what the signal does, and the main thread can finish its write.
     """
 
     def __init__(self, stop: threading.Event, second: Callable[[], None],
                  first: Callable[[], object] | None = None) -> None:
         self.stop, self.second, self.first = stop, second, first
         self._first_done = False
+        self._lines: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._write, daemon=True, name="wdn-signal-log").start()
+
+    def _write(self) -> None:
+        while True:
+            level, msg, args, done = self._lines.get()
+            try:
+                log.log(level, msg, *args)
+            finally:
+                done.set()
+
+    def _say(self, level: int, msg: str, *args: object) -> None:
+        done = threading.Event()
+        self._lines.put((level, msg, args, done))
+        done.wait(SAY_WAIT_S)
 
     def __call__(self, signum: int, frame: object) -> None:
         name = signal.Signals(signum).name
         if self.stop.is_set():
-            log.warning("second signal (%s): stopping at once; the night resumes from its "
-                        "stored evaluations", name)
+            self._say(logging.WARNING, "second signal (%s): stopping at once; the night resumes "
+                      "from its stored evaluations", name)
             self.second()
             return
         self.stop.set()
-        log.info("signal %s: stopping after the batch in flight (again to stop at once)", name)
+        self._say(logging.INFO, "signal %s: stopping after the batch in flight (again to stop at "
+                  "once)", name)
         if self.first is not None and not self._first_done:
             self._first_done = True
             self.first()
@@ -188,7 +214,8 @@ def run_scheduler(sites: list[Site], every_s: float | None, tz: str, fleet: bool
                       executor="side", misfire_grace_time=None)
 
     def at_once() -> None:  # the night's thread cannot be interrupted otherwise; a kill is safe
-        logging.shutdown()
+        # every handler has flushed its lines (StreamHandler flushes each); closing them here,
+        # inside a signal handler, could interrupt a write of the main thread's
         os._exit(130)
 
     def shut() -> None:
