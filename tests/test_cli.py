@@ -174,11 +174,11 @@ def test_no_wntr_warning_reaches_the_operator(tmp_path):
     inp = tmp_path / "unused.inp"
     inp.write_text(text.replace("[CURVES]", "[CURVES]\n UNUSED_CURVE  0  100\n UNUSED_CURVE  50  80\n", 1))
     site = tmp_path / "site.toml"
-    r = _cli("init", str(inp), "--out", str(site), fork=False)  # WNTR imported here too
+    r = _cli("init", str(inp), "--out", str(site), fork=False)  # WNTR's import warns here too
     assert r.returncode == 0, r.stderr
     for args in (("check", "--config", str(site)), ("evaluate", "--config", str(site)),
                  ("optimize", "--config", str(site), "--budget", "2", "--out", str(tmp_path / "run"))):
-        r2 = _cli(*args, fork=False)
+        r2 = _cli(*args)  # forked: what they warn of comes from reading the INPs, after the import
         assert r2.returncode in (0, 1), r2.stderr
         for res in (r, r2):
             assert "Warning" not in res.stderr and "warnings.warn" not in res.stderr, res.stderr

@@ -112,13 +112,14 @@ def test_lhs_initial_design_is_latin():
 @pytest.mark.slow
 def test_smbo_beats_random_on_toy():
     """At the same budget and initial design, EI's best is no worse than random search's
-    on average over seeds (a cheap check that the model is used)."""
+    on average over seeds (a cheap check that the model is used: 30 trees, where the
+    product's 100 give the same verdict at twice the time, 18.3 and 19.4 against 21.3)."""
     res = {"ei": [], "random": []}
     for seed in range(4):
         for acq in res:
             space = SearchSpace(toy_space(), True)
             opt = make_optimizer(space, acq, seed, 8, **({} if acq == "random" else
-                                                         {"focus": FocusSearch(300, 3, 2)}))
+                                                         {"focus": FocusSearch(300, 3, 2), "n_trees": 30}))
             best = np.inf
             for _ in range(40):
                 p = opt.ask()
