@@ -137,7 +137,6 @@ PLOTLY_CONFIG = {"displaylogo": False, "showSendToCloud": False, "showEditInChar
 
 
 @lru_cache(maxsize=1)
-@lru_cache(maxsize=1)
 def plotly_gz_b64() -> str:
     """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header)."""
     return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 9, mtime=0)).decode("ascii")
