@@ -10,10 +10,13 @@ it, a ``SIGKILL`` injected by ``WDN_FAULT``, its exit code: all as with ``subpro
 Only the imports are shared, and none of this project's modules is among them: every
 one is imported by the child, after its environment is set.
 
-Where that would not hold, the command runs as a plain subprocess instead: a different
-``PYTHON*``, locale or thread setting in the environment (read at interpreter start or at
-a preloaded module's import; Dask is not preloaded, so its settings are the child's),
-a ``preexec_fn``, ``fork=False``, or ``WDN_FORK=0`` for the whole run.
+What an interpreter reads at its start or at a preloaded module's import (``PYTHON*``,
+the locale, thread counts) is the server's: a command whose environment differs in it is
+forked from a server started with that environment (one per such environment; an
+in-process Dask cluster, for one, sets ``OMP_NUM_THREADS`` and ``PYTHONHASHSEED`` in the
+test process's own environment). Dask is not preloaded, so its settings are the
+child's. A command runs as a plain subprocess with a ``preexec_fn``, ``fork=False``, or
+``WDN_FORK=0`` for the whole run.
 
 Use :func:`run` and :class:`Popen` like their ``subprocess`` namesakes, with the CLI's
 arguments only (no ``sys.executable -m wdn_control``).
@@ -127,11 +130,10 @@ class _Server:
     """The process the children are forked from: one per test process, started on the
     first command."""
 
-    def __init__(self) -> None:
+    def __init__(self, env: dict[str, str]) -> None:
         self.folder = tempfile.mkdtemp(prefix="wdn-forkcli-")
         self.path = str(Path(self.folder) / "s")
-        env = {**os.environ}
-        self.start_env = _start_env(env)
+        env = {**env}
         self.proc = subprocess.Popen([sys.executable, "-c", _SERVER, self.path, *_PRELOAD],
                                      stdin=PIPE, stdout=PIPE, env=env, cwd=self.folder)
         line = self.proc.stdout.readline()
@@ -148,22 +150,23 @@ class _Server:
         os.rmdir(self.folder)
 
 
-_server: _Server | None = None
+_servers: dict[tuple[tuple[str, str], ...], _Server] = {}  # by what an interpreter reads at start
 _lock = threading.Lock()
 
 
-def _start_env(env: dict[str, str]) -> dict[str, str]:
-    return {k: v for k, v in env.items() if k.startswith(_START_KEYS)}
+def _start_env(env: dict[str, str]) -> tuple[tuple[str, str], ...]:
+    return tuple(sorted((k, v) for k, v in env.items() if k.startswith(_START_KEYS)))
 
 
 def _server_for(env: dict[str, str]) -> _Server | None:
-    global _server
     if os.environ.get("WDN_FORK", "1") == "0" or not hasattr(os, "fork"):
         return None
+    key = _start_env(env)
     with _lock:
-        if _server is None or _server.proc.poll() is not None:
-            _server = _Server()
-        return _server if _start_env(env) == _server.start_env else None
+        server = _servers.get(key)
+        if server is None or server.proc.poll() is not None:
+            server = _servers[key] = _Server(env)
+        return server
 
 
 class Popen:

@@ -256,6 +256,27 @@ def test_deadline_holds_while_a_worker_is_stopped(tmp_path, reference):
     no_temp(tmp)
 
 
+def test_a_killed_night_nobody_reaps_leaves_no_worker_holding_its_output(tmp_path):
+    """The night SIGKILLed mid-batch by a supervisor that reads its output to the end
+    before it reaps it (``subprocess.run`` with captured output does): the killed night
+    stays a zombie until then, so its pid is no sign of its death. Its pool workers exit
+    all the same, their fork server after them, and the output ends: no process of the
+    night is left holding it (nor the supervisor waiting on it)."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    cfg = make_site(tmp_path, budget=40)
+    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env_of(tmp))
+    wait_for_evaluations(tmp_path / "store.sqlite", 2, p)
+    workers = pool_workers(p.pid)
+    servers = [c for c in children(p.pid) if b"forkserver" in Path(f"/proc/{c}/cmdline").read_bytes()]
+    assert workers and servers, (workers, servers)
+    os.kill(p.pid, signal.SIGKILL)  # not reaped: a zombie until its output has ended
+    p.communicate(timeout=60)
+    assert p.returncode == -signal.SIGKILL
+    assert all(gone(w) for w in [*workers, *servers])
+
+
 # -- 3. workers killed at every evaluation -----------------------------------------------------------
 def test_workers_killed_at_every_evaluation_are_named_in_the_verdict(tmp_path):
     """``WDN_FAULT=worker@*``: every pool worker SIGKILLs itself as it starts an

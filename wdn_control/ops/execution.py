@@ -219,17 +219,28 @@ def _worker_init(parent: int, temp_root: str, starts: Any = None,
 
 
 def _watch_parent(parent: int) -> None:
-    """A worker whose parent was killed exits instead of lingering. Its own parent is
-    ``parent`` (spawned) or the fork server, which exits with ``parent``: either way the
-    worker is orphaned then."""
+    """A worker whose parent was killed exits instead of lingering.
+
+    It waits on the parent's sentinel, the pipe that multiprocessing keeps to the process
+    that started it (``parent``): the kernel closes the parent's end when it dies, also
+    while it is a zombie nobody has reaped yet. Its pid and its own parent are no such
+    sign: a killed night's pid stays until whoever started it reaps it (a supervisor that
+    first reads the night's output to its end never does, while a worker holds that
+    output open), and a worker forked from the fork server keeps the server running (it
+    holds the server's alive pipe), so its own parent never changes. Without a sentinel
+    (not a multiprocessing child) it polls both, once a second."""
     import threading
     import time
 
+    here = mp.parent_process()
     mine = os.getppid()
 
     def watch() -> None:
-        while os.getppid() == mine and _alive(parent):
-            time.sleep(1.0)
+        if here is not None and here.pid == parent:
+            mp_wait([here.sentinel])
+        else:
+            while os.getppid() == mine and _alive(parent):
+                time.sleep(1.0)
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
