@@ -274,6 +274,9 @@ def test_a_killed_night_nobody_reaps_leaves_no_worker_holding_its_output(tmp_pat
     os.kill(p.pid, signal.SIGKILL)  # not reaped: a zombie until its output has ended
     p.communicate(timeout=60)
     assert p.returncode == -signal.SIGKILL
+    t0 = time.time()  # their output closed, they may still be finishing their exit
+    while not all(gone(w) for w in [*workers, *servers]) and time.time() - t0 < 10:
+        time.sleep(0.1)
     assert all(gone(w) for w in [*workers, *servers])
 
 
