@@ -127,8 +127,8 @@ _PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensembl
 
 
 class _Server:
-    """The process the children are forked from: one per test process, started on the
-    first command."""
+    """The process the children are forked from: one per test process and start
+    environment, started on the first command that has it."""
 
     def __init__(self, env: dict[str, str]) -> None:
         self.folder = tempfile.mkdtemp(prefix="wdn-forkcli-")
