@@ -114,9 +114,9 @@ def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *
             new = [Record(len(records) + k, trial_of(res, p.phase, p.acquisition), p.note)
                    for k, (p, res) in enumerate(zip(props, results))]
             journal.append(new)
+            records.extend(new)  # at once: a Ctrl-C in the progress bar below still counts them
             for rec, res in zip(new, results):
                 opt.tell(rec.trial)
-                records.append(rec)
                 if on_eval:
                     on_eval(rec, res)
     except KeyboardInterrupt:
