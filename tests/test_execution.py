@@ -233,3 +233,20 @@ def test_a_night_on_a_fleet_client_another_night_lost_is_told_the_cluster_is_los
             _SHARED[cluster.scheduler_address].close()
             with pytest.raises(ClusterLost, match="lost the Dask scheduler"):
                 DaskExecutor(job, 1, cluster.scheduler_address)
+
+
+@pytest.mark.slow
+def test_a_pool_worker_imports_no_optimizer_model():
+    """What a pool worker's fork server imports (``WORKER_PRELOAD``) holds the simulation,
+    not the optimizer's models: scikit-learn and scipy.stats would cost every worker
+    start a second or more."""
+    import subprocess
+    import sys
+
+    from wdn_control.ops.execution import WORKER_PRELOAD
+
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in WORKER_PRELOAD)
+            + "print(' '.join(m for m in ('sklearn', 'wdn_control.optimize.optimizer', "
+              "'wdn_control.optimize.surrogate') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "", out.stdout

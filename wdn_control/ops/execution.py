@@ -54,7 +54,7 @@ from wdn_control.errors import WdnError
 from wdn_control.model.config import ExecutionSettings, SiteConfig
 from wdn_control.model.demand import DemandScenario
 from wdn_control.ops.faults import fault
-from wdn_control.optimize.loop import DeadlinePassed
+from wdn_control.optimize.deadline import DeadlinePassed
 from wdn_control.simulation.evaluator import Evaluator
 from wdn_control.simulation.margins import HARD_M
 from wdn_control.simulation.results import (
@@ -308,6 +308,20 @@ def worker_context() -> Any:
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(WORKER_PRELOAD)  # read when the server starts: the first pool
     return ctx
+
+
+def warm_up(kind: str) -> None:
+    """Start the fork server of a ``"processes"`` run now, in the background: its imports
+    (:data:`WORKER_PRELOAD`, 1.5-3 s) then overlap the run's own start (the site's
+    projects opened, today's control evaluated, the first proposals) instead of holding
+    the first batch. Nothing for the other backends."""
+    if kind != "processes":
+        return
+    ctx = worker_context()
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()  # spawns the server and returns; a pool's first worker waits for it
 
 
 def _hung_reason(timeout_s: float) -> str:

@@ -28,7 +28,7 @@ from wdn_control.model.today import today_point
 from wdn_control.onboard.check import check_site
 from wdn_control.onboard.diagnosis import Diagnosis
 from wdn_control.onboard.init import propose
-from wdn_control.ops.execution import ClusterLost, lost_summary, make_executor
+from wdn_control.ops.execution import ClusterLost, lost_summary, make_executor, warm_up
 from wdn_control.ops.gate import gate
 from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal, Record
@@ -353,6 +353,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
     # the nightly verdict agree
     max_drift = (site.cfg.nightly.max_drift_m_per_day if site.cfg.nightly is not None
                  else MAX_DRIFT_M_PER_DAY)
+    warm_up(site.cfg.execution.executor)
     with make_evaluator(site, plan.before, plan.demand) as ev:
         # the current control calibrates the limits; its trace is needed only when it is
         # also the baseline of the run

@@ -42,6 +42,7 @@ from wdn_control.ops.custody import (
     reader_store,
     writer_store,
 )
+from wdn_control.ops.execution import warm_up
 from wdn_control.ops.faults import fault
 from wdn_control.ops.gate import gate
 from wdn_control.ops.inputs import NightInputs, network_changed, night_inputs, pin_network
@@ -258,6 +259,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                                                  fresh_store=fresh_store) as store:
         recover(store, name, n.outbox)
         fault("start")
+        warm_up(site.cfg.execution.executor)  # the workers' imports overlap the night's start
         night = today or night_of(n.timezone)
         space = ThresholdSpace(site.cfg.pumps)
         notes: list[str] = []

@@ -20,21 +20,13 @@ from typing import Protocol
 
 import numpy as np
 
+from wdn_control.optimize.deadline import DeadlinePassed
 from wdn_control.optimize.journal import Journal, Record
 from wdn_control.optimize.optimizer import Optimizer, Trial
 from wdn_control.simulation.results import EvaluationResult
 
 Progress = Callable[[Record, "EvaluationResult | None"], None]
 """Called after each evaluation; ``None`` as the result for a record replayed on resume."""
-
-
-class DeadlinePassed(Exception):
-    """An executor gave up a batch whose results were still outstanding at the deadline."""
-
-    def __init__(self, outstanding: int, of: int) -> None:
-        super().__init__(f"the deadline passed with {outstanding} of {of} evaluation(s) of the "
-                         "batch outstanding: the batch was given up")
-        self.outstanding, self.of = outstanding, of
 
 
 class Executor(Protocol):

@@ -46,6 +46,7 @@ from wdn_control.records.run import (
     ThresholdRecord,
     read_run,
 )
+from wdn_control.report.decimate import change_points, m4
 from wdn_control.report.economics import (
     CURRENT,
     OFF_LINE,
@@ -244,7 +245,8 @@ def fig_pumps(run: RunRecord) -> Chart:
     n = len(lanes)
     for k, (p, tr, lab, col, dash) in enumerate(lanes):
         y0 = 1.7 * (n - 1 - k)
-        xs, ys = _step(tr["times_s"], [y0 + v for v in tr["pumps"][p]])
+        ct, cv = change_points(tr["times_s"], tr["pumps"][p])
+        xs, ys = _step(ct, [y0 + v for v in cv])
         fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"pump {p}, {lab}",
                                  line=dict(color=col, dash=dash, width=2.5)))
         ticks += [y0, y0 + 1]
@@ -301,8 +303,9 @@ def fig_sensors(run: RunRecord) -> list[Chart]:
         level = ths[0].quantity == "level"  # a tank sensor: its level, m above its bottom
         what = "level" if level else "pressure"
         for tr, name, col, dash in ((bt, run.baseline.label, CURRENT, "dot"), (ot, "optimised", OPTIMISED, "solid")):
-            fig.add_trace(go.Scatter(x=[t / 3600 for t in tr["times_s"]], y=tr["sensors_m"][s],
-                                     mode="lines", name=f"{what}, {name}", line=dict(color=col, dash=dash, width=2)))
+            xs, ys = m4([t / 3600 for t in tr["times_s"]], tr["sensors_m"][s])
+            fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"{what}, {name}",
+                                     line=dict(color=col, dash=dash, width=2)))
         for t in ths:
             for v, col, dash, side in ((t.on_below_m, ON_LINE, "dash", "ON below"),
                                        (t.off_above_m, OFF_LINE, "dashdot", "OFF above")):
@@ -331,8 +334,8 @@ def fig_tanks(run: RunRecord) -> Chart:
         c = TANK_COLOURS[i % len(TANK_COLOURS)]
         name = t["tank"]
         for tr, lab, dash in ((bt, run.baseline.label, "dot"), (ot, "optimised", "solid")):
-            fig.add_trace(go.Scatter(x=[x / 3600 for x in tr["times_s"]], y=tr["tanks_m"][name],
-                                     mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}"))
+            xs, ys = m4([x / 3600 for x in tr["times_s"]], tr["tanks_m"][name])
+            fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}"))
         fig.add_trace(go.Scatter(x=[0, 24], y=[t["start_m"]] * 2, mode="lines", showlegend=False,
                                  line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start"))
         fig.add_trace(go.Scatter(x=[0, 24], y=[t["min_limit_m"]] * 2, mode="lines", showlegend=False,
@@ -355,7 +358,8 @@ def fig_multiday(run: RunRecord) -> Chart:
         for ys, lab, dash in ((v["baseline"], md.get("baseline_label", "current control"), "dot"),
                               (v["best"], "optimised", "solid")):
             if ys:
-                fig.add_trace(go.Scatter(x=[h / 24 for h in hours], y=ys, mode="lines",
+                xs, ys = m4([h / 24 for h in hours], ys)
+                fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines",
                                          line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}"))
     _layout(fig, "m above tank bottom", height=380, xtitle="day")
     fig.update_xaxes(dtick=1)
