@@ -122,8 +122,11 @@ import runpy
 runpy.run_module("wdn_control", run_name="__main__", alter_sys=True)
 '''
 
-_PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "wntr",
-            "typer", "rich.console", "plotly.graph_objects", "tomllib", "sqlite3")
+_PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "sklearn.svm",
+            "sklearn.cluster", "sklearn.pipeline", "sklearn.preprocessing", "wntr", "epanet.toolkit",
+            "typer", "rich.console", "plotly.graph_objects", "plotly.io", "plotly.offline",
+            "apscheduler.schedulers.blocking", "apscheduler.triggers.cron", "apscheduler.triggers.interval",
+            "apscheduler.executors.pool", "tomllib", "sqlite3")
 
 
 class _Server:
