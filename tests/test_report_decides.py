@@ -265,6 +265,16 @@ def test_period_breakdown_by_hand():
     shifted = period_breakdown({"times_s": [0, 3600, 86400], "pump_kw": {"a": [1.0, 0.0, 0.0]}},
                                {**tariff, "start_clock_s": 22 * 3600})
     assert shifted[1].kwh == 1.0 and shifted[0].kwh == 0.0
+    # one step held for two whole days (1 kW), started at 05:00: each day 7 h cheap and
+    # 17 h dear, whichever day an edge falls in
+    two = period_breakdown({"times_s": [0, 2 * 86400], "pump_kw": {"a": [1.0, 0.0]}},
+                           {**tariff, "start_clock_s": 5 * 3600})
+    assert abs(two[0].kwh - 7.0) < 1e-9 and abs(two[1].kwh - 17.0) < 1e-9
+    # a 10-s trace of a day (8,640 steps) splits as its hourly equivalent
+    fine = period_breakdown({"times_s": list(range(0, 86401, 10)),
+                             "pump_kw": {"a": [1.0 if 5 * 360 <= k < 9 * 360 else 0.0 for k in range(8641)]}},
+                            tariff)
+    assert abs(fine[0].kwh - 2.0) < 1e-9 and abs(fine[1].kwh - 2.0) < 1e-9
 
 
 def test_valid_from_is_the_night(demo_report):

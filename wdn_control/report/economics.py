@@ -176,18 +176,27 @@ def period_breakdown(trace: Mapping[str, Any], tariff: Mapping[str, Any]) -> tup
     """
     ps = periods(tariff)
     t = np.asarray(trace["times_s"], float)
-    kw = np.sum([np.asarray(v, float) for v in trace["pump_kw"].values()], axis=0) if trace["pump_kw"] else np.zeros_like(t)
+    kw = (np.sum([np.asarray(v, float) for v in trace["pump_kw"].values()], axis=0)
+          if trace["pump_kw"] else np.zeros_like(t))
     start = float(tariff.get("start_clock_s", 0))
-    edges = sorted({e for p in ps for sp in p.spans for e in sp})
     kwh = np.zeros(len(ps))
-    for k in range(len(t) - 1):
-        a, b = t[k], t[k + 1]
-        cuts = [a] + [a + ((x - (start + a)) % DAY_S) for x in edges
-                      if 0 < (x - (start + a)) % DAY_S < b - a] + [b]
-        for lo, hi in zip(sorted(cuts), sorted(cuts)[1:]):
-            clock = (start + (lo + hi) / 2) % DAY_S
-            i = next(i for i, p in enumerate(ps) if any(s <= clock < e for s, e in p.spans))
-            kwh[i] += kw[k] * (hi - lo) / 3600.0
+    if t.size > 1:
+        # every step cut at the block edges it crosses (vectorised: a 10-s step gives
+        # 8,640 steps a day), then each piece priced by the period at its middle
+        edges = np.array(sorted({e for p in ps for sp in p.spans for e in sp}), float)
+        first, last = np.floor((start + t[0]) / DAY_S), np.ceil((start + t[-1]) / DAY_S)
+        at = (np.arange(first, last + 1)[:, None] * DAY_S + edges[None, :]).ravel() - start
+        cuts = np.unique(np.concatenate([t, at[(at > t[0]) & (at < t[-1])]]))
+        lo, hi = cuts[:-1], cuts[1:]
+        step = np.searchsorted(t, lo, side="right") - 1
+        clock = (start + (lo + hi) / 2) % DAY_S
+        which = np.full(lo.size, -1)
+        for i, p in enumerate(ps):
+            for a, b in p.spans:
+                which[(which < 0) & (clock >= a) & (clock < b)] = i
+        if (which < 0).any():
+            raise ValueError(f"the tariff's blocks leave {clock[which < 0][0]:.0f} s of the day unpriced")
+        np.add.at(kwh, which, kw[step] * (hi - lo) / 3600.0)
     days = max(1, int(np.ceil(t[-1] / DAY_S))) if t.size else 1
     kwh /= days
     return tuple(PeriodUse(p, float(e), float(e * p.price)) for p, e in zip(ps, kwh))
