@@ -259,7 +259,6 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
                                                  fresh_store=fresh_store) as store:
         recover(store, name, n.outbox)
         fault("start")
-        warm_up(site.cfg.execution.executor)  # the workers' imports overlap the night's start
         night = today or night_of(n.timezone)
         space = ThresholdSpace(site.cfg.pumps)
         notes: list[str] = []
@@ -268,6 +267,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             raise InputError(f"{n.store}: no interrupted nightly run of site {name!r} to resume"
                              + (f" ({'; '.join(notes)})" if notes else ""))
         if pending is not None:
+            warm_up(site.cfg.execution.executor)  # the workers' imports overlap the night's start
             row, demand, inputs = pending
             run_id, night = row.id, row.night
             log.info("resuming run %s of %s from %d stored evaluations", run_id, night,
@@ -278,6 +278,7 @@ def run_night(site: Site, resume: bool | None = None, stop: StopSignal | None = 
             if done is not None and not again:
                 out = _already(store, done, n.outbox)
                 return replace(out, note="\n".join([*notes, out.note]))
+            warm_up(site.cfg.execution.executor)
             demand = night_demand(site, night)  # a history that cannot serve: no run started
             inputs = night_inputs(site, demand.scenarios)
             check_outbox(n.outbox)
