@@ -51,8 +51,9 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert run1["gate"]["passed"] and run1["baseline"]["label"] == "current control"
     with Store(tmp_path / "store.sqlite") as st:
         assert len(st.evaluations(run1["gate"]["run_id"])) == run1["evaluations"]
-    # night 2: deployed rules are the baseline and the warm start, so with no margin to
-    # beat the gate passes whatever the optimizer finds in 12 evaluations
+    # night 2: deployed rules are the baseline and the warm start; with no margin to beat,
+    # any point strictly cheaper than them passes the gate (its 20 evaluations find one on
+    # this site; 4 do not: they find the deployed rules again)
     site = load_site(make_site(tmp_path, margin=0.0))
     out2 = run_night(site, again=True)  # the same date: once more, on purpose
     assert out2.gate.passed and latest(tmp_path) == out2.folder
