@@ -157,7 +157,31 @@ def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
     except NetworkError:
         raise
     except Exception as exc:  # WNTR raises many types for one bad file
-        raise NetworkError(f"{path}: {_pump_line_problem(path) or f'WNTR cannot read this INP file: {exc}'}") from None
+        why = _pump_line_problem(path) or f"WNTR cannot read this INP file: {_wntr_cause(path, exc)}"
+        raise NetworkError(f"{path}: {why}") from None
+
+
+def _wntr_cause(path: Path, exc: BaseException) -> str:
+    """What WNTR found, said with its line: WNTR's reader wraps the error it met (e.g.
+    "(Error 213) invalid option value '0:00:00:00'") in a bare "Error 200"; the line is
+    the first one, outside comments, that holds the value the error quotes."""
+    inner = exc.__cause__ or exc.__context__
+    what = str(inner) if inner is not None and str(inner) else str(exc)
+    section = ""
+    for value in re.findall(r"'([^']+)'", what):
+        if value == str(path) or len(value) > 200:
+            continue
+        for n, line in enumerate(inp_text(path).splitlines(), 1):
+            s = line.strip()
+            if s.startswith("["):
+                section = s.split("]")[0].upper() + "]"
+                continue
+            if value in line.split(";", 1)[0].split():
+                expected = ("; expected a time: decimal hours, H:MM or H:MM:SS, or a number and "
+                            "SEC, MIN, HOURS or DAYS" if section == "[TIMES]" else "")
+                return (f"line {n}: {what} in {section or 'no section'} -> "
+                        f"{' '.join(s.split(';')[0].split())}{expected}")
+    return what
 
 
 def _pump_line_problem(path: Path) -> str | None:
