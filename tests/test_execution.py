@@ -238,8 +238,8 @@ def test_a_night_on_a_fleet_client_another_night_lost_is_told_the_cluster_is_los
 @pytest.mark.slow
 def test_a_pool_worker_imports_no_optimizer_model():
     """What a pool worker's fork server imports (``WORKER_PRELOAD``) holds the simulation,
-    not the optimizer's models: scikit-learn and scipy.stats would cost every worker
-    start a second or more."""
+    not the optimizer's models: scikit-learn would cost every night's first batch a
+    second or more."""
     import subprocess
     import sys
 

@@ -1,7 +1,7 @@
 """The one thing an executor and the loop share about time: a batch given up at its
 deadline. Its own module so that a pool worker, which imports the executors, does not
-import the optimizer's models (scikit-learn, scipy.stats: a second or more per worker
-start)."""
+import the optimizer's models (scikit-learn: a second or more before a night's first
+batch)."""
 
 from __future__ import annotations
 
