@@ -250,3 +250,26 @@ def test_a_pool_worker_imports_no_optimizer_model():
               "'wdn_control.optimize.surrogate') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", out.stdout
+
+
+@pytest.mark.slow
+def test_a_night_under_a_temp_folder_too_deep_for_a_socket_runs_on_spawned_workers(tmp_path):
+    """TMPDIR so deep that the fork server's socket path (multiprocessing's temp folder,
+    then ``listener-…``) is longer than an AF_UNIX address: the night does not crash
+    ("AF_UNIX path too long"); its workers are spawned instead, its log says why, and it
+    publishes."""
+    import forkcli
+    from conftest import nightly_site
+
+    from wdn_control.ops.execution import SUN_PATH_MAX
+
+    deep = tmp_path / ("t" * 60) / ("m" * 60)
+    deep.mkdir(parents=True)
+    assert len(str(deep)) + len("/pymp-xxxxxxxx/listener-xxxxxxxx") >= SUN_PATH_MAX
+    cfg = nightly_site(tmp_path, budget=2, margin=0.0)
+    r = forkcli.run(["nightly", "--config", str(cfg), "--once"], capture_output=True, text=True,
+                    timeout=300, env={**os.environ, "TMPDIR": str(deep), "COLUMNS": "200"})
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "run 1:" in r.stdout
+    log = (tmp_path / "nightly.log").read_text()
+    assert "too long for the fork server's socket" in log and "spawned instead" in log

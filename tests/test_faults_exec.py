@@ -17,10 +17,12 @@ import contextlib
 import itertools
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -262,8 +264,8 @@ def test_a_killed_night_nobody_reaps_leaves_no_worker_holding_its_output(tmp_pat
     stays a zombie until then, so its pid is no sign of its death. Its pool workers exit
     all the same, their fork server after them, and the output ends: no process of the
     night is left holding it (nor the supervisor waiting on it)."""
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
+    # a short TMPDIR: under a deep one the workers are spawned, with no fork server
+    tmp = Path(tempfile.mkdtemp(prefix="wdn-reap-"))
     cfg = make_site(tmp_path, budget=40)
     p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env_of(tmp))
@@ -278,6 +280,7 @@ def test_a_killed_night_nobody_reaps_leaves_no_worker_holding_its_output(tmp_pat
     while not all(gone(w) for w in [*workers, *servers]) and time.time() - t0 < 10:
         time.sleep(0.1)
     assert all(gone(w) for w in [*workers, *servers])
+    shutil.rmtree(tmp, ignore_errors=True)  # the killed night's own folders
 
 
 # -- 3. workers killed at every evaluation -----------------------------------------------------------

@@ -28,6 +28,7 @@ temp folder when it starts evaluating and whenever an executor connects.
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import logging
 import multiprocessing as mp
@@ -36,6 +37,7 @@ import queue
 import re
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import time
@@ -296,14 +298,36 @@ class SerialExecutor:
 WORKER_PRELOAD = ["wdn_control.ops.execution", "wdn_control.model.site"]
 
 
+# the longest AF_UNIX socket path, its NUL included (Linux; macOS and the BSDs: 104)
+SUN_PATH_MAX = 104 if sys.platform == "darwin" or "bsd" in sys.platform else 108
+
+
+@functools.lru_cache(maxsize=1)
+def _socket_too_long() -> str | None:
+    """Why the fork server cannot listen here, or None: its socket lives in
+    multiprocessing's temp folder (under TMPDIR), and a path longer than an AF_UNIX
+    address holds makes its start fail ("AF_UNIX path too long")."""
+    from multiprocessing import util
+
+    path = os.path.join(util.get_temp_dir(), "listener-xxxxxxxx")  # as connection.arbitrary_address
+    if len(os.fsencode(path)) < SUN_PATH_MAX:
+        return None
+    why = (f"the temp folder {util.get_temp_dir()} is too long for the fork server's socket "
+           f"(an AF_UNIX path holds {SUN_PATH_MAX - 1} bytes): the workers are spawned instead, "
+           "each importing what it needs (a few seconds more for every new pool); a shorter "
+           "TMPDIR avoids it")
+    log.warning("%s", why)
+    return why
+
+
 def worker_context() -> Any:
     """The pool workers' start method: forked from a fork server (a fresh interpreter,
     started once per process, that has imported :data:`WORKER_PRELOAD`), so that a new or
     replacing worker is up in a fraction of a second; spawned where there is no fork
-    server (not POSIX). Never a fork of this process: a worker must not inherit its open
-    EPANET projects or the nightly lock (a forked child would hold the lock after the
-    parent is killed)."""
-    if "forkserver" not in mp.get_all_start_methods():
+    server (not POSIX) or its socket's path would be too long (a deep TMPDIR). Never a
+    fork of this process: a worker must not inherit its open EPANET projects or the
+    nightly lock (a forked child would hold the lock after the parent is killed)."""
+    if "forkserver" not in mp.get_all_start_methods() or _socket_too_long() is not None:
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(WORKER_PRELOAD)  # read when the server starts: the first pool
