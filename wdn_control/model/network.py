@@ -167,11 +167,12 @@ def _wntr_cause(path: Path, exc: BaseException) -> str:
     the first one, outside comments, that holds the value the error quotes."""
     inner = exc.__cause__ or exc.__context__
     what = str(inner) if inner is not None and str(inner) else str(exc)
-    section = ""
+    lines = inp_text(path).splitlines()
     for value in re.findall(r"'([^']+)'", what):
         if value == str(path) or len(value) > 200:
             continue
-        for n, line in enumerate(inp_text(path).splitlines(), 1):
+        section = ""
+        for n, line in enumerate(lines, 1):
             s = line.strip()
             if s.startswith("["):
                 section = s.split("]")[0].upper() + "]"
