@@ -235,21 +235,43 @@ def test_a_night_on_a_fleet_client_another_night_lost_is_told_the_cluster_is_los
                 DaskExecutor(job, 1, cluster.scheduler_address)
 
 
+HEAVY = ("sklearn", "wntr", "pandas", "matplotlib", "wdn_control.optimize.optimizer",
+         "wdn_control.optimize.surrogate")
+
+
 @pytest.mark.slow
 def test_a_pool_worker_imports_no_optimizer_model():
     """What a pool worker's fork server imports (``WORKER_PRELOAD``) holds the simulation,
-    not the optimizer's models: scikit-learn would cost every night's first batch a
-    second or more."""
+    not the optimizer's models nor the INP reader: scikit-learn and WNTR would cost every
+    night's first batch two seconds or more."""
     import subprocess
     import sys
 
     from wdn_control.ops.execution import WORKER_PRELOAD
 
     code = ("import sys\n" + "".join(f"import {m}\n" for m in WORKER_PRELOAD)
-            + "print(' '.join(m for m in ('sklearn', 'wdn_control.optimize.optimizer', "
-              "'wdn_control.optimize.surrogate') if m in sys.modules))")
+            + f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", out.stdout
+
+
+def test_a_pool_worker_runs_the_runs_own_inp_texts_without_wntr(demo_job):
+    """A run's pool workers are given its evaluator's two INP texts (``Job.engines``):
+    they give the serial evaluator's numbers, and after evaluating they have imported
+    neither WNTR nor pandas nor the optimizer (the INP was read once, in the run)."""
+    from wdn_control.ops.execution import make_executor
+
+    ev, _ = demo_job
+    px = make_executor("processes", ev, workers=1)
+    try:
+        assert px.job.engines.texts() == ev.engine_texts()
+        xs = points(ev.space, 2, seed=3)
+        for got, x in zip(px.evaluate_batch(xs), xs):
+            same(got, ev.evaluate(x))
+        loaded = px.pool.submit(eval, f"[m for m in {HEAVY!r} if m in __import__('sys').modules]").result()
+    finally:
+        px.close()
+    assert loaded == []
 
 
 @pytest.mark.slow

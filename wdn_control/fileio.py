@@ -10,10 +10,12 @@ import os
 import stat
 import tempfile
 from pathlib import Path
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from wdn_control.errors import InputError
+
+if TYPE_CHECKING:  # pandas is imported where a CSV is read: a pool worker reads none
+    import pandas as pd
 
 SEPARATORS = (",", ";", "\t", "|")
 
@@ -129,6 +131,8 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
     ``sep=None`` detects the separator (:func:`detect_delimiter`). Comment lines and an
     Excel ``sep=`` line above the header are skipped (:func:`preamble`).
     """
+    import pandas as pd
+
     path = Path(path)
     if (why := path_problem(path)) is not None:
         raise InputError(f"{path}: {what} {why}")

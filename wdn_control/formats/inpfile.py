@@ -17,9 +17,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-
-import wntr
-from wntr.network.base import LinkStatus
+from typing import TYPE_CHECKING
 
 from wdn_control.formats.rules import (
     STANDALONE_RULE_STEP_S,
@@ -34,6 +32,9 @@ from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import NetworkInfo, control_actions
 from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.model.tariff import DAY_S
+
+if TYPE_CHECKING:  # WNTR is imported where an INP is written: a pool worker runs given texts
+    import wntr
 
 TARIFF_PATTERN = "WDN_TARIFF"
 CONTROLS, RULES = "controls", "rules"  # the two forms of threshold control
@@ -102,6 +103,8 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
     form : ``controls`` (the evaluator's; with periods it needs the evaluator to enable
         them) or ``rules`` (standalone with periods); see :func:`standalone_form`.
     """
+    from wntr.network.base import LinkStatus
+
     wn = read_network(info.path)
     wn.options.time.duration = DAY_S
     step = pressure_step(cfg, info)
@@ -149,6 +152,8 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
 
 
 def _written(wn: wntr.network.WaterNetworkModel, info: NetworkInfo) -> str:
+    import wntr
+
     with tempfile.TemporaryDirectory(prefix="wdn-inp-") as tmp:
         out = Path(tmp) / "model.inp"
         wntr.network.write_inpfile(wn, str(out), units=info.flow_units)
@@ -165,6 +170,8 @@ def _tank_controls_with_rules(wn: wntr.network.WaterNetworkModel, info: NetworkI
     the same clock, as the evaluator's controls are. A rule does not act at 00:00, where
     a control does: the link's status at 00:00 is set to what its control gives there.
     """
+    from wntr.network.base import LinkStatus
+
     tanks = {q.sensor for q in space.pairs if q.sensor_is_tank}
     head, sep, rest = text.partition("[CONTROLS]\n")
     if not tanks or not sep:

@@ -21,10 +21,12 @@ import os
 import re
 import tempfile
 from pathlib import Path
-
-import wntr
+from typing import TYPE_CHECKING
 
 from wdn_control.errors import NetworkError
+
+if TYPE_CHECKING:  # WNTR is imported where a model is read: a pool worker never reads one
+    import wntr
 
 
 def inp_text(path: Path) -> str:
@@ -118,6 +120,8 @@ def compatible(path: Path, text: str) -> tuple[str, list[str]]:
 def read_network(path: str | Path) -> wntr.network.WaterNetworkModel:
     """A WNTR model of the INP at ``path``, EPANET 2.3's own saves included (see the
     module's docstring); WNTR's errors are left to the caller."""
+    import wntr
+
     path = Path(path)
     text = inp_text(path)
     fixed, notes = compatible(path, text)

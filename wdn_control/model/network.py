@@ -10,8 +10,7 @@ import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import wntr
+from typing import TYPE_CHECKING
 
 from wdn_control import epanet
 from wdn_control.errors import ConfigError, NetworkError
@@ -19,6 +18,9 @@ from wdn_control.fileio import path_problem
 from wdn_control.model.config import PumpControl, SiteConfig
 from wdn_control.model.inpcompat import inp_text, read_network
 from wdn_control.model.tariff import DAY_S
+
+if TYPE_CHECKING:  # WNTR is imported where a model is read: a pool worker never reads one
+    import wntr
 
 US_UNITS = {"CFS", "GPM", "MGD", "IMGD", "AFD"}
 
@@ -212,6 +214,8 @@ def tidy_numbers(text: str) -> str:
 
 def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInfo:
     """Summarise a loaded model (SI units)."""
+    import wntr
+
     pumps = tuple(
         PumpInfo(p, wn.get_link(p).start_node_name, wn.get_link(p).end_node_name,
                  str(wn.get_link(p).initial_status))

@@ -33,6 +33,7 @@ import itertools
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import queue
 import re
 import shutil
@@ -41,11 +42,12 @@ import sys
 import tempfile
 import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.connection import wait as mp_wait
 from pathlib import Path
 from typing import Any
@@ -53,8 +55,10 @@ from typing import Any
 import numpy as np
 
 from wdn_control.errors import WdnError
+from wdn_control.formats.inpfile import InpText
 from wdn_control.model.config import ExecutionSettings, SiteConfig
 from wdn_control.model.demand import DemandScenario
+from wdn_control.model.network import NetworkInfo
 from wdn_control.ops.faults import fault
 from wdn_control.optimize.deadline import DeadlinePassed
 from wdn_control.simulation.evaluator import Evaluator
@@ -90,6 +94,21 @@ class ClusterLost(WdnError):
 
 
 @dataclass(frozen=True)
+class Engines:
+    """A run's two INP texts (:meth:`Evaluator.engine_texts`), compressed once: every task
+    carries its job, and a large network's texts are megabytes (Net6: 2.2 MB, 0.3 MB here)."""
+
+    packed: bytes
+
+    @classmethod
+    def of(cls, texts: tuple[InpText, InpText]) -> Engines:
+        return cls(zlib.compress(pickle.dumps(texts), 1))
+
+    def texts(self) -> tuple[InpText, InpText]:
+        return pickle.loads(zlib.decompress(self.packed))  # noqa: S301 - our own bytes
+
+
+@dataclass(frozen=True)
 class Job:
     """What a worker needs to build its evaluator (all picklable).
 
@@ -98,7 +117,10 @@ class Job:
     ``cfg``, when given, is the parsed config the worker uses as it is (the nightly job
     passes the one it started with, its INP pinned), so that a file edited while the night
     runs reaches no worker, not even one started after the edit; without it the worker
-    reads ``config``.
+    reads ``config``. ``info``, ``days`` and ``engines``, when given with ``cfg``, are the
+    run's network description, horizon and its evaluator's two INP texts
+    (:meth:`Evaluator.engine_texts`): the worker then runs exactly those and reads no INP
+    (it imports no WNTR, which is most of a fresh worker's start).
     """
 
     config: str
@@ -106,6 +128,9 @@ class Job:
     objective: str
     key: str = ""
     cfg: SiteConfig | None = None
+    info: NetworkInfo | None = None
+    days: int | None = None
+    engines: Engines | None = None
 
     def __post_init__(self) -> None:
         if not self.key:
@@ -116,14 +141,15 @@ class Job:
             for s in self.scenarios:
                 h.update(repr((s.name, s.weight, sorted(s.patterns.items()))).encode())
             h.update(self.objective.encode())
+            if self.days is not None:
+                h.update(f":{self.days}".encode())
             object.__setattr__(self, "key", h.hexdigest())
 
     def part(self, k: int, per: int) -> Job:
         """Scenarios ``k, k + per, ...`` of this job (a round-robin chunk)."""
         if per == 1:
             return self
-        return Job(self.config, self.scenarios[k::per], self.objective, f"{self.key}:{k}/{per}",
-                   self.cfg)
+        return replace(self, scenarios=self.scenarios[k::per], key=f"{self.key}:{k}/{per}")
 
 
 def failed_result(x: np.ndarray, job: Job, reason: str) -> EvaluationResult:
@@ -148,10 +174,13 @@ def _evaluator(job: Job) -> Evaluator:
     key = job.key
     ev = cache.get(key)
     if ev is None:
-        from wdn_control.model.site import load_site, site_of
+        if job.cfg is not None and job.info is not None and job.engines is not None:
+            ev = Evaluator(job.cfg, job.info, job.scenarios, job.objective, job.days, job.engines.texts())
+        else:  # the INP read here (WNTR imported on first use)
+            from wdn_control.model.site import load_site, site_of
 
-        site = load_site(job.config) if job.cfg is None else site_of(job.cfg)
-        ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective)
+            site = load_site(job.config) if job.cfg is None else site_of(job.cfg)
+            ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective, job.days)
         ev.baseline()
         cache[key] = ev
     return ev
@@ -294,8 +323,11 @@ class SerialExecutor:
         pass
 
 
-# what a worker imports, once, in the fork server (WNTR, scipy and scikit-learn: 1.5-3 s)
-WORKER_PRELOAD = ["wdn_control.ops.execution", "wdn_control.model.site"]
+# what a worker imports, once, in the fork server (numpy and the EPANET binding, 0.3-0.6 s):
+# it is given its INP texts (Job.engines), so neither WNTR nor pandas. And the command line:
+# a worker re-runs its parent's main script (multiprocessing does, and Python 3.11's fork
+# server cannot preload "__main__"), which for ``wdn-control`` imports only that.
+WORKER_PRELOAD = ["wdn_control.ops.execution", "wdn_control.cli"]
 
 
 # the longest AF_UNIX socket path, its NUL included (Linux; macOS and the BSDs: 104)
@@ -884,13 +916,20 @@ def _collect(xs: list[np.ndarray], tasks: list[tuple[int, Job]], done: list[Any]
     return [merge(x, p, objective) if len(p) > 1 else p[0] for x, p in zip(xs, pieces)]
 
 
+def job_of(ev: Evaluator) -> Job:
+    """The recipe of ``ev`` for its workers: its parsed config, network description,
+    horizon and INP texts, so that a worker runs exactly what ``ev`` runs and reads no file."""
+    return Job(str(ev.cfg.path), ev.scenarios, ev.objective, cfg=ev.cfg, info=ev.info, days=ev.days,
+               engines=Engines.of(ev.engine_texts()))
+
+
 def make_executor(kind: str, ev: Evaluator, workers: int = 2, scheduler: str | None = None,
                   timeout_s: float = EVALUATION_TIMEOUT_S) -> SerialExecutor | ProcessExecutor | DaskExecutor:
     """The backend of a run. ``ev`` is the run's own evaluator (serial) or its recipe;
     ``timeout_s``: a worker's time for one evaluation before it is killed."""
     if kind == "serial":
         return SerialExecutor(ev)
-    job = Job(str(ev.cfg.path), ev.scenarios, ev.objective, cfg=ev.cfg)
+    job = job_of(ev)
     if kind == "processes":
         return ProcessExecutor(job, workers, timeout_s)
     if kind == "dask":

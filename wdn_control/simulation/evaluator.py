@@ -53,11 +53,15 @@ class Evaluator:
     objective : ``mean``, ``worst`` or ``cvar:ALPHA`` over scenarios.
     days : consecutive days each scenario runs, tanks carried over (its cost is the mean
         day); default the site's horizon (:func:`~wdn_control.model.horizon.horizon_days`).
+    engines : the two projects' INP texts (:meth:`engine_texts` of an evaluator of the same
+        site, days and thresholds): a pool worker is given them, so that it runs exactly
+        the texts its run wrote and needs no INP reader (WNTR) of its own.
     """
 
     def __init__(self, cfg: SiteConfig, info: NetworkInfo,
                  scenarios: Sequence[DemandScenario] = (REFERENCE,),
-                 objective: str = "mean", days: int | None = None) -> None:
+                 objective: str = "mean", days: int | None = None,
+                 engines: tuple[InpText, InpText] | None = None) -> None:
         if not scenarios:
             raise ValueError("at least one scenario is needed")
         self.cfg, self.info = cfg, info
@@ -74,19 +78,28 @@ class Evaluator:
         self._start: dict[str, tuple[dict[str, float], dict[str, bool]]] = {}
         self._baseline: EvaluationResult | None = None
         self._base_steps: dict[str, int] = {}  # per scenario, today's hydraulic steps
+        self._engines = engines
 
     # -- engines (opened on first use, once) -----------------------------------------------
+    def engine_texts(self) -> tuple[InpText, InpText]:
+        """The INP texts of the two projects, as long as the horizon: threshold control
+        (at the thresholds' midpoint; every run sets its own in memory) and today's
+        control. Written once (WNTR), then kept."""
+        if self._engines is None:
+            rules = write_inp(self.cfg, self.info, space=self.space,
+                              thresholds=self.space.to_set(self.space.midpoint()))
+            self._engines = (horizon_text(rules, self.info, self.days),
+                             horizon_text(write_inp(self.cfg, self.info), self.info, self.days))
+        return self._engines
+
     def _rules_sim(self) -> Simulator:
         if self._rules is None:
-            text = write_inp(self.cfg, self.info, space=self.space,
-                             thresholds=self.space.to_set(self.space.midpoint()))
-            self._rules = Simulator(horizon_text(text, self.info, self.days), self.info, self.sensors)
+            self._rules = Simulator(self.engine_texts()[0], self.info, self.sensors)
         return self._rules
 
     def _base_sim(self) -> Simulator:
         if self._base is None:
-            self._base = Simulator(horizon_text(write_inp(self.cfg, self.info), self.info, self.days),
-                                   self.info, self.sensors)
+            self._base = Simulator(self.engine_texts()[1], self.info, self.sensors)
         return self._base
 
     def close(self) -> None:
