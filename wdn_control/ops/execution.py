@@ -96,7 +96,8 @@ class ClusterLost(WdnError):
 @dataclass(frozen=True)
 class Engines:
     """A run's two INP texts (:meth:`Evaluator.engine_texts`), compressed once: every task
-    carries its job, and a large network's texts are megabytes (Net6: 2.2 MB, 0.3 MB here)."""
+    carries its job, and a large network's texts are megabytes (Net6's 2.2 MB are 0.3 MB
+    compressed)."""
 
     packed: bytes
 
