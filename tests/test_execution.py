@@ -47,19 +47,31 @@ def demo_job(demo_site):
     ev.close()
 
 
+def wntr_loaded() -> bool:
+    import sys
+
+    return "wntr" in sys.modules
+
+
 @pytest.mark.slow
 def test_dask_local_cluster_equals_serial(demo_job):
-    ev, job = demo_job
+    """A run's Dask workers (given its INP texts) give the serial numbers, in two other
+    processes, and have not read the INP (no WNTR imported)."""
+    from wdn_control.ops.execution import make_executor
+
+    ev, _ = demo_job
     xs = points(ev.space, 6)
     serial = SerialExecutor(ev).evaluate_batch(xs)
-    dx = DaskExecutor(job, 2)
+    dx = make_executor("dask", ev, 2)
     try:
         assert dx.workers == 2
         got = dx.evaluate_batch(xs)
         pids = set(dx.client.run(os.getpid).values())
+        loaded = dx.client.run(wntr_loaded)
     finally:
         dx.close()
     assert len(pids) == 2 and os.getpid() not in pids
+    assert not any(loaded.values()), loaded
     for a, b in zip(serial, got):
         same(a, b)
 
