@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from wdn_control.model.site import load_site
-from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+from wdn_control.ops.execution import DaskExecutor, ProcessExecutor, SerialExecutor, job_of
 from wdn_control.ops.jobs import site_profiles, site_scenarios
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import best_record, run_loop
@@ -57,7 +57,7 @@ def robust_eval(reps: int) -> list[dict]:
         sp = ev.space
         rng = np.random.default_rng(0)
         xs = [sp.repair(rng.uniform(sp.lower_bounds, sp.upper_bounds), True) for _ in range(reps + 1)]
-        job = Job(str(NET6), sc, "mean")
+        job = job_of(ev)  # what a run gives its workers
         ref = None
         for name, ex in executors(ev, job):
             try:
@@ -83,7 +83,7 @@ def whole_run(k: int, budget: int, tmp: Path) -> list[dict]:
     rows = []
     with Evaluator(site.cfg, site.info, sc) as ev:
         ev.baseline()
-        job = Job(str(NET6), sc, "mean")
+        job = job_of(ev)  # what a run gives its workers
         for name, ex in executors(ev, job):
             q = 1 if name == "serial" else 2
             space = SearchSpace(ev.space, True)

@@ -10,10 +10,8 @@ import time
 
 import numpy as np
 import pytest
-from conftest import NET6
 
-from wdn_control.model.demand import REFERENCE
-from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor
+from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor, job_of
 from wdn_control.optimize.journal import JsonlJournal
 from wdn_control.optimize.loop import run_loop
 from wdn_control.optimize.methods import make_optimizer
@@ -43,7 +41,7 @@ def same(a, b):
 def demo_job(demo_site):
     from wdn_control.ops.jobs import make_evaluator
     ev = make_evaluator(demo_site)
-    yield ev, Job(str(demo_site.cfg.path), ev.scenarios, ev.objective)
+    yield ev, job_of(ev)  # what a run gives its workers
     ev.close()
 
 
@@ -78,25 +76,28 @@ def test_dask_local_cluster_equals_serial(demo_job):
 
 @pytest.mark.slow
 def test_processes_equal_serial(demo_job):
-    ev, job = demo_job
+    """Two local workers give the serial numbers, given the run's INP texts or (a job of
+    the config's path alone) reading the site themselves."""
+    ev, given = demo_job
     xs = points(ev.space, 5, seed=1)
     serial = SerialExecutor(ev).evaluate_batch(xs)
-    px = ProcessExecutor(job, 2)
-    try:
-        got = px.evaluate_batch(xs)
-    finally:
-        px.close()
-    for a, b in zip(serial, got):
-        same(a, b)
+    for job in (given, Job(str(ev.cfg.path), ev.scenarios, ev.objective)):
+        px = ProcessExecutor(job, 2)
+        try:
+            got = px.evaluate_batch(xs)
+        finally:
+            px.close()
+        for a, b in zip(serial, got):
+            same(a, b)
 
 
 @pytest.mark.slow
 def test_killed_process_worker_is_retried(net6_site):
     """Net6 days take ~0.25 s: kill a worker while the batch runs."""
-    job = Job(str(NET6), (REFERENCE,), "mean")
     with Evaluator(net6_site.cfg, net6_site.info) as ev:
         xs = points(ev.space, 6, seed=3)
         serial = SerialExecutor(ev).evaluate_batch(xs)
+        job = job_of(ev)
     px = ProcessExecutor(job, 2)
     try:
         victim = pids(px)[0]
@@ -158,7 +159,7 @@ def test_scenarios_of_one_candidate_split_across_workers(demo_job):
     assert len(tasks) == 2 and sum(len(t[1].scenarios) for t in tasks) == len(job.scenarios)
     # each chunk is its own evaluator on a worker; the whole job stays the whole job
     assert len({t[1].key for t in tasks} | {job.key}) == 3 and job.part(0, 1) is job
-    assert Job(job.config, job.scenarios, job.objective).key == job.key  # content, not identity
+    assert job_of(ev).key == job.key  # content, not identity
     x = points(ev.space, 1, seed=9)
     serial = SerialExecutor(ev).evaluate_batch(x)[0]
     px = ProcessExecutor(job, 2)

@@ -474,12 +474,12 @@ def two_candidates(tmp_path: Path, seed: int):
     """The demo site's evaluator and worker job, two random candidates on its grid, and
     their results on the serial executor (what the workers must reproduce)."""
     from wdn_control.model.site import load_site
-    from wdn_control.ops.execution import Job, SerialExecutor
+    from wdn_control.ops.execution import SerialExecutor, job_of
     from wdn_control.ops.jobs import make_evaluator
 
     site = load_site(make_site(tmp_path))
     ev = make_evaluator(site)
-    job = Job(str(site.cfg.path), ev.scenarios, ev.objective)
+    job = job_of(ev)  # what a run gives its workers
     rng = np.random.default_rng(seed)
     xs = [ev.space.repair(rng.uniform(ev.space.lower_bounds, ev.space.upper_bounds), True)
           for _ in range(2)]
