@@ -369,7 +369,7 @@ def worker_context() -> Any:
 
 def warm_up(kind: str) -> None:
     """Start the fork server of a ``"processes"`` run now, in the background: its imports
-    (:data:`WORKER_PRELOAD`, 1.5-3 s) then overlap the run's own start (the site's
+    (:data:`WORKER_PRELOAD`, 0.3-0.6 s) then overlap the run's own start (the site's
     projects opened, today's control evaluated, the first proposals) instead of holding
     the first batch. Nothing for the other backends."""
     if kind != "processes":
