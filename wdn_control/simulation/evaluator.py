@@ -78,28 +78,32 @@ class Evaluator:
         self._start: dict[str, tuple[dict[str, float], dict[str, bool]]] = {}
         self._baseline: EvaluationResult | None = None
         self._base_steps: dict[str, int] = {}  # per scenario, today's hydraulic steps
-        self._engines = engines
+        self._texts: list[InpText | None] = list(engines) if engines else [None, None]
 
     # -- engines (opened on first use, once) -----------------------------------------------
     def engine_texts(self) -> tuple[InpText, InpText]:
         """The INP texts of the two projects, as long as the horizon: threshold control
         (at the thresholds' midpoint; every run sets its own in memory) and today's
-        control. Written once (WNTR), then kept."""
-        if self._engines is None:
-            rules = write_inp(self.cfg, self.info, space=self.space,
-                              thresholds=self.space.to_set(self.space.midpoint()))
-            self._engines = (horizon_text(rules, self.info, self.days),
-                             horizon_text(write_inp(self.cfg, self.info), self.info, self.days))
-        return self._engines
+        control. Each written once (WNTR), when first needed, then kept."""
+        return self._text(0), self._text(1)
+
+    def _text(self, k: int) -> InpText:
+        text = self._texts[k]
+        if text is None:
+            one_day = (write_inp(self.cfg, self.info, space=self.space,
+                                 thresholds=self.space.to_set(self.space.midpoint()))
+                       if k == 0 else write_inp(self.cfg, self.info))
+            text = self._texts[k] = horizon_text(one_day, self.info, self.days)
+        return text
 
     def _rules_sim(self) -> Simulator:
         if self._rules is None:
-            self._rules = Simulator(self.engine_texts()[0], self.info, self.sensors)
+            self._rules = Simulator(self._text(0), self.info, self.sensors)
         return self._rules
 
     def _base_sim(self) -> Simulator:
         if self._base is None:
-            self._base = Simulator(self.engine_texts()[1], self.info, self.sensors)
+            self._base = Simulator(self._text(1), self.info, self.sensors)
         return self._base
 
     def close(self) -> None:
