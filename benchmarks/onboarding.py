@@ -14,6 +14,13 @@ from it.
     .venv/bin/python benchmarks/onboarding.py --table               # table from the log
     nice .venv/bin/python benchmarks/onboarding.py --sensors junction \
         --log benchmarks/results/onboarding_junction.jsonl --doc docs/onboarding_junction.md
+    nice .venv/bin/python benchmarks/onboarding.py --hard --methods default,local,paper \
+        --seeds 1,2 --log FILE --doc FILE   # also the hard cases
+
+``--hard`` adds cases built for it: the weekly, lead/lag and no-control variants of Net1
+(``sample_networks/make_cases.py``) and, for :data:`NO_CONTROLS`, WNTR's network with its
+``[CONTROLS]`` and ``[RULES]`` emptied (written to a temporary folder), where every pump
+keeps its initial status all day.
 """
 
 from __future__ import annotations
@@ -37,6 +44,8 @@ WNTR = Path(wntr.__file__).resolve().parent
 SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" / "networks_for_testing"))
 # networks too slow for 210 evaluations within ~10 minutes here get a smaller budget
 SLOW = {"Net6": 60, "Net6_plus": 60}
+HARD = ("net1_week/Net1_week.inp", "net1_lag/Net1_lag.inp", "net1_no_controls/Net1_no_controls.inp")
+NO_CONTROLS = ("Net3", "ky4")  # WNTR's networks also run with no control at all
 
 
 def _cpu() -> str:
@@ -49,27 +58,47 @@ def _cpu() -> str:
     return platform.processor()
 
 
-def candidates() -> list[tuple[str, Path, str]]:
-    """(name, path, why-left-out or "") for every INP shipped with WNTR."""
+def hard_cases(folder: Path) -> list[Path]:
+    """The hard cases: Net1's variants, and :data:`NO_CONTROLS` without their controls
+    (written into ``folder``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_cases", ROOT / "sample_networks" / "make_cases.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = [ROOT / "sample_networks" / h for h in HARD]
+    for name in NO_CONTROLS:
+        text = (WNTR / "library" / "networks" / f"{name}.inp").read_text(encoding="latin-1")
+        p = folder / f"{name}_no_controls.inp"
+        p.write_text(mod.no_controls_text(text), encoding="latin-1")
+        out.append(p)
+    return out
+
+
+def candidates(hard: Path | None = None) -> list[tuple[str, Path, str]]:
+    """(name, path, why-left-out or "") for every INP shipped with WNTR, and with ``hard``
+    (a folder to write them in) the hard cases."""
     from wdn_control.errors import WdnError
     from wdn_control.model.network import describe, load_model
 
     out = []
-    for where, folder in SOURCES:
-        for p in sorted(folder.glob("*.inp")):
-            try:
-                info = describe(load_model(p), p)
-            except WdnError as exc:
-                msg = str(exc).replace(str(p), p.name).splitlines()
-                out.append((p.stem, p, f"{where}: EPANET or WNTR cannot read it ("
-                            + " ".join(" ".join(msg).split())[:140] + ")"))
-                continue
-            why = []
-            if not info.pumps:
-                why.append("no pump")
-            if not info.tanks:
-                why.append("no tank")
-            out.append((p.stem, p, f"{where}: " + " and ".join(why) if why else ""))
+    found = [(where, p) for where, folder in SOURCES for p in sorted(folder.glob("*.inp"))]
+    if hard is not None:
+        found += [("hard", p) for p in hard_cases(hard)]
+    for where, p in found:
+        try:
+            info = describe(load_model(p), p)
+        except WdnError as exc:
+            msg = str(exc).replace(str(p), p.name).splitlines()
+            out.append((p.stem, p, f"{where}: EPANET or WNTR cannot read it ("
+                        + " ".join(" ".join(msg).split())[:140] + ")"))
+            continue
+        why = []
+        if not info.pumps:
+            why.append("no pump")
+        if not info.tanks:
+            why.append("no tank")
+        out.append((p.stem, p, f"{where}: " + " and ".join(why) if why else ""))
     return out
 
 
@@ -291,6 +320,8 @@ def main() -> None:
     ap.add_argument("--methods", default="",
                     help="compare methods, e.g. default,local,paper (each seed of --seeds)")
     ap.add_argument("--seeds", default="1", help="seeds of --methods, e.g. 1,2")
+    ap.add_argument("--hard", action="store_true", help="also the hard cases (weekly, lead/lag, "
+                    "no controls)")
     ap.add_argument("--compare", type=Path, default=None,
                     help="a log of the same sites with [objective] days = 1: print both "
                          "objectives judged by the 7-day check, beside this log's")
@@ -298,7 +329,8 @@ def main() -> None:
     methods = tuple(m for m in a.methods.split(",") if m)
     seeds = tuple(int(s) for s in a.seeds.split(","))
     warnings.filterwarnings("ignore")
-    cands = candidates()
+    tmp = tempfile.TemporaryDirectory()
+    cands = candidates(Path(tmp.name) if a.hard else None)
     left_out = [(n, why) for n, _, why in cands if why]
     done = {}
     if a.log.exists():

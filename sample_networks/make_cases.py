@@ -8,6 +8,9 @@
   105 ft, OFF above 125 ft; pump 9 keeps 110 / 140 ft), and the demand doubled
   (``Demand Multiplier 2.0``) so that one pump cannot keep up at the peak and the lag
   pump runs (about 10 h of 24).
+- ``net1_no_controls/Net1_no_controls.inp``: pumps with no controls. The body of
+  ``[CONTROLS]`` emptied, so pump 9 runs all day (its initial status is open) and
+  nothing says when it may stop: today's control is "always on".
 
 Line ends are kept as the source has them (CRLF). Run from the repository root::
 
@@ -55,6 +58,20 @@ def lag_text(text: str) -> str:
     return text.replace("Demand Multiplier  \t1.0", "Demand Multiplier  \t2.0")
 
 
+def no_controls_text(text: str) -> str:
+    """The INP text with the bodies of ``[CONTROLS]`` and ``[RULES]`` emptied (comments
+    kept): every pump keeps its initial status all day."""
+    out, drop = [], False
+    for ln in text.split("\n"):
+        head = ln.strip().upper()
+        if head.startswith("["):
+            drop = head in ("[CONTROLS]", "[RULES]")
+        elif drop and head and not head.startswith(";"):
+            continue
+        out.append(ln)
+    return "\n".join(out)
+
+
 def _write(make, folder: str, name: str) -> Path:
     with open(HERE / "net1" / "Net1.inp", newline="") as f:  # its CRLF line ends kept
         src = f.read()
@@ -69,6 +86,7 @@ def _write(make, folder: str, name: str) -> Path:
 def main() -> None:
     print(_write(week_text, "net1_week", "Net1_week.inp"))
     print(_write(lag_text, "net1_lag", "Net1_lag.inp"))
+    print(_write(no_controls_text, "net1_no_controls", "Net1_no_controls.inp"))
 
 
 if __name__ == "__main__":

@@ -49,6 +49,27 @@ def test_warning_today_raises_at_about_that_time_is_tolerated():
     assert checks(today, plain) == ["epanet_warning"]
 
 
+def test_negative_pressure_warning_is_judged_junction_by_junction():
+    """EPANET's warning 6 means a junction with demand fell below 0 m: the pressure check
+    measures that against each junction's floor, so a junction negative today is held to
+    today's minimum, not to the hours at which today's control is negative."""
+    s = Feasibility(service_pressure_m=20.0)
+    today = day(jmin=(25.0, -3.0), warnings=[SimMessage(3 * 3600, 6, "negative pressures")])
+    lim = feasibility.calibrate(today, J, s)
+    later = [SimMessage(17 * 3600, 6, "negative pressures")]
+    assert checks(day(jmin=(24.0, -2.0), warnings=later), lim) == []
+    v = feasibility.check(day(jmin=(24.0, -3.5), warnings=later), lim)
+    assert [x.check for x in v] == ["min_pressure"] and v[0].subject == "J2"
+    # a junction at or above the service pressure today may not go negative at all
+    assert checks(day(jmin=(-0.5, -2.0), warnings=later), lim) == ["min_pressure"]
+    # another warning at a new hour still counts
+    other = day(jmin=(24.0, -2.0), warnings=[SimMessage(17 * 3600, 4, "pumps cannot deliver")])
+    assert checks(other, lim) == ["epanet_warning"]
+    plain = feasibility.calibrate(today, J, Feasibility(calibrate=False, service_pressure_m=10))
+    assert checks(day(jmin=(24.0, 12.0), warnings=later), plain) == []
+    assert checks(day(jmin=(24.0, -2.0), warnings=later), plain) == ["min_pressure"]
+
+
 def test_pressure_floors_per_day():
     s = Feasibility(service_pressure_m=20.0, pressure_allowance_m=1.0)
     lim = feasibility.calibrate(day(jmin=(25.0, 12.0)), J, s)

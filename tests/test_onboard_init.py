@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import tomllib
 from pathlib import Path
@@ -153,6 +154,31 @@ def test_pumps_without_a_control_are_commented_out(tmp_path):
     block = res.toml.split('# id = "335"')[1].split("\n\n")[0]
     plain = "[[pumps]]\nid = \"335\"" + "\n".join(x[2:] for x in block.splitlines())
     assert tomllib.loads(plain)["pumps"][0]["lower"]["step"] > 0
+
+
+def test_a_network_with_no_control_starts_from_today(tmp_path):
+    """Net1 with its [CONTROLS] emptied (``sample_networks/make_cases.py``): pump 9 runs all day and no control switches any
+    pump. init still offers it with today's control as thresholds (ON all day, OFF above
+    the tank's top), so the first night starts from a known feasible point; run as those
+    thresholds it costs and runs what today's control does, and the INP exported for them
+    costs in EPANET's own energy report what the tool says."""
+    inp = tmp_path / "Net1_no_controls.inp"
+    shutil.copy(ROOT / "sample_networks" / "net1_no_controls" / inp.name, inp)
+    assert not list(wntr.network.WaterNetworkModel(str(inp)).controls())
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None and res.today_csv.is_file()
+    cfg = str(tmp_path / "site.toml")
+    base = json.loads(_cli("evaluate", "--config", cfg, "--json").stdout)
+    exported = tmp_path / "today_thresholds.inp"
+    r = _cli("evaluate", "--config", cfg, "--thresholds", str(res.today_csv), "--json",
+             "--export-inp", str(exported))
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["feasible"] is True and d["cost"] == pytest.approx(base["cost"], rel=1e-6)
+    hours = [(p["pump"], p["hours_on"]) for p in d["per_scenario"][0]["pumps"]]
+    assert hours == [(p["pump"], p["hours_on"]) for p in base["per_scenario"][0]["pumps"]]
+    assert epanet_energy_report(exported).total_cost == pytest.approx(d["exported_inp_cost"],
+                                                                      rel=1e-3, abs=0.005)
 
 
 @pytest.mark.slow

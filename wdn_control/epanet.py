@@ -28,6 +28,7 @@ WARNINGS = {
     5: "valves cannot deliver enough flow",
     6: "system has negative pressures",
 }
+NEGATIVE_PRESSURES = 6  # raised when a junction with demand has a head below its elevation
 
 # Constants, re-exported so that callers do not import the SWIG module.
 NODECOUNT, LINKCOUNT, TANKCOUNT = _tk.NODECOUNT, _tk.LINKCOUNT, _tk.TANKCOUNT

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import wntr
 
+from wdn_control.epanet import NEGATIVE_PRESSURES
 from wdn_control.model.config import MAX_HORIZON_DAYS
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.tariff import DAY_S, Tariff
@@ -377,8 +378,11 @@ def warnings_today(today: TodayRun) -> list[Finding]:
             WARNING, "epanet_warning", f"today's control raises EPANET warning {code} "
             f"({these[0].text}) {len(these)} time(s)", (),
             f"{hhmm(these[0].time_s)}" + (f"-{hhmm(these[-1].time_s)}" if len(these) > 1 else ""),
-            "a candidate that raises it too is judged infeasible unless the site's limits allow "
-            "today's warnings; fix the model where it is not physical"))
+            ("a candidate is held to each junction's pressure floor instead (a junction "
+             "negative today to today's minimum); fix the model where it is not physical"
+             if code == NEGATIVE_PRESSURES else
+             "a candidate that raises it too is judged infeasible unless the site's limits "
+             "allow today's warnings; fix the model where it is not physical")))
     return out
 
 

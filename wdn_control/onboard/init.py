@@ -120,7 +120,7 @@ def _range(today: TodayRun, node: str) -> tuple[float, float]:
 
 def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bool,
                sensors: str, zero: bool, index: dict[str, list[Read]],
-               always_on: bool = False) -> PumpPlan:
+               always_on: bool = False, alone: bool = False) -> PumpPlan:
     if zero:
         return PumpPlan(pump, False, None, "", "its speed is zero at every step: no rule can "
                         "start it (see the diagnosis)", None)
@@ -188,6 +188,8 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         else:
             grids = junction_grids(*rng, today=values if read is not None else (),
                                    pair=pair if exact else None)
+    if always_on and pair is None and kind != "tank" and alone:
+        always_on = False  # no pump is switched at all: offered on its sensor as it is
     if always_on and pair is None and kind != "tank":
         return PumpPlan(pump, False, node, kind, why + "; it runs all day today with no control "
                         "and fills no tank found: no sensor says when it may stop, so it keeps "
@@ -508,13 +510,16 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     switched = {p.id for p in info.pumps if any(p.id in c.targets for c in info.controls)}
     runs = {p.pump for p in today.run.pumps if p.hours_on > 0} if today.ok else set()
     choices: list[Choice] = []
-    # running all day with no control beside pumps that are switched: always ON today (where
-    # no pump is switched at all, the running ones are offered on their sensors as they are)
-    unswitched = (runs - switched) - zero if switched - zero else set()
+    # running with no control: always ON today, as thresholds at the top of their grids on
+    # the tank they fill, so that today's control is a point of the space (the first night
+    # starts from it); on a junction, where no pump is switched, offered as they are
+    unswitched = (runs - switched) - zero
     if not switched - zero:
         if runs - zero:
             choices.append(Choice("pumps", ", ".join(sorted(runs - zero)), "no control switches any "
-                                  "pump today: the pumps that run today are offered for control"))
+                                  "pump today: the pumps that run today are offered for control, "
+                                  "on a tank today's ON all day as thresholds at the top of "
+                                  "its grids"))
     elif unswitched:
         choices.append(Choice("pumps", ", ".join(sorted(unswitched)), "no control switches them "
                               "but they run today: they are offered for control too, today's "
@@ -522,7 +527,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     offered = switched | runs
     index = control_reads(wn)
     plans = [_plan_pump(wn, info, p.id, today, p.id in offered, sensors, p.id in zero, index,
-                        always_on=p.id in unswitched)
+                        always_on=p.id in unswitched, alone=not switched - zero)
              for p in info.pumps]
     plans = _stations(plans, index, today)
     at = len(choices)  # the pumps' choices go here, once the replay has had its say

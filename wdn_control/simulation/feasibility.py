@@ -17,17 +17,22 @@ control is feasible on every day by construction and nobody is worse off than to
 - a tank must end no lower than ``min(start, today's end) - tolerance`` (with
   ``tank_end_reference = "today"``: no lower than today's end less the tolerance);
 - an EPANET warning that today's control raises on this day (same code, within
-  ``warning_window_minutes``) is not held against a candidate; any other is.
+  ``warning_window_minutes``) is not held against a candidate; any other is, but for
+  warning 6 ("negative pressures"): EPANET raises it when a junction with demand has a
+  head below its elevation, which the pressure check measures junction by junction
+  against its floor (a junction negative today is held to today's minimum, not to the
+  hours at which today's control is negative).
 
 Margins and tolerances may be set per tank (``[feasibility.tanks.ID]``). With
 ``calibrate = false`` the floor is the service pressure everywhere, every warning
-counts, and the tank rules are plain.
+counts (warning 6 through the pressure check), and the tank rules are plain.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from wdn_control.epanet import NEGATIVE_PRESSURES
 from wdn_control.model.config import Feasibility
 from wdn_control.simulation.results import DayRun, Limits, Violation
 
@@ -90,8 +95,8 @@ def check(run: DayRun, limits: Limits) -> tuple[Violation, ...]:
                              f"simulation failed at {_hhmm(e.time_s if e else None)}: "
                              f"{e.text if e else 'unknown error'}"))
         return tuple(out)
-    new = [w for w in run.warnings
-           if not any(b.code == w.code and abs(b.time_s - w.time_s) <= limits.window_s
+    new = [w for w in run.warnings if w.code != NEGATIVE_PRESSURES
+           and not any(b.code == w.code and abs(b.time_s - w.time_s) <= limits.window_s
                       for b in limits.tolerated)]
     if new:
         w = new[0]

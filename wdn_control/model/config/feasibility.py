@@ -22,7 +22,7 @@ FEASIBILITY_KEYS = keyed(
         "starts/day", 1, none="no limit"),
     Key("warning_window_minutes", "number", "An EPANET warning that today's control raises on "
         "the same day within this many minutes (same code) does not count against a "
-        "candidate.", 60.0, "min", 0.0),
+        "candidate; warning 6 (negative pressures) is left to the pressure check.", 60.0, "min", 0.0),
     Key("tanks", "table", "Per-tank limits, `[feasibility.tanks.ID]` (below).", None,
         none="the site's limits for every tank"),
     Key("tank_end_reference", "one of", '"start": a tank ends no lower than min(its start, '
