@@ -85,6 +85,30 @@ def test_default_init_todays_point_is_feasible_and_starts_optimize(tmp_path):
         assert run["best"]["cost"] < run["baseline"]["cost"]
 
 
+def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path):
+    """Net1 with pump 9's two controls written as two rules (``IF TANK 2 LEVEL BELOW 110
+    THEN PUMP 9 STATUS IS OPEN``, ``... ABOVE 140 ... CLOSED``): the same thresholds, so
+    today's control is a point of the space as it is with controls. EPANET checks rules
+    at its rule step (Net1's default, 6 min) and times controls exactly, so the two switch
+    minutes apart; init says so, the starts are the same."""
+    text = NET1.read_text()
+    for ln in ("LINK 9 OPEN IF NODE 2 BELOW 110", "LINK 9 CLOSED IF NODE 2 ABOVE 140"):
+        assert ln in text
+        text = text.replace(ln, "")
+    text = text.replace("[RULES]", "[RULES]\nRULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS "
+                        "IS OPEN\n\nRULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 STATUS IS CLOSED\n")
+    inp = tmp_path / "rules.inp"
+    inp.write_text(text)
+    assert all(type(c).__name__ == "Rule" for _, c in wntr.network.WaterNetworkModel(str(inp)).controls())
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    x, base, r = _point_is_today(res.path, 110 * FT, 140 * FT)
+    assert r.feasible, r.per_scenario[0].violations
+    (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.2)
+    assert r.cost == pytest.approx(base.cost, rel=0.02)
+
+
 def test_a_band_narrower_than_the_default_is_kept(tmp_path):
     """Net1 with pump 9 stopped 1 ft above its start level (a 0.3048-m band, narrower than
     the default 0.5 m): init writes today's band, so the point is not pushed apart."""

@@ -3,7 +3,10 @@ hysteresis on one node, they are a point of the search space (a known-feasible s
 
 A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T ABOVE b``
 (``a < b``) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
-``T`` as sensor, in every period of the day. A pump that no control or rule switches and
+``T`` as sensor, in every period of the day; so is a pump run by the two rules ``IF TANK T
+LEVEL BELOW a THEN PUMP P STATUS IS OPEN`` and ``... ABOVE b THEN ... CLOSED`` (one
+condition each, no ELSE), which EPANET checks at its rule step rather than at the exact
+crossing (``init``'s replay says how much that changes). A pump that no control or rule switches and
 that starts open runs all day: on a tank it is the pair whose OFF level lies above the
 tank's top (never reached), its ON the highest level a band below it.
 """
@@ -15,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import wntr
-from wntr.network.controls import Comparison, Control
+from wntr.network.controls import Comparison, Control, Rule
 
 from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
@@ -49,7 +52,8 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
 
     None when the pump's controls are not exactly one OPEN-below and one CLOSED-above
     condition on the level of one tank (or the pressure of one junction), with the ON
-    level below the OFF level -- e.g. clock-time controls, rules, or several sensors.
+    level below the OFF level, each a simple control or a rule of one condition and no
+    ELSE -- e.g. clock-time controls, rules that combine conditions, or several sensors.
     """
     on: list[tuple[str, str, float]] = []
     off: list[tuple[str, str, float]] = []
@@ -57,7 +61,8 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
         acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
         if not acts:
             continue
-        if not isinstance(ctl, Control) or len(acts) != 1 or acts[0].target()[1] != "status":
+        simple = isinstance(ctl, Control) or (isinstance(ctl, Rule) and not ctl._else_actions)
+        if not simple or len(acts) != 1 or acts[0].target()[1] != "status":
             return None
         cond = ctl.condition
         src, attr = getattr(cond, "_source_obj", None), getattr(cond, "_source_attr", None)
