@@ -11,6 +11,9 @@
 - ``net1_no_controls/Net1_no_controls.inp``: pumps with no controls. The body of
   ``[CONTROLS]`` emptied, so pump 9 runs all day (its initial status is open) and
   nothing says when it may stop: today's control is "always on".
+- ``net1_rules/Net1_rules.inp``: pump 9's two controls written as two rules (``IF TANK 2
+  LEVEL BELOW 110 THEN PUMP 9 STATUS IS OPEN``, ``... ABOVE 140 ... CLOSED``), which
+  EPANET checks at its rule step (6 min here) instead of at the exact crossing.
 
 Line ends are kept as the source has them (CRLF). Run from the repository root::
 
@@ -26,6 +29,7 @@ HERE = Path(__file__).resolve().parent
 DAY_FACTORS = (0.95, 1.00, 1.05, 1.10, 1.00, 0.80, 0.70)
 _PUMP_9 = " 9               \t9               \t10              \tHEAD 1\t;\n"
 _CONTROL_9 = " LINK 9 CLOSED IF NODE 2 ABOVE 140\n"
+_CONTROL_9_ON = " LINK 9 OPEN IF NODE 2 BELOW 110\n"
 
 
 def week_text(text: str, patterns: tuple[str, ...] = ("1",),
@@ -72,6 +76,17 @@ def no_controls_text(text: str) -> str:
     return "\n".join(out)
 
 
+def rules_text(text: str) -> str:
+    """Net1's text with pump 9's controls as two rules of one condition each."""
+    for old in (_CONTROL_9_ON, _CONTROL_9, "[RULES]\n"):
+        if old not in text:
+            raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
+    text = text.replace(_CONTROL_9_ON, "").replace(_CONTROL_9, "")
+    return text.replace("[RULES]\n", "[RULES]\nRULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 "
+                        "STATUS IS OPEN\n\nRULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 STATUS "
+                        "IS CLOSED\n\n", 1)
+
+
 def _write(make, folder: str, name: str) -> Path:
     with open(HERE / "net1" / "Net1.inp", newline="") as f:  # its CRLF line ends kept
         src = f.read()
@@ -87,6 +102,7 @@ def main() -> None:
     print(_write(week_text, "net1_week", "Net1_week.inp"))
     print(_write(lag_text, "net1_lag", "Net1_lag.inp"))
     print(_write(no_controls_text, "net1_no_controls", "Net1_no_controls.inp"))
+    print(_write(rules_text, "net1_rules", "Net1_rules.inp"))
 
 
 if __name__ == "__main__":

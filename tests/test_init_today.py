@@ -91,14 +91,9 @@ def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path):
     today's control is a point of the space as it is with controls. EPANET checks rules
     at its rule step (Net1's default, 6 min) and times controls exactly, so the two switch
     minutes apart; init says so, the starts are the same."""
-    text = NET1.read_text()
-    for ln in ("LINK 9 OPEN IF NODE 2 BELOW 110", "LINK 9 CLOSED IF NODE 2 ABOVE 140"):
-        assert ln in text
-        text = text.replace(ln, "")
-    text = text.replace("[RULES]", "[RULES]\nRULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS "
-                        "IS OPEN\n\nRULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 STATUS IS CLOSED\n")
-    inp = tmp_path / "rules.inp"
-    inp.write_text(text)
+    inp = tmp_path / "Net1_rules.inp"  # written by sample_networks/make_cases.py
+    inp.write_bytes((ROOT / "sample_networks" / "net1_rules" / inp.name).read_bytes())
+    assert "LINK 9" not in inp.read_text() and "IF TANK 2 LEVEL BELOW 110" in inp.read_text()
     assert all(type(c).__name__ == "Rule" for _, c in wntr.network.WaterNetworkModel(str(inp)).controls())
     res = init_site(inp, tmp_path / "site.toml")
     assert res.today_csv is not None
