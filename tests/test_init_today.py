@@ -85,15 +85,22 @@ def test_default_init_todays_point_is_feasible_and_starts_optimize(tmp_path):
         assert run["best"]["cost"] < run["baseline"]["cost"]
 
 
-def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path):
+@pytest.mark.parametrize("guard", [False, True], ids=["rules", "guarded_rules"])
+def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path, guard):
     """Net1 with pump 9's two controls written as two rules (``IF TANK 2 LEVEL BELOW 110
-    THEN PUMP 9 STATUS IS OPEN``, ``... ABOVE 140 ... CLOSED``): the same thresholds, so
-    today's control is a point of the space as it is with controls. EPANET checks rules
-    at its rule step (Net1's default, 6 min) and times controls exactly, so the two switch
-    minutes apart; init says so, the starts are the same."""
+    THEN PUMP 9 STATUS IS OPEN``, ``... ABOVE 140 ... CLOSED``), and the same rules guarded
+    by the pump's own status as SCADA-style rules are (``AND PUMP 9 STATUS IS CLOSED``):
+    the same thresholds, so today's control is a point of the space as it is with
+    controls. EPANET checks rules at its rule step (Net1's default, 6 min) and times
+    controls exactly, so the two switch minutes apart; init says so, the starts are the
+    same."""
     inp = tmp_path / "Net1_rules.inp"  # written by sample_networks/make_cases.py
-    inp.write_bytes((ROOT / "sample_networks" / "net1_rules" / inp.name).read_bytes())
-    assert "LINK 9" not in inp.read_text() and "IF TANK 2 LEVEL BELOW 110" in inp.read_text()
+    text = (ROOT / "sample_networks" / "net1_rules" / inp.name).read_text()
+    assert "LINK 9" not in text and "IF TANK 2 LEVEL BELOW 110\n" in text
+    if guard:
+        text = text.replace("LEVEL BELOW 110\n", "LEVEL BELOW 110\nAND PUMP 9 STATUS IS CLOSED\n")
+        text = text.replace("LEVEL ABOVE 140\n", "LEVEL ABOVE 140\nAND PUMP 9 STATUS = OPEN\n")
+    inp.write_text(text)
     assert all(type(c).__name__ == "Rule" for _, c in wntr.network.WaterNetworkModel(str(inp)).controls())
     res = init_site(inp, tmp_path / "site.toml")
     assert res.today_csv is not None

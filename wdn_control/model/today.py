@@ -5,7 +5,7 @@ A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T AB
 (``a < b``) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
 ``T`` as sensor, in every period of the day; so is a pump run by the two rules ``IF TANK T
 LEVEL BELOW a THEN PUMP P STATUS IS OPEN`` and ``... ABOVE b THEN ... CLOSED`` (one
-condition each, no ELSE), which EPANET checks at its rule step rather than at the exact
+condition each, perhaps guarded by ``AND PUMP P STATUS IS CLOSED``/``OPEN``; no ELSE), which EPANET checks at its rule step rather than at the exact
 crossing (``init``'s replay says how much that changes). A pump that no control or rule switches and
 that starts open runs all day: on a tank it is the pair whose OFF level lies above the
 tank's top (never reached), its ON the highest level a band below it.
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import wntr
-from wntr.network.controls import Comparison, Control, Rule
+from wntr.network.controls import AndCondition, Comparison, Control, Rule
 
 from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
@@ -47,13 +47,31 @@ def _status_value(value: object) -> int | None:
         return None
 
 
+def _unguarded(cond: object, pump: str, status: int | None) -> object:
+    """``cond`` without a guard on the pump's own status: ``IF level < a AND PUMP P STATUS
+    IS CLOSED THEN P OPEN`` acts as ``IF level < a THEN P OPEN`` (opening an open pump
+    changes nothing), as SCADA-style rules write it. Any other condition is returned as
+    it is."""
+    if not isinstance(cond, AndCondition):
+        return cond
+    parts = (cond._condition_1, cond._condition_2)
+    for k, g in enumerate(parts):
+        src = getattr(g, "_source_obj", None)
+        if (getattr(g, "_source_attr", None) == "status" and src is not None and src.name == pump
+                and getattr(g, "_relation", None) == Comparison.eq and status is not None
+                and _status_value(getattr(g, "_threshold", None)) == 1 - status):
+            return parts[1 - k]
+    return cond
+
+
 def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThresholds | None:
     """The pump's simple controls as ``on_below``/``off_above`` (m), or None.
 
     None when the pump's controls are not exactly one OPEN-below and one CLOSED-above
     condition on the level of one tank (or the pressure of one junction), with the ON
-    level below the OFF level, each a simple control or a rule of one condition and no
-    ELSE -- e.g. clock-time controls, rules that combine conditions, or several sensors.
+    level below the OFF level, each a simple control or a rule of one condition (and at
+    most a guard on the pump's own status) and no ELSE -- e.g. clock-time controls, rules
+    that combine other conditions, or several sensors.
     """
     on: list[tuple[str, str, float]] = []
     off: list[tuple[str, str, float]] = []
@@ -64,12 +82,12 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
         simple = isinstance(ctl, Control) or (isinstance(ctl, Rule) and not ctl._else_actions)
         if not simple or len(acts) != 1 or acts[0].target()[1] != "status":
             return None
-        cond = ctl.condition
+        status = _status_value(acts[0]._value)
+        cond = _unguarded(ctl.condition, pump, status)
         src, attr = getattr(cond, "_source_obj", None), getattr(cond, "_source_attr", None)
         rel, value = getattr(cond, "_relation", None), getattr(cond, "_threshold", None)
         if src is None or attr not in ("level", "pressure") or value is None:
             return None
-        status = _status_value(acts[0]._value)
         if status == 1 and rel in _BELOW:
             on.append((src.name, attr, float(value)))
         elif status == 0 and rel in _ABOVE:
