@@ -44,7 +44,7 @@ from wdn_control.model.sensors import (
     reachable_pair,
     tank_grids,
 )
-from wdn_control.model.tariff import DAY_S, PriceBlock, Tariff
+from wdn_control.model.tariff import Tariff
 from wdn_control.model.today import today_thresholds
 from wdn_control.onboard.controls import Read, bypass_links, bypass_open_setting, control_reads
 from wdn_control.onboard.diagnosis import (
@@ -66,6 +66,7 @@ from wdn_control.onboard.plan import (
 )
 from wdn_control.onboard.replay import finding, replay_today, why_not_today
 from wdn_control.onboard.site_toml import render_toml
+from wdn_control.onboard.tariff import example_tariff, inp_tariff
 from wdn_control.onboard.today import TodayRun, run_today, run_without
 from wdn_control.simulation import feasibility
 
@@ -339,18 +340,6 @@ def _hhmm(s: int) -> str:
     return f"{s // 3600:02d}:{s % 3600 // 60:02d}"
 
 
-def _tariff(info: NetworkInfo) -> Tariff:
-    """An example two-level tariff on block edges the pattern step can represent."""
-    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
-    for a, b in ((7, 23), (6, 22), (8, 20), (6, 18), (0, 12)):
-        t = Tariff((PriceBlock(0, a * 3600, 0.10), PriceBlock(a * 3600, b * 3600, 0.20),
-                    PriceBlock(b * 3600, DAY_S, 0.10))) if a else Tariff(
-            (PriceBlock(0, b * 3600, 0.10), PriceBlock(b * 3600, DAY_S, 0.20)))
-        if t.representable(info.pattern_step_s, start):
-            return t
-    return Tariff((PriceBlock(0, DAY_S, 0.15),))
-
-
 def _feasibility(info: NetworkInfo, today: TodayRun, plans: list[PumpPlan]) -> tuple[Feasibility, list[Choice]]:
     """Limits set against today's run, with the reasons."""
     ch = []
@@ -531,9 +520,15 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
              for p in info.pumps]
     plans = _stations(plans, index, today)
     at = len(choices)  # the pumps' choices go here, once the replay has had its say
-    tariff = _tariff(info)
-    choices.append(Choice("tariff", "an example two-level tariff", "EDIT: put your own prices; "
-                          "block edges lie on the network's pattern step"))
+    tariff, why_tariff = inp_tariff(wn, info)
+    own = tariff is not None
+    if tariff is None:
+        tariff = example_tariff(info)
+        choices.append(Choice("tariff", "an example two-level tariff", "EDIT: put your own prices; "
+                              f"block edges lie on the network's pattern step ({why_tariff})"))
+    else:
+        choices.append(Choice("tariff", "the INP's [ENERGY] prices", why_tariff + "; EDIT: check "
+                              "them against your contract"))
     periods = tariff_periods(tariff)
     choices.append(Choice("periods", ", ".join(f"{p.name} {_hhmm(p.start_s)}-{_hhmm(p.end_s)}" for p in periods),
                           "their edges are the tariff's price changes: night is the cheapest "
@@ -562,7 +557,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
                                    "runs or is switched today has a usable sensor)", (), "",
                                    "see the findings below"))
     return Proposal(info, tuple(plans), tariff, feas, tuple(choices), Diagnosis(tuple(findings)),
-                    today.run.energy_cost if today.ok else float("nan"))
+                    today.run.energy_cost if today.ok else float("nan"), tariff_from_inp=own)
 
 
 def init_site(network: str | Path, out: str | Path | None = None, history: str | Path | None = None,

@@ -61,6 +61,7 @@ class Proposal:
     choices: tuple[Choice, ...]
     diagnosis: Diagnosis
     today_kwh: float
+    tariff_from_inp: bool = False  # the INP's [ENERGY] prices, not the example tariff
 
     def as_dict(self) -> dict[str, object]:
         """Plain data (ids as strings, metres) for ``--json``."""

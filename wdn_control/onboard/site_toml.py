@@ -137,11 +137,14 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
             f"(the INP is in {info.flow_units}; exports convert)."),
          _c("Lines marked EDIT need your values; the rest runs as it is."), ""]
     L += ["[site]", f"name = {_s(name)}", f"network = {_s(rel)}", 'currency = "EUR"  # EDIT', ""]
-    L += ["[tariff]", _c("EDIT: an EXAMPLE time-of-use tariff, currency per kWh; put your own."),
+    L += ["[tariff]", _c("EDIT: the INP's own [ENERGY] prices, currency per kWh; check them."
+                         if prop.tariff_from_inp else
+                         "EDIT: an EXAMPLE time-of-use tariff, currency per kWh; put your own."),
           "blocks = ["]
     for b in prop.tariff.blocks:
-        L.append(f'  {{ start = "{_clock(b.start_s)}", end = "{_clock(b.end_s)}", price = {b.price:g} }},')
-    L += ["]", "demand_charge = 0.0  # EDIT: currency per kW of the day's peak pump power", ""]
+        L.append(f'  {{ start = "{_clock(b.start_s)}", end = "{_clock(b.end_s)}", price = {b.price:.10g} }},')
+    L += ["]", f"demand_charge = {prop.tariff.demand_charge:.10g}  # EDIT: currency per kW of the "
+          "day's peak pump power", ""]
     f = prop.feasibility
     why = {c.subject: c.why for c in prop.choices}
     L += ["[feasibility]", _c("Calibrated on today's control: today's control is feasible "
