@@ -446,8 +446,10 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             return pl
 
         kept = [kept_plan(pl) for pl in plans]
-        try:
-            again = replay_today(_site(info, kept, tariff, feas), info)
+        try:  # (a site left with no pump to control keeps them: a start that is not today
+            # beats nothing to learn, and the replay's finding says how far it is)
+            again = (replay_today(_site(info, kept, tariff, feas), info)
+                     if any(pl.controlled for pl in kept) else None)
         except WdnError:
             again = None
         if again is not None and (again.reproduced or _hours_off(again) < _hours_off(rep)):

@@ -530,8 +530,9 @@ class ProcessExecutor:
         self._starts.close()
 
     def close(self) -> None:
+        pool, self.pool = self.pool, None
+        procs: list[Any] = []
         try:
-            pool, self.pool = self.pool, None
             if pool is not None:  # idle workers exit at once; a busy or stopped one is killed
                 procs = list((getattr(pool, "_processes", None) or {}).copy().values())
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -546,7 +547,32 @@ class ProcessExecutor:
                         p.join(5.0)
                 self._starts.close()
         finally:
-            shutil.rmtree(self.temp_root, ignore_errors=True)
+            # a close cut short (a second signal inside it) still ends every worker, a
+            # worker the pool started since too, so that none writes into the folder while
+            # it is removed
+            if pool is not None:
+                procs += [p for p in (getattr(pool, "_processes", None) or {}).copy().values()
+                          if p not in procs]
+            for p in procs:
+                if _running(p):
+                    _kill(p.pid)
+            for p in procs:
+                try:
+                    p.join(1.0)
+                except (ValueError, AssertionError, OSError):  # closed or not ours to join
+                    pass
+            remove_tree(self.temp_root)
+
+
+def remove_tree(path: str, tries: int = 10) -> None:
+    """Remove a folder whose writers have just been killed: again while it is still there
+    (a file that a dying writer created while it was being removed), for at most
+    ``tries`` x 0.05 s."""
+    for _ in range(tries):
+        shutil.rmtree(path, ignore_errors=True)
+        if not os.path.exists(path):
+            return
+        time.sleep(0.05)
 
 
 def _running(p: Any) -> bool:
