@@ -111,6 +111,24 @@ def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path, guard):
     assert r.cost == pytest.approx(base.cost, rel=0.02)
 
 
+def test_a_pump_only_opened_by_a_control_stops_above_the_top(tmp_path):
+    """Net1 with ``LINK 9 CLOSED IF NODE 2 ABOVE 140`` removed: the pump is opened below
+    110 ft and stops only when EPANET finds tank 2 full. Today's pair is ON below 110 ft,
+    OFF one grid step (0.1 m) above the tank's top (150 ft), a level never reached, and it
+    runs as today's control does (the baseline engine runs the INP's one control)."""
+    inp = tmp_path / "open_only.inp"
+    text = NET1.read_text()
+    assert "LINK 9 CLOSED IF NODE 2 ABOVE 140" in text
+    inp.write_text(text.replace("LINK 9 CLOSED IF NODE 2 ABOVE 140", ""))
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    x, base, r = _point_is_today(res.path, 110 * FT, 150 * FT + 0.1)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=1e-6)
+    (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+
+
 def test_a_band_narrower_than_the_default_is_kept(tmp_path):
     """Net1 with pump 9 stopped 1 ft above its start level (a 0.3048-m band, narrower than
     the default 0.5 m): init writes today's band, so the point is not pushed apart."""

@@ -109,8 +109,8 @@ def tank_grids(min_level_m: float, max_level_m: float,
     step = fit_step(max_level_m - min_level_m, FINE_STEP_M)
     pair = reachable_pair(pair, min_level_m, max_level_m, step) if pair is not None else None
     lo, hi = min((min_level_m, *inside, *(pair or ()))), max((max_level_m, *inside, *(pair or ())))
-    why = (f"the tank's operating range {lo:.2f}-{hi:.2f} m (its minimum to maximum level), "
-           f"step {step:g} m")
+    why = (f"the tank's operating range {min_level_m:.2f}-{max_level_m:.2f} m (its minimum to "
+           f"maximum level), step {step:g} m")
     if pair is not None:
         return GridProposal(through(lo, hi, step, pair[0]), through(lo, hi, step, pair[1]),
                             why + f", through today's ON {pair[0]:.4g} m and OFF {pair[1]:.4g} m")

@@ -23,7 +23,7 @@ from wntr.network.controls import AndCondition, Comparison, Control, Rule
 from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.model.sensors import reachable_pair
+from wdn_control.model.sensors import FINE_STEP_M, fit_step, reachable_pair
 
 _BELOW = (Comparison.lt, Comparison.le)
 _ABOVE = (Comparison.gt, Comparison.ge)
@@ -67,6 +67,8 @@ def _unguarded(cond: object, pump: str, status: int | None) -> object:
 def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThresholds | None:
     """The pump's simple controls as ``on_below``/``off_above`` (m), or None.
 
+    A pump that a control opens below a tank level and none closes (it stops when EPANET
+    finds the tank full) is read with its OFF level one grid step above the tank's top.
     None when the pump's controls are not exactly one OPEN-below and one CLOSED-above
     condition on the level of one tank (or the pressure of one junction), with the ON
     level below the OFF level, each a simple control or a rule of one condition (and at
@@ -94,10 +96,19 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
             off.append((src.name, attr, float(value)))
         else:
             return None
+    if len(on) == 1 and not off and on[0][1] == "level":  # stopped only by a full tank
+        off = [(on[0][0], "level", _above_top(wn.get_node(on[0][0])))]
     if len(on) != 1 or len(off) != 1 or on[0][:2] != off[0][:2] or not on[0][2] < off[0][2]:
         return None
     (sensor, attr, lo), (_, _, hi) = on[0], off[0]
     return TodayThresholds(pump, sensor, attr == "level", lo, hi)
+
+
+def _above_top(tank: object) -> float:
+    """A level one grid step above the tank's top (m): an OFF threshold there is never
+    reached, as EPANET stops a pump that fills a full tank."""
+    lo, hi = float(tank.min_level), float(tank.max_level)
+    return round(hi + fit_step(hi - lo, FINE_STEP_M), 9)
 
 
 def today_point(space: ThresholdSpace,
