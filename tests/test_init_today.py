@@ -104,6 +104,8 @@ def test_todays_rules_on_a_tank_are_a_point_of_the_space(tmp_path, guard):
     assert all(type(c).__name__ == "Rule" for _, c in wntr.network.WaterNetworkModel(str(inp)).controls())
     res = init_site(inp, tmp_path / "site.toml")
     assert res.today_csv is not None
+    said = [f.what for f in res.proposal.diagnosis.findings if f.code == "today_not_reproduced"]
+    assert said and "checked at EPANET's rule time step (6 min here)" in said[0]
     x, base, r = _point_is_today(res.path, 110 * FT, 140 * FT)
     assert r.feasible, r.per_scenario[0].violations
     (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps

@@ -77,6 +77,7 @@ class NetworkInfo:
     controls: tuple[ControlInfo, ...]
     # per demand pattern a demand junction uses: how long it runs before it repeats (s)
     demand_pattern_s: dict[str, int] = field(default_factory=dict)
+    rule_step_s: int = 0  # how often EPANET checks [RULES] (s; 0 unknown)
 
     @property
     def pattern_zero_clock_s(self) -> int:
@@ -237,7 +238,8 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
         us_units=wn.options.hydraulic.inpfile_units.upper() in US_UNITS,
         duration_s=int(t.duration), hydraulic_step_s=int(t.hydraulic_timestep),
         pattern_step_s=int(t.pattern_timestep), pattern_start_s=int(t.pattern_start),
-        start_clock_s=int(t.start_clocktime), pumps=pumps, tanks=tanks,
+        start_clock_s=int(t.start_clocktime), rule_step_s=int(t.rule_timestep or 0),
+        pumps=pumps, tanks=tanks,
         junctions=tuple(wn.junction_name_list), links=tuple(wn.link_name_list),
         patterns={p: _mean(wn.get_pattern(p).multipliers) for p in wn.pattern_name_list},
         demand_junctions=demand,

@@ -145,6 +145,10 @@ def why_not_today(info: NetworkInfo, controlled: dict[str, tuple[str, ...]]) -> 
                          "today's own controls of it act otherwise")
         elif p.id not in controlled:
             why[p.id] = "left out of control: it follows the levels the others leave"
+        elif any(p.id in c.targets and c.kind == "rule" for c in info.controls):
+            step = f" ({info.rule_step_s / 60:g} min here)" if info.rule_step_s else ""
+            why[p.id] = ("today's rules of it are checked at EPANET's rule time step" + step
+                         + ", its thresholds at the exact crossing")
     return why
 
 
@@ -158,6 +162,8 @@ def not_reproduced(rep: Replay, why: dict[str, str] | None = None) -> list[Findi
     pumps = rep.differing()
     said = "; ".join(f"pump {p} runs {r:.2f} h against today's {t:.2f} h"
                      + (f" ({why[p]})" if p in why else "") for p, t, r in pumps[:4])
+    if not pumps and why:  # the hours agree: what may still move the cost
+        said = "; ".join(f"pump {p}: {w}" for p, w in list(why.items())[:4])
     return [Finding(WARNING, "today_not_reproduced",
                     f"today's control run as threshold rules costs {rep.cost:.2f} against "
                     f"today's {rep.today_cost:.2f} ({100 * rep.cost_diff:+.2f} %)"

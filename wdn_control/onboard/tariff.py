@@ -23,7 +23,7 @@ J_PER_KWH = 3.6e6  # WNTR keeps [ENERGY] prices per joule
 
 def example_tariff(info: NetworkInfo) -> Tariff:
     """An example two-level tariff on block edges the pattern step can represent."""
-    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
+    start = info.pattern_zero_clock_s
     for a, b in ((7, 23), (6, 22), (8, 20), (6, 18), (0, 12)):
         t = Tariff((PriceBlock(0, a * 3600, 0.10), PriceBlock(a * 3600, b * 3600, 0.20),
                     PriceBlock(b * 3600, DAY_S, 0.10))) if a else Tariff(
@@ -99,8 +99,7 @@ def inp_tariff(wn, info: NetworkInfo) -> tuple[Tariff | None, str]:
             return None, f"the INP's price pattern {pattern} is not in [PATTERNS]"
         mult = list(wn.get_pattern(pattern).multipliers)
     kwh = float(price) * J_PER_KWH
-    start = (info.start_clock_s - info.pattern_start_s) % DAY_S
-    blocks = daily_blocks(kwh, mult, info.pattern_step_s, start)
+    blocks = daily_blocks(kwh, mult, info.pattern_step_s, info.pattern_zero_clock_s)
     if blocks is None:
         return None, (f"the INP's price pattern {pattern} is not one day repeated on whole "
                       "minutes: a site's tariff is one day")
