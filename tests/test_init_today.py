@@ -131,6 +131,24 @@ def test_a_pump_only_opened_by_a_control_stops_above_the_top(tmp_path):
     assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
 
 
+def test_a_pump_only_closed_by_a_control_never_restarts(tmp_path):
+    """WNTR's conditional_controls_1 (``sample_networks``): ``LINK pump1 CLOSED IF NODE
+    tank1 ABOVE 50.0`` and no control opens it again. Today's pair is OFF above 50 m, ON
+    below the tank's bottom (its minimum, 0 m: a level never below it), so once stopped
+    the pump stays stopped, as today; it runs as the baseline engine runs the INP's one
+    control."""
+    cc1 = ROOT / "sample_networks" / "conditional_controls_1" / "conditional_controls_1.inp"
+    assert "LINK pump1 CLOSED IF NODE tank1 ABOVE 50.0" in cc1.read_text()
+    res = init_site(cc1, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    x, base, r = _point_is_today(res.path, 0.0, 50.0)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=1e-6, abs=1e-6)
+    (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+    assert 0.0 < pb.hours_on < 24.0  # it ran, then stopped for good
+
+
 def test_a_band_narrower_than_the_default_is_kept(tmp_path):
     """Net1 with pump 9 stopped 1 ft above its start level (a 0.3048-m band, narrower than
     the default 0.5 m): init writes today's band, so the point is not pushed apart."""

@@ -68,7 +68,9 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
     """The pump's simple controls as ``on_below``/``off_above`` (m), or None.
 
     A pump that a control opens below a tank level and none closes (it stops when EPANET
-    finds the tank full) is read with its OFF level one grid step above the tank's top.
+    finds the tank full) is read with its OFF level one grid step above the tank's top;
+    one that a control closes above a tank level and none opens again, with its ON level
+    one step below the tank's bottom (never reached: once stopped, it stays stopped).
     None when the pump's controls are not exactly one OPEN-below and one CLOSED-above
     condition on the level of one tank (or the pressure of one junction), with the ON
     level below the OFF level, each a simple control or a rule of one condition (and at
@@ -97,18 +99,23 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
         else:
             return None
     if len(on) == 1 and not off and on[0][1] == "level":  # stopped only by a full tank
-        off = [(on[0][0], "level", _above_top(wn.get_node(on[0][0])))]
+        off = [(on[0][0], "level", _beyond(wn.get_node(on[0][0]), top=True))]
+    if len(off) == 1 and not on and off[0][1] == "level":  # once stopped, never restarted
+        on = [(off[0][0], "level", _beyond(wn.get_node(off[0][0]), top=False))]
     if len(on) != 1 or len(off) != 1 or on[0][:2] != off[0][:2] or not on[0][2] < off[0][2]:
         return None
     (sensor, attr, lo), (_, _, hi) = on[0], off[0]
     return TodayThresholds(pump, sensor, attr == "level", lo, hi)
 
 
-def _above_top(tank: object) -> float:
-    """A level one grid step above the tank's top (m): an OFF threshold there is never
-    reached, as EPANET stops a pump that fills a full tank."""
+def _beyond(tank: object, top: bool) -> float:
+    """A level one grid step above the tank's top, or below its bottom but not below 0 (m):
+    a threshold there is never reached (EPANET keeps a tank's level within its minimum and
+    maximum, and an ON threshold switches below its level, not at it)."""
     lo, hi = float(tank.min_level), float(tank.max_level)
-    return round(hi + fit_step(hi - lo, FINE_STEP_M), 9)
+    step = fit_step(hi - lo, FINE_STEP_M)
+    # below the bottom, never below 0 m: a level is never below its minimum, nor ``<`` 0
+    return round(hi + step, 9) if top else round(max(lo - step, 0.0), 9)
 
 
 def today_point(space: ThresholdSpace,
