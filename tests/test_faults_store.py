@@ -348,9 +348,15 @@ def test_wal_deleted_mid_night(tmp_path):
     p = popen_night(cfg)
     try:
         wait_for(lambda: stored(db) >= 3, what="three evaluations")
-        n0 = stored(db)
-        wal.unlink()
-        r = cli("runs", "--config", str(cfg))
+        # the night held still while the log is gone and the reader reads: its next commit
+        # would copy the log into the file at once, and the reader then has nothing to say
+        os.kill(p.pid, signal.SIGSTOP)
+        try:
+            n0 = stored(db)
+            wal.unlink()
+            r = cli("runs", "--config", str(cfg))
+        finally:
+            os.kill(p.pid, signal.SIGCONT)
         assert r.returncode == 0, r.stderr
         assert "2026-12-02" in r.stdout and "damaged" not in r.stderr and "move it aside" not in r.stderr
         assert "write-ahead log store.sqlite-wal is missing" in r.stderr and "holds the store" in r.stderr, r.stderr
