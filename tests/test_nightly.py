@@ -98,8 +98,12 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert r.returncode == 0 and "failed" in r.stdout and "passed" in r.stdout and "current" in r.stdout
     narrow = forkcli.run(["runs", "--config", str(cfg3)],
                             capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
-    night = json.loads((out3.folder / "run.json").read_text())["night"]
+    rec3 = json.loads((out3.folder / "run.json").read_text())
+    night = rec3["night"]
     assert night in narrow.stdout and "failed" in narrow.stdout, narrow.stdout  # never "2026-12…"
+    # every column keeps its header and figures at 80 columns, the baseline's too
+    assert "baseline" in narrow.stdout and "deployed" in narrow.stdout, narrow.stdout
+    assert f"{rec3['baseline']['cost']:.2f}" in narrow.stdout, narrow.stdout
     # rollback: back to night 1's rules
     r = cli("rollback", "--config", str(cfg3))
     assert r.returncode == 0, r.stderr

@@ -264,8 +264,10 @@ def render_runs(con: Console, site: Site, rows: Sequence[RunRow], deps: Sequence
     cur = site.cfg.currency
     current = deps[-1].run_id if deps else None
     deployed = {d.run_id for d in deps}
-    t = Table(title=f"Nightly runs of {site.cfg.name}")
-    for c in ("id", "night", "status", "baseline", f"best {cur}/day", f"saving {cur}/day", "gate", "deployed"):
+    # the currency in the title: headers as short as their figures, so that an 80-column
+    # terminal keeps every column (rich gives a folding column what the others leave)
+    t = Table(title=f"Nightly runs of {site.cfg.name} ({cur}/day)")
+    for c in ("id", "night", "status", "baseline", "best", "saving", "gate", "deployed"):
         # the night, the verdicts and the figures are never cut; the baseline's label folds
         t.add_column(c, no_wrap=c != "baseline", overflow="fold" if c == "baseline" else "ellipsis",
                      min_width=10 if c == "night" else None)
