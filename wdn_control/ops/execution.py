@@ -636,6 +636,7 @@ def shared_dask(address: str) -> Iterator[None]:
     submits through one client (a fleet's nights at once on one cluster)."""
     from distributed import Client
 
+    _calm_comms()
     try:
         client = Client(address, set_as_default=False)
     except OSError as exc:
@@ -675,6 +676,7 @@ class DaskExecutor:
         import dask
         from distributed import Client, LocalCluster
 
+        _calm_comms()
         self.job, self.timeout_s = job, timeout_s
         self.started: dict[Any, tuple[str, float]] = {}  # task key -> (worker, when)
         # a task whose worker dies is retried once on another worker, then fails
@@ -860,6 +862,15 @@ class DaskExecutor:
                 log.debug("closing the Dask client: %s", exc)
         if self.cluster is not None:
             self.cluster.close(timeout=STOP_GRACE_S)
+
+
+def _calm_comms() -> None:
+    """distributed's batched sender logs a closed connection at INFO *with its traceback*
+    ("Batched Comm Closed"), on the operator's console when a scheduler dies mid-night; the
+    executor says so itself (:class:`ClusterLost`, or the night resumed on local workers),
+    so that logger keeps its warnings and errors only. Called once distributed is
+    imported (its import sets its loggers' levels)."""
+    logging.getLogger("distributed.batched").setLevel(logging.WARNING)
 
 
 @contextlib.contextmanager
