@@ -45,7 +45,7 @@ SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" 
 # networks too slow for 210 evaluations within ~10 minutes here get a smaller budget
 SLOW = {"Net6": 60, "Net6_plus": 60}
 HARD = ("net1_week/Net1_week.inp", "net1_lag/Net1_lag.inp", "net1_no_controls/Net1_no_controls.inp",
-        "net1_rules/Net1_rules.inp")
+        "net1_rules/Net1_rules.inp", "net1_timer/Net1_timer.inp")
 NO_CONTROLS = ("Net3", "ky4")  # WNTR's networks also run with no control at all
 
 

@@ -14,6 +14,9 @@
 - ``net1_rules/Net1_rules.inp``: pump 9's two controls written as two rules (``IF TANK 2
   LEVEL BELOW 110 THEN PUMP 9 STATUS IS OPEN``, ``... ABOVE 140 ... CLOSED``), which
   EPANET checks at its rule step (6 min here) instead of at the exact crossing.
+- ``net1_timer/Net1_timer.inp``: pump 9 on a daily timer, as many utilities run a pump
+  for the night tariff: ``LINK 9 OPEN AT CLOCKTIME 8 PM`` and ``LINK 9 CLOSED AT CLOCKTIME
+  2 PM`` instead of its two level controls (it runs 18 h of 24, whatever tank 2 holds).
 
 Line ends are kept as the source has them (CRLF). Run from the repository root::
 
@@ -87,6 +90,16 @@ def rules_text(text: str) -> str:
                         "IS CLOSED\n\n", 1)
 
 
+def timer_text(text: str) -> str:
+    """Net1's text with pump 9's level controls replaced by a daily timer: ON at 20:00,
+    OFF at 14:00."""
+    for old in (_CONTROL_9_ON, _CONTROL_9):
+        if old not in text:
+            raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
+    return (text.replace(_CONTROL_9_ON, " LINK 9 OPEN AT CLOCKTIME 8 PM\n")
+            .replace(_CONTROL_9, " LINK 9 CLOSED AT CLOCKTIME 2 PM\n"))
+
+
 def _write(make, folder: str, name: str) -> Path:
     with open(HERE / "net1" / "Net1.inp", newline="") as f:  # its CRLF line ends kept
         src = f.read()
@@ -103,6 +116,7 @@ def main() -> None:
     print(_write(lag_text, "net1_lag", "Net1_lag.inp"))
     print(_write(no_controls_text, "net1_no_controls", "Net1_no_controls.inp"))
     print(_write(rules_text, "net1_rules", "Net1_rules.inp"))
+    print(_write(timer_text, "net1_timer", "Net1_timer.inp"))
 
 
 if __name__ == "__main__":

@@ -9,6 +9,15 @@ condition each, perhaps guarded by ``AND PUMP P STATUS IS CLOSED``/``OPEN``; no 
 crossing (``init``'s replay says how much that changes). A pump that no control or rule switches and
 that starts open runs all day: on a tank it is the pair whose OFF level lies above the
 tank's top (never reached), its ON the highest level a band below it.
+
+A pump run by a daily timer (``LINK P OPEN AT CLOCKTIME 10 PM`` and ``... CLOSED AT
+CLOCKTIME 6 AM``, or ``AT TIME`` controls that repeat every day) is a point of the space
+where each of its periods lies wholly within a stretch the timer holds it ON or OFF
+(``init`` splits the tariff's periods at the timer's clock times) and its tank's grids
+reach past the tank's range: in an ON period, ON below a level above the tank's top (it
+starts at once and never stops); in an OFF period, ON below a level at or under its
+bottom (never reached) and OFF above the lowest level a band over that (it stops at
+once).
 """
 
 from __future__ import annotations
@@ -18,12 +27,20 @@ from pathlib import Path
 
 import numpy as np
 import wntr
-from wntr.network.controls import AndCondition, Comparison, Control, Rule
+from wntr.network.controls import (
+    AndCondition,
+    Comparison,
+    Control,
+    Rule,
+    SimTimeCondition,
+    TimeOfDayCondition,
+)
 
 from wdn_control.model.inpcompat import read_network
 from wdn_control.model.network import control_actions
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.sensors import FINE_STEP_M, fit_step, reachable_pair
+from wdn_control.model.tariff import DAY_S
 
 _BELOW = (Comparison.lt, Comparison.le)
 _ABOVE = (Comparison.gt, Comparison.ge)
@@ -118,6 +135,117 @@ def _beyond(tank: object, top: bool) -> float:
     return round(hi + step, 9) if top else round(max(lo - step, 0.0), 9)
 
 
+def daily_timer(wn: wntr.network.WaterNetworkModel, pump: str) -> tuple[tuple[int, int], ...] | None:
+    """The clock-time stretches ``[start_s, end_s)`` (s after midnight; one that runs across
+    midnight ends before it starts) in which a daily timer holds the pump ON, or None
+    where its controls are not one.
+
+    A timer: every control that switches the pump is a simple control setting its status
+    at a time (``AT TIME``, seconds after the start, or ``AT CLOCKTIME``, every day); no
+    rule switches it; every event falls on a whole minute; the run covers at least a day;
+    and each day of the run switches it at the same clock times to the same status (the
+    first day starting from the pump's initial status). None where the pump is ON all day
+    or OFF all day, too.
+    """
+    t_opt = wn.options.time
+    dur, start = float(t_opt.duration), float(t_opt.start_clocktime)
+    if dur < DAY_S:
+        return None
+    events: list[tuple[float, int]] = []  # (s after the start, status)
+    for _, ctl in wn.controls():
+        acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
+        if not acts:
+            continue
+        if not isinstance(ctl, Control) or len(acts) != 1 or acts[0].target()[1] != "status":
+            return None
+        status, cond = _status_value(acts[0]._value), ctl.condition
+        if status not in (0, 1) or getattr(cond, "_relation", None) != Comparison.eq:
+            return None
+        if isinstance(cond, SimTimeCondition) and not cond._repeat:
+            times = [float(cond._threshold)]
+        elif isinstance(cond, TimeOfDayCondition) and cond._repeat is True and not cond._first_day:
+            first = (float(cond._threshold) - start) % DAY_S
+            times = list(np.arange(first, dur, DAY_S))
+        else:
+            return None
+        events += [(t, status) for t in times if t < dur]
+    if not events or any((start + t) % 60 for t, _ in events):
+        return None
+    events.sort()
+    if any(a[0] == b[0] and a[1] != b[1] for a, b in zip(events, events[1:])):
+        return None  # two statuses at once: EPANET's priority decides, not a timer
+
+    def status_at(t: float) -> int:
+        s = _status_value(wn.get_link(pump).initial_status)
+        for te, se in events:
+            if te > t:
+                break
+            s = se
+        return int(s == 1)
+
+    edges = sorted({0, *(int(round(start + t)) % DAY_S for t, _ in events)})
+    bounds = [*edges, DAY_S]
+    on: list[tuple[int, int]] = []
+    for a, b in zip(bounds, bounds[1:]):
+        mid = 0.5 * (a + b)  # the stretch's middle, every day the run covers it
+        seen = {status_at(t) for t in np.arange((mid - start) % DAY_S, dur, DAY_S)}
+        if len(seen) != 1:
+            return None
+        if seen == {1}:
+            if on and on[-1][1] == a:
+                on[-1] = (on[-1][0], b)
+            else:
+                on.append((a, b))
+    if len(on) > 1 and on[0][0] == 0 and on[-1][1] == DAY_S:  # one stretch across midnight
+        on = [(on[-1][0], on[0][1]), *on[1:-1]]
+    if not on or on == [(0, DAY_S)]:
+        return None
+    return tuple(on)
+
+
+def timer_pair(on: bool, lower: np.ndarray, upper: np.ndarray, gap: float,
+               min_level_m: float, max_level_m: float) -> tuple[float, float] | None:
+    """The thresholds (m) that hold a tank-sensed pump ON (``on``) or OFF for a whole
+    period whatever its status when the period starts, on grids ``lower``/``upper``.
+
+    ON: ON below the lowest lower level above the tank's top (every level is below it)
+    and OFF above the lowest upper level a ``gap`` over that (never reached). OFF: ON
+    below the highest lower level at or under the tank's minimum (never reached) and OFF
+    above the lowest upper level a ``gap`` over that. None where the grids do not reach.
+    """
+    lo = lower[lower > max_level_m + 1e-9] if on else lower[lower <= min_level_m + 1e-9]
+    if not lo.size:
+        return None
+    a = float(lo[0] if on else lo[-1])
+    up = upper[upper >= a + gap - 1e-9]
+    return (a, float(up[0])) if up.size else None
+
+
+def _timer(wn: wntr.network.WaterNetworkModel, space: ThresholdSpace, j: int,
+           timers: dict[str, tuple[tuple[int, int], ...] | None]) -> TodayThresholds | None:
+    """Pair ``j``'s thresholds that act as its pump's daily timer in pair ``j``'s period,
+    where the period lies wholly within one stretch of the timer; else None."""
+    q = space.pairs[j]
+    if q.pump not in timers:
+        timers[q.pump] = daily_timer(wn, q.pump)
+    on = timers[q.pump]
+    if on is None or not q.sensor_is_tank:
+        return None
+    per = q.period
+    length = DAY_S if per.whole_day else (per.end_s - per.start_s) % DAY_S
+    if per.whole_day:
+        return None
+    inside = [any(a <= c < b if a < b else (c >= a or c < b) for a, b in on) for c in
+              ((per.start_s + k * 60) % DAY_S for k in range(length // 60))]
+    if len(set(inside)) != 1:
+        return None
+    tank = wn.get_node(q.sensor)
+    pair = timer_pair(inside[0], np.asarray(space.levels[j], float),
+                      np.asarray(space.levels[j + space.tau], float), float(space.gaps[j]),
+                      float(tank.min_level), float(tank.max_level))
+    return None if pair is None else TodayThresholds(q.pump, q.sensor, True, *pair)
+
+
 def today_point(space: ThresholdSpace,
                 wn: wntr.network.WaterNetworkModel | str | Path) -> np.ndarray | None:
     """Today's control as a decision vector of ``space`` (m), or None where it is not one.
@@ -133,16 +261,17 @@ def today_point(space: ThresholdSpace,
         wn = read_network(wn)
     x = np.empty(space.dim)
     cache: dict[str, TodayThresholds | None] = {}
+    timers: dict[str, tuple[tuple[int, int], ...] | None] = {}
     for j, q in enumerate(space.pairs):
         if q.pump not in cache:
             cache[q.pump] = today_thresholds(wn, q.pump)
         t = cache[q.pump]
         if t is None:
-            t = _always_on(wn, space, j)
+            t = _always_on(wn, space, j) or _timer(wn, space, j, timers)
         if t is None or t.sensor != q.sensor or t.sensor_is_tank != q.sensor_is_tank:
             return None
         pair = (t.on_below_m, t.off_above_m)
-        if t.sensor_is_tank:  # a level beyond the tank's range, as its grid takes it
+        if t.sensor_is_tank and cache[q.pump] is not None:  # a level beyond the tank's range, as its grid takes it
             tank, lv = wn.get_node(t.sensor), np.asarray(space.levels[j + space.tau], float)
             if lv.size > 1:
                 pair = reachable_pair(pair, tank.min_level, tank.max_level, float(lv[1] - lv[0]))

@@ -10,7 +10,10 @@ come from the range the sensor covers (a tank: its minimum to maximum level; a j
 beside a tank: that range seen at the junction; any other junction: what it sees today),
 at the resolution of :mod:`wdn_control.model.sensors`, through today's thresholds where
 a pump's control today is one pair on its sensor (with today's band where it is narrower
-than the default), so that today's control is a point of the space. Feasibility is
+than the default), so that today's control is a point of the space; a pump that a daily
+timer runs today gets the tariff's periods split at the timer's clock times and grids
+reaching past its tank's range, so that the timer is one too
+(:func:`wdn_control.model.today.timer_pair`). Feasibility is
 calibrated on today's control, and checked: today's control must pass the limits
 written, and today's control run as thresholds too (:mod:`wdn_control.onboard.replay`).
 """
@@ -31,6 +34,7 @@ from wdn_control.model.config import (
     Feasibility,
     Grid,
     ObjectiveSettings,
+    Period,
     PumpControl,
     SiteConfig,
 )
@@ -45,7 +49,7 @@ from wdn_control.model.sensors import (
     tank_grids,
 )
 from wdn_control.model.tariff import Tariff
-from wdn_control.model.today import today_thresholds
+from wdn_control.model.today import daily_timer, timer_pair, today_thresholds
 from wdn_control.onboard.controls import Read, bypass_links, bypass_open_setting, control_reads
 from wdn_control.onboard.diagnosis import (
     Diagnosis,
@@ -62,6 +66,7 @@ from wdn_control.onboard.plan import (
     Proposal,
     PumpPlan,
     grid_text,
+    pump_periods,
     tariff_periods,
 )
 from wdn_control.onboard.replay import finding, replay_today, why_not_today
@@ -189,6 +194,18 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
         else:
             grids = junction_grids(*rng, today=values if read is not None else (),
                                    pair=pair if exact else None)
+    timer = daily_timer(wn, pump) if read is None and own is None and kind == "tank" else None
+    if timer is not None:  # ON above the tank's top, OFF from below its bottom: the timer
+        t = tanks[node]
+        grids = _timer_grids(grids, t.min_level_m, t.max_level_m)
+        band = BAND_STEPS * max(grids.lower.step_m, grids.upper.step_m)
+        lv, uv = grids.lower.values(), grids.upper.values()
+        on = timer_pair(True, lv, uv, band, t.min_level_m, t.max_level_m)
+        off = timer_pair(False, lv, uv, band, t.min_level_m, t.max_level_m)
+        why += (f"; a daily timer runs it today ({', '.join(f'{_hhmm(a)}-{_hhmm(b)}' for a, b in timer)}):"
+                f" as thresholds, where it runs ON below {on[0]:.2f} m (above the tank's top: it "
+                f"starts at once and runs on), elsewhere ON below {off[0]:.2f} m (never reached) "
+                f"and OFF above {off[1]:.2f} m, the periods split at its clock times")
     if always_on and pair is None and kind != "tank" and alone:
         always_on = False  # no pump is switched at all: offered on its sensor as it is
     if always_on and pair is None and kind != "tank":
@@ -201,7 +218,24 @@ def _plan_pump(wn, info: NetworkInfo, pump: str, today: TodayRun, controlled: bo
                 f"{pair[1]:.2f} m (above the tank's top level, never reached) keeps it running "
                 "as today")
     return PumpPlan(pump, controlled, node, kind, why, grids, bypass, fills, rng, pair,
-                    _band(grids, pair) if exact else None, throttle, always_on=always_on)
+                    _band(grids, pair) if exact else None, throttle, always_on=always_on, timer=timer)
+
+
+def _timer_grids(grids: GridProposal, bottom_m: float, top_m: float) -> GridProposal:
+    """The grids of a tank-sensed pump run by a daily timer today: the lower grid reaching
+    down to the tank's bottom level or under it and up above its top, the upper one a
+    default band above that, each by whole steps, so that both the pair that holds the
+    pump ON for a whole period and the one that holds it OFF are on them."""
+    lo, up = grids.lower, grids.upper
+    band = BAND_STEPS * max(lo.step_m, up.step_m)
+    down = max(0, int(np.ceil((lo.min_m - bottom_m) / lo.step_m - 1e-9)))
+    top = max(0, int(np.floor((top_m - lo.max_m) / lo.step_m + 1e-9)) + 1)
+    lo = Grid(round(lo.min_m - down * lo.step_m, 9), round(lo.max_m + top * lo.step_m, 9), lo.step_m)
+    more = max(0, int(np.ceil((lo.max_m + band - up.max_m) / up.step_m - 1e-9)))
+    up = Grid(up.min_m, round(up.max_m + more * up.step_m, 9), up.step_m)
+    return replace(grids, lower=lo, upper=up, why=grids.why + (
+        f", the lower one {lo.min_m:g}-{lo.max_m:g} m and the upper one up to {up.max_m:g} m "
+        "(past the tank's range: today's timer as thresholds)"))
 
 
 def _always_on(grids: GridProposal, top_m: float) -> tuple[GridProposal, tuple[float, float]]:
@@ -379,7 +413,7 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         if not pl.controlled or pl.grids is None:
             continue
         lo, up = pl.grids.lower, pl.grids.upper
-        pumps.append(PumpControl(pl.pump, pl.sensor, tariff_periods(tariff), lo, up, pl.bypass, _band_of(pl),
+        pumps.append(PumpControl(pl.pump, pl.sensor, pump_periods(pl, tariff), lo, up, pl.bypass, _band_of(pl),
                                  bypass_open_setting=pl.bypass_open_setting, lag_of=pl.lag_of))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
                      tariff=tariff, feasibility=feas, pumps=tuple(pumps),
@@ -584,7 +618,7 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
         raise InputError(f"{hist}: --history: history file {why}")
     csv_path = target.with_name(f"{target.stem}_today.csv")
     ctl = [p for p in prop.pumps if p.controlled]
-    has_today = bool(ctl) and all(p.today_m for p in ctl)
+    has_today = bool(ctl) and all(p.today_m or p.timer for p in ctl)
     text, ch = render_toml(prop, target, hist, csv_path.name if has_today else None)
     if has_today:
         ch.append(Choice("today's control as thresholds", csv_path.name,
@@ -595,10 +629,23 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     today = None
     if out is not None and has_today:
         rows = ["pump,period,on_below_m,off_above_m"]
-        rows += [f"{_csv(p.pump)},{per.name},{p.today_m[0]:.6f},{p.today_m[1]:.6f}"
-                 for p in ctl for per in tariff_periods(prop.tariff)]
+        rows += [f"{_csv(p.pump)},{per.name},{on:.6f},{off:.6f}"
+                 for p in ctl for per, (on, off) in _today_rows(p, prop)]
         today = write_atomic(csv_path, "\n".join(rows) + "\n")
     return InitResult(path, text, prop, today)
+
+
+def _today_rows(pl: PumpPlan, prop: Proposal) -> list[tuple[Period, tuple[float, float]]]:
+    """Each period of a controlled pump with today's control there as thresholds (m)."""
+    periods = pump_periods(pl, prop.tariff)
+    if not pl.timer:
+        return [(per, pl.today_m) for per in periods]
+    tank = next(t for t in prop.info.tanks if t.id == pl.sensor)
+    band = BAND_STEPS * max(pl.grids.lower.step_m, pl.grids.upper.step_m)
+    pair = {on: timer_pair(on, pl.grids.lower.values(), pl.grids.upper.values(), band,
+                           tank.min_level_m, tank.max_level_m) for on in (True, False)}
+    return [(per, pair[any(a <= per.start_s < b if a < b else (per.start_s >= a or per.start_s < b)
+                           for a, b in pl.timer)]) for per in periods]
 
 
 def _csv(text: str) -> str:

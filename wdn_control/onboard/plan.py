@@ -8,7 +8,7 @@ from pathlib import Path
 from wdn_control.model.config import MAX_HORIZON_DAYS, Feasibility, Grid, Period
 from wdn_control.model.network import NetworkInfo
 from wdn_control.model.sensors import GridProposal
-from wdn_control.model.tariff import Tariff, price_periods
+from wdn_control.model.tariff import DAY_S, Tariff, price_periods
 from wdn_control.onboard.diagnosis import Diagnosis
 
 
@@ -48,6 +48,9 @@ class PumpPlan:
     bypass_open_setting: float | None = None
     lag_of: str | None = None  # the lead pump of its station ([[pumps]] lag_of)
     always_on: bool = False  # no control switches it and it runs all day today
+    # the clock-time stretches (s after midnight) a daily timer runs it today, where its
+    # tank's grids reach past the tank's range so that the timer is a point of the space
+    timer: tuple[tuple[int, int], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -114,3 +117,27 @@ def tariff_periods(tariff: Tariff) -> tuple[Period, ...]:
     """The control periods ``init`` writes for a tariff: their edges at its price changes
     (:func:`~wdn_control.model.tariff.price_periods`)."""
     return tuple(Period(n, a, b) for n, a, b in price_periods(tariff))
+
+
+def pump_periods(pl: PumpPlan, tariff: Tariff) -> tuple[Period, ...]:
+    """The control periods of a pump of the new site: the tariff's (:func:`tariff_periods`),
+    split where the pump has a daily timer today at the clock times it switches it, so
+    that each period lies wholly within a stretch the timer holds it ON or OFF and the
+    timer is a point of the space; a period split is named by each part's start
+    (``night0100``)."""
+    periods = tariff_periods(tariff)
+    if not pl.timer:
+        return periods
+    edges = sorted({e % DAY_S for ab in pl.timer for e in ab})
+    out = []
+    for p in periods:
+        length = DAY_S if p.whole_day else (p.end_s - p.start_s) % DAY_S
+        cuts = sorted({(e - p.start_s) % DAY_S for e in edges} - {0})
+        bounds = [0, *[c for c in cuts if c < length], length]
+        if len(bounds) == 2:
+            out.append(p)
+            continue
+        for a, b in zip(bounds, bounds[1:]):
+            s, e = (p.start_s + a) % DAY_S, (p.start_s + b) % DAY_S
+            out.append(Period(f"{p.name}{s // 3600:02d}{s % 3600 // 60:02d}", s, e or DAY_S))
+    return tuple(out)

@@ -17,7 +17,7 @@ from wdn_control.fileio import read_csv_text
 from wdn_control.model.config import BAND_STEPS, Grid
 from wdn_control.model.network import NetworkInfo, load_model
 from wdn_control.onboard.diagnosis import metres
-from wdn_control.onboard.plan import HORIZON_DAYS, Choice, Proposal, tariff_periods
+from wdn_control.onboard.plan import HORIZON_DAYS, Choice, Proposal, pump_periods
 
 
 def _s(text: str) -> str:
@@ -182,7 +182,7 @@ def render_toml(prop: Proposal, out: Path, history: Path | None = None,
                 block.append(f"bypass_open_setting = {pl.bypass_open_setting:g}  "
                              + _c("the valves' loss coefficient when today's rules open them"))
             block.append("periods = [")
-            for per in tariff_periods(prop.tariff):
+            for per in pump_periods(pl, prop.tariff):
                 block.append(f'  {{ name = "{per.name}", start = "{_clock(per.start_s)}", '
                              f'end = "{_clock(per.end_s)}" }},')
             block.append("]")
