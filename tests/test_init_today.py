@@ -247,3 +247,104 @@ def test_a_control_level_above_the_tank_keeps_the_grid_within_the_tank(tmp_path)
     assert r.cost == pytest.approx(base.cost, rel=3e-4)
     (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
     assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+
+
+NET3 = Path(wntr.__file__).parent / "library" / "networks" / "Net3.inp"
+
+
+@pytest.mark.parametrize("inp, pump, on_h", [
+    (ROOT / "sample_networks" / "net1_timer" / "Net1_timer.inp", "9", ((20, 14),)),
+    (NET3, "10", ((1, 15),)),
+], ids=["clocktime", "net3_at_time"])
+def test_a_daily_timer_is_a_point_of_the_space(tmp_path, inp, pump, on_h):
+    """A pump on a daily timer: Net1_timer's ``LINK 9 OPEN AT CLOCKTIME 8 PM`` / ``CLOSED AT
+    CLOCKTIME 2 PM``, and Net3's pump 10, opened at 1 h and closed at 15 h of each of its 7
+    days (``AT TIME 1``, ``15``, ``25``, ...). ``init`` splits the tariff's periods at the
+    timer's clock times; today's point holds the pump ON in the periods the timer runs it
+    (ON below a level above the tank's top) and OFF in the others (ON below a level at or
+    under its bottom, OFF a band over it), and it runs as the baseline engine runs the
+    INP's own timer: the same cost, starts and hours."""
+    text = inp.read_text(encoding="latin-1").upper()
+    assert "AT CLOCKTIME" in text or "AT TIME" in text
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    plan = next(p for p in res.proposal.pumps if p.pump == pump)
+    assert plan.timer == tuple((a * 3600, b * 3600) for a, b in on_h)
+    assert "a daily timer runs it today" in plan.why
+    cfg = tomllib.loads(res.path.read_text())
+    periods = next(p for p in cfg["pumps"] if p["id"] == pump)["periods"]
+    edges = {p["start"] for p in periods}
+    assert {f"{a:02d}:00" for ab in on_h for a in ab} <= edges  # split at the timer's times
+    site = load_site(res.path)
+    with Evaluator(site.cfg, site.info) as ev:
+        sp = ev.space
+        x = today_point(sp, site.info.path)
+        assert x is not None and sp.on_grid(x) and sp.in_bounds(x) and sp.satisfies_c2(x)
+        t = next(t for t in site.info.tanks if t.id == plan.sensor)
+        for j, q in enumerate(sp.pairs):
+            if q.pump != pump:
+                continue
+            h = q.period.start_s / 3600
+            runs = any(a <= h < b if a < b else (h >= a or h < b) for a, b in on_h)
+            if runs:  # starts at once (every level is below ON), never stops
+                assert x[j] > t.max_level_m
+            else:  # never starts (no level is below ON), stops at once
+                assert x[j] <= t.min_level_m + 1e-9 and x[j + sp.tau] < t.max_level_m
+        base, r = ev.baseline(), ev.evaluate(x)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=1e-6)
+    for pb, pt in zip(base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps):
+        assert pb.pump == pt.pump and pb.starts == pt.starts
+        assert pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+
+
+def _timer_of(tmp_path: Path, controls: str, duration_h: int = 24) -> tuple | None:
+    """``daily_timer`` of pump 9 in Net1 with ``controls`` instead of its own."""
+    from wdn_control.model.today import daily_timer
+
+    text = NET1.read_text()
+    text = text.replace("LINK 9 OPEN IF NODE 2 BELOW 110", controls).replace(
+        "LINK 9 CLOSED IF NODE 2 ABOVE 140", "")
+    text = text.replace("Duration           \t24:00", f"Duration           \t{duration_h}:00")
+    inp = tmp_path / "t.inp"
+    inp.write_text(text)
+    wn = wntr.network.WaterNetworkModel(str(inp))
+    assert wn.options.time.duration == duration_h * 3600
+    return daily_timer(wn, "9")
+
+
+def test_what_is_a_daily_timer_and_what_is_not(tmp_path):
+    """Hand-written controls of Net1's pump 9 (initially open): a clock-time pair is a
+    timer (its stretch across midnight one), so are ``AT TIME`` controls that repeat each
+    day of a 2-day run; ``AT TIME`` controls on the first day only of that run are not
+    (the second day runs otherwise), nor a timer mixed with a level control, nor one
+    that opens and closes the pump at the same time."""
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT CLOCKTIME 6 AM\n LINK 9 OPEN AT CLOCKTIME 10 PM") \
+        == ((22 * 3600, 6 * 3600),)
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT TIME 2\n LINK 9 OPEN AT TIME 5\n"
+                     " LINK 9 CLOSED AT TIME 26\n LINK 9 OPEN AT TIME 29", 48) \
+        == ((5 * 3600, 2 * 3600),)
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT TIME 2\n LINK 9 OPEN AT TIME 5", 48) is None
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT CLOCKTIME 6 AM\n LINK 9 OPEN IF NODE 2 BELOW 110") is None
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT CLOCKTIME 6 AM\n LINK 9 OPEN AT CLOCKTIME 6 AM") is None
+
+
+def test_timer_pair_and_split_periods():
+    """The pairs that hold a pump ON or OFF for a whole period, hand-computed on grids of
+    0.1 m around a tank of 0.5-4 m, and the tariff's periods split at a timer's times."""
+    from wdn_control.model.config import Period
+    from wdn_control.model.tariff import PriceBlock, Tariff
+    from wdn_control.model.today import timer_pair
+    from wdn_control.onboard.plan import PumpPlan, pump_periods
+
+    lower, upper = np.round(np.arange(0.4, 4.15, 0.1), 9), np.round(np.arange(0.5, 4.75, 0.1), 9)
+    assert timer_pair(True, lower, upper, 0.5, 0.5, 4.0) == pytest.approx((4.1, 4.6))
+    assert timer_pair(False, lower, upper, 0.5, 0.5, 4.0) == pytest.approx((0.5, 1.0))
+    assert timer_pair(True, lower[lower <= 4.0], upper, 0.5, 0.5, 4.0) is None  # not above the top
+    tariff = Tariff((PriceBlock(0, 7 * 3600, 0.1), PriceBlock(7 * 3600, 23 * 3600, 0.2),
+                     PriceBlock(23 * 3600, 86400, 0.1)))
+    plan = PumpPlan("P", True, "T", "tank", "", None, timer=((3600, 15 * 3600),))
+    got = [(p.name, p.start_s // 3600, p.end_s // 3600) for p in pump_periods(plan, tariff)]
+    assert got == [("day0700", 7, 15), ("day1500", 15, 23), ("night2300", 23, 1), ("night0100", 1, 7)]
+    assert pump_periods(PumpPlan("P", True, "T", "tank", "", None), tariff) == (
+        Period("day", 7 * 3600, 23 * 3600), Period("night", 23 * 3600, 7 * 3600))
