@@ -232,9 +232,9 @@ def _timer(wn: wntr.network.WaterNetworkModel, space: ThresholdSpace, j: int,
     if on is None or not q.sensor_is_tank:
         return None
     per = q.period
-    length = DAY_S if per.whole_day else (per.end_s - per.start_s) % DAY_S
     if per.whole_day:
         return None
+    length = (per.end_s - per.start_s) % DAY_S
     inside = [any(a <= c < b if a < b else (c >= a or c < b) for a, b in on) for c in
               ((per.start_s + k * 60) % DAY_S for k in range(length // 60))]
     if len(set(inside)) != 1:
@@ -267,11 +267,14 @@ def today_point(space: ThresholdSpace,
             cache[q.pump] = today_thresholds(wn, q.pump)
         t = cache[q.pump]
         if t is None:
-            t = _always_on(wn, space, j) or _timer(wn, space, j, timers)
+            t = _always_on(wn, space, j)
+        timed = t is None  # a daily timer's pair is at the grids' ends by design
+        if timed:
+            t = _timer(wn, space, j, timers)
         if t is None or t.sensor != q.sensor or t.sensor_is_tank != q.sensor_is_tank:
             return None
         pair = (t.on_below_m, t.off_above_m)
-        if t.sensor_is_tank and cache[q.pump] is not None:  # a level beyond the tank's range, as its grid takes it
+        if t.sensor_is_tank and not timed:  # a level beyond the tank's range, as its grid takes it
             tank, lv = wn.get_node(t.sensor), np.asarray(space.levels[j + space.tau], float)
             if lv.size > 1:
                 pair = reachable_pair(pair, tank.min_level, tank.max_level, float(lv[1] - lv[0]))
