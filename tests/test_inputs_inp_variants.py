@@ -4,8 +4,10 @@ the tool's evaluator and by EPANET's own energy report."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
-from conftest import NET3_INP
+from conftest import NET3_INP, ROOT
 from epanet import toolkit as tk
 from epanet_reference import epanet_energy_report
 
@@ -13,6 +15,8 @@ from wdn_control.model.network import describe, load_model
 from wdn_control.model.site import load_site
 from wdn_control.onboard.init import init_site
 from wdn_control.ops.jobs import evaluate_job
+
+NET1_INP = ROOT / "sample_networks" / "net1" / "Net1.inp"
 
 
 def epanet_saved(src, out):
@@ -64,3 +68,39 @@ def test_a_seven_hour_pattern_step_gets_a_tariff_that_evaluates(tmp_path):
     out = evaluate_job(load_site(tmp_path / "site.toml"), export_inp=tmp_path / "x.inp")
     assert out.result.completed
     assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
+
+
+def test_times_are_read_as_epanet_reads_them(tmp_path):
+    """Net1 with ``[TIMES]`` written as some tools save them: every step ``0:00`` and the
+    start clock time in 24-hour form, ``12:00`` (noon). EPANET takes a zero step as its
+    default (1 h for the hydraulic and report steps, the pattern step left at 1 h) and
+    12:00 as noon; WNTR alone reads 1-s steps and midnight (every run of the tool would
+    then be a run of one-second steps: D-Town, saved so, was killed for memory). The tool
+    reads EPANET's values, and an evaluation of today's control takes EPANET's 1-h steps
+    and costs what EPANET's own energy report of the file it ran says."""
+    from wdn_control.model.inpcompat import read_network
+
+    text = NET1_INP.read_text()
+    for key in ("Hydraulic Timestep", "Quality Timestep", "Pattern Timestep", "Report Timestep"):
+        text, n = re.subn(rf"^(\s*{key}\s+)\S+", r"\g<1>0:00", text, flags=re.MULTILINE)
+        assert n == 1, key
+    text, n = re.subn(r"^(\s*Start ClockTime\s+).*$", r"\g<1>12:00", text, flags=re.MULTILINE)
+    assert n == 1
+    inp = tmp_path / "zero_steps.inp"
+    inp.write_text(text)
+    p = tk.createproject()  # EPANET's own reading of the file: the reference
+    tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
+    want = {k: tk.gettimeparam(p, getattr(tk, k)) for k in ("HYDSTEP", "PATTERNSTEP", "REPORTSTEP", "STARTTIME")}
+    tk.close(p)
+    assert want == {"HYDSTEP": 3600, "PATTERNSTEP": 3600, "REPORTSTEP": 3600, "STARTTIME": 12 * 3600}
+    t = read_network(inp).options.time
+    assert (t.hydraulic_timestep, t.pattern_timestep, t.report_timestep, t.start_clocktime) == (
+        3600, 3600, 3600, 12 * 3600)
+    info = describe(load_model(inp), inp)
+    assert (info.hydraulic_step_s, info.pattern_step_s) == (3600, 3600)
+    init_site(inp, tmp_path / "site.toml")
+    out = evaluate_job(load_site(tmp_path / "site.toml"), export_inp=tmp_path / "x.inp")
+    assert out.result.completed
+    assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
+    x = open(out.exported_inp).read()
+    assert re.search(r"HYDRAULIC TIMESTEP\s+0?1:00:00", x, flags=re.IGNORECASE), x[x.find("[TIMES]"):][:300]

@@ -13,6 +13,12 @@ and the reason, where it could:
   read as speed 1, closed at the start (its ``[STATUS]`` line, or one added), which is
   what EPANET runs.
 - a title or comment in Latin-1 (not UTF-8): read as Latin-1, as EPANET takes the bytes.
+- ``[TIMES]`` as EPANET reads it: the duration, hydraulic, pattern, report and rule
+  steps, the quality step, the pattern start and the start clock time are set to EPANET's own reading of
+  the file where WNTR's differs. A step written ``0:00`` is EPANET's default (1 h for
+  the hydraulic, pattern and report steps) where WNTR takes 1 s, which would make every
+  run of the tool a run of one-second steps; and a 24-hour ``Start ClockTime 12:00`` is
+  noon to EPANET where WNTR takes midnight.
 """
 
 from __future__ import annotations
@@ -126,11 +132,37 @@ def read_network(path: str | Path) -> wntr.network.WaterNetworkModel:
     text = inp_text(path)
     fixed, notes = compatible(path, text)
     if not notes and text.isascii():
-        return wntr.network.WaterNetworkModel(str(path))
+        return epanet_times(wntr.network.WaterNetworkModel(str(path)), path)
     fd, tmp = tempfile.mkstemp(suffix=".inp", prefix="wdn-compat-")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(fixed)
-        return wntr.network.WaterNetworkModel(tmp)
+        return epanet_times(wntr.network.WaterNetworkModel(tmp), path)
     finally:
         os.unlink(tmp)
+
+
+def epanet_times(wn: "wntr.network.WaterNetworkModel", path: Path) -> "wntr.network.WaterNetworkModel":
+    """``wn`` with its time options as EPANET reads them from the INP at ``path`` (s),
+    where WNTR's reading differs (see the module's docstring); unchanged where EPANET
+    cannot open the file (the caller's check says why)."""
+    from wdn_control import epanet
+
+    try:
+        proj = epanet.Project(path)
+    except epanet.EpanetError:
+        return wn
+    try:
+        got = {k: proj.time_param(code) for k, code in (
+            ("duration", epanet.DURATION), ("hydraulic_timestep", epanet.HYDSTEP),
+            ("pattern_timestep", epanet.PATTERNSTEP), ("pattern_start", epanet.PATTERNSTART),
+            ("report_timestep", epanet.REPORTSTEP), ("rule_timestep", epanet.RULESTEP),
+            ("quality_timestep", epanet.QUALSTEP),
+            ("start_clocktime", epanet.STARTTIME))}
+    finally:
+        proj.close()
+    t = wn.options.time
+    for key, value in got.items():
+        if int(getattr(t, key)) != value:
+            setattr(t, key, value)
+    return wn
