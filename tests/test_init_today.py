@@ -348,3 +348,32 @@ def test_timer_pair_and_split_periods():
     assert got == [("day0700", 7, 15), ("day1500", 15, 23), ("night2300", 23, 1), ("night0100", 1, 7)]
     assert pump_periods(PumpPlan("P", True, "T", "tank", "", None), tariff) == (
         Period("day", 7 * 3600, 23 * 3600), Period("night", 23 * 3600, 7 * 3600))
+
+
+def test_speed_settings_that_open_and_close_a_pump_are_todays_pair(tmp_path):
+    """Net1's two controls written as speed settings, as some tools save them (D-Town's
+    ``LINK PU1 1.0000 IF NODE T1 BELOW 4.0000``): ``LINK 9 1 IF NODE 2 BELOW 110`` and
+    ``LINK 9 0 IF NODE 2 ABOVE 140``. EPANET runs a setting of 0 as closed and of 1 as
+    open at speed 1, so today's pair is 110 / 140 ft, and it runs as the baseline engine
+    runs the INP's own settings. ``info`` calls them controls (a WNTR Control is a
+    subclass of its Rule), and rules stay rules."""
+    from wdn_control.model.network import describe, load_model
+
+    text = NET1.read_text()
+    for old, new in (("LINK 9 OPEN IF NODE 2 BELOW 110", "LINK 9 1.0000 IF NODE 2 BELOW 110"),
+                     ("LINK 9 CLOSED IF NODE 2 ABOVE 140", "LINK 9 0 IF NODE 2 ABOVE 140")):
+        assert old in text
+        text = text.replace(old, new)
+    inp = tmp_path / "settings.inp"
+    inp.write_text(text)
+    assert {c.kind for c in describe(load_model(inp), inp).controls} == {"control"}
+    rules = ROOT / "sample_networks" / "net1_rules" / "Net1_rules.inp"
+    assert {c.kind for c in describe(load_model(rules), rules).controls if "9" in c.targets} == {"rule"}
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    assert not [f for f in res.proposal.diagnosis.findings if f.code == "today_not_reproduced"]
+    x, base, r = _point_is_today(res.path, 110 * FT, 140 * FT)
+    assert r.feasible, r.per_scenario[0].violations
+    assert r.cost == pytest.approx(base.cost, rel=3e-4)
+    (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
+    assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)

@@ -230,7 +230,8 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
     controls = []
     for name, ctl in wn.controls():
         targets = tuple(sorted({a.target()[0].name for a in control_actions(ctl)}))
-        kind = "rule" if isinstance(ctl, wntr.network.controls.Rule) else "control"
+        # a WNTR Control is a subclass of its Rule: the simple control is the narrower type
+        kind = "control" if isinstance(ctl, wntr.network.controls.Control) else "rule"
         controls.append(ControlInfo(name, tidy_numbers(str(ctl)), targets, kind))
     t = wn.options.time
     return NetworkInfo(

@@ -2,7 +2,7 @@
 hysteresis on one node, they are a point of the search space (a known-feasible start).
 
 A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T ABOVE b``
-(``a < b``) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
+(``a < b``; or ``LINK P 1`` and ``LINK P 0``, speed settings that open and close it) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
 ``T`` as sensor, in every period of the day; so is a pump run by the two rules ``IF TANK T
 LEVEL BELOW a THEN PUMP P STATUS IS OPEN`` and ``... ABOVE b THEN ... CLOSED`` (one
 condition each, perhaps guarded by ``AND PUMP P STATUS IS CLOSED``/``OPEN``; no ELSE), which EPANET checks at its rule step rather than at the exact
@@ -64,6 +64,23 @@ def _status_value(value: object) -> int | None:
         return None
 
 
+def switched_to(action: object) -> int | None:
+    """The status (1 open, 0 closed) an action sets on a pump, or None where it sets
+    something else. A speed setting of 0 closes a pump and one of 1 opens it at its own
+    speed, as EPANET runs ``LINK P 0`` and ``LINK P 1`` (WNTR reads them as a base speed),
+    where the pump's speed is 1; any other speed is not a threshold control's ON."""
+    link, attr = action.target()
+    if attr == "status":
+        return _status_value(action._value)
+    if attr == "base_speed" and getattr(link, "link_type", "") == "Pump":
+        v = float(action._value)
+        if v == 0.0:
+            return 0
+        if v == 1.0 and float(getattr(link, "base_speed", 1.0)) == 1.0:
+            return 1
+    return None
+
+
 def _unguarded(cond: object, pump: str, status: int | None) -> object:
     """``cond`` without a guard on the pump's own status: ``IF level < a AND PUMP P STATUS
     IS CLOSED THEN P OPEN`` acts as ``IF level < a THEN P OPEN`` (opening an open pump
@@ -101,9 +118,9 @@ def today_thresholds(wn: wntr.network.WaterNetworkModel, pump: str) -> TodayThre
         if not acts:
             continue
         simple = isinstance(ctl, Control) or (isinstance(ctl, Rule) and not ctl._else_actions)
-        if not simple or len(acts) != 1 or acts[0].target()[1] != "status":
+        status = switched_to(acts[0]) if len(acts) == 1 else None
+        if not simple or status is None:
             return None
-        status = _status_value(acts[0]._value)
         cond = _unguarded(ctl.condition, pump, status)
         src, attr = getattr(cond, "_source_obj", None), getattr(cond, "_source_attr", None)
         rel, value = getattr(cond, "_relation", None), getattr(cond, "_threshold", None)
@@ -156,9 +173,10 @@ def daily_timer(wn: wntr.network.WaterNetworkModel, pump: str) -> tuple[tuple[in
         acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
         if not acts:
             continue
-        if not isinstance(ctl, Control) or len(acts) != 1 or acts[0].target()[1] != "status":
+        status = switched_to(acts[0]) if len(acts) == 1 else None
+        if not isinstance(ctl, Control) or status is None:
             return None
-        status, cond = _status_value(acts[0]._value), ctl.condition
+        cond = ctl.condition
         if status not in (0, 1) or getattr(cond, "_relation", None) != Comparison.eq:
             return None
         if isinstance(cond, SimTimeCondition) and not cond._repeat:
