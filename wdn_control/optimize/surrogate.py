@@ -5,6 +5,22 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.ensemble import RandomForestRegressor
+from sklearn.tree import DecisionTreeRegressor
+
+
+class _Forest(RandomForestRegressor):
+    """scikit-learn's random forest with its trees made directly, not cloned: ``clone``
+    and ``set_params`` of the template tree cost about a millisecond a tree, a fifth of a
+    fit on 210 points. The trees are the same: the forest's parameters, and the random
+    state of each drawn as scikit-learn draws it (one draw a tree, in order)."""
+
+    def _make_estimator(self, append: bool = True, random_state=None) -> DecisionTreeRegressor:
+        tree = DecisionTreeRegressor(**{p: getattr(self, p) for p in self.estimator_params})
+        if random_state is not None:  # sklearn.ensemble._base._set_random_states, for a tree
+            tree.random_state = random_state.randint(np.iinfo(np.int32).max)
+        if append:
+            self.estimators_.append(tree)
+        return tree
 
 
 class ForestSurrogate:
@@ -23,7 +39,7 @@ class ForestSurrogate:
 
     def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3,
                  bootstrap: bool = True) -> None:
-        self.model = RandomForestRegressor(n_estimators=n_trees, max_features=max_features,
+        self.model = _Forest(n_estimators=n_trees, max_features=max_features,
                                            bootstrap=bootstrap, random_state=seed, n_jobs=1)
         self.fitted = False
 
@@ -34,6 +50,8 @@ class ForestSurrogate:
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and spread (population standard deviation) of the trees' predictions."""
-        X = np.asarray(X, dtype=np.float32)  # the trees' own dtype: no per-tree conversion
-        per_tree = np.stack([t.predict(X, check_input=False) for t in self.model.estimators_])
+        X = np.ascontiguousarray(X, dtype=np.float32)  # the trees' own dtype and layout
+        # each tree's own predict (``tree_``), as DecisionTreeRegressor.predict returns it
+        # for one output, without its per-call checks
+        per_tree = np.stack([t.tree_.predict(X)[:, 0] for t in self.model.estimators_])
         return per_tree.mean(axis=0), per_tree.std(axis=0)
