@@ -16,8 +16,10 @@ from it.
         --log benchmarks/results/onboarding_junction.jsonl --doc docs/onboarding_junction.md
     nice .venv/bin/python benchmarks/onboarding.py --hard --methods default,local,paper \
         --seeds 1,2 --log FILE --doc FILE   # also the hard cases
+    nice .venv/bin/python benchmarks/onboarding.py --inp my_network.inp --only my_network \
+        --methods default,local,paper --seeds 1,2 --log FILE --doc FILE   # a network of yours
 
-``--hard`` adds cases built for it: the weekly, lead/lag, no-control and rules variants of Net1
+``--hard`` adds cases built for it: the weekly, lead/lag, no-control, rules and timer variants of Net1
 (``sample_networks/make_cases.py``) and, for :data:`NO_CONTROLS`, WNTR's network with its
 ``[CONTROLS]`` and ``[RULES]`` emptied (written to a temporary folder), where every pump
 keeps its initial status all day.
@@ -76,9 +78,9 @@ def hard_cases(folder: Path) -> list[Path]:
     return out
 
 
-def candidates(hard: Path | None = None) -> list[tuple[str, Path, str]]:
-    """(name, path, why-left-out or "") for every INP shipped with WNTR, and with ``hard``
-    (a folder to write them in) the hard cases."""
+def candidates(hard: Path | None = None, extra: tuple[Path, ...] = ()) -> list[tuple[str, Path, str]]:
+    """(name, path, why-left-out or "") for every INP shipped with WNTR, with ``hard`` (a
+    folder to write them in) the hard cases, and the INPs ``extra`` (a utility's own)."""
     from wdn_control.errors import WdnError
     from wdn_control.model.network import describe, load_model
 
@@ -86,6 +88,7 @@ def candidates(hard: Path | None = None) -> list[tuple[str, Path, str]]:
     found = [(where, p) for where, folder in SOURCES for p in sorted(folder.glob("*.inp"))]
     if hard is not None:
         found += [("hard", p) for p in hard_cases(hard)]
+    found += [("--inp", Path(p)) for p in extra]
     for where, p in found:
         try:
             info = describe(load_model(p), p)
@@ -323,6 +326,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="1", help="seeds of --methods, e.g. 1,2")
     ap.add_argument("--hard", action="store_true", help="also the hard cases (weekly, lead/lag, "
                     "no controls)")
+    ap.add_argument("--inp", type=Path, action="append", default=[],
+                    help="also this INP (repeatable): a network of your own, by its file name")
     ap.add_argument("--compare", type=Path, default=None,
                     help="a log of the same sites with [objective] days = 1: print both "
                          "objectives judged by the 7-day check, beside this log's")
@@ -331,7 +336,7 @@ def main() -> None:
     seeds = tuple(int(s) for s in a.seeds.split(","))
     warnings.filterwarnings("ignore")
     tmp = tempfile.TemporaryDirectory()
-    cands = candidates(Path(tmp.name) if a.hard else None)
+    cands = candidates(Path(tmp.name) if a.hard else None, tuple(a.inp))
     left_out = [(n, why) for n, _, why in cands if why]
     done = {}
     if a.log.exists():
