@@ -377,3 +377,10 @@ def test_speed_settings_that_open_and_close_a_pump_are_todays_pair(tmp_path):
     assert r.cost == pytest.approx(base.cost, rel=3e-4)
     (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
     assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+
+
+def test_a_timer_in_a_snapshot_inp_is_read_for_the_day_the_tool_runs(tmp_path):
+    """A snapshot INP (duration 0) with a clock-time timer: the tool runs it for 24 h, and
+    the timer is read for that day."""
+    assert _timer_of(tmp_path, "LINK 9 CLOSED AT CLOCKTIME 6 AM\n LINK 9 OPEN AT CLOCKTIME 10 PM", 0) \
+        == ((22 * 3600, 6 * 3600),)

@@ -159,15 +159,14 @@ def daily_timer(wn: wntr.network.WaterNetworkModel, pump: str) -> tuple[tuple[in
 
     A timer: every control that switches the pump is a simple control setting its status
     at a time (``AT TIME``, seconds after the start, or ``AT CLOCKTIME``, every day); no
-    rule switches it; every event falls on a whole minute; the run covers at least a day;
-    and each day of the run switches it at the same clock times to the same status (the
-    first day starting from the pump's initial status). None where the pump is ON all day
-    or OFF all day, too.
+    rule switches it; every event falls on a whole minute; and each day of the run (at
+    least one: the tool runs a shorter INP for 24 h) switches it at the same clock times
+    to the same status, the first day starting from the pump's initial status. None
+    where the pump is ON all day or OFF all day, too.
     """
     t_opt = wn.options.time
-    dur, start = float(t_opt.duration), float(t_opt.start_clocktime)
-    if dur < DAY_S:
-        return None
+    # the tool runs at least a day (a snapshot or a shorter INP is extended to 24 h)
+    dur, start = max(float(t_opt.duration), DAY_S), float(t_opt.start_clocktime)
     events: list[tuple[float, int]] = []  # (s after the start, status)
     for _, ctl in wn.controls():
         acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
