@@ -90,7 +90,8 @@ def test_times_are_read_as_epanet_reads_them(tmp_path):
     inp.write_text(text)
     p = tk.createproject()  # EPANET's own reading of the file: the reference
     tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
-    want = {k: tk.gettimeparam(p, getattr(tk, k)) for k in ("HYDSTEP", "PATTERNSTEP", "REPORTSTEP", "STARTTIME")}
+    want = {k: tk.gettimeparam(p, getattr(tk, k))
+            for k in ("HYDSTEP", "PATTERNSTEP", "REPORTSTEP", "STARTTIME")}
     tk.close(p)
     assert want == {"HYDSTEP": 3600, "PATTERNSTEP": 3600, "REPORTSTEP": 3600, "STARTTIME": 12 * 3600}
     t = read_network(inp).options.time

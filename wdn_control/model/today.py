@@ -2,8 +2,9 @@
 hysteresis on one node, they are a point of the search space (a known-feasible start).
 
 A pump run by ``LINK P OPEN IF NODE T BELOW a`` and ``LINK P CLOSED IF NODE T ABOVE b``
-(``a < b``; or ``LINK P 1`` and ``LINK P 0``, speed settings that open and close it) is exactly the threshold control ``on_below = a``, ``off_above = b`` with
-``T`` as sensor, in every period of the day; so is a pump run by the two rules ``IF TANK T
+(``a < b``; or ``LINK P 1`` and ``LINK P 0``, speed settings that open and close it) is
+exactly the threshold control ``on_below = a``, ``off_above = b`` with ``T`` as sensor,
+in every period of the day; so is a pump run by the two rules ``IF TANK T
 LEVEL BELOW a THEN PUMP P STATUS IS OPEN`` and ``... ABOVE b THEN ... CLOSED`` (one
 condition each, perhaps guarded by ``AND PUMP P STATUS IS CLOSED``/``OPEN``; no ELSE), which EPANET checks at its rule step rather than at the exact
 crossing (``init``'s replay says how much that changes). A pump that no control or rule switches and

@@ -413,8 +413,9 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
         if not pl.controlled or pl.grids is None:
             continue
         lo, up = pl.grids.lower, pl.grids.upper
-        pumps.append(PumpControl(pl.pump, pl.sensor, pump_periods(pl, tariff), lo, up, pl.bypass, _band_of(pl),
-                                 bypass_open_setting=pl.bypass_open_setting, lag_of=pl.lag_of))
+        pumps.append(PumpControl(pl.pump, pl.sensor, pump_periods(pl, tariff), lo, up, pl.bypass,
+                                 _band_of(pl), bypass_open_setting=pl.bypass_open_setting,
+                                 lag_of=pl.lag_of))
     cfg = SiteConfig(path=info.path, name="init", network=info.path, currency="EUR",
                      tariff=tariff, feasibility=feas, pumps=tuple(pumps),
                      objective=ObjectiveSettings(HORIZON_DAYS))
