@@ -13,9 +13,9 @@ and the reason, where it could:
   read as speed 1, closed at the start (its ``[STATUS]`` line, or one added), which is
   what EPANET runs.
 - a title or comment in Latin-1 (not UTF-8): read as Latin-1, as EPANET takes the bytes.
-- ``[TIMES]`` as EPANET reads it: the duration, hydraulic, pattern, report and rule
-  steps, the quality step, the pattern start and the start clock time are set to EPANET's own reading of
-  the file where WNTR's differs. A step written ``0:00`` is EPANET's default (1 h for
+- ``[TIMES]`` as EPANET reads it: the duration, the hydraulic, pattern, report, rule and
+  quality steps, the pattern start and the start clock time are set to EPANET's own
+  reading of the file where WNTR's differs. A step written ``0:00`` is EPANET's default (1 h for
   the hydraulic, pattern and report steps) where WNTR takes 1 s, which would make every
   run of the tool a run of one-second steps; and a 24-hour ``Start ClockTime 12:00`` is
   noon to EPANET where WNTR takes midnight.

@@ -10,8 +10,8 @@ from sklearn.tree import DecisionTreeRegressor
 
 class _Forest(RandomForestRegressor):
     """scikit-learn's random forest with its trees made directly, not cloned: ``clone``
-    and ``set_params`` of the template tree cost about a millisecond a tree, a fifth of a
-    fit on 210 points. The trees are the same: the forest's parameters, and the random
+    and ``set_params`` of the template tree cost a tenth of a fit of 100 trees on 210
+    points. The trees are the same: the forest's parameters, and the random
     state of each drawn as scikit-learn draws it (one draw a tree, in order)."""
 
     def _make_estimator(self, append: bool = True, random_state=None) -> DecisionTreeRegressor:
@@ -40,7 +40,7 @@ class ForestSurrogate:
     def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3,
                  bootstrap: bool = True) -> None:
         self.model = _Forest(n_estimators=n_trees, max_features=max_features,
-                                           bootstrap=bootstrap, random_state=seed, n_jobs=1)
+                             bootstrap=bootstrap, random_state=seed, n_jobs=1)
         self.fitted = False
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> "ForestSurrogate":
