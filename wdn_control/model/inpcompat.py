@@ -19,10 +19,15 @@ and the reason, where it could:
   the hydraulic, pattern and report steps) where WNTR takes 1 s, which would make every
   run of the tool a run of one-second steps; and a 24-hour ``Start ClockTime 12:00`` is
   noon to EPANET where WNTR takes midnight.
+
+:func:`non_finite` finds a number that is not finite (``nan``, ``inf``, ``1e999``), which
+EPANET and WNTR both read as a number; the network's loader refuses the file with its
+line, section and field.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tempfile
@@ -166,3 +171,55 @@ def epanet_times(wn: "wntr.network.WaterNetworkModel", path: Path) -> "wntr.netw
         if int(getattr(t, key)) != value:
             setattr(t, key, value)
     return wn
+
+
+# the numeric fields of an INP's data lines (0 is the line's first token), by section;
+# "*" every token after the first (patterns), "value" every token after the first that
+# reads as a number (options, times, energy, reactions: a key, then its value)
+_NUMERIC: dict[str, tuple[tuple[int, str], ...] | str] = {
+    "[JUNCTIONS]": ((1, "elevation"), (2, "demand")),
+    "[RESERVOIRS]": ((1, "head"),),
+    "[TANKS]": ((1, "elevation"), (2, "initial level"), (3, "minimum level"), (4, "maximum level"),
+                (5, "diameter"), (6, "minimum volume")),
+    "[PIPES]": ((3, "length"), (4, "diameter"), (5, "roughness"), (6, "minor loss")),
+    "[VALVES]": ((3, "diameter"), (6, "minor loss")),
+    "[CURVES]": ((1, "x"), (2, "y")),
+    "[DEMANDS]": ((1, "demand"),),
+    "[EMITTERS]": ((1, "coefficient"),),
+    "[STATUS]": ((1, "setting"),),
+    "[PATTERNS]": "*",
+    "[CONTROLS]": "value", "[OPTIONS]": "value", "[TIMES]": "value", "[ENERGY]": "value",
+    "[REACTIONS]": "value",
+}
+
+
+def non_finite(path: Path) -> str | None:
+    """The first number of the INP at ``path`` that is not finite (``nan``, ``inf``, or
+    one too large for a double), said with its line, section and field; None where
+    there is none. EPANET and WNTR read ``nan`` as a number, so an elevation or a
+    demand of ``nan`` would run and price nothing meaningful."""
+    section = ""
+    for n, line in enumerate(inp_text(path).splitlines(), 1):
+        data = line.split(";", 1)[0].split()
+        if not data:
+            continue
+        if data[0].startswith("["):
+            section = data[0].upper()
+            continue
+        fields = _NUMERIC.get(section)
+        if fields is None:
+            continue
+        if isinstance(fields, str):
+            picks = [(k, "value" if fields == "value" else f"multiplier {k}") for k in range(1, len(data))]
+        else:
+            picks = [(k, name) for k, name in fields if k < len(data)]
+        for k, name in picks:
+            try:
+                v = float(data[k])
+            except ValueError:
+                continue
+            if not math.isfinite(v):
+                what = f"{data[0]} {name}" if fields != "value" else " ".join(data[:k])
+                return (f"line {n}: {section} {what}: expected a finite number, got "
+                        f"{data[k]!r}")
+    return None

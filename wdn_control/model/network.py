@@ -16,7 +16,7 @@ from wdn_control import epanet
 from wdn_control.errors import ConfigError, NetworkError
 from wdn_control.fileio import path_problem
 from wdn_control.model.config import PumpControl, SiteConfig
-from wdn_control.model.inpcompat import inp_text, read_network
+from wdn_control.model.inpcompat import inp_text, non_finite, read_network
 from wdn_control.model.tariff import DAY_S
 
 if TYPE_CHECKING:  # WNTR is imported where a model is read: a pool worker never reads one
@@ -154,6 +154,8 @@ def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
     path = Path(path)
     if (why := path_problem(path)) is not None:
         raise NetworkError(f"{path}: INP file {why}")
+    if (bad := non_finite(path)) is not None:
+        raise NetworkError(f"{path}: {bad}")
     _epanet_check(path)
     try:
         return read_network(path)
