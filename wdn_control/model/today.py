@@ -221,6 +221,12 @@ def daily_timer(wn: wntr.network.WaterNetworkModel, pump: str) -> tuple[tuple[in
     return tuple(on)
 
 
+def timer_runs(on: tuple[tuple[int, int], ...], clock_s: int) -> bool:
+    """Whether a daily timer's ON stretches (:func:`daily_timer`) hold the pump ON at
+    ``clock_s`` (s after midnight)."""
+    return any(a <= clock_s < b if a < b else (clock_s >= a or clock_s < b) for a, b in on)
+
+
 def timer_pair(on: bool, lower: np.ndarray, upper: np.ndarray, gap: float,
                min_level_m: float, max_level_m: float) -> tuple[float, float] | None:
     """The thresholds (m) that hold a tank-sensed pump ON (``on``) or OFF for a whole
@@ -253,8 +259,7 @@ def _timer(wn: wntr.network.WaterNetworkModel, space: ThresholdSpace, j: int,
     if per.whole_day:
         return None
     length = (per.end_s - per.start_s) % DAY_S
-    inside = [any(a <= c < b if a < b else (c >= a or c < b) for a, b in on) for c in
-              ((per.start_s + k * 60) % DAY_S for k in range(length // 60))]
+    inside = [timer_runs(on, (per.start_s + k * 60) % DAY_S) for k in range(length // 60)]
     if len(set(inside)) != 1:
         return None
     tank = wn.get_node(q.sensor)

@@ -49,7 +49,7 @@ from wdn_control.model.sensors import (
     tank_grids,
 )
 from wdn_control.model.tariff import Tariff
-from wdn_control.model.today import daily_timer, timer_pair, today_thresholds
+from wdn_control.model.today import daily_timer, timer_pair, timer_runs, today_thresholds
 from wdn_control.onboard.controls import Read, bypass_links, bypass_open_setting, control_reads
 from wdn_control.onboard.diagnosis import (
     Diagnosis,
@@ -642,11 +642,9 @@ def _today_rows(pl: PumpPlan, prop: Proposal) -> list[tuple[Period, tuple[float,
     if not pl.timer:
         return [(per, pl.today_m) for per in periods]
     tank = next(t for t in prop.info.tanks if t.id == pl.sensor)
-    band = BAND_STEPS * max(pl.grids.lower.step_m, pl.grids.upper.step_m)
-    pair = {on: timer_pair(on, pl.grids.lower.values(), pl.grids.upper.values(), band,
+    pair = {on: timer_pair(on, pl.grids.lower.values(), pl.grids.upper.values(), _band_of(pl),
                            tank.min_level_m, tank.max_level_m) for on in (True, False)}
-    return [(per, pair[any(a <= per.start_s < b if a < b else (per.start_s >= a or per.start_s < b)
-                           for a, b in pl.timer)]) for per in periods]
+    return [(per, pair[timer_runs(pl.timer, per.start_s)]) for per in periods]
 
 
 def _csv(text: str) -> str:
