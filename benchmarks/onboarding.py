@@ -19,7 +19,7 @@ from it.
     nice .venv/bin/python benchmarks/onboarding.py --inp my_network.inp --only my_network \
         --methods default,local,paper --seeds 1,2 --log FILE --doc FILE   # a network of yours
 
-``--hard`` adds cases built for it: the weekly, lead/lag, no-control, rules and timer variants of Net1
+``--hard`` adds cases built for it: the weekly, lead/lag, no-control, rules, timer and clock-rule variants of Net1
 (``sample_networks/make_cases.py``) and, for :data:`NO_CONTROLS`, WNTR's network with its
 ``[CONTROLS]`` and ``[RULES]`` emptied (written to a temporary folder), where every pump
 keeps its initial status all day.
@@ -47,7 +47,7 @@ SOURCES = (("library", WNTR / "library" / "networks"), ("tests", WNTR / "tests" 
 # networks too slow for 210 evaluations within ~10 minutes here get a smaller budget
 SLOW = {"Net6": 60, "Net6_plus": 60}
 HARD = ("net1_week/Net1_week.inp", "net1_lag/Net1_lag.inp", "net1_no_controls/Net1_no_controls.inp",
-        "net1_rules/Net1_rules.inp", "net1_timer/Net1_timer.inp")
+        "net1_rules/Net1_rules.inp", "net1_timer/Net1_timer.inp", "net1_clock_rules/Net1_clock_rules.inp")
 NO_CONTROLS = ("Net3", "ky4")  # WNTR's networks also run with no control at all
 
 

@@ -17,6 +17,10 @@
 - ``net1_timer/Net1_timer.inp``: pump 9 on a daily timer, as many utilities run a pump
   for the night tariff: ``LINK 9 OPEN AT CLOCKTIME 8 PM`` and ``LINK 9 CLOSED AT CLOCKTIME
   2 PM`` instead of its two level controls (it runs 18 h of 24, whatever tank 2 holds).
+- ``net1_clock_rules/Net1_clock_rules.inp``: the same timer as one rule on the clock,
+  as SCADA-minded models write it: ``IF SYSTEM CLOCKTIME >= 2 PM AND SYSTEM CLOCKTIME <
+  8 PM THEN PUMP 9 STATUS IS CLOSED ELSE PUMP 9 STATUS IS OPEN`` (EPANET checks it at its
+  rule step, 6 min here, on which 14:00 and 20:00 fall).
 
 Line ends are kept as the source has them (CRLF). Run from the repository root::
 
@@ -100,6 +104,18 @@ def timer_text(text: str) -> str:
             .replace(_CONTROL_9, " LINK 9 CLOSED AT CLOCKTIME 2 PM\n"))
 
 
+def clock_rules_text(text: str) -> str:
+    """Net1's text with pump 9's level controls replaced by one rule on the clock: OFF from
+    14:00 to 20:00, ON otherwise (its ELSE)."""
+    for old in (_CONTROL_9_ON, _CONTROL_9, "[RULES]\n"):
+        if old not in text:
+            raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
+    text = text.replace(_CONTROL_9_ON, "").replace(_CONTROL_9, "")
+    return text.replace("[RULES]\n", "[RULES]\nRULE TIMER9\nIF SYSTEM CLOCKTIME >= 2 PM\n"
+                        "AND SYSTEM CLOCKTIME < 8 PM\nTHEN PUMP 9 STATUS IS CLOSED\n"
+                        "ELSE PUMP 9 STATUS IS OPEN\n\n", 1)
+
+
 def _write(make, folder: str, name: str) -> Path:
     with open(HERE / "net1" / "Net1.inp", newline="") as f:  # its CRLF line ends kept
         src = f.read()
@@ -117,6 +133,7 @@ def main() -> None:
     print(_write(no_controls_text, "net1_no_controls", "Net1_no_controls.inp"))
     print(_write(rules_text, "net1_rules", "Net1_rules.inp"))
     print(_write(timer_text, "net1_timer", "Net1_timer.inp"))
+    print(_write(clock_rules_text, "net1_clock_rules", "Net1_clock_rules.inp"))
 
 
 if __name__ == "__main__":

@@ -255,17 +255,20 @@ NET3 = Path(wntr.__file__).parent / "library" / "networks" / "Net3.inp"
 @pytest.mark.parametrize("inp, pump, on_h", [
     (ROOT / "sample_networks" / "net1_timer" / "Net1_timer.inp", "9", ((20, 14),)),
     (NET3, "10", ((1, 15),)),
-], ids=["clocktime", "net3_at_time"])
+    (ROOT / "sample_networks" / "net1_clock_rules" / "Net1_clock_rules.inp", "9", ((20, 14),)),
+], ids=["clocktime", "net3_at_time", "clock_rule"])
 def test_a_daily_timer_is_a_point_of_the_space(tmp_path, inp, pump, on_h):
     """A pump on a daily timer: Net1_timer's ``LINK 9 OPEN AT CLOCKTIME 8 PM`` / ``CLOSED AT
-    CLOCKTIME 2 PM``, and Net3's pump 10, opened at 1 h and closed at 15 h of each of its 7
-    days (``AT TIME 1``, ``15``, ``25``, ...). ``init`` splits the tariff's periods at the
+    CLOCKTIME 2 PM``, Net3's pump 10, opened at 1 h and closed at 15 h of each of its 7
+    days (``AT TIME 1``, ``15``, ``25``, ...), and Net1_clock_rules' one rule on the
+    clock (``IF SYSTEM CLOCKTIME >= 2 PM AND ... < 8 PM THEN ... CLOSED ELSE ... OPEN``,
+    which WNTR alone cannot read). ``init`` splits the tariff's periods at the
     timer's clock times; today's point holds the pump ON in the periods the timer runs it
     (ON below a level above the tank's top) and OFF in the others (ON below a level at or
     under its bottom, OFF a band over it), and it runs as the baseline engine runs the
     INP's own timer: the same cost, starts and hours."""
     text = inp.read_text(encoding="latin-1").upper()
-    assert "AT CLOCKTIME" in text or "AT TIME" in text
+    assert "AT CLOCKTIME" in text or "AT TIME" in text or "SYSTEM CLOCKTIME" in text
     res = init_site(inp, tmp_path / "site.toml")
     assert res.today_csv is not None
     plan = next(p for p in res.proposal.pumps if p.pump == pump)
@@ -298,14 +301,15 @@ def test_a_daily_timer_is_a_point_of_the_space(tmp_path, inp, pump, on_h):
         assert pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
 
 
-def _timer_of(tmp_path: Path, controls: str, duration_h: int = 24) -> tuple | None:
-    """``daily_timer`` of pump 9 in Net1 with ``controls`` instead of its own."""
+def _timer_of(tmp_path: Path, controls: str, duration_h: int = 24, rules: str = "") -> tuple | None:
+    """``daily_timer`` of pump 9 in Net1 with ``controls`` (and ``rules``) instead of its own."""
     from wdn_control.model.today import daily_timer
 
     text = NET1.read_text()
     text = text.replace("LINK 9 OPEN IF NODE 2 BELOW 110", controls).replace(
         "LINK 9 CLOSED IF NODE 2 ABOVE 140", "")
     text = text.replace("Duration           \t24:00", f"Duration           \t{duration_h}:00")
+    text = text.replace("[RULES]", "[RULES]\n" + rules)
     inp = tmp_path / "t.inp"
     inp.write_text(text)
     wn = wntr.network.WaterNetworkModel(str(inp))
@@ -377,6 +381,29 @@ def test_speed_settings_that_open_and_close_a_pump_are_todays_pair(tmp_path):
     assert r.cost == pytest.approx(base.cost, rel=3e-4)
     (pb,), (pt,) = base.per_scenario[0].run.pumps, r.per_scenario[0].run.pumps
     assert pb.starts == pt.starts and pb.hours_on == pytest.approx(pt.hours_on, abs=0.01)
+
+
+def test_what_is_a_timer_of_rules_and_what_is_not(tmp_path):
+    """Hand-written rules on Net1's pump 9 (initially open, its controls removed): a rule
+    on the clock with an ELSE is a timer, so are two event rules (``=``) and two range
+    rules; a rule that also reads a tank is not, nor two rules that set the pump both
+    ways at once, nor a clock time off the minute."""
+    def timer(rules: str):
+        return _timer_of(tmp_path, "", rules=rules)
+
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME >= 6:00\nAND SYSTEM CLOCKTIME < 22:00\n"
+                 "THEN PUMP 9 STATUS IS CLOSED\nELSE PUMP 9 STATUS IS OPEN\n") == ((22 * 3600, 6 * 3600),)
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME = 6:00\nTHEN PUMP 9 STATUS IS CLOSED\n\n"
+                 "RULE B\nIF SYSTEM CLOCKTIME = 22:00\nTHEN PUMP 9 STATUS IS OPEN\n") == ((22 * 3600, 6 * 3600),)
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME >= 22:00\nOR SYSTEM CLOCKTIME < 6:00\n"
+                 "THEN PUMP 9 STATUS IS OPEN\n\nRULE B\nIF SYSTEM CLOCKTIME >= 6:00\n"
+                 "AND SYSTEM CLOCKTIME < 22:00\nTHEN PUMP 9 STATUS IS CLOSED\n") == ((22 * 3600, 6 * 3600),)
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME >= 6:00\nAND TANK 2 LEVEL ABOVE 120\n"
+                 "THEN PUMP 9 STATUS IS CLOSED\nELSE PUMP 9 STATUS IS OPEN\n") is None
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME >= 6:00\nTHEN PUMP 9 STATUS IS CLOSED\n\n"
+                 "RULE B\nIF SYSTEM CLOCKTIME >= 5:00\nTHEN PUMP 9 STATUS IS OPEN\n") is None
+    assert timer("RULE A\nIF SYSTEM CLOCKTIME >= 6:00:30\nTHEN PUMP 9 STATUS IS CLOSED\n"
+                 "ELSE PUMP 9 STATUS IS OPEN\n") is None
 
 
 def test_a_timer_in_a_snapshot_inp_is_read_for_the_day_the_tool_runs(tmp_path):

@@ -105,3 +105,44 @@ def test_times_are_read_as_epanet_reads_them(tmp_path):
     assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
     x = open(out.exported_inp).read()
     assert re.search(r"HYDRAULIC TIMESTEP\s+0?1:00:00", x, flags=re.IGNORECASE), x[x.find("[TIMES]"):][:300]
+
+
+@pytest.mark.parametrize("controls, rules, on_h", [
+    # a rule's 12-hour times: WNTR alone refuses "2 PM" and takes 12:30 AM for 12:30
+    ("", "RULE T9\nIF SYSTEM CLOCKTIME >= 12:30 AM\nAND SYSTEM CLOCKTIME < 2 PM\n"
+         "THEN PUMP 9 STATUS IS CLOSED\nELSE PUMP 9 STATUS IS OPEN\n", ((14, 0.5),)),
+    # a control's decimal 12-hour time: WNTR alone refuses "7.5 AM"
+    (" LINK 9 CLOSED AT CLOCKTIME 7.5 AM\n LINK 9 OPEN AT CLOCKTIME 12 PM\n", "", ((12, 7.5),)),
+], ids=["rule", "control"])
+def test_clock_times_in_12_hour_form_are_read_as_epanet_reads_them(tmp_path, controls, rules, on_h):
+    """Net1's pump 9 on a timer written with AM/PM clock times. EPANET's toolkit reads the
+    times (the reference); the tool reads the same, takes the pump's timer from them, and
+    today's control runs the pump the hours EPANET's own report of the file says."""
+    from wdn_control.model.inpcompat import read_network
+    from wdn_control.model.today import daily_timer
+
+    text = NET1_INP.read_text().replace(" LINK 9 OPEN IF NODE 2 BELOW 110", controls.rstrip("\n"))
+    text = text.replace(" LINK 9 CLOSED IF NODE 2 ABOVE 140", "").replace("[RULES]", "[RULES]\n" + rules)
+    text = text.replace("[REPORT]", "[REPORT]\n Energy Yes")  # for EPANET's own energy report
+    inp = tmp_path / "clock.inp"
+    inp.write_text(text)
+    p = tk.createproject()
+    tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
+    if rules:
+        want = sorted(tk.getpremise(p, 1, k)[6] for k in (1, 2))
+    else:
+        want = sorted(tk.getcontrol(p, k)[4] for k in (1, 2))
+    tk.close(p)
+    assert want == sorted(h * 3600 for h in on_h[0])
+    wn = read_network(inp)
+    conds = [getattr(c.condition, k) for _, c in wn.controls() for k in ("_condition_1", "_condition_2")] \
+        if rules else [c.condition for _, c in wn.controls()]
+    got = sorted(float(c._threshold) for c in conds)
+    assert got == want
+    assert daily_timer(wn, "9") == tuple((int(a * 3600), int(b * 3600)) for a, b in on_h)
+    init_site(inp, tmp_path / "site.toml")
+    out = evaluate_job(load_site(tmp_path / "site.toml"))
+    (pump,) = [q for q in out.result.per_scenario[0].run.pumps if q.pump == "9"]
+    ref = epanet_energy_report(inp).pump_hours["9"]
+    on = sum((b - a) % 24 for a, b in on_h)
+    assert ref == pytest.approx(on, abs=0.05) and pump.hours_on == pytest.approx(ref, abs=0.05)

@@ -20,6 +20,11 @@ and the reason, where it could:
   run of the tool a run of one-second steps; and a 24-hour ``Start ClockTime 12:00`` is
   noon to EPANET where WNTR takes midnight.
 
+- a clock time written with AM or PM (``IF SYSTEM CLOCKTIME >= 2 PM`` in ``[RULES]``,
+  ``AT CLOCKTIME 7.5 AM`` in ``[CONTROLS]``): written as the 24-hour ``H:MM:SS`` EPANET
+  reads it, where WNTR's reading differs. WNTR refuses a rule's ``2 PM`` and a control's
+  ``7.5 AM``, and takes a rule's ``12:30 AM`` for 12:30 and ``12:00 PM`` for midnight.
+
 :func:`non_finite` finds a number that is not finite (``nan``, ``inf``, ``1e999``), which
 EPANET and WNTR both read as a number; the network's loader refuses the file with its
 line, section and field.
@@ -63,6 +68,58 @@ def _sections(lines: list[str]) -> list[str]:
 def _data(line: str) -> list[str]:
     """A line's tokens before its comment."""
     return line.split(";", 1)[0].split()
+
+
+def epanet_clock_s(value: str, units: str = "") -> float | None:
+    """A clock time as EPANET reads it (s after midnight), or None where EPANET would not:
+    decimal hours or ``h:mm[:ss]``, then ``AM``/``PM`` (12 AM is midnight, 12 PM noon;
+    13 or more with either is an error)."""
+    parts = value.split(":")
+    if not 1 <= len(parts) <= 3:
+        return None
+    try:
+        y = [float(v) for v in parts]
+    except ValueError:
+        return None
+    if not all(math.isfinite(v) and v >= 0 for v in y):
+        return None
+    h = y[0] + sum(v / 60.0 ** k for k, v in enumerate(y[1:], 1))
+    u = units.upper()
+    if u in ("AM", "PM"):
+        if h >= 13.0:
+            return None
+        h = h - 12.0 if u == "AM" and h >= 12.0 else h + 12.0 if u == "PM" and h < 12.0 else h
+    elif u:
+        return None
+    return round(h * 3600.0, 6)
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _clock_24h(ln: str, tok: list[str], sec: str) -> str | None:
+    """The line with its AM/PM clock time written ``H:MM:SS`` (24 h), or None where it has
+    none, or one EPANET would not read (its own error is left to it)."""
+    up = [t.upper() for t in tok]
+    if sec == "[RULES]" and len(tok) == 6 and up[0] in ("IF", "AND", "OR") and up[1:3] == ["SYSTEM", "CLOCKTIME"]:
+        k = 4
+    elif sec == "[CONTROLS]" and len(tok) == 7 and up[0] == "LINK" and up[3:5] == ["AT", "CLOCKTIME"]:
+        k = 5
+    else:
+        return None
+    if up[k + 1] not in ("AM", "PM") or (s := epanet_clock_s(tok[k], tok[k + 1])) is None:
+        return None
+    # where WNTR's own reading is EPANET's, the line is left as it is
+    hour = tok[k].split(":")[0]
+    if sec == "[RULES]" and ":" in tok[k] and hour.lstrip("0") != "12":
+        return None
+    if sec == "[CONTROLS]" and "." not in tok[k]:
+        return None
+    body, _, comment = ln.partition(";")
+    lead = body[:len(body) - len(body.lstrip())]
+    return lead + " ".join([*tok[:k], _hms(s)]) + (f" ;{comment}" if comment else "")
 
 
 def compatible(path: Path, text: str) -> tuple[str, list[str]]:
@@ -117,6 +174,9 @@ def compatible(path: Path, text: str) -> tuple[str, list[str]]:
                     if tok[0] not in status_ids:
                         closed.append(tok[0])
                     notes.append(f"line {n}: pump {tok[0]} SPEED 0: closed at the start, speed 1")
+        if sec in ("[RULES]", "[CONTROLS]") and (fixed := _clock_24h(ln, tok, sec)) is not None:
+            notes.append(f"line {n}: {sec} clock time {' '.join(tok[-2:])} written {_data(fixed)[-1]}")
+            ln = fixed
         out.append(ln)
     if closed:  # EPANET's setting 0 is a closed pump: say so where WNTR reads it
         if "[STATUS]" in where:

@@ -12,7 +12,9 @@ that starts open runs all day: on a tank it is the pair whose OFF level lies abo
 tank's top (never reached), its ON the highest level a band below it.
 
 A pump run by a daily timer (``LINK P OPEN AT CLOCKTIME 10 PM`` and ``... CLOSED AT
-CLOCKTIME 6 AM``, or ``AT TIME`` controls that repeat every day) is a point of the space
+CLOCKTIME 6 AM``, ``AT TIME`` controls that repeat every day, or rules that read the
+clock alone, ``IF SYSTEM CLOCKTIME >= 6 AM AND SYSTEM CLOCKTIME < 10 PM THEN PUMP P
+STATUS IS CLOSED ELSE PUMP P STATUS IS OPEN``) is a point of the space
 where each of its periods lies wholly within a stretch the timer holds it ON or OFF
 (``init`` splits the tariff's periods at the timer's clock times) and its tank's grids
 reach past the tank's range: in an ON period, ON below a level above the tank's top (it
@@ -23,6 +25,8 @@ once).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +36,7 @@ from wntr.network.controls import (
     AndCondition,
     Comparison,
     Control,
+    OrCondition,
     Rule,
     SimTimeCondition,
     TimeOfDayCondition,
@@ -153,71 +158,112 @@ def _beyond(tank: object, top: bool) -> float:
     return round(hi + step, 9) if top else round(max(lo - step, 0.0), 9)
 
 
+def _clock_condition(cond: object, start: float) -> "Callable[[float], bool] | None":
+    """A rule's condition as a test of the run's time ``t`` (s after its start), where it
+    reads the clock alone (``SYSTEM CLOCKTIME`` every day, ``SYSTEM TIME``, joined by AND
+    and OR) at whole minutes; None where it reads anything else."""
+    if isinstance(cond, (AndCondition, OrCondition)):
+        a = _clock_condition(cond._condition_1, start)
+        b = _clock_condition(cond._condition_2, start)
+        if a is None or b is None:
+            return None
+        if isinstance(cond, AndCondition):
+            return lambda t: a(t) and b(t)
+        return lambda t: a(t) or b(t)
+    rel = getattr(cond, "_relation", None)
+    if rel not in (Comparison.eq, *_BELOW, *_ABOVE):
+        return None
+    value = float(getattr(cond, "_threshold", math.nan))
+    if not math.isfinite(value) or value % 60:  # played on the minute: a time off it is not a timer's
+        return None
+    if isinstance(cond, TimeOfDayCondition) and cond._repeat is True and not cond._first_day:
+        return lambda t: bool(rel((start + t) % DAY_S, value))
+    if isinstance(cond, SimTimeCondition) and not cond._repeat:
+        return lambda t: bool(rel(t, value))
+    return None
+
+
 def daily_timer(wn: wntr.network.WaterNetworkModel, pump: str) -> tuple[tuple[int, int], ...] | None:
     """The clock-time stretches ``[start_s, end_s)`` (s after midnight; one that runs across
     midnight ends before it starts) in which a daily timer holds the pump ON, or None
     where its controls are not one.
 
-    A timer: every control that switches the pump is a simple control setting its status
-    at a time (``AT TIME``, seconds after the start, or ``AT CLOCKTIME``, every day); no
-    rule switches it; every event falls on a whole minute; and each day of the run (at
-    least one: the tool runs a shorter INP for 24 h) switches it at the same clock times
-    to the same status, the first day starting from the pump's initial status. None
-    where the pump is ON all day or OFF all day, too.
+    A timer: every control that switches the pump sets its status at a time (``AT
+    TIME``, seconds after the start, or ``AT CLOCKTIME``, every day), and every rule that
+    switches it reads the clock alone (``IF SYSTEM CLOCKTIME >= 6 AM AND SYSTEM
+    CLOCKTIME < 10 PM THEN PUMP P STATUS IS CLOSED ELSE PUMP P STATUS IS OPEN``; an ``=``
+    is an event, as ``AT``); the pump's status, played minute by minute from its initial
+    one (the rules at every minute, after the controls of that minute), changes on whole
+    minutes only, never two ways at one minute (EPANET's priorities would decide), and
+    is the same at each clock minute of every day of the run (at least one: the tool
+    runs a shorter INP for 24 h). None where the pump is ON all day or OFF all day, too.
     """
     t_opt = wn.options.time
     # the tool runs at least a day (a snapshot or a shorter INP is extended to 24 h)
     dur, start = max(float(t_opt.duration), DAY_S), float(t_opt.start_clocktime)
-    events: list[tuple[float, int]] = []  # (s after the start, status)
+    if start % 60:
+        return None
+    events: dict[int, int] = {}  # minute of the run -> the status a control sets then
+    rules: list[tuple[Callable[[float], bool], int | None, int | None]] = []
     for _, ctl in wn.controls():
         acts = [a for a in control_actions(ctl) if a.target()[0].name == pump]
         if not acts:
             continue
-        status = switched_to(acts[0]) if len(acts) == 1 else None
-        if not isinstance(ctl, Control) or status is None:
-            return None
-        cond = ctl.condition
-        if status not in (0, 1) or getattr(cond, "_relation", None) != Comparison.eq:
-            return None
-        if isinstance(cond, SimTimeCondition) and not cond._repeat:
-            times = [float(cond._threshold)]
-        elif isinstance(cond, TimeOfDayCondition) and cond._repeat is True and not cond._first_day:
-            first = (float(cond._threshold) - start) % DAY_S
-            times = list(np.arange(first, dur, DAY_S))
-        else:
-            return None
-        events += [(t, status) for t in times if t < dur]
-    if not events or any((start + t) % 60 for t, _ in events):
-        return None
-    events.sort()
-    if any(a[0] == b[0] and a[1] != b[1] for a, b in zip(events, events[1:])):
-        return None  # two statuses at once: EPANET's priority decides, not a timer
-
-    def status_at(t: float) -> int:
-        s = _status_value(wn.get_link(pump).initial_status)
-        for te, se in events:
-            if te > t:
-                break
-            s = se
-        return int(s == 1)
-
-    edges = sorted({0, *(int(round(start + t)) % DAY_S for t, _ in events)})
-    bounds = [*edges, DAY_S]
-    on: list[tuple[int, int]] = []
-    for a, b in zip(bounds, bounds[1:]):
-        mid = 0.5 * (a + b)  # the stretch's middle, every day the run covers it
-        seen = {status_at(t) for t in np.arange((mid - start) % DAY_S, dur, DAY_S)}
-        if len(seen) != 1:
-            return None
-        if seen == {1}:
-            if on and on[-1][1] == a:
-                on[-1] = (on[-1][0], b)
+        if isinstance(ctl, Control):
+            status = switched_to(acts[0]) if len(acts) == 1 else None
+            cond = ctl.condition
+            if status is None or getattr(cond, "_relation", None) != Comparison.eq:
+                return None
+            if isinstance(cond, SimTimeCondition) and not cond._repeat:
+                times = [float(cond._threshold)]
+            elif isinstance(cond, TimeOfDayCondition) and cond._repeat is True and not cond._first_day:
+                times = list(np.arange((float(cond._threshold) - start) % DAY_S, dur, DAY_S))
             else:
-                on.append((a, b))
+                return None
+            for te in (te for te in times if te < dur):
+                if te % 60 or events.setdefault(int(te // 60), status) != status:
+                    return None  # off the minute, or two statuses at once
+            continue
+        then = [a for a in ctl._then_actions if a.target()[0].name == pump]
+        other = [a for a in (ctl._else_actions or []) if a.target()[0].name == pump]
+        if len(then) > 1 or len(other) > 1 or len(acts) != len(control_actions(ctl)):
+            return None  # a rule that also switches other links is not this pump's timer
+        s_then = switched_to(then[0]) if then else None
+        s_else = switched_to(other[0]) if other else None
+        test = _clock_condition(ctl.condition, start)
+        if test is None or (then and s_then is None) or (other and s_else is None):
+            return None
+        rules.append((test, s_then, s_else))
+    if not events and not rules:
+        return None
+    minutes = int(dur // 60)
+    s = int(_status_value(wn.get_link(pump).initial_status) == 1)
+    played = np.empty(minutes, int)
+    for k in range(minutes):
+        s = events.get(k, s)
+        now = {st for test, a, b in rules if (st := a if test(60.0 * k) else b) is not None}
+        if len(now) > 1 or (now and k in events and now != {events[k]}):
+            return None
+        s = now.pop() if now else s
+        played[k] = s
+    day = np.full(1440, -1)
+    first = int(start // 60)
+    for k, st in enumerate(played):
+        m = (first + k) % 1440
+        if day[m] not in (-1, st):
+            return None
+        day[m] = st
+    if (day < 0).any() or day.min() == day.max():
+        return None
+    on: list[tuple[int, int]] = []
+    for m in np.flatnonzero(day == 1):
+        a = int(m) * 60
+        if on and on[-1][1] == a:
+            on[-1] = (on[-1][0], a + 60)
+        else:
+            on.append((a, a + 60))
     if len(on) > 1 and on[0][0] == 0 and on[-1][1] == DAY_S:  # one stretch across midnight
         on = [(on[-1][0], on[0][1]), *on[1:-1]]
-    if not on or on == [(0, DAY_S)]:
-        return None
     return tuple(on)
 
 
