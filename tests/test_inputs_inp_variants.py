@@ -146,3 +146,30 @@ def test_clock_times_in_12_hour_form_are_read_as_epanet_reads_them(tmp_path, con
     ref = epanet_energy_report(inp).pump_hours["9"]
     on = sum((b - a) % 24 for a, b in on_h)
     assert ref == pytest.approx(on, abs=0.05) and pump.hours_on == pytest.approx(ref, abs=0.05)
+
+
+def test_pressure_driven_options_before_units_are_read_as_epanet_reads_them(tmp_path):
+    """Net1 with ``DEMAND MODEL PDA``, ``MINIMUM PRESSURE 0`` and ``REQUIRED PRESSURE 20``
+    written at the top of ``[OPTIONS]``, before ``UNITS GPM``. EPANET converts options once
+    the file is read (20 psi); WNTR alone fails on them. The tool reads EPANET's values,
+    and today's control evaluates and costs what EPANET's own report of the file it ran says."""
+    from wdn_control.model.inpcompat import read_network
+
+    text = NET1_INP.read_text().replace(
+        "[OPTIONS]", "[OPTIONS]\n DEMAND MODEL PDA\n MINIMUM PRESSURE 0\n REQUIRED PRESSURE 20", 1)
+    inp = tmp_path / "pda.inp"
+    inp.write_text(text)
+    p = tk.createproject()
+    tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
+    model, pmin, preq, pexp = tk.getdemandmodel(p)
+    tk.close(p)
+    assert (model, pmin, preq) == (tk.PDA, 0.0, 20.0)  # psi
+    h = read_network(inp).options.hydraulic
+    assert h.demand_model == "PDA"
+    # EPANET's psi per foot of water, 0.4333
+    assert (h.minimum_pressure, h.required_pressure) == pytest.approx((0.0, 20 / 0.4333 * 0.3048), rel=1e-4)
+    init_site(inp, tmp_path / "site.toml")
+    out = evaluate_job(load_site(tmp_path / "site.toml"), export_inp=tmp_path / "x.inp")
+    assert out.result.completed
+    assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
+    assert re.search(r"DEMAND MODEL\s+PDA", open(out.exported_inp).read(), flags=re.IGNORECASE)

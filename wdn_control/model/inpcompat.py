@@ -20,6 +20,10 @@ and the reason, where it could:
   run of the tool a run of one-second steps; and a 24-hour ``Start ClockTime 12:00`` is
   noon to EPANET where WNTR takes midnight.
 
+- ``[OPTIONS]`` with ``MINIMUM PRESSURE`` or ``REQUIRED PRESSURE`` (pressure-driven
+  demand) before ``UNITS``: the ``UNITS`` line is moved before them. EPANET converts the
+  options once the file is read; WNTR converts these two as it reads them and fails with
+  no units yet.
 - a clock time written with AM or PM (``IF SYSTEM CLOCKTIME >= 2 PM`` in ``[RULES]``,
   ``AT CLOCKTIME 7.5 AM`` in ``[CONTROLS]``): written as the 24-hour ``H:MM:SS`` EPANET
   reads it, where WNTR's reading differs. WNTR refuses a rule's ``2 PM`` and a control's
@@ -68,6 +72,24 @@ def _sections(lines: list[str]) -> list[str]:
 def _data(line: str) -> list[str]:
     """A line's tokens before its comment."""
     return line.split(";", 1)[0].split()
+
+
+def _units_first(lines: list[str], notes: list[str]) -> None:
+    """``[OPTIONS]`` with its ``UNITS`` line first, where an option before it is a value
+    in them (in place). EPANET converts every option once the file is read; WNTR converts
+    ``MINIMUM PRESSURE`` and ``REQUIRED PRESSURE`` as it reads them, with no units yet
+    before ``UNITS`` (it fails)."""
+    where = _sections(lines)
+    rows = [k for k, s in enumerate(where) if s == "[OPTIONS]" and _data(lines[k])
+            and not lines[k].strip().startswith("[")]
+    units = [k for k in rows if _data(lines[k])[0].upper() == "UNITS"]
+    if not units:
+        return
+    before = [k for k in rows if k < units[0] and _data(lines[k])[0].upper() in ("MINIMUM", "REQUIRED")]
+    if before:
+        notes.append(f"[OPTIONS] UNITS moved before {_data(lines[before[0]])[0].upper()} "
+                     f"{_data(lines[before[0]])[1].upper() if len(_data(lines[before[0]])) > 1 else ''}".rstrip())
+        lines.insert(before[0], lines.pop(units[0]))
 
 
 def epanet_clock_s(value: str, units: str = "") -> float | None:
@@ -178,6 +200,7 @@ def compatible(path: Path, text: str) -> tuple[str, list[str]]:
             notes.append(f"line {n}: {sec} clock time {' '.join(tok[-2:])} written {_data(fixed)[-1]}")
             ln = fixed
         out.append(ln)
+    _units_first(out, notes)
     if closed:  # EPANET's setting 0 is a closed pump: say so where WNTR reads it
         if "[STATUS]" in where:
             i = max(k for k, s in enumerate(_sections(out)) if s == "[STATUS]")
