@@ -173,3 +173,68 @@ def test_pressure_driven_options_before_units_are_read_as_epanet_reads_them(tmp_
     assert out.result.completed
     assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
     assert re.search(r"DEMAND MODEL\s+PDA", open(out.exported_inp).read(), flags=re.IGNORECASE)
+
+
+def _sub(pattern: str, repl: str, text: str) -> str:
+    out, n = re.subn(pattern, repl, text, count=1, flags=re.MULTILINE | re.IGNORECASE)
+    assert n == 1, pattern
+    return out
+
+
+_NO_9 = (r"^ LINK 9 OPEN IF NODE 2 BELOW 110.*$", r"^ LINK 9 CLOSED IF NODE 2 ABOVE 140.*$")
+
+
+def _rules(text: str, rules: str) -> str:
+    for pat in _NO_9:
+        text = _sub(pat, "", text)
+    return text.replace("[RULES]", "[RULES]\n" + rules, 1)
+
+
+# Net1 written as utilities' models write it: each a feature of EPANET's INP format
+VARIANTS = {
+    "power_pump": lambda t: _sub(r"^ 9\s+9\s+10\s+HEAD 1.*$", " 9 9 10 POWER 75", t),
+    "pump_speed_1.2": lambda t: _sub(r"^( 9\s+9\s+10\s+HEAD 1)", r"\1 SPEED 1.2", t),
+    "pump_speed_pattern": lambda t: _sub(r"^( 9\s+9\s+10\s+HEAD 1)", r"\1 PATTERN SP", t).replace(
+        "[PATTERNS]", "[PATTERNS]\n SP 1 1 1 1 1 1 0.9 0.9 0.9 0.9 1 1", 1),
+    "pump_price_and_efficiency": lambda t: t.replace(
+        "[ENERGY]", "[ENERGY]\n Pump 9 Price 0.12\n Pump 9 Pattern 1\n Pump 9 Efficiency E9", 1).replace(
+        "[CURVES]", "[CURVES]\n E9 0 40\n E9 1000 70\n E9 2000 80\n E9 3000 60", 1),
+    "tank_volume_curve": lambda t: _sub(r"^(\s*2\s+850\s+120\s+100\s+150\s+50.5\s+0)\s*", r"\1 VC ", t).replace(
+        "[CURVES]", "[CURVES]\n VC 0 0\n VC 200 400000", 1),
+    "tank_overflow": lambda t: _sub(r"^(\s*2\s+850\s+120\s+100\s+150\s+50.5\s+0)\s*", r"\1 * YES ", t),
+    "pump_closed_at_start": lambda t: t.replace("[STATUS]", "[STATUS]\n 9 Closed", 1),
+    "duration_in_days": lambda t: _sub(r"^(\s*Duration\s+)\S+", r"\g<1>1 DAYS", t),
+    "step_in_minutes": lambda t: _sub(r"^(\s*Hydraulic Timestep\s+)\S+", r"\g<1>30 MIN", t),
+    "start_6_pm": lambda t: _sub(r"^(\s*Start ClockTime\s+).*$", r"\g<1>6 PM", t),
+    "pattern_start_6h": lambda t: _sub(r"^(\s*Pattern Start\s+)\S+", r"\g<1>6:00", t),
+    "quality_age": lambda t: _sub(r"^(\s*Quality\s+)Chlorine mg/L", r"\g<1>Age", t),
+    "unbalanced_continue": lambda t: _sub(r"^(\s*Unbalanced\s+).*$", r"\g<1>Continue 10", t),
+    "pda_after_units": lambda t: _sub(r"^(\s*Units\s+GPM)", r"\1\n DEMAND MODEL PDA\n MINIMUM PRESSURE 0\n"
+                                      r" REQUIRED PRESSURE 20", t),
+    "pda_before_units": lambda t: t.replace("[OPTIONS]", "[OPTIONS]\n DEMAND MODEL PDA\n MINIMUM PRESSURE 0\n"
+                                            " REQUIRED PRESSURE 20", 1),
+    "lps_units": lambda t: _sub(r"^(\s*Units\s+)GPM", r"\g<1>LPS", t),
+    "timer_at_time_h_mm": lambda t: _sub(_NO_9[0], " LINK 9 OPEN AT TIME 6:30", _sub(
+        _NO_9[1], " LINK 9 CLOSED AT TIME 18:00", t)),
+    "rules_with_priority": lambda t: _rules(t, "RULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS IS OPEN\n"
+                                               "PRIORITY 2\n\nRULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 "
+                                               "STATUS IS CLOSED\nPRIORITY 1\n"),
+    "clock_rule_across_midnight": lambda t: _rules(t, "RULE 1\nIF SYSTEM CLOCKTIME >= 10 PM\nOR SYSTEM "
+                                                      "CLOCKTIME < 6 AM\nTHEN PUMP 9 STATUS IS OPEN\n"
+                                                      "ELSE PUMP 9 STATUS IS CLOSED\n"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_inp_variants_onboard_and_cost_what_epanet_reports(tmp_path, name):
+    """Net1 with one feature of the INP format changed: ``init`` reads it with today's
+    control as a point of the space, today's control evaluates, and the INP the tool
+    writes of that day costs what EPANET's own energy report of that file says."""
+    inp = tmp_path / f"{name}.inp"
+    inp.write_text(VARIANTS[name](NET1_INP.read_text().replace("\r\n", "\n")))
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.today_csv is not None
+    out = evaluate_job(load_site(tmp_path / "site.toml"), export_inp=tmp_path / "x.inp")
+    assert out.result.completed and out.result.feasible, out.result.reasons
+    assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
