@@ -83,15 +83,19 @@ def no_controls_text(text: str) -> str:
     return "\n".join(out)
 
 
-def rules_text(text: str) -> str:
-    """Net1's text with pump 9's controls as two rules of one condition each."""
+def _with_rules(text: str, rules: str) -> str:
+    """Net1's text with pump 9's two level controls removed and ``rules`` in ``[RULES]``."""
     for old in (_CONTROL_9_ON, _CONTROL_9, "[RULES]\n"):
         if old not in text:
             raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
     text = text.replace(_CONTROL_9_ON, "").replace(_CONTROL_9, "")
-    return text.replace("[RULES]\n", "[RULES]\nRULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 "
-                        "STATUS IS OPEN\n\nRULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 STATUS "
-                        "IS CLOSED\n\n", 1)
+    return text.replace("[RULES]\n", "[RULES]\n" + rules, 1)
+
+
+def rules_text(text: str) -> str:
+    """Net1's text with pump 9's controls as two rules of one condition each."""
+    return _with_rules(text, "RULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS IS OPEN\n\n"
+                             "RULE 2\nIF TANK 2 LEVEL ABOVE 140\nTHEN PUMP 9 STATUS IS CLOSED\n\n")
 
 
 def timer_text(text: str) -> str:
@@ -107,13 +111,8 @@ def timer_text(text: str) -> str:
 def clock_rules_text(text: str) -> str:
     """Net1's text with pump 9's level controls replaced by one rule on the clock: OFF from
     14:00 to 20:00, ON otherwise (its ELSE)."""
-    for old in (_CONTROL_9_ON, _CONTROL_9, "[RULES]\n"):
-        if old not in text:
-            raise ValueError(f"not Net1 as shipped: {old.strip()!r} is missing")
-    text = text.replace(_CONTROL_9_ON, "").replace(_CONTROL_9, "")
-    return text.replace("[RULES]\n", "[RULES]\nRULE TIMER9\nIF SYSTEM CLOCKTIME >= 2 PM\n"
-                        "AND SYSTEM CLOCKTIME < 8 PM\nTHEN PUMP 9 STATUS IS CLOSED\n"
-                        "ELSE PUMP 9 STATUS IS OPEN\n\n", 1)
+    return _with_rules(text, "RULE TIMER9\nIF SYSTEM CLOCKTIME >= 2 PM\nAND SYSTEM CLOCKTIME < 8 PM\n"
+                             "THEN PUMP 9 STATUS IS CLOSED\nELSE PUMP 9 STATUS IS OPEN\n\n")
 
 
 def _write(make, folder: str, name: str) -> Path:
