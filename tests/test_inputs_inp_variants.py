@@ -214,6 +214,14 @@ VARIANTS = {
     "pda_before_units": lambda t: t.replace("[OPTIONS]", "[OPTIONS]\n DEMAND MODEL PDA\n MINIMUM PRESSURE 0\n"
                                             " REQUIRED PRESSURE 20", 1),
     "lps_units": lambda t: _sub(r"^(\s*Units\s+)GPM", r"\g<1>LPS", t),
+    "cmh_units": lambda t: _sub(r"^(\s*Units\s+)GPM", r"\g<1>CMH", t),
+    "mgd_units": lambda t: _sub(r"^(\s*Units\s+)GPM", r"\g<1>MGD", t),
+    "cfs_units": lambda t: _sub(r"^(\s*Units\s+)GPM", r"\g<1>CFS", t),
+    "darcy_weisbach": lambda t: _sub(r"^(\s*Headloss\s+)H-W", r"\g<1>D-W", re.sub(
+        r"^(\s*\d+\s+\d+\s+\d+\s+\S+\s+\S+\s+)100(\s)", r"\g<1>0.1\2", t, flags=re.MULTILINE)),
+    "emitter": lambda t: t.replace("[EMITTERS]", "[EMITTERS]\n 23 0.5", 1),
+    "demand_multiplier": lambda t: _sub(r"^(\s*Demand Multiplier\s+)\S+", r"\g<1>1.1", t),
+    "utf8_bom": lambda t: "\ufeff" + t,
     "timer_at_time_h_mm": lambda t: _sub(_NO_9[0], " LINK 9 OPEN AT TIME 6:30", _sub(
         _NO_9[1], " LINK 9 CLOSED AT TIME 18:00", t)),
     "rules_with_priority": lambda t: _rules(t, "RULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS IS OPEN\n"
@@ -238,3 +246,60 @@ def test_inp_variants_onboard_and_cost_what_epanet_reports(tmp_path, name):
     out = evaluate_job(load_site(tmp_path / "site.toml"), export_inp=tmp_path / "x.inp")
     assert out.result.completed and out.result.feasible, out.result.reasons
     assert epanet_energy_report(out.exported_inp).total_cost == pytest.approx(out.exported_inp_cost, rel=1e-3)
+
+
+def test_a_byte_order_mark_is_read_as_epanet_reads_it(tmp_path):
+    """Net1 saved with a UTF-8 byte order mark (what Windows editors write): EPANET skips
+    it, WNTR alone fails on ``[TITLE]``. The tool reads the file, and the INP it writes
+    names the file it read, not a temporary copy."""
+    import wntr
+
+    from wdn_control.model.inpcompat import read_network
+
+    inp = tmp_path / "bom.inp"
+    inp.write_bytes(b"\xef\xbb\xbf" + NET1_INP.read_bytes())
+    with pytest.raises(Exception, match="syntax error"):
+        wntr.network.WaterNetworkModel(str(inp))
+    p = tk.createproject()
+    tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
+    n_nodes = tk.getcount(p, tk.NODECOUNT)
+    tk.close(p)
+    wn = read_network(inp)
+    assert wn.num_nodes == n_nodes and wn.name == str(inp)
+    wntr.network.write_inpfile(wn, str(tmp_path / "out.inp"))
+    assert (tmp_path / "out.inp").read_text().splitlines()[0] == f"; Filename: {inp}"
+
+
+@pytest.mark.parametrize("units, pressure, refused", [
+    ("GPM", "PSI", False), ("LPS", "METERS", False), ("GPM", "KPA", True), ("LPS", "KPA", True),
+    ("LPS", "BAR", True), ("CMH", "FEET", True), ("GPM", "METERS", True)])
+def test_pressure_units_other_than_the_flow_units_own_are_refused_with_their_line(
+        tmp_path, units, pressure, refused):
+    """``[OPTIONS] PRESSURE``: EPANET reads pressures (and PRV settings, pressure
+    controls) in that unit, while the tool reads and writes psi beside US flow units and
+    metres beside SI ones. The flow units' own unit reads as before; any other is
+    refused, naming the file, the line and the unit expected, with exit 2 and no
+    traceback."""
+    import forkcli
+    from conftest import clear_error
+
+    from wdn_control.errors import NetworkError
+
+    text = _sub(r"^(\s*Units\s+)GPM", rf"\g<1>{units}\n PRESSURE {pressure}", NET1_INP.read_text())
+    inp = tmp_path / "net.inp"
+    inp.write_text(text)
+    p = tk.createproject()
+    tk.open(p, str(inp), str(tmp_path / "ref.rpt"), "")
+    epanet_unit = int(tk.getoption(p, tk.PRESS_UNITS))
+    tk.close(p)
+    assert epanet_unit == {"PSI": tk.PSI, "METERS": tk.METERS, "KPA": tk.KPA, "BAR": tk.BAR,
+                           "FEET": tk.FEET}[pressure]  # EPANET takes the line as written
+    line = text.splitlines().index(f" PRESSURE {pressure}") + 1
+    if not refused:
+        assert load_model(inp).num_nodes == 11
+        return
+    with pytest.raises(NetworkError, match=rf"line {line}: PRESSURE {pressure} in \[OPTIONS\]"):
+        load_model(inp)
+    own = "PSI" if units == "GPM" else "METERS"
+    r = forkcli.run(["info", str(inp)], capture_output=True, text=True)
+    clear_error(r, str(inp), f"line {line}", f"expects PRESSURE {own}")

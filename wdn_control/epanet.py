@@ -45,6 +45,11 @@ RULESTEP, REPORTSTEP, STARTTIME, QUALSTEP = _tk.RULESTEP, _tk.REPORTSTEP, _tk.ST
 JUNCTION, RESERVOIR, TANK, PUMP = _tk.JUNCTION, _tk.RESERVOIR, _tk.TANK, _tk.PUMP
 GLOBALPRICE, GLOBALPATTERN, DEMANDCHARGE = (
     _tk.GLOBALPRICE, _tk.GLOBALPATTERN, _tk.DEMANDCHARGE)
+PRESS_UNITS, SP_GRAVITY = _tk.PRESS_UNITS, _tk.SP_GRAVITY
+# EN_PRESS_UNITS' values, and EN_getflowunits' codes, by EPANET's names
+PRESSURE_UNITS = {_tk.PSI: "PSI", _tk.KPA: "KPA", _tk.METERS: "METERS", _tk.BAR: "BAR", _tk.FEET: "FEET"}
+FLOW_UNITS = {_tk.CFS: "CFS", _tk.GPM: "GPM", _tk.MGD: "MGD", _tk.IMGD: "IMGD", _tk.AFD: "AFD",
+              _tk.LPS: "LPS", _tk.LPM: "LPM", _tk.MLD: "MLD", _tk.CMH: "CMH", _tk.CMD: "CMD"}
 
 
 class EpanetError(RuntimeError):
@@ -78,6 +83,8 @@ def _load() -> ctypes.CDLL:
         "EN_getnodevalues": [p, i, p],  # an address: callers pass numpy buffers' .ctypes.data
         "EN_getlinkvalues": [p, i, p],
         "EN_gettimeparam": [p, i, pl],
+        "EN_getoption": [p, i, pd],
+        "EN_getflowunits": [p, pi],
         "EN_settimeparam": [p, i, ctypes.c_long],
         "EN_getpatternindex": [p, c, pi],
         "EN_getpatternlen": [p, i, pi],
@@ -198,6 +205,20 @@ class Project:
 
     def set_link_value(self, index: int, prop: int, value: float) -> None:
         self._check(_LIB.EN_setlinkvalue(self._h, index, prop, float(value)))
+
+    def option(self, what: int) -> float:
+        self._check(_LIB.EN_getoption(self._h, what, ctypes.byref(self._d)))
+        return self._d.value
+
+    def flow_units(self) -> str:
+        """The INP's flow units, by EPANET's name (``GPM``, ``LPS``...)."""
+        self._check(_LIB.EN_getflowunits(self._h, ctypes.byref(self._i)))
+        return FLOW_UNITS.get(self._i.value, str(self._i.value))
+
+    def pressure_units(self) -> str:
+        """The unit EPANET reads and reports pressures in (``PSI``, ``METERS``, ``KPA``...)."""
+        code = int(self.option(PRESS_UNITS))
+        return PRESSURE_UNITS.get(code, str(code))
 
     def time_param(self, what: int) -> int:
         self._check(_LIB.EN_gettimeparam(self._h, what, ctypes.byref(self._l)))

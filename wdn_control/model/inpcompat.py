@@ -13,6 +13,8 @@ and the reason, where it could:
   read as speed 1, closed at the start (its ``[STATUS]`` line, or one added), which is
   what EPANET runs.
 - a title or comment in Latin-1 (not UTF-8): read as Latin-1, as EPANET takes the bytes.
+- a UTF-8 byte order mark before ``[TITLE]`` (what Windows editors write): dropped, as
+  EPANET skips it; WNTR reads it as text and fails on the first line.
 - ``[TIMES]`` as EPANET reads it: the duration, the hydraulic, pattern, report, rule and
   quality steps, the pattern start and the start clock time are set to EPANET's own
   reading of the file where WNTR's differs. A step written ``0:00`` is EPANET's default (1 h for
@@ -36,6 +38,7 @@ line, section and field.
 
 from __future__ import annotations
 
+import codecs
 import math
 import os
 import re
@@ -219,13 +222,16 @@ def read_network(path: str | Path) -> wntr.network.WaterNetworkModel:
     path = Path(path)
     text = inp_text(path)
     fixed, notes = compatible(path, text)
-    if not notes and text.isascii():
+    # WNTR reads ASCII as it is; a BOM (Windows editors write one) it takes as text
+    if not notes and text.isascii() and not path.read_bytes().startswith(codecs.BOM_UTF8):
         return epanet_times(wntr.network.WaterNetworkModel(str(path)), path)
     fd, tmp = tempfile.mkstemp(suffix=".inp", prefix="wdn-compat-")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(fixed)
-        return epanet_times(wntr.network.WaterNetworkModel(tmp), path)
+        wn = wntr.network.WaterNetworkModel(tmp)
+        wn.name = str(path)  # WNTR's name of the file read, written atop every INP it saves
+        return epanet_times(wn, path)
     finally:
         os.unlink(tmp)
 

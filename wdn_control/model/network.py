@@ -18,6 +18,7 @@ from wdn_control.fileio import path_problem
 from wdn_control.model.config import PumpControl, SiteConfig
 from wdn_control.model.inpcompat import inp_text, non_finite, read_network
 from wdn_control.model.tariff import DAY_S
+from wdn_control.model.units import US_FLOW_UNITS
 
 if TYPE_CHECKING:  # WNTR is imported where a model is read: a pool worker never reads one
     import wntr
@@ -108,8 +109,36 @@ def _epanet_check(path: Path) -> None:
             if proj.count(epanet.NODECOUNT) == 0:
                 raise NetworkError(f"{path}: no network found (no junctions, tanks or "
                                    "reservoirs): is this an EPANET INP file?")
+            flow, pressure = proj.flow_units(), proj.pressure_units()
         finally:
             proj.close()
+        if (why := _pressure_units_problem(path, flow, pressure)) is not None:
+            raise NetworkError(why)
+
+
+def _pressure_units_problem(path: Path, flow: str, pressure: str) -> str | None:
+    """Why an INP whose ``[OPTIONS] PRESSURE`` is not its flow units' own is refused, or
+    None. EPANET reads a junction's pressure, a PRV's or PSV's setting and a pressure
+    control's value in that unit (kPa, bar, feet, or metres beside US flow units); the
+    tool reads and writes pressures in psi beside US flow units and metres beside SI
+    ones, as WNTR does, so on such a file every pressure it checked or exported would be
+    off by the ratio of the two units."""
+    own = "PSI" if flow in US_FLOW_UNITS else "METERS"
+    if pressure == own:
+        return None
+    where, section = "", ""
+    for n, line in enumerate(inp_text(path).splitlines(), 1):
+        tok = line.split(";", 1)[0].split()
+        if tok and tok[0].startswith("["):
+            section = tok[0].split("]")[0].upper() + "]"
+        elif section == "[OPTIONS]" and len(tok) >= 2 and tok[0].upper() == "PRESSURE":
+            where = f"line {n}: {' '.join(tok)} in [OPTIONS]: "
+    name = {"PSI": "psi", "KPA": "kPa", "METERS": "metres", "BAR": "bar", "FEET": "feet"}
+    return (f"{path}: {where}EPANET reads this file's pressures in {name.get(pressure, pressure)}; "
+            f"the tool reads and writes them in {name[own]}, the pressure unit of {flow} files, "
+            f"so it expects PRESSURE {own} (or no PRESSURE line). Convert the file's pressure "
+            "values (PRV and PSV settings, pressure controls and rules, pressure-driven "
+            f"demand) to {name[own]} and write PRESSURE {own}")
 
 
 def _describe_epanet_errors(path: Path, report: str, exc: epanet.EpanetError) -> str:
