@@ -222,6 +222,13 @@ VARIANTS = {
     "emitter": lambda t: t.replace("[EMITTERS]", "[EMITTERS]\n 23 0.5", 1),
     "demand_multiplier": lambda t: _sub(r"^(\s*Demand Multiplier\s+)\S+", r"\g<1>1.1", t),
     "utf8_bom": lambda t: "\ufeff" + t,
+    "chezy_manning": lambda t: _sub(r"^(\s*Headloss\s+)H-W", r"\g<1>C-M", re.sub(
+        r"^(\s*\d+\s+\d+\s+\d+\s+\S+\s+\S+\s+)100(\s)", r"\g<1>0.012\2", t, flags=re.MULTILINE)),
+    "utf8_junction_id": lambda t: re.sub(r"(?m)(^|\s)22(?=\s)", r"\1Zür22", t),
+    "check_valve_pipe": lambda t: _sub(r"^( 10\s+10\s+11\s+10530\s+18\s+100\s+0\s+)Open", r"\1CV", t),
+    "reservoir_head_pattern": lambda t: _sub(r"^( 9\s+800)\s+", r"\1 RP ", t).replace(
+        "[PATTERNS]", "[PATTERNS]\n RP 1 1 0.99 0.99 1 1", 1),
+    "three_point_pump_curve": lambda t: _sub(r"^ 1\s+1500\s+250.*$", " 1 0 300\n 1 1500 250\n 1 3000 150", t),
     "timer_at_time_h_mm": lambda t: _sub(_NO_9[0], " LINK 9 OPEN AT TIME 6:30", _sub(
         _NO_9[1], " LINK 9 CLOSED AT TIME 18:00", t)),
     "rules_with_priority": lambda t: _rules(t, "RULE 1\nIF TANK 2 LEVEL BELOW 110\nTHEN PUMP 9 STATUS IS OPEN\n"
