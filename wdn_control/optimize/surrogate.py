@@ -3,43 +3,9 @@ the trees' predictions, as SMAC does. Trained on feasible evaluations only."""
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 from sklearn.ensemble import RandomForestRegressor
 from sklearn.tree import DecisionTreeRegressor
-
-
-def cores() -> int:
-    """The cores this process may run on (its CPU affinity, as a container limits it)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # no affinity on this platform
-        return os.cpu_count() or 1
-
-
-# threads a forest is fitted and read in. The trees are built and walked outside the GIL
-# (scikit-learn's builder and ``apply``), and the loop asks while the workers wait, so the
-# cores are free then; each tree keeps its own random state, so the trees, and every
-# prediction, are the same to the bit in any number of threads. 1: no thread at all.
-THREADS = min(4, cores())
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _pool(n: int) -> ThreadPoolExecutor:
-    global _POOL
-    if _POOL is None or _POOL._max_workers != n:
-        _POOL = ThreadPoolExecutor(n, thread_name_prefix="wdn-forest")
-    return _POOL
-
-
-def _forget_pool() -> None:
-    global _POOL
-    _POOL = None  # a forked child has none of the parent's threads: a pool of its own
-
-
-os.register_at_fork(after_in_child=_forget_pool)
 
 
 class _Forest(RandomForestRegressor):
@@ -74,11 +40,10 @@ class ForestSurrogate:
     def __init__(self, n_trees: int = 100, seed: int = 0, max_features: float = 1 / 3,
                  bootstrap: bool = True) -> None:
         self.model = _Forest(n_estimators=n_trees, max_features=max_features,
-                             bootstrap=bootstrap, random_state=seed, n_jobs=THREADS)
+                             bootstrap=bootstrap, random_state=seed, n_jobs=1)
         self.fitted = False
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> "ForestSurrogate":
-        self.model.n_jobs = THREADS  # scikit-learn's threads (its joblib backend for trees)
         self.model.fit(np.asarray(X, dtype=float), np.asarray(y, dtype=float))
         self.fitted = True
         return self
@@ -88,16 +53,5 @@ class ForestSurrogate:
         X = np.ascontiguousarray(X, dtype=np.float32)  # the trees' own dtype and layout
         # each tree's own predict (``tree_``), as DecisionTreeRegressor.predict returns it
         # for one output, without its per-call checks
-        trees = self.model.estimators_
-        per_tree = np.empty((len(trees), len(X)))
-
-        def walk(k: slice) -> None:
-            for i in range(*k.indices(len(trees))):
-                per_tree[i] = trees[i].tree_.predict(X)[:, 0]
-
-        if THREADS > 1 and len(X) >= 256:  # below that a thread's hand-off costs more than it saves
-            step = -(-len(trees) // THREADS)
-            list(_pool(THREADS).map(walk, [slice(a, a + step) for a in range(0, len(trees), step)]))
-        else:
-            walk(slice(None))
+        per_tree = np.stack([t.tree_.predict(X)[:, 0] for t in self.model.estimators_])
         return per_tree.mean(axis=0), per_tree.std(axis=0)
