@@ -352,7 +352,8 @@ def test_saving_split_by_hand(demo_report):
     assert "kWh" in story and ("cheaper hours" in story or "dearer hours" in story or "no gain" in story)
 
 
-PAYLOAD = "<img src=x onerror=\"document.title='pwned'\"><script>document.title='pwned'</script>"
+PAYLOAD = ("<img src=x onerror=\"document.title='pwned'\"><script>document.title='pwned'</script>"
+           "<b>bold</b>")
 TEXT_KEYS = {"site", "network", "currency", "label", "name", "reason", "improved_reason",
              "objective", "optimizer", "message", "subject", "valid_from", "night"}
 
@@ -427,3 +428,39 @@ def test_pump_use_table_is_the_days_record(demo_report):
         assert r[1:] == [_fmt(b["hours_on"], 1), _fmt(o["hours_on"], 1), _fmt(b["energy_kwh"], 0),
                          _fmt(o["energy_kwh"], 0), _fmt(b["cost"]), _fmt(o["cost"])]
     assert {r[0] for r in rows} == {p["pump"] for p in run["best"]["per_scenario"][0]["pumps"]}
+
+
+def _strings(v, key=""):
+    """Every (key, string) of a figure's JSON."""
+    if isinstance(v, dict):
+        for k, x in v.items():
+            yield from _strings(x, k)
+    elif isinstance(v, list):
+        for x in v:
+            yield from _strings(x, key)
+    elif isinstance(v, str):
+        yield key, v
+
+
+def test_ids_and_labels_reach_the_charts_as_text_not_plotly_markup(demo_report):
+    """plotly renders <b>, <br>, <a href> in trace names, axis titles and annotations
+    (its "pseudo-HTML"): a pump or tank id, a label or a currency written so must reach it
+    escaped, to be shown as written. Here every text field of a run, the pump and tank ids
+    too, carries the payload and ``<b>``."""
+    _, run = demo_report
+    ids = ({t["pump"] for t in run["best"]["thresholds"]}
+           | {t["tank"] for t in run["baseline"]["per_scenario"][0]["tanks"]})
+    text = json.dumps(_poisoned(run))
+    for i in ids:  # the ids, wherever they are, keys of the traces included
+        text = text.replace(json.dumps(i), json.dumps(i + PAYLOAD))
+    page = render_report(RunRecord.from_json(json.loads(text)))
+    figs = [json.loads(m) for m in re.findall(
+        r"<script type='application/json' data-figure='chart-\d+'>(.*?)</script>", page, re.S)]
+    assert len(figs) >= 4
+    texts = [(k, v) for f in figs for k, v in _strings(f) if k in ("name", "text", "ticktext")]
+    poisoned = [v for _, v in texts if "pwned" in v]
+    assert any("pump 10" in v for v in poisoned) and any("tank 1" in v for v in poisoned)
+    assert any(k == "text" for k, v in texts if "pwned" in v)  # an annotation or a title
+    for _, v in texts:
+        assert "<" not in v and ">" not in v, v
+    assert any("&lt;b&gt;" in v for v in poisoned)

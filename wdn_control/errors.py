@@ -65,3 +65,8 @@ class NetworkError(WdnError, ValueError):
 
 class InputError(WdnError, ValueError):
     """A user-supplied data file (thresholds CSV, run folder, history) is wrong."""
+
+
+class OutputError(WdnError, OSError):
+    """A file or folder the user asked for cannot be written there (a folder where a file
+    is named, a file where a folder is, no permission); nothing was written."""

@@ -9,10 +9,13 @@ import math
 import os
 import stat
 import tempfile
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from wdn_control.errors import InputError
+import numpy as np
+
+from wdn_control.errors import InputError, OutputError
 
 if TYPE_CHECKING:  # pandas is imported where a CSV is read: a pool worker reads none
     import pandas as pd
@@ -139,9 +142,25 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
     skip, named = preamble(path)
     if sep is None:
         sep = named or detect_delimiter(path)
+    opts = dict(dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig", skiprows=skip)
     try:
-        return pd.read_csv(path, dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig",
-                           skiprows=skip)
+        df = pd.read_csv(path, **opts)
+        if isinstance(df.index, pd.RangeIndex) or len(df.columns) < 2:
+            return df  # (one column: another separator, which the reader names)
+        # one field more on the data rows than in the header: pandas would take the first
+        # column for an index and shift every name by one. A trailing separator on each row
+        # (a spreadsheet's or historian's export) is an empty last field, dropped; a value
+        # there is refused, with its row
+        extra = pd.read_csv(path, **{**opts, "skiprows": skip + 1}, header=None,
+                            names=[*df.columns, "\x00extra"], index_col=False).iloc[:, -1]
+        if (full := np.flatnonzero(extra.fillna("").str.strip() != "")).size:
+            row = int(full[0]) + 1
+            raise InputError(f"{path}: row {row}: one field more than the header's "
+                             f"{len(df.columns)} ({', '.join(map(str, df.columns))}), holding "
+                             f"{extra.iloc[row - 1]!r}; expected {len(df.columns)} fields a row")
+        with warnings.catch_warnings():  # what it drops is the empty field, checked above
+            warnings.simplefilter("ignore", pd.errors.ParserWarning)
+            return pd.read_csv(path, **opts, index_col=False)
     except FileNotFoundError:
         raise InputError(f"{path}: {what} not found") from None
     except IsADirectoryError:
@@ -153,17 +172,66 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
         raise InputError(f"{path}: not a readable CSV {what}: {exc}") from None
 
 
-def write_atomic(path: str | Path, text: str) -> Path:
-    """Write a text file so that a reader never sees half of it."""
+def output_problem(path: str | Path, folder: bool = False) -> str | None:
+    """Why ``path`` cannot be written as a file (``folder``: made as a folder), as far as
+    can be told before the work that would fill it; None where it can."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-        f.write(text)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
-    os.replace(tmp, path)
+    if folder and path.exists() and not path.is_dir():
+        return "is a file; expected a folder (it is created if missing)"
+    if not folder and path.is_dir():
+        return "is a folder; expected the path of a file to write"
+    up = path if folder else path.parent
+    while not up.exists() and up != up.parent:
+        up = up.parent
+    if up.exists() and not up.is_dir():
+        return f"cannot be made: {up} is a file, not a folder"
+    if not os.access(up, os.W_OK | os.X_OK):
+        return f"cannot be written: no permission to write in {up}"
+    return None
+
+
+def check_output(path: str | Path, option: str, folder: bool = False) -> None:
+    """Raise :class:`OutputError` naming ``path`` and the ``option`` that gave it where
+    it cannot be written (before any work is done for it)."""
+    if (why := output_problem(path, folder)) is not None:
+        raise OutputError(f"{path}: {option} {why}")
+
+
+def make_folder(path: str | Path, what: str = "folder") -> Path:
+    """``mkdir -p``, or :class:`OutputError` naming the folder and why."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: the {what} cannot be made: "
+                          f"{output_problem(path, folder=True) or exc.strerror}") from None
+    return path
+
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write a text file so that a reader never sees half of it; where it cannot be
+    written, :class:`OutputError` naming it, and no temporary file left."""
+    path = Path(path)
+    if (why := output_problem(path)) is not None:
+        raise OutputError(f"{path}: {why}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{path}: its folder {path.parent} cannot be made: "
+                          f"{exc.strerror or exc}") from None
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a shared report wants
+        os.replace(tmp, path)
+    except OSError as exc:
+        if tmp is not None and os.path.lexists(tmp):
+            os.unlink(tmp)
+        raise OutputError(f"{path}: cannot be written: {exc.strerror or exc}") from None
     return path
 
 

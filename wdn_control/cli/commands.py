@@ -35,6 +35,13 @@ def _guarded(interrupted: str = "interrupted") -> Iterator[None]:
     except WdnError as exc:
         err.print(f"error: {exc}", markup=False, soft_wrap=True)
         raise typer.Exit(2)
+    except OSError as exc:
+        if exc.filename is None:  # not a path's: a defect, with its traceback
+            raise
+        # a path the tool had no reason to doubt (a disk that filled, a folder removed
+        # under a run): said as one line, as any other error of the user's files
+        err.print(f"error: {exc.filename}: {exc.strerror or exc}", markup=False, soft_wrap=True)
+        raise typer.Exit(2)
     except KeyboardInterrupt:
         err.print(interrupted, markup=False)
         raise typer.Exit(130)

@@ -170,7 +170,12 @@ def render_run(con: Console, folder: Path, outcome: OptimizeOutcome) -> None:
               + (f"; {outcome.resumed} resumed from the log" if outcome.resumed else "") + ")")
     if run.proposal_sources:
         con.print(f"proposals: {describe_sources(run.proposal_sources)}")
-    con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
+    if run.baseline.cost is None:  # today's control itself did not run: every saving is unknown
+        why = next((d["error"]["text"] for d in run.baseline.per_scenario if d.get("error")),
+                   "its simulation failed")
+        con.print(Text.assemble(("current control: not simulated", "red"), f" ({why})"), soft_wrap=True)
+    else:
+        con.print(f"current control: {run.baseline.cost:.2f} {cur}/day{_split(run.baseline)}")
     costly = [c for c in run.limits_cost if (c.get("saving") or 0) > 0]
     if costly:  # the utility's trade, not the tool's: said, never acted on
         con.print(Text(f"the limit that costs most: {describe_limit_cost(costly[0], cur)} "

@@ -17,7 +17,7 @@ from wdn_control.formats.inpfile import InpText, standalone_form, threshold_bloc
 from wdn_control.model.config import PRESSURE_UNITS
 from wdn_control.model.demand import DemandScenario
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.model.site import Site, load_site
+from wdn_control.model.site import Site, check_target, load_site
 from wdn_control.model.units import inp_pressure_unit
 from wdn_control.records.run import RUN_JSON, RunRecord, read_run
 from wdn_control.simulation.evaluator import Evaluator
@@ -95,5 +95,6 @@ def export_from_run(run_dir: str | Path, fmt: str, out: str | Path | None = None
         raise InputError(f"{cfg}: the site config or its network changed since this run "
                          f"(hash {site.cfg.config_hash} != {run.config_hash})")
     target = Path(out) if out else run_dir / FORMATS[fmt]
+    check_target(target, site.cfg, "--out")
     text = render(site, run, fmt, unit)
     return write_atomic(target, text if banner is None else banner + "\n" + text)

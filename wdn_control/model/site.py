@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from wdn_control.errors import OutputError
+from wdn_control.fileio import check_output
 from wdn_control.model.config import SiteConfig, load_config
 from wdn_control.model.network import NetworkInfo, check_config, describe, load_model
 
@@ -46,3 +48,23 @@ def load_site(config_path: str | Path, *, network: bool = True) -> Site:
     if not network:
         return Site(load_config(config_path, network=False), None)  # type: ignore[arg-type]
     return site_of(load_config(config_path))
+
+
+def site_files(cfg: SiteConfig) -> dict[Path, str]:
+    """The files a site reads and keeps (resolved), each with what it is to the site."""
+    files = {cfg.path: "the site's config", cfg.network: "the site's network"}
+    if cfg.demand is not None:
+        files[cfg.demand.history] = "the site's demand history"
+    if cfg.nightly is not None:
+        files[cfg.nightly.store] = "the site's store"
+        files[cfg.nightly.log] = "the site's night log"
+    return {Path(p).resolve(): what for p, what in reversed(files.items())}
+
+
+def check_target(target: str | Path, cfg: SiteConfig, option: str) -> None:
+    """Raise :class:`OutputError` where ``target`` (given by ``option``) cannot be written,
+    or is one of the site's own files (:func:`site_files`), which it would replace."""
+    check_output(target, option)
+    if (what := site_files(cfg).get(Path(target).resolve())) is not None:
+        raise OutputError(f"{target}: {option} names {what}; writing there would replace it: "
+                          "choose another path")

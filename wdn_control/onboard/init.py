@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import wntr
 
-from wdn_control.errors import InputError, WdnError
-from wdn_control.fileio import inert_cell, path_problem, write_atomic
+from wdn_control.errors import InputError, OutputError, WdnError
+from wdn_control.fileio import check_output, inert_cell, path_problem, write_atomic
 from wdn_control.model.config import (
     BAND_STEPS,
     Feasibility,
@@ -612,6 +612,12 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     if out is not None and Path(out).exists() and not force:
         raise InputError(f"{out}: the file exists; init does not replace a site config "
                          "(use --force, or another --out)")
+    if out is not None:
+        check_output(out, "--out")
+        for given, what in ((network, "the network"), (history, "the --history file")):
+            if given is not None and Path(out).resolve() == Path(given).resolve():
+                raise OutputError(f"{out}: --out names {what}; writing the site there would "
+                                  "replace it: choose another path")
     prop = propose(network, sensors)
     target = Path(out) if out is not None else Path(network).with_name("site.toml")
     hist = Path(history) if history is not None else None
@@ -627,6 +633,10 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
                          "sensor: 'evaluate --thresholds' runs them as learned rules would"))
     prop = replace(prop, choices=prop.choices + tuple(ch))
     path = write_atomic(target, text) if out is not None else None
+    if path is not None and hist is not None and (sized := _sized_to_history(path, hist, text)):
+        text, choice = sized  # written again: a config that runs as it is, as promised
+        path = write_atomic(target, text)
+        prop = replace(prop, choices=prop.choices + (choice,))
     today = None
     if out is not None and has_today:
         rows = ["pump,period,on_below_m,off_above_m"]
@@ -634,6 +644,38 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
                  for p in ctl for per, (on, off) in _today_rows(p, prop)]
         today = write_atomic(csv_path, "\n".join(rows) + "\n")
     return InitResult(path, text, prop, today)
+
+
+def _sized_to_history(path: Path, hist: Path, text: str) -> tuple[str, Choice] | None:
+    """The TOML ``text`` (written at ``path``) with ``[demand] scenarios`` and, where the
+    history holds no run of them, ``[objective] days`` lowered to what its clean days can
+    give, and the choice said; None where they can be drawn as written."""
+    from wdn_control.model.site import load_site
+    from wdn_control.scenarios.history import read_site_history
+    from wdn_control.scenarios.select import most_scenarios
+
+    site = load_site(path)
+    d, days = site.cfg.demand, site.cfg.objective.days or 1
+    prof = read_site_history(d, site.info.pattern_step_s)
+    most = {k: most_scenarios(prof, d.columns, d.select, d.window_days, k) for k in range(days, 0, -1)}
+    if most[days] >= d.scenarios:
+        return None
+    fit = next((k for k, n in most.items() if n >= 1), None)
+    if fit is None:
+        raise InputError(f"{hist}: --history: no clean day in the last window_days = "
+                         f"{d.window_days} days (see 'wdn-control scenarios --config {path}' for "
+                         "the cleaning report); expected at least one whole day of readings")
+    n = min(d.scenarios, most[fit])
+    lines = text.split("\n")
+    lines = [f"scenarios = {n}  # the most the history's clean days give (init)"
+             if ln == f"scenarios = {d.scenarios}" else
+             f"days = {fit}  # the longest run of clean days in the history (init)"
+             if ln == f"days = {days}" and fit != days else ln for ln in lines]
+    why = (f"the history's clean days in the last {d.window_days} give {most[fit]} "
+           f"{'day' if fit == 1 else f'run(s) of {fit} consecutive days'}"
+           + ("" if fit == days else f", none of {days}: [objective] days = {fit}")
+           + "; raise them as the history grows")
+    return "\n".join(lines), Choice("[demand] scenarios", str(n), why)
 
 
 def _today_rows(pl: PumpPlan, prop: Proposal) -> list[tuple[Period, tuple[float, float]]]:

@@ -16,14 +16,14 @@ from typing import Any
 import numpy as np
 
 from wdn_control.errors import InputError
-from wdn_control.fileio import write_atomic
+from wdn_control.fileio import check_output, make_folder, write_atomic
 from wdn_control.formats.inpfile import InpText
 from wdn_control.formats.thresholds_csv import read_thresholds_csv
 from wdn_control.model.config import OptimizerSettings, SiteConfig
 from wdn_control.model.demand import REFERENCE
 from wdn_control.model.horizon import horizon_days
 from wdn_control.model.problem import ThresholdSpace
-from wdn_control.model.site import Site, load_site
+from wdn_control.model.site import Site, check_target, load_site
 from wdn_control.model.today import today_point
 from wdn_control.onboard.check import check_site
 from wdn_control.onboard.diagnosis import Diagnosis
@@ -184,6 +184,8 @@ class EvaluateOutcome:
 def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
                  export_inp: str | Path | None = None) -> EvaluateOutcome:
     """Evaluate the current control, or thresholds from a CSV, and optionally export the INP."""
+    if export_inp is not None:  # before the simulation, not after it
+        check_target(export_inp, site.cfg, "--export-inp")
     with make_evaluator(site) as ev:
         x: np.ndarray | None = None
         if thresholds_csv is not None:
@@ -444,9 +446,7 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
     folder written (run.json, the exports when something feasible was found, report.html)."""
 
     folder = Path(out_dir)
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"{folder}: --out names a file; expected a folder for the run (it is "
-                         "created if missing)")
+    check_output(folder, "--out", folder=True)
     journal = JsonlJournal(folder / LOG, ThresholdSpace(site.cfg.pumps).names)
     if not resume and not journal.is_empty():
         raise InputError(f"{journal.path}: an evaluation log is already there; use --resume to "
@@ -455,7 +455,7 @@ def optimize_folder(site: Site, out_dir: str | Path, plan: RunPlan, *, resume: b
         o = plan.optimizer
         check_resume(folder, config_hash=site.cfg.config_hash, seed=o.seed, mode=o.mode,
                      acquisition=o.acquisition)
-    folder.mkdir(parents=True, exist_ok=True)
+    make_folder(folder, "run folder")
     out = optimize_job(site, journal, plan, on_eval=on_eval, stop=stop)
     write_run_folder(site, out.run, folder, exports=bool(out.run.improved))
     return out

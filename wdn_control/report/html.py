@@ -34,8 +34,8 @@ from plotly.offline import get_plotlyjs
 
 from wdn_control.errors import WdnError
 from wdn_control.export.scada import scada_frame
-from wdn_control.fileio import write_atomic
-from wdn_control.model.site import load_site
+from wdn_control.fileio import check_output, write_atomic
+from wdn_control.model.site import check_target, load_site
 from wdn_control.model.units import from_metres, inp_pressure_unit
 from wdn_control.optimize.limits import limit_name
 from wdn_control.optimize.sources import describe_sources
@@ -251,7 +251,7 @@ def fig_pumps(run: RunRecord) -> Chart:
                                  line=dict(color=col, dash=dash, width=2.5)))
         ticks += [y0, y0 + 1]
         text += ["OFF", "ON"]
-        notes.append(dict(x=0.1, y=y0 + 1.18, xref="x", yref="y", text=f"pump {html.escape(p)}, {html.escape(lab)}",
+        notes.append(dict(x=0.1, y=y0 + 1.18, xref="x", yref="y", text=f"pump {p}, {lab}",
                           showarrow=False, xanchor="left", yanchor="bottom", font=dict(size=11, color="#1d2733")))
     if tx:
         top = max(ty) * 1.15 or 1.0
@@ -429,8 +429,23 @@ def _template() -> dict[str, Any]:
     return json.loads(pio.to_json(go.Figure(layout={"template": "plotly_white"})))["layout"]["template"]
 
 
+# the strings of a figure plotly reads as its own markup (<b>, <br>, <a href>, ...): trace
+# names, titles, annotations, hover and tick text
+_PLOTLY_TEXT = frozenset({"name", "text", "hovertext", "ticktext"})
+
+
+def _inert(v: Any, key: str = "") -> Any:
+    """A figure's JSON with every id, label and currency in its text escaped, so that
+    plotly shows it as written (it decodes ``&lt;``, ``&gt;`` and ``&amp;``)."""
+    if isinstance(v, dict):
+        return {k: _inert(x, k) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_inert(x, key) for x in v]
+    return html.escape(v, quote=False) if isinstance(v, str) and key in _PLOTLY_TEXT else v
+
+
 def _chart_html(i: int, c: Chart) -> str:
-    fig = json.loads(pio.to_json(c.fig, validate=False))
+    fig = _inert(json.loads(pio.to_json(c.fig, validate=False)))
     fig.setdefault("layout", {})["template"] = _template()
     data = json.dumps({"data": fig.get("data", []), "layout": fig.get("layout", {})},
                       separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
@@ -907,14 +922,17 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str |
     default the site's export unit (the INP's for a run whose site is gone: psi for US
     flow units, else m), as its exports have them."""
     run = read_run(run_dir)
-    if unit is None:
-        unit = inp_pressure_unit(run.flow_units) if run.flow_units else "m"
-        try:
-            site = load_site(run.config_path)
-            unit = site.cfg.export.unit_for(site.info.flow_units)
-        except (WdnError, OSError):
-            pass
     target = Path(out) if out else Path(run_dir) / "report.html"
+    check_output(target, "--out")
+    try:
+        site = load_site(run.config_path, network=unit is not None)
+    except (WdnError, OSError):
+        site = None
+    if site is not None:
+        check_target(target, site.cfg, "--out")  # never over the site's own files
+    if unit is None:
+        unit = (site.cfg.export.unit_for(site.info.flow_units) if site is not None
+                else inp_pressure_unit(run.flow_units) if run.flow_units else "m")
     return write_atomic(target, render_report(run, unit=unit))
 
 

@@ -292,6 +292,12 @@ def _numbers(path: Path, col: str, text: pd.Series, na: set[str], dec: str, th: 
                 + "; set [demand] decimal / thousands, or add the token to [demand] na_values")
         raise InputError(f"{path}: row {row}, column {col!r}: expected a number ({hint}), "
                          f"got {got!r}")
+    huge = np.isinf(v.to_numpy(dtype=float))  # 'inf', or a number past a float's range
+    if huge.any():
+        row = int(np.flatnonzero(huge)[0]) + 1
+        raise InputError(f"{path}: row {row}, column {col!r}: expected a finite flow, got "
+                         f"{text.iloc[row - 1]!r} ({int(huge.sum())} such reading(s)); leave a "
+                         "missing reading empty, or add its token to [demand] na_values")
     return v
 
 

@@ -51,6 +51,38 @@ def runs_of(dates: Sequence[str], lo: int, days: int) -> np.ndarray:
     return np.array(ok, dtype=int)
 
 
+def most_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn], select: str,
+                   window_days: int, days: int = 1) -> int:
+    """The most scenarios :func:`build_scenarios` can draw from these days with these
+    settings (0: none; ``[demand] scenarios`` above it is refused there)."""
+    total = len(profiles.dates)
+    lo = max(0, total - window_days)
+    if total == 0:
+        return 0
+    if days == 1:
+        starts = np.arange(lo, total)
+    else:
+        starts = runs_of(profiles.dates, lo, days)
+    if len(starts) == 0:
+        return 0
+    if select == "recent":
+        if days == 1:
+            return len(starts)
+        pick: list[int] = []
+        for k in starts[::-1]:  # as _runs takes them: the latest first, none overlapping
+            if not pick or k + days <= pick[-1]:
+                pick.append(int(k))
+        return len(pick)
+    window = slice(lo, total)
+    if days == 1:
+        feats = np.hstack([profiles.values[m.column][starts] / profiles.values[m.column][starts].mean()
+                           for m in mapping])
+    else:
+        feats = np.hstack([np.hstack([profiles.values[m.column][starts + j] for j in range(days)])
+                           / profiles.values[m.column][window].mean() for m in mapping])
+    return min(len(starts), len(np.unique(np.round(feats, 9), axis=0)))
+
+
 def build_scenarios(profiles: DailyProfiles, mapping: Sequence[DemandColumn],
                     inp_means: Mapping[str, float], select: str, window_days: int,
                     n: int, seed: int = 0,
@@ -132,6 +164,13 @@ def _runs(profiles: DailyProfiles, mapping: Sequence[DemandColumn], inp_means: M
     window = slice(lo, total)
     starts = runs_of(profiles.dates, lo, days)
     src = profiles.report.file if profiles.report is not None else "the history"
+    if len(starts) == 0:  # "at most 0 scenarios" would ask for what cannot be given
+        longest = max((d for d in range(days - 1, 0, -1) if len(runs_of(profiles.dates, lo, d))), default=1)
+        raise ConfigError(config, "objective.days",
+                          f"no run of {days} consecutive clean days in the last window_days = "
+                          f"{window_days} days of {src} ({total - lo} clean day(s) there, the "
+                          f"longest run {longest}); expected at most {longest}, got {days}: lower "
+                          "[objective] days or raise window_days")
     if select == "recent":
         pick: list[int] = []
         for k in starts[::-1]:  # the latest runs first, none overlapping the one after it

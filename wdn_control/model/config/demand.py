@@ -16,7 +16,7 @@ DEMAND_KEYS = keyed(
     Key("history", "path", "The history CSV, relative to the site file: a timestamp column "
         "and one flow column per zone."),
     Key("columns", "list", "Tables `{column, patterns}`: each flow column and the INP demand "
-        "patterns it drives (below)."),
+        "patterns it drives (below); a column is listed once, a pattern driven by one column."),
     Key("timestamp", "string", "Name of the timestamp column.", _D.timestamp),
     Key("timezone", "string", "IANA time zone of timestamps without an offset (Europe/Rome, "
         "UTC).", _D.timezone),
@@ -79,7 +79,15 @@ def read_demand(r: TableReader, base: Path, check_path: bool = True) -> DemandSe
         pats = cr.get("patterns", list, what="a list of pattern ids")
         if not pats or not all(isinstance(x, str) for x in pats):
             raise cr.fail("patterns", f"expected a non-empty list of pattern ids, got {pats!r}")
-        cols.append(DemandColumn(cr.get("column", str), tuple(pats)))
+        col = cr.get("column", str)
+        if (k := next((j for j, d in enumerate(cols) if d.column == col), None)) is not None:
+            raise cr.fail("column", f"{col!r} is listed already in columns[{k + 1}]; expected each "
+                          "flow column once (list all the patterns it drives there)")
+        if (p := next((p for d in cols for p in d.patterns if p in pats), None)) is not None:
+            other = next(d.column for d in cols if p in d.patterns)
+            raise cr.fail("patterns", f"pattern {p!r} is driven by column {other!r} already; "
+                          "expected each pattern driven by one column")
+        cols.append(DemandColumn(col, tuple(pats)))
     if not cols:
         raise r.fail("columns", "expected at least one {column, patterns} table")
     obj = r.get("objective", str, what='"mean", "worst" or "cvar:ALPHA"')
