@@ -145,6 +145,11 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
     opts = dict(dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig", skiprows=skip)
     try:
         df = pd.read_csv(path, **opts)
+        names = list(pd.read_csv(path, **opts, header=None, nrows=1).iloc[0]) if len(df.columns) else []
+        if (twice := next((n for k, n in enumerate(names) if n in names[:k]), None)) is not None:
+            where = [k + 1 for k, n in enumerate(names) if n == twice]
+            raise InputError(f"{path}: the header names column {twice!r} twice (fields "
+                             f"{where[0]} and {where[1]}); expected each column once")
         if isinstance(df.index, pd.RangeIndex) or len(df.columns) < 2:
             return df  # (one column: another separator, which the reader names)
         # one field more on the data rows than in the header: pandas would take the first

@@ -30,8 +30,13 @@ def _number(text: str) -> float:
     return v
 
 
-def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
+def read_thresholds_csv(path: str | Path, space: ThresholdSpace, site: str | None = None) -> np.ndarray:
     """Thresholds CSV -> decision vector (m).
+
+    A SCADA export's ``site``, ``sensor_id`` and ``quantity`` columns, where present,
+    must be this site's (``site``: its name), the pair's sensor and what it measures: a
+    file of another site, or of other sensors, is refused rather than applied. The metre
+    columns take no unit but ``m``.
 
     Raises
     ------
@@ -45,6 +50,11 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
     period_c = cols.get("period")
     if "on_below_m" in cols:
         on_c, off_c, unit_c = cols["on_below_m"], cols.get("off_above_m"), None
+        if (u := cols.get("unit")) is not None and (bad := [(r, v) for r, v in enumerate(df[u], 1)
+                                                           if read_cell(v.strip()) not in ("", "m")]):
+            raise InputError(f"{path}: row {bad[0][0]}, column {u}: unit {bad[0][1]!r} beside "
+                             "on_below_m / off_above_m, which are metres; expected m (or the SCADA "
+                             "export's columns switch_on_below, switch_off_above with their unit)")
     else:
         on_c, off_c, unit_c = cols.get("switch_on_below"), cols.get("switch_off_above"), cols.get("unit")
     missing = [n for n, c in (("pump", pump_c), ("period", period_c), ("on_below_m", on_c),
@@ -61,6 +71,14 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace) -> np.ndarray:
             raise InputError(f"{path}: row {row}, columns {pump_c}/{period_c}: {key[0]}/{key[1]} "
                              f"is not a controlled pump/period of this site; expected one of "
                              f"{', '.join(f'{p}/{q}' for p, q in index)}")
+        q = space.pairs[index[key]]
+        for name, want in (("site", site), ("sensor_id", q.sensor),
+                           ("quantity", "level" if q.sensor_is_tank else "pressure")):
+            c = cols.get(name)
+            if c is not None and want is not None and (got := read_cell(rec[c].strip())) != want:
+                raise InputError(f"{path}: row {row}, column {c}: {got!r}, expected {want!r} "
+                                 f"(this site's, for {key[0]}/{key[1]}): a file of another site "
+                                 "or sensor is not applied")
         unit = read_cell(rec[unit_c].strip()) if unit_c else "m"
         if unit not in FACTORS_M and unit != "ft":
             raise InputError(f"{path}: row {row}, column {unit_c}: unknown unit {unit!r}; "

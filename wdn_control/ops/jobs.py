@@ -189,7 +189,7 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
     with make_evaluator(site) as ev:
         x: np.ndarray | None = None
         if thresholds_csv is not None:
-            x = read_thresholds_csv(thresholds_csv, ev.space)
+            x = read_thresholds_csv(thresholds_csv, ev.space, site.cfg.name)
         base = ev.baseline()
         res = base if x is None else ev.evaluate(x, label="given thresholds")
         text = ev.inp_text(x)
