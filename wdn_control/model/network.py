@@ -191,7 +191,8 @@ def load_model(path: str | Path) -> wntr.network.WaterNetworkModel:
     except NetworkError:
         raise
     except Exception as exc:  # WNTR raises many types for one bad file
-        why = _pump_line_problem(path) or f"WNTR cannot read this INP file: {_wntr_cause(path, exc)}"
+        why = (_pump_line_problem(path) or _tank_line_problem(path)
+               or f"WNTR cannot read this INP file: {_wntr_cause(path, exc)}")
         raise NetworkError(f"{path}: {why}") from None
 
 
@@ -232,6 +233,31 @@ def _pump_line_problem(path: Path) -> str | None:
         if section == "[PUMPS]" and tok and "HEAD" not in tok and "POWER" not in tok:
             return (f"line {n}: [PUMPS] pump {line.split()[0]} has neither a HEAD curve nor a "
                     "POWER; expected `HEAD curve-id` or `POWER kW` after its two nodes")
+    return None
+
+
+def _tank_line_problem(path: Path) -> str | None:
+    """The first ``[TANKS]`` line whose levels are out of order (minimum above maximum,
+    or the initial level outside them), which WNTR reports with no line or tank."""
+    section = ""
+    for n, line in enumerate(inp_text(path).splitlines(), 1):
+        s = line.strip()
+        if s.startswith("["):
+            section = s.split("]")[0].upper() + "]"
+            continue
+        tok = line.split(";", 1)[0].split()
+        if section != "[TANKS]" or len(tok) < 5:
+            continue
+        try:
+            init, lo, hi = (float(t) for t in tok[2:5])
+        except ValueError:
+            continue
+        if lo > hi:
+            return (f"line {n}: [TANKS] tank {tok[0]}: minimum level {tok[3]} above its maximum "
+                    f"{tok[4]}; expected minimum <= maximum")
+        if not lo <= init <= hi:
+            return (f"line {n}: [TANKS] tank {tok[0]}: initial level {tok[2]} outside its minimum "
+                    f"{tok[3]} to maximum {tok[4]}; expected a level between them")
     return None
 
 
