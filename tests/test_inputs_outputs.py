@@ -191,3 +191,32 @@ def test_a_separator_at_the_end_of_every_data_row_is_read_as_no_field(demo_site,
     trailing.write_text("\n".join([header, *[r + "," for r in rows]]) + "\n")
     a, b = read_thresholds_csv(clean, space), read_thresholds_csv(trailing, space)
     assert len(rows) >= 4 and list(a) == list(b)
+
+
+@pytest.mark.parametrize(("sql", "words"), [
+    ("UPDATE deployments SET thresholds = 'garbage' WHERE id = 1",
+     ("table deployments, row 1, column thresholds", "'garbage'", "restore it from a backup")),
+    ("UPDATE runs SET baseline_cost = 'abc' WHERE id = 2",
+     ("table runs, row 2, column baseline_cost", "'abc'", "expected a number or NULL")),
+])
+def test_a_store_edited_outside_the_tool_is_said_not_crashed_on(tmp_path, sql, words):
+    """A value SQLite kept where the tool writes another kind (SQLite types no column):
+    reading the store's runs and deployments says where, and changes nothing."""
+    import sqlite3
+
+    from conftest import fake_runs
+
+    from wdn_control.ops.store import Store, StoreError
+
+    fake_runs(tmp_path, 2)
+    db = tmp_path / "store.sqlite"
+    with sqlite3.connect(db) as con:
+        con.execute(sql)
+    con.close()
+    before = _digest(db)
+    with Store(db) as st, pytest.raises(StoreError) as err:
+        st.runs("demo")
+        st.chain("demo")
+    for w in (str(db), *words):
+        assert w in str(err.value), (w, str(err.value))
+    assert _digest(db) == before

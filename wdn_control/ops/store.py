@@ -685,7 +685,19 @@ class Store:
         return RunRow(*r)
 
     def runs(self, site: str) -> list[RunRow]:
-        return [RunRow(*r) for r in self.db.execute("SELECT * FROM runs WHERE site = ? ORDER BY id", (site,))]
+        rows = [RunRow(*r) for r in self.db.execute("SELECT * FROM runs WHERE site = ? ORDER BY id", (site,))]
+        for r in rows:  # SQLite keeps any value in any column: an edited store is said, not run on
+            for name in ("baseline_cost", "best_cost", "gate_passed"):
+                v = getattr(r, name)
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                    raise self._damaged("runs", r.id, name, v, "a number or NULL")
+        return rows
+
+    def _damaged(self, table: str, row: int, column: str, value: object, expected: str) -> StoreError:
+        shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+        return StoreError(f"{self.path}: table {table}, row {row}, column {column}: {shown}; "
+                          f"expected {expected}. The store was edited or damaged outside the "
+                          "tool: restore it from a backup (nothing was changed)")
 
     def unfinished(self, site: str, config_hash: str) -> RunRow | None:
         r = self.db.execute("SELECT * FROM runs WHERE site = ? AND status = 'running' AND config_hash = ? "
@@ -797,7 +809,16 @@ class Store:
     def deployments(self, site: str) -> list[Deployment]:
         rows = self.db.execute("SELECT id, site, run_id, deployed_at, kind, folder, thresholds "
                                "FROM deployments WHERE site = ? ORDER BY id", (site,))
-        return [Deployment(i, s, r, d, k, f, json.loads(t)) for i, s, r, d, k, f, t in rows]
+        out = []
+        for i, s, r, d, k, f, t in rows:
+            try:
+                th = json.loads(t)
+            except (TypeError, ValueError):
+                raise self._damaged("deployments", i, "thresholds", t, "the deployed thresholds as JSON") from None
+            if not isinstance(th, list):
+                raise self._damaged("deployments", i, "thresholds", t, "the deployed thresholds as JSON")
+            out.append(Deployment(i, s, r, d, k, f, th))
+        return out
 
 
 class StoreJournal:
