@@ -33,7 +33,9 @@ DEMAND_KEYS = keyed(
         "longer gap is dropped.",
         _D.max_gap_hours, "h", 0.0),
     Key("spike_factor", "number", "A value above this many times the column's median is a "
-        "spike and removed (then a gap).", _D.spike_factor, "ratio", 1.0, above=True),
+        "spike and removed (then a gap).", _D.spike_factor, "ratio", 1.0, 1e6, above=True,
+        bound_why="a factor past a million removes no spike a meter can read; past a float's "
+        "range it overflows"),
     Key("delimiter", "string", 'Column separator: ",", ";", "\\t" or "|".', None,
         none="detected from the header line"),
     Key("decimal", "string", 'Decimal mark: "." or ",".', None, none="detected from the values"),

@@ -69,7 +69,10 @@ def read_nightly(r: TableReader, base: Path) -> NightlySettings | None:
     r.check_keys()
 
     def path(k: str) -> Path:
-        return (base / r.get(k, str, what="a path, relative to this file")).resolve()
+        given = r.get(k, str, what="a path, relative to this file")
+        if not given.strip():  # "" is the site's own folder: never a store, log or outbox
+            raise r.fail(k, "expected a path, relative to this file, got an empty string")
+        return (base / given).resolve()
 
     store = path("store")
     sched = r.get("schedule", str, what='a crontab line such as "0 2 * * *"')
