@@ -237,7 +237,7 @@ def test_optimize_out_naming_a_file_is_a_clear_error(tmp_path):
     f.write_text("keep me\n")
     r = _cli("optimize", "--config", str(DEMO), "--out", str(f), "--budget", "1")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "--out names a file" in r.stderr and f.read_text() == "keep me\n"
+    assert "--out is a file; expected a folder" in r.stderr and f.read_text() == "keep me\n"
 
 
 @pytest.mark.slow

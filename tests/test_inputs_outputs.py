@@ -71,13 +71,16 @@ def test_an_out_that_cannot_be_written_is_refused_with_its_path(site):
 
 def test_no_command_writes_over_the_sites_own_files(site):
     d = site.parent
-    before = {p: _digest(p) for p in (site, d / "Net3.inp")}
+    (d / "h_today.csv").write_text("timestamp,flow\n")
+    before = {p: _digest(p) for p in (site, d / "Net3.inp", d / "h_today.csv")}
     for args, what in [
         (("evaluate", "--config", site, "--export-inp", d / "Net3.inp"), "the site's network"),
         (("evaluate", "--config", site, "--export-inp", site), "the site's config"),
         (("init", d / "Net3.inp", "--out", d / "Net3.inp", "--force"), "names the network"),
+        (("init", d / "Net3.inp", "--history", d / "h_today.csv", "--out", d / "h.toml"),
+         "today's thresholds CSV names the --history file"),
     ]:
-        _refused(_run(*args), what, "choose another path")
+        _refused(_run(*args), what, "choose another")
     assert {p: _digest(p) for p in before} == before
 
 
@@ -97,6 +100,8 @@ def test_export_and_report_refuse_the_sites_files_and_a_folder(site):
         _refused(_run(*args), what)
     assert {p: _digest(p) for p in before} == before
     _no_temp_files(d)
+    r = _run("report", "--run", d / "run", "--out", d / "again.html")  # the site's unit, found
+    assert r.exit_code == 0 and (d / "again.html").stat().st_size > 100_000, r.output
 
 
 def test_a_path_that_fails_when_written_is_one_line_and_exit_2(tmp_path):
@@ -145,8 +150,9 @@ def test_a_site_whose_current_control_does_not_run_gets_its_summary(tmp_path):
     r = _run("optimize", "--config", cfg, "--budget", "1", "--out", tmp_path / "run")
     assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
     assert r.exit_code == 0, r.output
-    assert "current control: not simulated" in r.stdout and "unbalanced" in r.stdout
-    assert "nothing exported" in r.stdout
+    said = " ".join(r.stdout.split())  # as the terminal wraps it
+    assert "current control: not simulated" in said and "unbalanced" in said
+    assert "nothing exported" in said
     assert not (tmp_path / "run" / "rules.inp").exists()
 
 
@@ -220,3 +226,17 @@ def test_a_store_edited_outside_the_tool_is_said_not_crashed_on(tmp_path, sql, w
     for w in (str(db), *words):
         assert w in str(err.value), (w, str(err.value))
     assert _digest(db) == before
+
+
+def test_init_with_a_history_of_no_clean_day_writes_its_files_and_says_so(tmp_path):
+    """Every day with a 7-h gap (longer than max_gap_hours = 2): no clean day. init still
+    writes the site and today's thresholds, as without the sizing, and says why no
+    scenario can be drawn; nothing of its check is left beside them."""
+    shutil.copy(NET3_INP, tmp_path / "Net3.inp")
+    lines = (ROOT / "sample_networks" / "net3" / "history.csv").read_text().splitlines()
+    kept = [lines[0], *[ln for k, ln in enumerate(lines[1:24 * 10 + 1]) if not 2 <= k % 24 < 9]]
+    (tmp_path / "gappy.csv").write_text("\n".join(kept) + "\n")
+    r = _run("init", tmp_path / "Net3.inp", "--history", tmp_path / "gappy.csv", "--out", tmp_path / "site.toml")
+    assert r.exit_code == 0, r.output
+    assert "no scenario can be drawn" in " ".join(r.stdout.split())  # as the terminal wraps it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["Net3.inp", "gappy.csv", "site.toml", "site_today.csv"]

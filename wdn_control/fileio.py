@@ -3,17 +3,16 @@ text (pandas) with errors that name the file."""
 
 from __future__ import annotations
 
+import csv
 import errno
 import json
 import math
 import os
 import stat
 import tempfile
-import warnings
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-import numpy as np
 
 from wdn_control.errors import InputError, OutputError
 
@@ -128,11 +127,17 @@ def detect_delimiter(path: str | Path, sample_lines: int = 50) -> str:
     return best
 
 
-def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -> pd.DataFrame:
+def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",",
+                  nrows: int | None = None) -> pd.DataFrame:
     """A CSV as strings (no NaN guessing), or an :class:`InputError` naming the file.
 
     ``sep=None`` detects the separator (:func:`detect_delimiter`). Comment lines and an
-    Excel ``sep=`` line above the header are skipped (:func:`preamble`).
+    Excel ``sep=`` line above the header are skipped (:func:`preamble`). A separator at
+    the end of every data row but not of the header (a spreadsheet's or historian's
+    export) is an empty field, dropped, where pandas alone would take the first column
+    for an index and shift every name by one. The header's names as written are in
+    ``attrs["header"]`` (pandas renames a repeated one): :func:`check_columns_once`.
+    ``nrows``: the first rows only.
     """
     import pandas as pd
 
@@ -142,30 +147,9 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
     skip, named = preamble(path)
     if sep is None:
         sep = named or detect_delimiter(path)
-    opts = dict(dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig", skiprows=skip)
     try:
-        df = pd.read_csv(path, **opts)
-        names = list(pd.read_csv(path, **opts, header=None, nrows=1).iloc[0]) if len(df.columns) else []
-        if (twice := next((n for k, n in enumerate(names) if n in names[:k]), None)) is not None:
-            where = [k + 1 for k, n in enumerate(names) if n == twice]
-            raise InputError(f"{path}: the header names column {twice!r} twice (fields "
-                             f"{where[0]} and {where[1]}); expected each column once")
-        if isinstance(df.index, pd.RangeIndex) or len(df.columns) < 2:
-            return df  # (one column: another separator, which the reader names)
-        # one field more on the data rows than in the header: pandas would take the first
-        # column for an index and shift every name by one. A trailing separator on each row
-        # (a spreadsheet's or historian's export) is an empty last field, dropped; a value
-        # there is refused, with its row
-        extra = pd.read_csv(path, **{**opts, "skiprows": skip + 1}, header=None,
-                            names=[*df.columns, "\x00extra"], index_col=False).iloc[:, -1]
-        if (full := np.flatnonzero(extra.fillna("").str.strip() != "")).size:
-            row = int(full[0]) + 1
-            raise InputError(f"{path}: row {row}: one field more than the header's "
-                             f"{len(df.columns)} ({', '.join(map(str, df.columns))}), holding "
-                             f"{extra.iloc[row - 1]!r}; expected {len(df.columns)} fields a row")
-        with warnings.catch_warnings():  # what it drops is the empty field, checked above
-            warnings.simplefilter("ignore", pd.errors.ParserWarning)
-            return pd.read_csv(path, **opts, index_col=False)
+        df = pd.read_csv(path, dtype=str, keep_default_na=False, sep=sep, encoding="utf-8-sig",
+                         skiprows=skip, nrows=nrows)
     except FileNotFoundError:
         raise InputError(f"{path}: {what} not found") from None
     except IsADirectoryError:
@@ -175,6 +159,30 @@ def read_csv_text(path: str | Path, what: str = "file", sep: str | None = ",") -
                          f"{exc.start}); expected UTF-8") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise InputError(f"{path}: not a readable CSV {what}: {exc}") from None
+    if not isinstance(df.index, pd.RangeIndex) and len(df.columns):
+        # every data row longer than the header: pandas took its first fields for an index
+        names = list(df.columns)
+        flat = df.reset_index()
+        extra = flat.iloc[:, len(names):].fillna("")
+        if extra.apply(lambda c: c.astype(str).str.strip().eq("")).all().all():
+            df = flat.iloc[:, :len(names)].set_axis(names, axis=1)
+        # else values past the header: pandas' reading stands (a first column of row names)
+    with open(path, encoding="utf-8-sig", errors="replace", newline="") as f:
+        for _ in range(skip):
+            f.readline()
+        df.attrs["header"] = next(csv.reader([f.readline()], delimiter=sep), [])
+    return df
+
+
+def check_columns_once(path: str | Path, df: pd.DataFrame, used: Iterable[str]) -> None:
+    """:class:`InputError` where a column the reader uses is named twice in the header
+    (pandas reads the first, renames the second ``NAME.1``); unused repeats stand."""
+    header = [h.strip() for h in df.attrs.get("header", [])]
+    for name in used:
+        where = [k + 1 for k, h in enumerate(header) if h == str(name).strip()]
+        if len(where) > 1:
+            raise InputError(f"{path}: the header names column {str(name)!r} twice (fields "
+                             f"{where[0]} and {where[1]}); expected each column it reads once")
 
 
 def output_problem(path: str | Path, folder: bool = False) -> str | None:

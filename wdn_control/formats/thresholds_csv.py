@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from wdn_control.errors import InputError
-from wdn_control.fileio import read_cell, read_csv_text
+from wdn_control.fileio import check_columns_once, read_cell, read_csv_text
 from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.units import FACTORS_M, length_to_metres, to_metres
 
@@ -62,6 +62,9 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace, site: str | Non
     if missing:
         raise InputError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                          "pump, period, on_below_m, off_above_m (or the SCADA export's columns)")
+    check_columns_once(path, df, [c for c in (pump_c, period_c, on_c, off_c, unit_c, cols.get("unit"),
+                                              cols.get("site"), cols.get("sensor_id"),
+                                              cols.get("quantity")) if c is not None])
     x = np.full(space.dim, np.nan)
     index = {(q.pump, q.period.name): j for j, q in enumerate(space.pairs)}
     seen: dict[tuple[str, str], int] = {}
@@ -75,7 +78,8 @@ def read_thresholds_csv(path: str | Path, space: ThresholdSpace, site: str | Non
         for name, want in (("site", site), ("sensor_id", q.sensor),
                            ("quantity", "level" if q.sensor_is_tank else "pressure")):
             c = cols.get(name)
-            if c is not None and want is not None and (got := read_cell(rec[c].strip())) != want:
+            got = read_cell(rec[c].strip()) if c is not None else ""
+            if want is not None and got not in ("", "None", want):  # "None": a run with no site name
                 raise InputError(f"{path}: row {row}, column {c}: {got!r}, expected {want!r} "
                                  f"(this site's, for {key[0]}/{key[1]}): a file of another site "
                                  "or sensor is not applied")

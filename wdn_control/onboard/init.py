@@ -20,7 +20,9 @@ written, and today's control run as thresholds too (:mod:`wdn_control.onboard.re
 
 from __future__ import annotations
 
+import os
 import re
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,7 +30,7 @@ import numpy as np
 import wntr
 
 from wdn_control.errors import InputError, OutputError, WdnError
-from wdn_control.fileio import check_output, inert_cell, path_problem, write_atomic
+from wdn_control.fileio import check_output, inert_cell, make_folder, path_problem, write_atomic
 from wdn_control.model.config import (
     BAND_STEPS,
     Feasibility,
@@ -614,10 +616,12 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
                          "(use --force, or another --out)")
     if out is not None:
         check_output(out, "--out")
-        for given, what in ((network, "the network"), (history, "the --history file")):
-            if given is not None and Path(out).resolve() == Path(given).resolve():
-                raise OutputError(f"{out}: --out names {what}; writing the site there would "
-                                  "replace it: choose another path")
+        today_csv = Path(out).with_name(f"{Path(out).stem}_today.csv")
+        for written, flag in ((Path(out), "--out"), (today_csv, "today's thresholds CSV")):
+            for given, what in ((network, "the network"), (history, "the --history file")):
+                if given is not None and written.resolve() == Path(given).resolve():
+                    raise OutputError(f"{written}: {flag} names {what}; writing there would "
+                                      "replace it: choose another --out")
     prop = propose(network, sensors)
     target = Path(out) if out is not None else Path(network).with_name("site.toml")
     hist = Path(history) if history is not None else None
@@ -632,11 +636,9 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
                          "every controlled pump is switched today by two thresholds on its "
                          "sensor: 'evaluate --thresholds' runs them as learned rules would"))
     prop = replace(prop, choices=prop.choices + tuple(ch))
+    if hist is not None and prop.diagnosis.ok:  # a config that runs as it is, as promised
+        text, prop = _sized_to_history(target, text, prop)
     path = write_atomic(target, text) if out is not None else None
-    if path is not None and hist is not None and (sized := _sized_to_history(path, hist, text)):
-        text, choice = sized  # written again: a config that runs as it is, as promised
-        path = write_atomic(target, text)
-        prop = replace(prop, choices=prop.choices + (choice,))
     today = None
     if out is not None and has_today:
         rows = ["pump,period,on_below_m,off_above_m"]
@@ -646,36 +648,50 @@ def init_site(network: str | Path, out: str | Path | None = None, history: str |
     return InitResult(path, text, prop, today)
 
 
-def _sized_to_history(path: Path, hist: Path, text: str) -> tuple[str, Choice] | None:
-    """The TOML ``text`` (written at ``path``) with ``[demand] scenarios`` and, where the
-    history holds no run of them, ``[objective] days`` lowered to what its clean days can
-    give, and the choice said; None where they can be drawn as written."""
+def _sized_to_history(target: Path, text: str, prop: Proposal) -> tuple[str, Proposal]:
+    """The TOML ``text`` (to be written at ``target``) with ``[demand] scenarios`` and,
+    where the history holds no run of ``[objective] days``, the days lowered to what its
+    clean days give, and the choice said. Read as the site will read it (a copy beside
+    ``target``, removed); where it cannot be read so, or the history has no clean day,
+    the text stays and the next command says why."""
+    from wdn_control.model.horizon import horizon_days
     from wdn_control.model.site import load_site
     from wdn_control.scenarios.history import read_site_history
     from wdn_control.scenarios.select import most_scenarios
 
-    site = load_site(path)
-    d, days = site.cfg.demand, site.cfg.objective.days or 1
-    prof = read_site_history(d, site.info.pattern_step_s)
+    make_folder(target.parent)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".toml")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        site = load_site(tmp)
+        d, days = site.cfg.demand, horizon_days(site.cfg, site.info)
+        prof = read_site_history(d, site.info.pattern_step_s)
+    except WdnError:
+        return text, prop
+    finally:
+        os.unlink(tmp)
     most = {k: most_scenarios(prof, d.columns, d.select, d.window_days, k) for k in range(days, 0, -1)}
     if most[days] >= d.scenarios:
-        return None
+        return text, prop
     fit = next((k for k, n in most.items() if n >= 1), None)
     if fit is None:
-        raise InputError(f"{hist}: --history: no clean day in the last window_days = "
-                         f"{d.window_days} days (see 'wdn-control scenarios --config {path}' for "
-                         "the cleaning report); expected at least one whole day of readings")
+        why = (f"the history has no clean day in the last window_days = {d.window_days} days: "
+               "no scenario can be drawn; see 'wdn-control scenarios' for its cleaning report")
+        return text, replace(prop, choices=prop.choices + (Choice("[demand] scenarios", "none", why),))
     n = min(d.scenarios, most[fit])
-    lines = text.split("\n")
     lines = [f"scenarios = {n}  # the most the history's clean days give (init)"
              if ln == f"scenarios = {d.scenarios}" else
              f"days = {fit}  # the longest run of clean days in the history (init)"
-             if ln == f"days = {days}" and fit != days else ln for ln in lines]
+             if ln == f"days = {days}" and fit != days else ln for ln in text.split("\n")]
     why = (f"the history's clean days in the last {d.window_days} give {most[fit]} "
-           f"{'day' if fit == 1 else f'run(s) of {fit} consecutive days'}"
+           f"{'day(s)' if fit == 1 else f'run(s) of {fit} consecutive days'}"
            + ("" if fit == days else f", none of {days}: [objective] days = {fit}")
            + "; raise them as the history grows")
-    return "\n".join(lines), Choice("[demand] scenarios", str(n), why)
+    choices = tuple(Choice(c.subject, f"{fit} consecutive day(s)", f"{c.why}; lowered to the "
+                           f"longest run of clean days in the history ({fit})")
+                    if c.subject == "objective" and fit != days else c for c in prop.choices)
+    return "\n".join(lines), replace(prop, choices=choices + (Choice("[demand] scenarios", str(n), why),))
 
 
 def _today_rows(pl: PumpPlan, prop: Proposal) -> list[tuple[Period, tuple[float, float]]]:

@@ -49,7 +49,7 @@ def _demand(history: Path, out_dir: Path, wn, info: NetworkInfo) -> tuple[list[s
     import pandas as pd
 
     # the [demand] reader's own: its separator (, ; tab |), a comment or Excel sep= line
-    text = read_csv_text(history, "history file", sep=None).head(200)
+    text = read_csv_text(history, "history file", sep=None, nrows=200)
     if text.empty:
         raise InputError(f"{history}: the history has a header and no readings; expected rows "
                          "of a timestamp and the metered flows under it (--history)")

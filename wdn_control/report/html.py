@@ -925,14 +925,18 @@ def write_report(run_dir: str | Path, out: str | Path | None = None, unit: str |
     target = Path(out) if out else Path(run_dir) / "report.html"
     check_output(target, "--out")
     try:
-        site = load_site(run.config_path, network=unit is not None)
+        cfg = load_site(run.config_path, network=False).cfg
     except (WdnError, OSError):
-        site = None
-    if site is not None:
-        check_target(target, site.cfg, "--out")  # never over the site's own files
+        cfg = None  # a run whose site is gone still gets its report
+    if cfg is not None:
+        check_target(target, cfg, "--out")  # never over the site's own files
     if unit is None:
-        unit = (site.cfg.export.unit_for(site.info.flow_units) if site is not None
-                else inp_pressure_unit(run.flow_units) if run.flow_units else "m")
+        unit = inp_pressure_unit(run.flow_units) if run.flow_units else "m"
+        try:
+            site = load_site(run.config_path)
+            unit = site.cfg.export.unit_for(site.info.flow_units)
+        except (WdnError, OSError):
+            pass
     return write_atomic(target, render_report(run, unit=unit))
 
 

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from wdn_control.errors import InputError
-from wdn_control.fileio import detect_delimiter, read_csv_text
+from wdn_control.fileio import check_columns_once, detect_delimiter, read_csv_text
 from wdn_control.model.config import DELIMITERS, DemandSettings
 
 # tokens a historian writes for "no value" (compared case-insensitively, after stripping)
@@ -132,6 +132,7 @@ def read_history(path: str | Path, timestamp: str, columns: list[str], timezone:
     for c in [timestamp, *columns]:
         if c not in raw.columns:
             raise InputError(_missing_column(path, c, raw.columns, sep, fmt.delimiter is not None))
+    check_columns_once(path, raw, [timestamp, *columns])
     if len(raw) == 0:
         raise InputError(f"{path}: the history has a header and no readings; expected rows "
                          f"of {timestamp} and {', '.join(columns)} under it ([demand] history)")
