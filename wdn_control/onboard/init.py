@@ -681,7 +681,7 @@ def _sized_to_history(target: Path, text: str, prop: Proposal) -> tuple[str, Pro
         return text, replace(prop, choices=prop.choices + (Choice("[demand] scenarios", "none", why),))
     n = min(d.scenarios, most[fit])
     lines = [f"scenarios = {n}  # the most the history's clean days give (init)"
-             if ln == f"scenarios = {d.scenarios}" else
+             if ln == f"scenarios = {d.scenarios}" and n != d.scenarios else
              f"days = {fit}  # the longest run of clean days in the history (init)"
              if ln == f"days = {days}" and fit != days else ln for ln in text.split("\n")]
     why = (f"the history's clean days in the last {d.window_days} give {most[fit]} "
