@@ -125,9 +125,15 @@ def test_manual_approval(tmp_path):
     out = run_night(load_site(cfg))
     assert out.gate.passed and not out.deployed and "awaiting operator approval" in out.gate.reason
     assert not (tmp_path / "outbox" / "latest").exists()
+    # until an operator approves, its rules are not exported as if they were
+    r = cli("export", "--run", str(out.folder), "--format", "scada", "--out", str(tmp_path / "w.csv"))
+    assert r.returncode == 2 and "awaiting operator approval" in r.stderr, r.stderr
+    assert not (tmp_path / "w.csv").exists()
     r = cli("deploy", "--config", str(cfg), "--run", str(out.run_id))
     assert r.returncode == 0, r.stderr
     assert latest(tmp_path) == out.folder
+    r = cli("export", "--run", str(out.folder), "--format", "scada", "--out", str(tmp_path / "w.csv"))
+    assert r.returncode == 0 and not (tmp_path / "w.csv").read_text().startswith("#"), r.stderr
 
 
 @pytest.mark.slow

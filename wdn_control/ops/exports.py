@@ -26,10 +26,10 @@ class Standing:
     in_force: str  # what the operator keeps: a night and its folder, or today's control
 
 
-def _in_force(run: RunRecord) -> tuple[str, list[int], list[int]]:
+def _in_force(run: RunRecord) -> tuple[str, list[int], list[int], bool]:
     """What is deployed for the run's site: a description, the run ids in force (the
-    deployment chain) and every run id ever deployed. Without a nightly store: today's
-    control."""
+    deployment chain), every run id ever deployed, and whether the site's nights wait
+    for an operator's approval. Without a nightly store: today's control."""
     from wdn_control.ops.nightly import settings
     from wdn_control.ops.store import Store
 
@@ -38,29 +38,32 @@ def _in_force(run: RunRecord) -> tuple[str, list[int], list[int]]:
         site = load_site(run.config_path)
         n = settings(site)
     except (WdnError, OSError):
-        return today, [], []
+        return today, [], [], False
     if not Path(n.store).is_file():
-        return today, [], []
+        return today, [], [], n.manual_approval
     with Store(n.store, site.cfg.name, read_only=True) as st:
         chain = st.chain(site.cfg.name)
         ever = [d.run_id for d in st.deployments(site.cfg.name) if d.kind != "rollback"]
         if not chain:
-            return today, [], ever
+            return today, [], ever, n.manual_approval
         cur = chain[-1]
         night = st.run(cur.run_id).night
     return (f"the rules in force are night {night} (run {cur.run_id}, {cur.folder})",
-            [d.run_id for d in chain], ever)
+            [d.run_id for d in chain], ever, n.manual_approval)
 
 
 def standing(run: RunRecord) -> Standing:
     """The run's standing: approved (the gate passed, or for a run without a gate the
-    report's decision is DEPLOY) and not rolled back since."""
+    report's decision is DEPLOY; on a site with ``manual_approval``, an operator's
+    ``deploy`` too) and not rolled back since."""
     d = decision(run)
-    in_force, chain, ever = _in_force(run)
+    in_force, chain, ever, manual = _in_force(run)
     if not d.deploy:
         what = "held by the safety gate" if run.gate is not None else "not approved"
         return Standing(False, f"{what}: {d.why}", in_force)
     rid = run.gate.run_id if run.gate is not None else None
+    if manual and rid is not None and rid not in ever:
+        return Standing(False, f"awaiting operator approval (wdn-control deploy --run {rid})", in_force)
     if rid is not None and rid in ever and rid not in chain:
         return Standing(False, f"run {rid} was rolled back", in_force)
     return Standing(True, "", in_force)
