@@ -59,6 +59,26 @@ def fleet(tmp_path_factory):
     return d, paths, nights
 
 
+def test_sites_that_share_a_name_or_a_nightly_path_are_refused_but_the_first(tmp_path):
+    """init writes the [nightly] paths relative to the site's file: two sites in one
+    folder would share the store, the outbox (one's rules published as the other's
+    latest), the workdir and the log; two sites of one name, one job of the service.
+    Each later one is named with what it shares, the first runs; a site in a folder of
+    its own does not clash."""
+    from wdn_control.ops.fleet import fleet_clashes
+
+    a, b = _site(tmp_path, "north", "UTC"), _site(tmp_path, "south", "UTC")
+    b.write_text(b.read_text().replace("runs/south/", "runs/north/"))  # the same paths
+    twin = _site(tmp_path, "east", "UTC")
+    twin.write_text(twin.read_text().replace('name = "east"', 'name = "north"'))
+    own = _site(tmp_path, "west", "UTC")
+    sites = [load_site(p) for p in (a, b, twin, own)]
+    why = fleet_clashes(sites)
+    assert set(why) == {b.resolve(), twin.resolve()}
+    assert "[nightly] store" in why[b.resolve()] and "north.toml" in why[b.resolve()]
+    assert "[site] name 'north'" in why[twin.resolve()]
+
+
 def test_every_site_runs_and_a_broken_one_is_its_own(fleet):
     d, paths, nights = fleet
     by = {n.site: n for n in nights}

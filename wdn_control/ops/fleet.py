@@ -97,6 +97,32 @@ def _fleet_log(folder: Path) -> logging.Handler:
     return h
 
 
+def fleet_clashes(sites: Sequence[Site]) -> dict[Path, str]:
+    """Why a site of a fleet is not run, by its config, where it shares its ``[site]
+    name`` or one of its ``[nightly]`` paths (store, outbox, workdir, log) with a site
+    before it in the folder: two sites writing one outbox would publish one's rules as
+    the other's ``latest``, and a service keys each site's night by its name. The first
+    in file order runs."""
+    seen: dict[object, tuple[str, Path]] = {}
+    out: dict[Path, str] = {}
+    for site in sites:
+        n = settings(site)
+        mine = [("[site] name", site.cfg.name)] + [
+            (f"[nightly] {k}", Path(getattr(n, k)).resolve()) for k in ("store", "outbox", "workdir", "log")]
+        for key, value in mine:
+            if (key, value) in seen:
+                other = seen[(key, value)][1]
+                out[Path(site.cfg.path).resolve()] = (f"{site.cfg.path}: {key} {str(value)!r} is also {other.name}'s; "
+                                      "expected each site of a fleet its own name, store, outbox, "
+                                      "workdir and log (init writes them relative to the site's file: "
+                                      "give each site its own folder)")
+                break
+        else:
+            for key, value in mine:
+                seen[(key, value)] = (site.cfg.name, site.cfg.path)
+    return out
+
+
 def fleet_night(folder: str | Path, today: str | None = None,
                 on_site: Callable[[SiteNight], None] | None = None,
                 night: Callable[..., NightOutcome] = run_night,
@@ -129,6 +155,8 @@ def fleet_night(folder: str | Path, today: str | None = None,
             except WdnError:  # said as that site's night fails below
                 continue
             loaded.append(site)
+        clashes = fleet_clashes(loaded)
+        loaded = [s for s in loaded if Path(s.cfg.path).resolve() not in clashes]
         f = fleet_fit(loaded, datetime.now(timezone.utc), scheduled=False)
         say_fit(f)
         if on_fit is not None:
@@ -138,7 +166,11 @@ def fleet_night(folder: str | Path, today: str | None = None,
                      fs.nights_at_once, f", on {execution.executor}"
                      + (f" {execution.scheduler}" if execution.scheduler else "") if execution else "")
             fleet_ex = FleetExecutor(execution)
-            one = (lambda cfg: _site_night(cfg, today, night, fleet_ex, fs.nights_at_once == 1))
+            def one(cfg: Path) -> SiteNight:
+                if (why := clashes.get(cfg.resolve())) is not None:  # not run: said as its failure
+                    return SiteNight(cfg, cfg.stem, None, why, _now(), 0.0)
+                return _site_night(cfg, today, night, fleet_ex, fs.nights_at_once == 1)
+
             if fs.nights_at_once == 1:
                 for cfg in configs:
                     out.append(_said(one(cfg), on_site))
@@ -475,6 +507,9 @@ def serve_fleet(folder: str | Path, every_s: float | None = None) -> int:
             n = settings(site)
         except WdnError as exc:
             log.error("site %s not served: %s", cfg.name, exc)
+            continue
+        if (why := fleet_clashes([*sites, site]).get(Path(site.cfg.path).resolve())) is not None:
+            log.error("site %s not served: %s", cfg.name, why)
             continue
         sites.append(site)
         log.info("serving site %s (%s): %s (%s)%s", site.cfg.name, cfg.name,
