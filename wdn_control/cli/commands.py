@@ -266,7 +266,7 @@ def _fleet_night(folder: Path) -> None:
 def serve(
     config: Optional[Path] = typer.Option(None, "--config", help="The site TOML file (with [nightly])."),
     fleet: Optional[Path] = typer.Option(None, "--fleet", help="A folder of site TOMLs: every site on its own schedule, one service (fleet.log in the folder)."),
-    every: Optional[float] = typer.Option(None, "--every", min=0.1,
+    every: Optional[float] = typer.Option(None, "--every", min=0.1, max=366 * 86400.0,
                                           help="Run every N seconds instead of the cron schedule (commissioning, tests)."),
 ) -> None:
     """Run the nightly job on its schedule (APScheduler) until SIGTERM or SIGINT."""
@@ -308,7 +308,7 @@ def runs(config: Optional[Path] = typer.Option(None, "--config", help="The site 
 @app.command()
 def deploy(
     config: Path = typer.Option(..., "--config", help="The site TOML file (with [nightly])."),
-    run_id: int = typer.Option(..., "--run", help="The run id (see 'wdn-control runs')."),
+    run_id: int = typer.Option(..., "--run", min=1, max=2**63 - 1, help="The run id (see 'wdn-control runs')."),
 ) -> None:
     """Operator approval: deploy a run that passed the safety gate (manual-approval sites)."""
     from wdn_control.model.site import load_site

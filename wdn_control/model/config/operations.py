@@ -39,7 +39,8 @@ NIGHTLY_KEYS = keyed(
     Key("manual_approval", "true or false", "A night that passes the gate waits for "
         "`wdn-control deploy` before its rules count as deployed.", _N.manual_approval),
     Key("misfire_grace_s", "integer", "`serve` still runs a night this late (a machine that "
-        "was asleep at the scheduled time).", _N.misfire_grace_s, "s", 1),
+        "was asleep at the scheduled time).", _N.misfire_grace_s, "s", 1, 7 * 86400,
+        bound_why="a night more than a week late is not that night's any more"),
     Key("warm_best", "integer", "Best evaluations of earlier nights put first in the night's "
         "design.", _N.warm_best, "evaluations", 0),
     Key("max_drift_m_per_day", "number", "The gate: how fast a tank may fall over the "
