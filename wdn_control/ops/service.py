@@ -35,7 +35,7 @@ from apscheduler.triggers.interval import IntervalTrigger
 from wdn_control.errors import WdnError
 from wdn_control.model.site import Site
 from wdn_control.ops.nightly import NightOutcome, night_of, run_night, settings
-from wdn_control.ops.window import seconds_left
+from wdn_control.ops.window import seconds_left, window_close
 
 log = logging.getLogger("wdn_control.ops.service")
 
@@ -185,8 +185,16 @@ def serve(site: Site, every_s: float | None = None) -> int:
     """
     n = settings(site)
     setup_logging(n.log)
-    log.info("serving site %s: %s (%s)", site.cfg.name,
-             f"every {every_s:g} s" if every_s else n.schedule, n.timezone)
+    log.info("serving site %s: %s (%s)%s", site.cfg.name,
+             f"every {every_s:g} s" if every_s else n.schedule, n.timezone,
+             f", window {n.window.text()}" if n.window else "")
+    if n.window is not None and not every_s:  # as a fleet's estimate says it
+        fires = CronTrigger.from_crontab(n.schedule, timezone=n.timezone).get_next_fire_time(
+            None, datetime.now(ZoneInfo(n.timezone)))
+        if fires is not None and window_close(n.window, fires) is None:
+            log.warning("site %s: scheduled (%s) outside its window %s: the service will not "
+                        "start its nights; move the schedule into the window", site.cfg.name,
+                        n.schedule, n.window.text())
     return run_scheduler([site], every_s, n.timezone)
 
 
