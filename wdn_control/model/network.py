@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -220,18 +221,24 @@ def _wntr_cause(path: Path, exc: BaseException) -> str:
     return what
 
 
-def _pump_line_problem(path: Path) -> str | None:
-    """The first ``[PUMPS]`` line with neither a HEAD curve nor a POWER (which WNTR reports
-    only as "Error 200"), said with its line."""
-    section = ""
+def _section_lines(path: Path, section: str) -> Iterator[tuple[int, list[str]]]:
+    """The INP's data lines of ``section`` (``[PUMPS]``): line number, tokens before any
+    comment."""
+    here = ""
     for n, line in enumerate(inp_text(path).splitlines(), 1):
         s = line.strip()
         if s.startswith("["):
-            section = s.split("]")[0].upper() + "]"
-            continue
-        tok = [t.upper() for t in line.split(";", 1)[0].split()]
-        if section == "[PUMPS]" and tok and "HEAD" not in tok and "POWER" not in tok:
-            return (f"line {n}: [PUMPS] pump {line.split()[0]} has neither a HEAD curve nor a "
+            here = s.split("]")[0].upper() + "]"
+        elif here == section and (tok := line.split(";", 1)[0].split()):
+            yield n, tok
+
+
+def _pump_line_problem(path: Path) -> str | None:
+    """The first ``[PUMPS]`` line with neither a HEAD curve nor a POWER (which WNTR reports
+    only as "Error 200"), said with its line."""
+    for n, tok in _section_lines(path, "[PUMPS]"):
+        if "HEAD" not in (up := [t.upper() for t in tok]) and "POWER" not in up:
+            return (f"line {n}: [PUMPS] pump {tok[0]} has neither a HEAD curve nor a "
                     "POWER; expected `HEAD curve-id` or `POWER kW` after its two nodes")
     return None
 
@@ -239,17 +246,9 @@ def _pump_line_problem(path: Path) -> str | None:
 def _tank_line_problem(path: Path) -> str | None:
     """The first ``[TANKS]`` line whose levels are out of order (minimum above maximum,
     or the initial level outside them), which WNTR reports with no line or tank."""
-    section = ""
-    for n, line in enumerate(inp_text(path).splitlines(), 1):
-        s = line.strip()
-        if s.startswith("["):
-            section = s.split("]")[0].upper() + "]"
-            continue
-        tok = line.split(";", 1)[0].split()
-        if section != "[TANKS]" or len(tok) < 5:
-            continue
+    for n, tok in _section_lines(path, "[TANKS]"):
         try:
-            init, lo, hi = (float(t) for t in tok[2:5])
+            init, lo, hi = (float(t) for t in tok[2:5]) if len(tok) >= 5 else (0.0, 0.0, 0.0)
         except ValueError:
             continue
         if lo > hi:
