@@ -113,6 +113,9 @@ def run_loop(opt: Optimizer, executor: Executor, journal: Journal, total: int, *
                     on_eval(rec, res)
     except KeyboardInterrupt:
         stopped = "interrupted"
+        kept = journal.replay()  # a Ctrl-C between the journal's write and the list's
+        if len(kept) > len(records):
+            records = kept
     return LoopOutcome(tuple(records), stopped, resumed, abandoned)
 
 
