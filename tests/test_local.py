@@ -66,6 +66,64 @@ def test_compass_search_reaches_the_optimum_from_todays_point_and_resumes_exactl
     assert tuple(again.ask().x) == trials[25].x
 
 
+def _bowl_and_idle_pump(x: np.ndarray) -> tuple[float, bool, float]:
+    """A bowl on pumps 0 and 1 centred off the grid (so that no two of its points tie, as
+    two different switchings of a network do not); pump 2's thresholds switch nothing
+    (a pump that never starts): its moves leave the cost where it was."""
+    target = np.array([2.3, 2.3, 3.3, 3.3])
+    margin = float(min(x[2:4]) - 1.5)
+    return float(((x[:4] - target) ** 2).sum()), margin >= 0, margin
+
+
+def test_inert_moves_by_hand():
+    """From (1, 2): a move of ON down that leaves the cost is inert, a move of OFF up that
+    changes it is not; from the new incumbent, ON down's latest move (changed) wins."""
+    from wdn_control.optimize.local import inert_moves
+
+    sp = _space()
+    t = [Trial((1.0, 2.0), 5.0, True, "initial"), Trial((0.5, 2.0), 5.0, True, "local"),
+         Trial((1.0, 2.5), 4.0, True, "local"), Trial((1.0, 3.0), 4.0, True, "local"),
+         Trial((1.0, 3.5), 9.0, False, "local")]
+    assert inert_moves(sp, t[:3]) == {(0, -1)}
+    assert inert_moves(sp, t[:4]) == {(0, -1), (1, 1)}  # OFF up again, from (1, 2.5): inert
+    assert inert_moves(sp, t) == {(0, -1)}  # and by two steps from there: infeasible
+    lie = [*t[:2], Trial((1.5, 2.0), 5.0, True, "lie")]
+    assert inert_moves(sp, lie) == {(0, -1)}  # a batch's lie is no evaluation
+
+
+def test_inert_thresholds_are_polled_last_and_none_is_left_out():
+    """With a pump whose thresholds switch nothing, the default's compass (inert moves
+    after every other move) reaches the best point the ``local`` peer reaches, in fewer
+    evaluations (the peer polls the idle pump's moves in its order); both end with every
+    move of one threshold around their best evaluated, none left out."""
+    from wdn_control.optimize.local import compass_poll
+    from wdn_control.optimize.optimizer import _Seen
+
+    sp = _space(3)
+    today = np.array([0.5, 1.0, 2.0, 2.5, 1.0, 2.0])
+
+    def run(opt, n=120):
+        for _ in range(n):
+            p = opt.ask()
+            c, ok, m = _bowl_and_idle_pump(p.x)
+            opt.tell(Trial(tuple(p.x), c, ok, p.phase, margin=m))
+        return opt.history.trials
+
+    def first_best(trials):
+        best = min(t.cost for t in trials if t.feasible)
+        return best, next(i for i, t in enumerate(trials) if t.feasible and t.cost == best)
+
+    for seed in (1, 2, 3):
+        plain = CompassSearch(sp, seed, [today])
+        ordered = CompassSearch(sp, seed, [today], inert_last=True)
+        a, b = run(plain), run(ordered)
+        (best_a, at_a), (best_b, at_b) = first_best(a), first_best(b)
+        assert best_b <= best_a and at_b < at_a, (seed, best_a, at_a, best_b, at_b)
+        for opt, trials in ((plain, a), (ordered, b)):
+            assert compass_poll(sp, trials, opt.steps, opt.order, _Seen(np.array([t.x for t in trials]))) is None
+            assert len({t.x for t in trials}) == len(trials)  # never twice
+
+
 def test_sources_are_counted_and_named():
     c = count_sources(["initial"] * 11 + ["smbo"] * 3 + ["fallback"] * 1)
     assert c == {"initial": 11, "smbo": 3, "fallback": 1}
@@ -115,7 +173,7 @@ def test_local_then_model_is_the_compass_until_its_moves_run_out_then_takes_turn
     def hybrid():
         return make_optimizer(sp, "ei", 3, 4, [today], method="local-then-model", cap=12, n_trees=10)
 
-    compass = CompassSearch(sp, 3, [today])
+    compass = CompassSearch(sp, 3, [today], inert_last=True)  # the default's compass
     local = _run(compass, 60)
     trials = _run(hybrid(), 60)
     k = next(i for i, t in enumerate(trials) if i and t.phase == "initial")  # the hand-over

@@ -7,9 +7,12 @@ the cost of one evaluation a move, while a model spends its design on random poi
 of which fail. Here:
 
 - while the compass has an untried move of one threshold around the incumbent, it
-  proposes: until its moves run out the run is local search's, move for move, and its
-  best is local search's best (a new incumbent the model finds later is polled the same
-  way);
+  proposes: local search's moves, but a move that left the cost where it was last time
+  (a threshold that switches nothing there) after every other move, of every step
+  (:func:`~wdn_control.optimize.local.inert_moves`). None is left out, but the budget
+  goes to the moves that change a switch first, and another order can end in another
+  local optimum (docs/onboarding_methods.md measures both). A new incumbent the model
+  finds later is polled the same way;
 - when none is left, the random design points are evaluated once, and from there on the
   constrained SMBO (from every trial so far) and the compass's moves of two or three
   thresholds take turns, by the parity of the trials so far: on some networks those
@@ -49,7 +52,7 @@ class LocalThenModel(_AskTell):
     def __init__(self, space: SearchSpace, seed: int, warm: list[np.ndarray],
                  design: list[np.ndarray], model: _AskTell, cap: int) -> None:
         super().__init__(space, seed, warm)
-        self.compass = CompassSearch(space, seed, warm)
+        self.compass = CompassSearch(space, seed, warm, inert_last=True)
         self.model = model
         self.compass.history = self.model.history = self.history  # one history for all three
         self.design = [np.asarray(x, float) for x in design]

@@ -15,7 +15,8 @@ threshold do not. Two parts use that here:
   a step whose moves are all evaluated without a gain gives way to the next smaller one,
   and after the smallest, moves of two or three thresholds by one or two levels. Its
   state is a function of the history alone: a resumed run proposes what the
-  uninterrupted one would have.
+  uninterrupted one would have. The default's compass (``inert_last``) polls the moves
+  that switched nothing last time after all others (:func:`inert_moves`).
 """
 
 from __future__ import annotations
@@ -98,21 +99,66 @@ def step_index(space: SearchSpace, trials: Sequence[Trial], steps: Sequence[int]
     return list(steps).index(levels) if levels in steps else 0
 
 
+def _levels(space: SearchSpace) -> np.ndarray:
+    return np.array([_step_m(space, i) for i in range(space.dim)])
+
+
+def _move_of(delta: np.ndarray, levels: np.ndarray) -> tuple[int, int] | None:
+    """The threshold a move moves and which way: the coordinate it moves furthest in grid
+    levels (repair may move its partner too), and the sign; None for no move."""
+    d = np.asarray(delta, float) / levels
+    i = int(np.abs(d).argmax())
+    return None if abs(d[i]) < 1e-9 else (i, 1 if d[i] > 0 else -1)
+
+
+def inert_moves(space: SearchSpace, trials: Sequence[Trial]) -> set[tuple[int, int]]:
+    """The thresholds and directions (coordinate, sign) whose last move, from the incumbent
+    of its time and by any step, left the cost where it was (to :data:`IMPROVEMENT`).
+
+    Such a move changed no switch of any pump: its threshold is never crossed there (a
+    pump that runs all day, or one whose tank never reaches the band). Made again, by a
+    smaller step or from a later incumbent, it is most likely inert again.
+    """
+    levels = _levels(space)
+    inert: dict[tuple[int, int], bool] = {}
+    best: Trial | None = None
+    for t in trials:
+        if t.phase == "lie":
+            continue
+        if best is not None and (m := _move_of(np.subtract(t.x, best.x), levels)) is not None:
+            inert[m] = bool(t.feasible and abs(t.cost - best.cost) <= IMPROVEMENT * max(abs(best.cost), 1e-12))
+        if t.feasible and (best is None or t.cost < best.cost):
+            best = t
+    return {m for m, same in inert.items() if same}
+
+
 def compass_poll(space: SearchSpace, trials: Sequence[Trial], steps: Sequence[int],
-                 order: Sequence[int], seen: _Seen) -> tuple[int, np.ndarray] | None:
+                 order: Sequence[int], seen: _Seen,
+                 inert: set[tuple[int, int]] | None = None) -> tuple[int, np.ndarray] | None:
     """The compass's untried moves now: around the incumbent, at the step in play (the one
     that found it, or the next smaller once every move at it is known). Returns the step
-    and the moves, or None where every single move at every step is known."""
+    and the moves, or None where every single move at every step is known.
+
+    With ``inert`` (:func:`inert_moves`), the moves in it come after every other move of
+    every step, each step's in their own order; none is left out.
+    """
     found = incumbent(trials)
     if found is None:
         return None
     center = np.asarray(found[1].x, float)
+    later: list[tuple[int, np.ndarray]] = []
+    levels = _levels(space) if inert else None  # only the inert moves' reading needs them
     for s in list(steps)[step_index(space, trials, steps):]:
         C = coordinate_moves(space, center, s, order)
         new = np.array([c for c in C if np.round(c, 9).tobytes() not in seen.keys])
+        if inert and len(new):
+            last = np.array([_move_of(c - center, levels) in inert for c in new])
+            if last.any():
+                later.append((s, new[last]))
+            new = new[~last]
         if len(new):
             return s, new
-    return None
+    return later[0] if later else None
 
 
 class CompassSearch(_AskTell):
@@ -125,13 +171,17 @@ class CompassSearch(_AskTell):
     initial : evaluated first; today's control (a warm point) should lead it. Where
         none of it is feasible the search keeps drawing random points until one is.
     steps : the moves' sizes in grid levels, largest first.
+    inert_last : poll the moves that were inert last time they were made
+        (:func:`inert_moves`) after every other move of every step (the default's
+        compass; the ``local`` peer polls in its fixed order).
     """
 
     name = "local"
 
     def __init__(self, space: SearchSpace, seed: int, initial: list[np.ndarray] | None = None,
-                 steps: Sequence[int] = STEPS) -> None:
+                 steps: Sequence[int] = STEPS, inert_last: bool = False) -> None:
         super().__init__(space, seed, initial)
+        self.inert_last = inert_last
         most = max(len(lv) for lv in space.space.levels)
         self.steps = tuple(s for s in steps if s < most) or (1,)
         self.order = np.random.default_rng([seed, 7]).permutation(space.dim)
@@ -148,7 +198,8 @@ class CompassSearch(_AskTell):
             x = self.space.uniform(1, rng)[0]
             return Proposal(x, "local", None, "local search: no feasible point yet, a random one")
         center = np.asarray(found[1].x, float)
-        poll = compass_poll(self.space, trials, self.steps, self.order, seen)
+        poll = compass_poll(self.space, trials, self.steps, self.order, seen,
+                            inert_moves(self.space, trials) if self.inert_last else None)
         if poll is not None:
             s, new = poll
             return Proposal(new[0], "local", None, f"local search: {s}-level move of one threshold")
