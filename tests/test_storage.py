@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import forkcli
@@ -206,3 +207,55 @@ def test_week_check_picks_the_cheapest_candidate_whose_tank_does_not_drift_down(
         dear = [recs[0], Record(1, Trial(tuple(xs[2]), base.cost + 1.0, True))]
         chosen, md = _week_checked(site, ev, dear, base, RunPlan(OptimizerSettings()), 0.1)
         assert chosen.index == 0 and md["candidates_checked"] == 1
+
+
+def test_week_candidates_by_hand():
+    """The five cheapest, then the earlier incumbents newest first; nothing at or above a
+    feasible baseline but the cheapest."""
+    from wdn_control.ops.jobs import week_candidates
+    from wdn_control.optimize.journal import Record
+    from wdn_control.optimize.optimizer import Trial
+
+    class Base:
+        feasible, cost = True, 100.0
+
+    costs = [100.0, 90.0, float("nan"), 95.0, 80.0, 70.0, 71.0, 72.0, 73.0, 74.0, 60.0]
+    feas = [c == c for c in costs]
+    recs = [Record(i, Trial((float(i),), c, f)) for i, (c, f) in enumerate(zip(costs, feas))]
+    got = [r.index for r in week_candidates(recs, Base())]
+    assert got == [10, 5, 6, 7, 8, 4, 1]  # 0 (today, 100) is not cheaper than the baseline
+    Base.feasible = False
+    assert [r.index for r in week_candidates(recs, Base())] == [10, 5, 6, 7, 8, 4, 1, 0]
+    assert week_candidates(recs[2:3], Base()) == []
+
+
+def test_week_check_steps_back_along_the_search_when_the_five_cheapest_all_drain(site_dir):
+    """Five candidates cheaper than any other all let the tank fall 0.13 m a day (as
+    neighbours of one point do); the run's best is then the incumbent the search had
+    before them, which the week accepts."""
+    from wdn_control.model.config import OptimizerSettings
+    from wdn_control.ops.jobs import RunPlan, _week_checked
+    from wdn_control.optimize.journal import Record
+    from wdn_control.optimize.optimizer import Trial
+
+    site = load_site(site_dir / "site.toml")
+    with Evaluator(site.cfg, site.info) as ev:
+        base = ev.baseline()
+        drain, keep = np.array([0.8, 1.5]), np.array([2.0, 3.0])
+        c_drain, c_keep = ev.evaluate(drain).cost, ev.evaluate(keep).cost
+        assert c_drain < c_keep < base.cost
+        recs = [Record(0, Trial(tuple(keep), c_keep, True))]
+        recs += [Record(i, Trial(tuple(drain), c_drain - i * 1e-3, True)) for i in range(1, 6)]
+        chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.1)
+        assert chosen.index == 0 and md["candidate_rank"] == 6 and md["candidates_checked"] == 6
+        assert md["drift_m_per_day"]["T1"] > -0.1
+        # past the night's deadline the step back is not taken: the five cheapest are
+        # checked as before, and the cheapest stands with the check that refuses it
+        chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.1,
+                                   deadline=time.monotonic() - 1.0)
+        assert chosen.index == 5 and md["candidate_rank"] == 1 and md["candidates_checked"] == 5
+        assert md["drift_m_per_day"]["T1"] < -0.1
+        # before it, the step back is taken
+        chosen, md = _week_checked(site, ev, recs, base, RunPlan(OptimizerSettings()), 0.1,
+                                   deadline=time.monotonic() + 600.0)
+        assert chosen.index == 0 and md["candidates_checked"] == 6

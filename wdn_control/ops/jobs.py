@@ -265,10 +265,10 @@ def resolved_method(o: OptimizerSettings, dim: int, warm: bool = False) -> Optim
     rules), or a space of at most :data:`LOCAL_FIRST_MAX_DIM` thresholds (``dim``):
     ``local-then-model``, the compass from the best known point while it has moves of one
     threshold, then the constrained
-    SMBO (margin rule, no trust region) and the compass's wider moves in turn. Until the
-    compass's moves run out its run is local search's, so it does not end above it: on
-    the onboarding networks it is at or below local search on every one, and lower where
-    the model finds another basin (docs/benchmarks.md). Otherwise, a large space from a
+    SMBO (margin rule, no trust region) and the compass's wider moves in turn. Its
+    compass makes local search's moves, those that switched nothing last time after the
+    others: on the onboarding networks it is at or below local search on every one, and
+    lower on half (docs/onboarding_methods.md). Otherwise, a large space from a
     random design, where the design's best is a poor start for a compass and a sweep of
     its moves outlasts a night: the constrained SMBO alone (on the Net6 protocol, 48
     thresholds, 6,665 EUR/day on the mean against local search's 6,731)."""
@@ -308,23 +308,60 @@ def _optimizer(space: SearchSpace, o: OptimizerSettings, warm: Sequence[np.ndarr
                           cap=len(warm) + o.initial_design + o.budget // 2, **knobs)
 
 
-WEEK_CANDIDATES = 5  # the cheapest feasible candidates the multi-day check may try
+WEEK_CANDIDATES = 5  # the cheapest feasible candidates the multi-day check may try, and as
+# many of the run's earlier incumbents after them
+
+
+def _cheapest(records: Sequence[Record]) -> list[Record]:
+    """The :data:`WEEK_CANDIDATES` cheapest feasible records, the earlier first at a tie."""
+    return sorted((r for r in records if r.trial.feasible),
+                  key=lambda r: (r.trial.cost, r.index))[:WEEK_CANDIDATES]
+
+
+def week_candidates(records: Sequence[Record], base: EvaluationResult) -> list[Record]:
+    """The candidates of the multi-day check, in the order it tries them: the
+    :data:`WEEK_CANDIDATES` cheapest feasible records, then as many of the run's earlier
+    incumbents (each feasible record cheaper than every one before it), the newest first.
+
+    The cheapest are often neighbours of one point, and a tank they all draw down fails
+    them all; each earlier incumbent is a step of the search back towards its start
+    (today's control, which the week accepts). Only candidates cheaper than a feasible
+    baseline are tried, but the cheapest always is (its check says why it is refused).
+    """
+    feasible = [r for r in records if r.trial.feasible]
+    ranked = _cheapest(feasible)
+    chain, best = [], float("inf")
+    for r in feasible:
+        if r.trial.cost < best:
+            chain.append(r)
+            best = r.trial.cost
+    taken = {r.index for r in ranked}
+    out = ranked + [r for r in reversed(chain) if r.index not in taken][:WEEK_CANDIDATES]
+    return [r for k, r in enumerate(out) if not k or not base.feasible or r.trial.cost < base.cost]
 
 
 def _week_checked(site: Site, ev: Evaluator, records: Sequence[Record], base: EvaluationResult,
-                  plan: RunPlan, max_drift: float) -> tuple[Record | None, dict]:
-    """The run's best and its multi-day check: the cheapest feasible candidate whose 7
-    consecutive days (tanks carried over) the gate accepts, among the
-    :data:`WEEK_CANDIDATES` cheapest that beat the baseline; else the cheapest, with the
+                  plan: RunPlan, max_drift: float,
+                  deadline: float | None = None) -> tuple[Record | None, dict]:
+    """The run's best and its multi-day check: the first of :func:`week_candidates` whose 7
+    consecutive days (tanks carried over) the gate accepts; else the cheapest, with the
     check that refuses it. A one-day evaluation cannot see a tank drawn down day after
-    day: the week decides between candidates the day cannot tell apart."""
-    ranked = sorted((r for r in records if r.trial.feasible), key=lambda r: (r.trial.cost, r.index))
-    if not ranked:
+    day: the week decides between candidates the day cannot tell apart.
+
+    ``deadline`` (``time.monotonic()``, the night's): once it has passed, the earlier
+    incumbents after the five cheapest are not tried, so that a night stopped at its
+    window's close does not run five more weeks past it."""
+    candidates = week_candidates(records, base)
+    if not candidates:
         return None, {}
-    first, first_md, week, checked = ranked[0], {}, None, 0
-    for k, r in enumerate(ranked[:WEEK_CANDIDATES]):
-        if k and base.feasible and r.trial.cost >= base.cost:
-            break  # no cheaper candidate left to try
+    cheapest = {r.index for r in _cheapest(records)}
+    first, first_md, week, checked = candidates[0], {}, None, 0
+    for k, r in enumerate(candidates):
+        if r.index not in cheapest and deadline is not None and time.monotonic() >= deadline:
+            log.warning("the deadline has passed: the multi-day check tries none of the run's "
+                        "%d earlier incumbent(s) after its five cheapest candidates",
+                        len(candidates) - k)
+            break
         checked = k + 1
         check = multiday_check(site.cfg, site.info, ev.space, ev.scenarios, np.array(r.trial.x),
                                plan.baseline_x, base.label, inp_text=ev.engine_text,
@@ -399,7 +436,7 @@ def optimize_job(site: Site, journal: Journal, plan: RunPlan, *,
         lost, lost_why = lost_summary([r.trial.reasons for r in loop.records])
         if lost:
             log.warning("%s", lost_why)
-        rec, multiday = _week_checked(site, ev, loop.records, base, plan, max_drift)
+        rec, multiday = _week_checked(site, ev, loop.records, base, plan, max_drift, deadline)
         best = None
         if rec is not None:
             x = np.array(rec.trial.x)
