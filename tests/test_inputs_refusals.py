@@ -47,3 +47,19 @@ def test_resume_with_another_seed_or_config_is_refused(tmp_path):
                          str(out), "--resume"])
     assert r.exit_code == 0, r.output
     assert len((out / "evaluations.jsonl").read_text().splitlines()) == run["evaluations"] + 2
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--resume", "--fresh"], "--resume and --fresh contradict each other"),
+    (["--fleet-instead", "--fresh"], "are for one site"),
+    (["--fleet-instead", "--fresh-store"], "are for one site"),
+])
+def test_nightly_flags_that_contradict_are_refused_before_anything_runs(tmp_path, args, words):
+    """Contradicting flags are refused with exit 2 before a store, a log or a run exists."""
+    cfg = _serial(tmp_path)
+    where = (["--fleet", str(tmp_path)] if "--fleet-instead" in args else ["--config", str(cfg)])
+    flags = [a for a in args if a != "--fleet-instead"]
+    r = CliRunner().invoke(app, ["nightly", *where, "--once", *flags])
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    assert words in r.stderr, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site.toml"]  # nothing written

@@ -234,6 +234,11 @@ def nightly(
             raise WdnError("use --once to run one night now, or 'wdn-control serve' to schedule it")
         if (config is None) == (fleet is None):
             raise WdnError("nightly: give either --config CFG or --fleet DIR")
+        if resume and fresh:
+            raise WdnError("nightly: --resume and --fresh contradict each other; give one of them")
+        if fleet is not None and (resume or fresh or fresh_store):
+            raise WdnError("nightly --fleet: --resume, --fresh and --fresh-store are for one site "
+                           "(--config); a fleet's nights resume on their own")
         if fleet is not None:
             _fleet_night(fleet)
             return
