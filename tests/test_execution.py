@@ -308,3 +308,47 @@ def test_a_night_under_a_temp_folder_too_deep_for_a_socket_runs_on_spawned_worke
     assert "Traceback" not in r.stderr and "run 1:" in r.stdout
     log = (tmp_path / "nightly.log").read_text()
     assert "too long for the fork server's socket" in log and "spawned instead" in log
+
+
+CLOSE_NEVER_REACHED = """
+import json, sys
+import numpy as np
+from wdn_control.model.site import load_site
+from wdn_control.ops.execution import ProcessExecutor, job_of
+from wdn_control.ops.jobs import make_evaluator
+ev = make_evaluator(load_site(sys.argv[1]))
+px = ProcessExecutor(job_of(ev), 2)
+rng = np.random.default_rng(0)
+xs = [ev.space.repair(rng.uniform(ev.space.lower_bounds, ev.space.upper_bounds), True) for _ in range(4)]
+got = px.evaluate_batch(xs)
+workers = [p.pid for p in px.pool._processes.values()]
+print(json.dumps({"root": px.temp_root, "workers": workers, "evaluated": len(got)}), flush=True)
+raise SystemExit(130)  # as a second signal's KeyboardInterrupt before close() would end it
+"""
+
+
+@pytest.mark.slow
+def test_a_pool_whose_close_was_never_reached_leaves_nothing_at_exit(tmp_path, demo_site):
+    """A night that exits with its pool still open (a second SIGTERM's KeyboardInterrupt
+    inside or before ``close``): at the interpreter's exit the workers are ended and the
+    pool's folder removed, as close() would have done."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from test_faults_exec import gone
+
+    r = subprocess.run([sys.executable, "-c", CLOSE_NEVER_REACHED, str(demo_site.cfg.path)],
+                       capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "TMPDIR": str(tmp_path)})
+    assert r.returncode == 130, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["evaluated"] == 4 and len(got["workers"]) == 2
+    assert Path(got["root"]).parent == tmp_path
+    assert not Path(got["root"]).exists()
+    assert list(tmp_path.glob("wdn-sim-*")) == []
+    t0 = time.time()
+    while not all(gone(w) for w in got["workers"]) and time.time() - t0 < 10:
+        time.sleep(0.1)
+    assert all(gone(w) for w in got["workers"])

@@ -27,6 +27,7 @@ temp folder when it starts evaluating and whenever an executor connects.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import itertools
@@ -406,6 +407,10 @@ class ProcessExecutor:
         self._ctx = worker_context() if context is None else context
         self._tokens = itertools.count()
         self.pool: ProcessPoolExecutor | None = self._pool()
+        # what close() did not finish (a second signal's KeyboardInterrupt inside it or
+        # before it) is finished at the interpreter's exit
+        self._owner, self._closing = os.getpid(), None
+        atexit.register(self._at_exit)
 
     def _pool(self) -> ProcessPoolExecutor:
         self._starts = self._ctx.Queue()
@@ -531,6 +536,7 @@ class ProcessExecutor:
 
     def close(self) -> None:
         pool, self.pool = self.pool, None
+        self._closing = pool
         procs: list[Any] = []
         try:
             if pool is not None:  # idle workers exit at once; a busy or stopped one is killed
@@ -553,15 +559,31 @@ class ProcessExecutor:
             if pool is not None:
                 procs += [p for p in (getattr(pool, "_processes", None) or {}).copy().values()
                           if p not in procs]
-            for p in procs:
-                if _running(p):
-                    _kill(p.pid)
-            for p in procs:
-                try:
-                    p.join(1.0)
-                except (ValueError, AssertionError, OSError):  # closed or not ours to join
-                    pass
+            _end(procs)
             remove_tree(self.temp_root)
+            atexit.unregister(self._at_exit)
+
+    def _at_exit(self) -> None:
+        """At the interpreter's exit, the rest of a close cut short, or never reached: the
+        pool's workers that still run killed, their folder removed (in this process only:
+        not in a child that inherited the hook)."""
+        if os.getpid() != self._owner:
+            return
+        pool = self.pool or self._closing
+        _end(list((getattr(pool, "_processes", None) or {}).copy().values()))
+        remove_tree(self.temp_root)
+
+
+def _end(procs: Sequence[Any]) -> None:
+    """Kill the pool's worker processes that still run, then wait for each (1 s at most)."""
+    for p in procs:
+        if _running(p):
+            _kill(p.pid)
+    for p in procs:
+        try:
+            p.join(1.0)
+        except (ValueError, AssertionError, OSError):  # closed or not ours to join
+            pass
 
 
 def remove_tree(path: str, tries: int = 10) -> None:
