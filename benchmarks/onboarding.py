@@ -168,6 +168,7 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
                     row["runs"].append({
                         "method": m, "seed": s, "optimizer": run.optimizer,
                         "best": run.best.cost if run.best else None, "improved": run.improved,
+                        "improved_reason": run.improved_reason,
                         "evaluations": run.evaluations, "feasible_evaluations": run.feasible_evaluations,
                         "sources": dict(run.proposal_sources),
                         "optimize_s": round(time.perf_counter() - t2, 1)})

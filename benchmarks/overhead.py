@@ -10,7 +10,8 @@ are timed side by side, alternating, in one run.
 The space is a Net6-like site with 9, 12 and 13 pumps x day/night (36, 48, 52 dimensions);
 costs and verdicts come from a cheap analytic stand-in so that only the optimizer is timed.
 
-    python benchmarks/overhead.py [--reps 5] [--trust-region] [--out benchmarks/results/overhead.json]
+    python benchmarks/overhead.py [--reps 5] [--trust-region] [--pumps 9,12,13] [--acquisitions ei,aei,lcb]
+                                  [--out benchmarks/results/overhead.json]
 """
 
 from __future__ import annotations
@@ -80,11 +81,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "overhead.json")
     ap.add_argument("--trust-region", action="store_true", help="the constrained method with its trust region")
     ap.add_argument("--rule", default="threshold", help="the constrained method's feasibility rule")
+    ap.add_argument("--pumps", default="9,12,13", help="pump counts, comma-separated (twice the thresholds)")
+    ap.add_argument("--acquisitions", default="ei,aei,lcb", help="acquisitions, comma-separated")
     args = ap.parse_args()
     rows = []
-    for n in (9, 12, 13):
+    for n in (int(v) for v in args.pumps.split(",")):
         for discrete in (True, False):
-            for acq in ("ei", "aei", "lcb"):
+            for acq in args.acquisitions.split(","):
                 for r in bench(n, discrete, acq, args.reps, args.trust_region, args.rule):
                     rows.append(r)
                     print(f"{r['dims']:3d} dims {r['mode']:8s} {acq:3s} {r['method']:11s}: median "
@@ -92,7 +95,11 @@ def main() -> None:
     args.out.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "machine": platform.platform(),
                                     "command": "python benchmarks/overhead.py"
                                     + (" --trust-region" if args.trust_region else "")
-                                    + (f" --rule {args.rule}" if args.rule != "threshold" else ""),
+                                    + (f" --rule {args.rule}" if args.rule != "threshold" else "")
+                                    + (f" --pumps {args.pumps}" if args.pumps != "9,12,13" else "")
+                                    + (f" --acquisitions {args.acquisitions}"
+                                       if args.acquisitions != "ei,aei,lcb" else "")
+                                    + f" --reps {args.reps}",
                                     "rows": rows}, indent=2))
 
 
