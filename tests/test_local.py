@@ -122,6 +122,13 @@ def test_inert_thresholds_are_polled_last_and_none_is_left_out():
         for opt, trials in ((plain, a), (ordered, b)):
             assert compass_poll(sp, trials, opt.steps, opt.order, _Seen(np.array([t.x for t in trials]))) is None
             assert len({t.x for t in trials}) == len(trials)  # never twice
+        # its order is read from the history alone: told any prefix, a new one proposes
+        # what the uninterrupted one did next
+        for k in (7, 30, 61):
+            again = CompassSearch(sp, seed, [today], inert_last=True)
+            for t in b[:k]:
+                again.tell(t)
+            assert tuple(again.ask().x) == b[k].x, (seed, k)
 
 
 def test_sources_are_counted_and_named():
