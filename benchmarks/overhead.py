@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -93,13 +95,7 @@ def main() -> None:
                     print(f"{r['dims']:3d} dims {r['mode']:8s} {acq:3s} {r['method']:11s}: median "
                           f"{r['median_s']:.3f} s, max {r['max_s']:.3f} s", flush=True)
     args.out.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "machine": platform.platform(),
-                                    "command": "python benchmarks/overhead.py"
-                                    + (" --trust-region" if args.trust_region else "")
-                                    + (f" --rule {args.rule}" if args.rule != "threshold" else "")
-                                    + (f" --pumps {args.pumps}" if args.pumps != "9,12,13" else "")
-                                    + (f" --acquisitions {args.acquisitions}"
-                                       if args.acquisitions != "ei,aei,lcb" else "")
-                                    + f" --reps {args.reps}",
+                                    "command": shlex.join(["python", "benchmarks/overhead.py", *sys.argv[1:]]),
                                     "rows": rows}, indent=2))
 
 
