@@ -14,6 +14,7 @@ import json
 import math
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import forkcli
 import numpy as np
@@ -216,17 +217,15 @@ def test_week_candidates_by_hand():
     from wdn_control.optimize.journal import Record
     from wdn_control.optimize.optimizer import Trial
 
-    class Base:
-        feasible, cost = True, 100.0
-
+    base = SimpleNamespace(feasible=True, cost=100.0)
     costs = [100.0, 90.0, float("nan"), 95.0, 80.0, 70.0, 71.0, 72.0, 73.0, 74.0, 60.0]
     feas = [c == c for c in costs]
     recs = [Record(i, Trial((float(i),), c, f)) for i, (c, f) in enumerate(zip(costs, feas))]
-    got = [r.index for r in week_candidates(recs, Base())]
+    got = [r.index for r in week_candidates(recs, base)]
     assert got == [10, 5, 6, 7, 8, 4, 1]  # 0 (today, 100) is not cheaper than the baseline
-    Base.feasible = False
-    assert [r.index for r in week_candidates(recs, Base())] == [10, 5, 6, 7, 8, 4, 1, 0]
-    assert week_candidates(recs[2:3], Base()) == []
+    infeasible = SimpleNamespace(feasible=False, cost=100.0)
+    assert [r.index for r in week_candidates(recs, infeasible)] == [10, 5, 6, 7, 8, 4, 1, 0]
+    assert week_candidates(recs[2:3], infeasible) == []
 
 
 def test_week_check_steps_back_along_the_search_when_the_five_cheapest_all_drain(site_dir):
