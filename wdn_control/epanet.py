@@ -138,19 +138,18 @@ class Project:
 
     def __init__(self, inp: str | os.PathLike[str],
                  report: str | os.PathLike[str] | None = None) -> None:
-        self._h = ctypes.c_void_p()
+        self._h, self._hyd_open = ctypes.c_void_p(), False
         rpt = os.fsencode(report) if report is not None else os.fsencode(os.devnull)
         with _OPEN:
             self._check(_LIB.EN_createproject(ctypes.byref(self._h)))
             code = _LIB.EN_open(self._h, os.fsencode(inp), rpt, b"")
             if code > 100:
                 msg = error_text(code)
-                _LIB.EN_close(self._h)  # flushes the report, where EPANET names the lines
-                _LIB.EN_deleteproject(self._h)
-                self._h = None
+                h, self._h = self._h, None  # as in close(): never freed twice
+                _LIB.EN_close(h)  # flushes the report, where EPANET names the lines
+                _LIB.EN_deleteproject(h)
         if code > 100:
             raise EpanetError(code, msg)
-        self._hyd_open = False
         self._i = ctypes.c_int()
         self._d = ctypes.c_double()
         self._l = ctypes.c_long()
@@ -163,14 +162,18 @@ class Project:
         return code
 
     def close(self) -> None:
-        """Release the project (idempotent)."""
-        if self._h:
+        """Release the project (idempotent, also when an interrupt lands inside it)."""
+        # the handle is taken before it is freed: a KeyboardInterrupt (a second SIGTERM)
+        # between the calls below leaks the project at worst, and a later close() or
+        # __del__ never frees it a second time (glibc aborts the process: "double free")
+        h, self._h = self._h, None
+        if h:
             with _OPEN:
                 if self._hyd_open:
-                    _LIB.EN_closeH(self._h)
-                _LIB.EN_close(self._h)
-                _LIB.EN_deleteproject(self._h)
-                self._h = None
+                    self._hyd_open = False
+                    _LIB.EN_closeH(h)
+                _LIB.EN_close(h)
+                _LIB.EN_deleteproject(h)
 
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order
         try:
