@@ -73,6 +73,9 @@ def serve(path):
     import importlib
     for m in sys.argv[2:]:
         importlib.import_module(m)
+    import gc
+    gc.collect()
+    gc.freeze()
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     srv.bind(path)
     srv.listen(64)

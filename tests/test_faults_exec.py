@@ -39,6 +39,11 @@ pytestmark = pytest.mark.slow  # every test here runs real CLI processes
 WORKERS = 2  # every night here: two workers, two proposals a batch (the reference's too)
 STEP_S = 10  # [simulation] pressure_step_s of every site here
 DASK_CONNECT = "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT"
+# the waits the tests below sit through: a hung worker's time limit (ten times an
+# evaluation here, which takes 0.6 s idle and 1-2 s on a loaded machine) and a night's
+# deadline (the first two evaluations are in after 3-8 s of it)
+HUNG_S = 6
+DEADLINE_S = 18
 
 
 # -- helpers (copied from test_faults.py, and a few of their own) -------------------------------
@@ -200,7 +205,7 @@ def test_stopped_pool_worker_is_killed_and_its_evaluation_recorded_failed(tmp_pa
     normally; what came before the hung batch is the uninterrupted night's."""
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    cfg = make_site(tmp_path, timeout_s=12)
+    cfg = make_site(tmp_path, timeout_s=HUNG_S)
     p = start_night(cfg, tmp)
     wait_for_evaluations(tmp_path / "store.sqlite", 2, p)
     victim = stop_a_busy_worker(p.pid)
@@ -213,13 +218,13 @@ def test_stopped_pool_worker_is_killed_and_its_evaluation_recorded_failed(tmp_pa
     failed = [e for e in rows if any("did not answer" in w for w in e["reasons"])]
     assert len(failed) == 1, [e["reasons"] for e in rows]
     assert not failed[0]["feasible"]
-    assert any("worker did not answer within 12 s: killed and replaced" in w
+    assert any(f"worker did not answer within {HUNG_S} s: killed and replaced" in w
                for w in failed[0]["reasons"])
     k = failed[0]["i"] - failed[0]["i"] % WORKERS  # the hung batch's first index
     assert evaluations(tmp_path / "store.sqlite")[:k] == reference[:k]
     assert len(rows) == len(reference)  # the budget is spent: nothing lost, nothing doubled
     run = published(tmp_path)
-    assert run["lost_evaluations"] == 1 and "did not answer within 12 s" in run["lost_reason"]
+    assert run["lost_evaluations"] == 1 and f"did not answer within {HUNG_S} s" in run["lost_reason"]
     assert "1 of" in out and "evaluations lost" in out
     assert took < 120, took
     consistent(tmp_path)
@@ -233,7 +238,7 @@ def test_deadline_holds_while_a_worker_is_stopped(tmp_path, reference):
     the pool down and goes on to the gate with whole batches of the uninterrupted night."""
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    cfg = make_site(tmp_path, budget=40, timeout_s=600, deadline_minutes=0.5)
+    cfg = make_site(tmp_path, budget=40, timeout_s=600, deadline_minutes=DEADLINE_S / 60)
     t0 = time.time()
     p = start_night(cfg, tmp)
     wait_for_evaluations(tmp_path / "store.sqlite", 2, p)
@@ -241,7 +246,7 @@ def test_deadline_holds_while_a_worker_is_stopped(tmp_path, reference):
     out, err = p.communicate(timeout=180)
     took = time.time() - t0
     assert p.returncode == 0, err
-    assert took < 30 + 60, took  # the deadline, then the gate and the publication
+    assert took < DEADLINE_S + 60, took  # the deadline, then the gate and the publication
     assert gone(victim)
     got = evaluations(tmp_path / "store.sqlite")
     assert got and len(got) % WORKERS == 0  # whole batches only
@@ -440,7 +445,7 @@ def test_every_dask_worker_killed_stops_the_night_and_their_folders_go(tmp_path,
     and resumes on new workers to the uninterrupted night. The killed workers' temp
     folders are removed when the new workers connect."""
     tmp, wtmp = tmp_path / "tmp", cluster.tmp
-    cfg = make_site(tmp_path, executor="dask", scheduler=cluster.address, timeout_s=15)
+    cfg = make_site(tmp_path, executor="dask", scheduler=cluster.address, timeout_s=HUNG_S)
     cluster.start()
     p = start_night(cfg, tmp)
     wait_for_evaluations(tmp_path / "store.sqlite", 2, p)
@@ -451,7 +456,7 @@ def test_every_dask_worker_killed_stops_the_night_and_their_folders_go(tmp_path,
     took = time.time() - t_kill
     r = subprocess.CompletedProcess(p.args, p.returncode, out, err)
     kept = len(evaluations(tmp_path / "store.sqlite"))
-    clear_error(r, f"the Dask scheduler {cluster.address} has had no worker for 15 s",
+    clear_error(r, f"the Dask scheduler {cluster.address} has had no worker for {HUNG_S} s",
                 f"{kept} evaluation(s) of this night are stored and it is resumable: start Dask "
                 "workers and run again")
     assert took < 60, took

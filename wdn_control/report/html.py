@@ -22,6 +22,7 @@ import base64
 import gzip
 import html
 import json
+import pkgutil
 import re
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -139,8 +140,9 @@ PLOTLY_CONFIG = {"displaylogo": False, "showSendToCloud": False, "showEditInChar
 
 @lru_cache(maxsize=1)
 def plotly_gz_b64() -> str:
-    """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header)."""
-    return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 9, mtime=0)).decode("ascii")
+    """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header).
+    Level 6, zlib's default: 3 kB more than level 9 on 1.4 MB, in two thirds of its time."""
+    return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 6, mtime=0)).decode("ascii")
 
 
 def _fmt(v: float | None, nd: int = 2) -> str:
@@ -423,10 +425,11 @@ def _table(headers: list[str], rows: list[list[Any]], tid: str, caption: str) ->
 
 @lru_cache(maxsize=1)
 def _template() -> dict[str, Any]:
-    """plotly's "plotly_white" template as JSON, read once: set on each figure as it is
-    written rather than on the figure object, where plotly validates and copies it anew for
-    every figure (half of a report's time)."""
-    return json.loads(pio.to_json(go.Figure(layout={"template": "plotly_white"})))["layout"]["template"]
+    """plotly's "plotly_white" template as JSON, read once from plotly's own package data
+    (where ``pio.templates`` reads it): set on each figure as it is written rather than on
+    the figure object, where plotly validates and copies it anew for every figure (half of
+    a report's time); read as a file, not through a figure (a quarter of a second)."""
+    return json.loads(pkgutil.get_data("plotly", "package_data/templates/plotly_white.json"))
 
 
 # the strings of a figure plotly reads as its own markup (<b>, <br>, <a href>, ...): trace
