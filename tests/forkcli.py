@@ -19,7 +19,13 @@ child's. A command runs as a plain subprocess with a ``preexec_fn``, ``fork=Fals
 ``WDN_FORK=0`` for the whole run.
 
 Use :func:`run` and :class:`Popen` like their ``subprocess`` namesakes, with the CLI's
-arguments only (no ``sys.executable -m wdn_control``).
+arguments only (no ``sys.executable -m wdn_control``), or with ``code=`` a script run as
+``python -c code args...`` runs it.
+
+The server freezes its heap before it forks (``gc.freeze``): the preloaded modules'
+objects are then never scanned by a child's collections, whose writes to them would
+otherwise copy the server's memory into the child page by page (half a second of every
+command, most of it at its exit).
 """
 
 from __future__ import annotations
@@ -75,7 +81,7 @@ def serve(path):
         importlib.import_module(m)
     import gc
     gc.collect()
-    gc.freeze()
+    gc.freeze()  # what the children share is never collected by them (copy-on-write)
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     srv.bind(path)
     srv.listen(64)
@@ -116,13 +122,24 @@ def child(req):
                                        errors="backslashreplace")
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    sys.path[0] = os.getcwd()  # as "python -m" has it
-    sys.argv = ["-m", *req["args"]]
+    if req["code"] is None:
+        sys.path[0] = os.getcwd()  # as "python -m" has it
+        sys.argv = ["-m", *req["args"]]
+    else:
+        sys.path[0] = ""  # as "python -c" has it
+        sys.argv = ["-c", *req["args"]]
+    return req["code"]
 
-child(serve(sys.argv[1]))
+_code = child(serve(sys.argv[1]))
 del child, serve
-import runpy
-runpy.run_module("wdn_control", run_name="__main__", alter_sys=True)
+if _code is None:
+    import runpy
+    runpy.run_module("wdn_control", run_name="__main__", alter_sys=True)
+else:  # a module __main__ of its own, as "python -c" runs its code in
+    import types
+    _main = types.ModuleType("__main__")
+    sys.modules["__main__"] = _main
+    exec(compile(_code, "<string>", "exec"), _main.__dict__)
 '''
 
 _PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "sklearn.svm",
@@ -181,8 +198,10 @@ class Popen:
 
     def __init__(self, args: list[str], *, stdin: Any = None, stdout: Any = None, stderr: Any = None,
                  text: bool = False, env: dict[str, str] | None = None, cwd: str | Path | None = None,
-                 start_new_session: bool = False, preexec_fn: Any = None, fork: bool = True) -> None:
-        self.args = [sys.executable, "-m", "wdn_control", *map(str, args)]
+                 start_new_session: bool = False, preexec_fn: Any = None, fork: bool = True,
+                 code: str | None = None) -> None:
+        self.args = ([sys.executable, "-m", "wdn_control"] if code is None
+                     else [sys.executable, "-c", code]) + list(map(str, args))
         env = dict(os.environ if env is None else env)
         # a preexec_fn (a closure of the test's) cannot be sent to the server: plain
         server = _server_for(env) if fork and preexec_fn is None else None
@@ -202,7 +221,7 @@ class Popen:
         self.stdout = self._reader(self._out_r) if stdout == PIPE else None
         self.stderr = self._reader(self._err_r) if stderr == PIPE else None
         req = pickle.dumps(dict(args=list(map(str, args)), env=env, cwd=str(cwd or os.getcwd()),
-                                new_session=start_new_session))
+                                new_session=start_new_session, code=code))
         self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._conn.connect(server.path)
         self._conn.sendall(struct.pack("!I", len(req)))
@@ -319,12 +338,13 @@ class Popen:
 def run(args: list[str], *, capture_output: bool = False, text: bool = False, timeout: float | None = None,
         env: dict[str, str] | None = None, cwd: str | Path | None = None, check: bool = False,
         stdout: Any = None, stderr: Any = None, preexec_fn: Any = None,
-        fork: bool = True) -> subprocess.CompletedProcess:
-    """``subprocess.run([sys.executable, "-m", "wdn_control", *args], ...)``."""
+        fork: bool = True, code: str | None = None) -> subprocess.CompletedProcess:
+    """``subprocess.run([sys.executable, "-m", "wdn_control", *args], ...)``, or with
+    ``code``, ``subprocess.run([sys.executable, "-c", code, *args], ...)``."""
     if capture_output:
         stdout = stderr = PIPE
     p = Popen(args, stdout=stdout, stderr=stderr, text=text, env=env, cwd=cwd, preexec_fn=preexec_fn,
-              fork=fork)
+              fork=fork, code=code)
     try:
         out, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:

@@ -18,7 +18,6 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -58,8 +57,8 @@ def env(fault: str | None = None) -> dict[str, str]:
 def drive(cfg: Path, night: str, fault: str | None = None, fresh: bool = False,
           timeout: int = 600):
     """One night of ``run_night`` at the date ``night``, in its own process."""
-    return subprocess.run([sys.executable, "-c", DRIVER, str(cfg), night, *(["fresh"] if fresh else [])],
-                          capture_output=True, text=True, timeout=timeout, env=env(fault))
+    return forkcli.run([str(cfg), night, *(["fresh"] if fresh else [])], code=DRIVER,
+                       capture_output=True, text=True, timeout=timeout, env=env(fault))
 
 
 def cli(*args: str, fault: str | None = None, timeout: int = 600):
