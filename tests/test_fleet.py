@@ -345,7 +345,7 @@ def test_a_killed_worker_holds_no_sites_night(tmp_path):
 
 @pytest.mark.slow
 def test_a_night_ends_at_its_window_close_with_its_best(tmp_path):
-    """A night started 20 s before its window closes, with a budget far larger: it stops at
+    """A night started 8 s before its window closes, with a budget far larger: it stops at
     the close and publishes its best so far (the deadline alone would give it an hour)."""
     from zoneinfo import ZoneInfo
 
@@ -356,7 +356,7 @@ def test_a_night_ends_at_its_window_close_with_its_best(tmp_path):
                                        'window_end = "05:00"\n'))
     site = load_site(p)
     t_start = datetime.now(ZoneInfo("Europe/Rome"))
-    fake_now = datetime(2026, 12, 23, 4, 59, 40, tzinfo=ZoneInfo("Europe/Rome"))
+    fake_now = datetime(2026, 12, 23, 4, 59, 52, tzinfo=ZoneInfo("Europe/Rome"))
     import time
 
     t0 = time.monotonic()
