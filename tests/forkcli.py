@@ -144,7 +144,7 @@ else:  # a module __main__ of its own, as "python -c" runs its code in
 
 _PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "sklearn.svm",
             "sklearn.cluster", "sklearn.pipeline", "sklearn.preprocessing", "wntr", "epanet.toolkit",
-            "typer", "rich.console", "plotly.graph_objects", "plotly.io", "plotly.offline",
+            "typer", "rich.console", "plotly.offline",
             "apscheduler.schedulers.blocking", "apscheduler.triggers.cron", "apscheduler.triggers.interval",
             "apscheduler.executors.pool", "tomllib", "sqlite3")
 

@@ -77,24 +77,24 @@ def test_charts_of_a_fine_trace_draw_its_switches_and_extremes_with_few_points(d
     tr = run.best.trace
     n = len(tr["times_s"])
     assert n > 8000
-    tanks = {d.name: d for d in fig_tanks(run).fig.data}
+    tanks = {d["name"]: d for d in fig_tanks(run).fig.data}
     for name, series in tr["tanks_m"].items():
         drawn = tanks[f"tank {name}, optimised"]
-        assert len(drawn.y) <= 4 * CHART_BUCKETS < n
-        assert min(drawn.y) == min(series) and max(drawn.y) == max(series)
-        assert drawn.x[0] == 0 and drawn.x[-1] == tr["times_s"][-1] / 3600
+        assert len(drawn["y"]) <= 4 * CHART_BUCKETS < n
+        assert min(drawn["y"]) == min(series) and max(drawn["y"]) == max(series)
+        assert drawn["x"][0] == 0 and drawn["x"][-1] == tr["times_s"][-1] / 3600
     for chart in fig_sensors(run):
         for d in chart.fig.data:
-            if d.name.endswith(", optimised") and len(d.x) > 5:
-                assert len(d.y) <= 4 * CHART_BUCKETS
-    pumps = {d.name: d for d in fig_pumps(run).fig.data}
+            if d["name"].endswith(", optimised") and len(d["x"]) > 5:
+                assert len(d["y"]) <= 4 * CHART_BUCKETS
+    pumps = {d["name"]: d for d in fig_pumps(run).fig.data}
     hours = np.asarray(tr["times_s"], float) / 3600
     for p, on in tr["pumps"].items():
         d = pumps[f"pump {p}, optimised"]
         switches = sum(a != b for a, b in zip(on, on[1:]))
-        assert len(d.x) <= 2 * (switches + 2)
-        lane = np.asarray(d.y, float)
+        assert len(d["x"]) <= 2 * (switches + 2)
+        lane = np.asarray(d["y"], float)
         lane -= lane.min() - min(on)  # the lane's OFF level is 0
         # the drawn step, read back at every sample, is the pump's status there
-        k = np.searchsorted(np.asarray(d.x, float), hours, side="right") - 1
+        k = np.searchsorted(np.asarray(d["x"], float), hours, side="right") - 1
         assert np.array_equal(np.round(lane[k], 9), np.asarray(on, float))

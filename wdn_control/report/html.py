@@ -22,6 +22,7 @@ import base64
 import gzip
 import html
 import json
+import math
 import pkgutil
 import re
 from dataclasses import dataclass, replace
@@ -29,8 +30,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import plotly.graph_objects as go
-import plotly.io as pio
+import numpy as np
 from plotly.offline import get_plotlyjs
 
 from wdn_control.errors import WdnError
@@ -63,6 +63,7 @@ from wdn_control.report.economics import (
     storage_by_tank,
     tightest,
 )
+from wdn_control.report.figure import Figure
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0;color:#1d2733;background:#f5f7fa}
@@ -171,32 +172,32 @@ class Chart:
     """A figure with its title (HTML, so it wraps on a phone), its text alternative and a
     one-sentence summary shown under it."""
 
-    fig: go.Figure
+    fig: Figure
     title: str
     summary: str
 
 
-def _layout(fig: go.Figure, ytitle: str, height: int = 320, xtitle: str = "hour of the day") -> go.Figure:
-    fig.update_layout(height=height, margin=dict(l=56, r=16, t=16, b=40), xaxis_title=xtitle,
-                      yaxis_title=ytitle,
+def _layout(fig: Figure, ytitle: str, height: int = 320, xtitle: str = "hour of the day") -> Figure:
+    fig.update_layout(height=height, margin=dict(l=56, r=16, t=16, b=40), xaxis=dict(title=dict(text=xtitle)),
+                      yaxis=dict(title=dict(text=ytitle)),
                       legend=dict(orientation="h", y=-0.22, yanchor="top", x=0))
     if xtitle.startswith("hour"):
-        fig.update_xaxes(range=[0, 24], dtick=3)
+        fig.update_layout(xaxis=dict(range=[0, 24], dtick=3))
     return fig
 
 
 def fig_best_seen(runs: list[RunRecord], currency: str) -> Chart:
-    fig = go.Figure()
+    fig = Figure()
     styles = ("solid", "dash", "dot", "dashdot")
     colours = (OPTIMISED, CURRENT, ON_LINE, OFF_LINE)
     for i, run in enumerate(runs):
         ys = list(run.best_seen)
-        fig.add_trace(go.Scatter(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
+        fig.add_trace(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
                                  line=dict(color=colours[i % 4], dash=styles[i % 4], width=2),
-                                 name=f"best safe cost, {run.acquisition} ({run.mode})"))
+                                 name=f"best safe cost, {run.acquisition} ({run.mode})")
     base = runs[0].baseline
-    fig.add_hline(y=base.cost, line_dash="dash", line_color=OFF_LINE, annotation_text=base.label)
-    fig.add_vline(x=runs[0].initial_design, line_dash="dot", line_color="#555")
+    fig.add_hline(base.cost, dash="dash", color=OFF_LINE, text=base.label)
+    fig.add_vline(runs[0].initial_design, dash="dot", color="#555")
     _layout(fig, f"{currency} per day", xtitle="simulations run")
     seen = [v for v in runs[0].best_seen if v is not None]
     summary = (f"The best safe cost found fell from {_fmt(seen[0])} to {_fmt(seen[-1])} {currency}/day "
@@ -239,7 +240,7 @@ def fig_pumps(run: RunRecord) -> Chart:
     assert run.best is not None
     bt, ot = run.baseline.trace, run.best.trace
     pumps = list(dict.fromkeys(t.pump for t in run.best.thresholds))
-    fig = go.Figure()
+    fig = Figure()
     tx, ty = _tariff_steps(run)
     ticks, text, notes = [], [], []
     lanes = [(p, tr, lab, col, dash) for p in pumps
@@ -249,8 +250,8 @@ def fig_pumps(run: RunRecord) -> Chart:
         y0 = 1.7 * (n - 1 - k)
         ct, cv = change_points(tr["times_s"], tr["pumps"][p])
         xs, ys = _step(ct, [y0 + v for v in cv])
-        fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"pump {p}, {lab}",
-                                 line=dict(color=col, dash=dash, width=2.5)))
+        fig.add_trace(x=xs, y=ys, mode="lines", name=f"pump {p}, {lab}",
+                                 line=dict(color=col, dash=dash, width=2.5))
         ticks += [y0, y0 + 1]
         text += ["OFF", "ON"]
         notes.append(dict(x=0.1, y=y0 + 1.18, xref="x", yref="y", text=f"pump {p}, {lab}",
@@ -259,11 +260,11 @@ def fig_pumps(run: RunRecord) -> Chart:
         top = max(ty) * 1.15 or 1.0
         for i in range(0, len(tx), 2):  # the tariff as shaded bands behind the lanes
             fig.add_shape(type="rect", x0=tx[i], x1=tx[i + 1], y0=0, y1=ty[i], xref="x", yref="y2",
-                          fillcolor="rgba(86,180,233,0.22)", line_width=0, layer="below")
-        fig.add_trace(go.Scatter(x=tx, y=ty, yaxis="y2", mode="lines", name=f"tariff, {run.currency}/kWh",
-                                 line=dict(color="#555555", width=1.2, dash="longdash")))
+                          fillcolor="rgba(86,180,233,0.22)", line=dict(width=0), layer="below")
+        fig.add_trace(x=tx, y=ty, yaxis="y2", mode="lines", name=f"tariff, {run.currency}/kWh",
+                                 line=dict(color="#555555", width=1.2, dash="longdash"))
         fig.update_layout(yaxis2=dict(overlaying="y", side="right", range=[0, top], showgrid=False,
-                                      title=f"{run.currency}/kWh", tickvals=sorted(set(ty)),
+                                      title=dict(text=f"{run.currency}/kWh"), tickvals=sorted(set(ty)),
                                       tickformat=".2f"))
     fig.update_layout(annotations=notes)
     fig.update_layout(yaxis=dict(tickvals=ticks, ticktext=text, range=[-0.3, 1.7 * (n - 1) + 1.6]))
@@ -301,19 +302,19 @@ def fig_sensors(run: RunRecord) -> list[Chart]:
     for t in run.best.thresholds:
         by_sensor.setdefault(t.sensor, []).append(t)
     for s, ths in by_sensor.items():
-        fig = go.Figure()
+        fig = Figure()
         level = ths[0].quantity == "level"  # a tank sensor: its level, m above its bottom
         what = "level" if level else "pressure"
         for tr, name, col, dash in ((bt, run.baseline.label, CURRENT, "dot"), (ot, "optimised", OPTIMISED, "solid")):
             xs, ys = m4([t / 3600 for t in tr["times_s"]], tr["sensors_m"][s])
-            fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"{what}, {name}",
-                                     line=dict(color=col, dash=dash, width=2)))
+            fig.add_trace(x=xs, y=ys, mode="lines", name=f"{what}, {name}",
+                                     line=dict(color=col, dash=dash, width=2))
         for t in ths:
             for v, col, dash, side in ((t.on_below_m, ON_LINE, "dash", "ON below"),
                                        (t.off_above_m, OFF_LINE, "dashdot", "OFF above")):
                 xs, ys = _window_line(t, v)
-                fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=col, dash=dash, width=1.6),
-                                         name=f"{t.pump} {t.period}: {side} {v:.2f} m"))
+                fig.add_trace(x=xs, y=ys, mode="lines", line=dict(color=col, dash=dash, width=1.6),
+                                         name=f"{t.pump} {t.period}: {side} {v:.2f} m")
         vals = [v for v in ot["sensors_m"][s] if v is not None]
         rules = "; ".join(f"pump {t.pump} ({t.period}, {t.start}–{t.end}) switches ON below "
                           f"{t.on_below_m:.2f} m and OFF above {t.off_above_m:.2f} m" for t in ths)
@@ -331,17 +332,17 @@ def fig_tanks(run: RunRecord) -> Chart:
     bt, ot = run.baseline.trace, run.best.trace
     tanks = run.best.per_scenario[0]["tanks"]
     btanks = {t["tank"]: t for t in run.baseline.per_scenario[0]["tanks"]}
-    fig = go.Figure()
+    fig = Figure()
     for i, t in enumerate(tanks[:12]):
         c = TANK_COLOURS[i % len(TANK_COLOURS)]
         name = t["tank"]
         for tr, lab, dash in ((bt, run.baseline.label, "dot"), (ot, "optimised", "solid")):
             xs, ys = m4([x / 3600 for x in tr["times_s"]], tr["tanks_m"][name])
-            fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}"))
-        fig.add_trace(go.Scatter(x=[0, 24], y=[t["start_m"]] * 2, mode="lines", showlegend=False,
-                                 line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start"))
-        fig.add_trace(go.Scatter(x=[0, 24], y=[t["min_limit_m"]] * 2, mode="lines", showlegend=False,
-                                 line=dict(color=c, width=1, dash="longdash"), name=f"tank {name} minimum"))
+            fig.add_trace(x=xs, y=ys, mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}")
+        fig.add_trace(x=[0, 24], y=[t["start_m"]] * 2, mode="lines", showlegend=False,
+                                 line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start")
+        fig.add_trace(x=[0, 24], y=[t["min_limit_m"]] * 2, mode="lines", showlegend=False,
+                                 line=dict(color=c, width=1, dash="longdash"), name=f"tank {name} minimum")
     ends = "; ".join(f"tank {t['tank']} ends {_signed(t['end_m'] - t['start_m'])} m from its start "
                      f"({_signed(btanks[t['tank']]['end_m'] - btanks[t['tank']]['start_m'])} m under the "
                      f"{run.baseline.label})" for t in tanks if t["tank"] in btanks)
@@ -354,17 +355,17 @@ def fig_multiday(run: RunRecord) -> Chart:
     """Tank levels over the multi-day check, the baseline against the rules."""
     md = run.multiday
     hours = md["times_h"]
-    fig = go.Figure()
+    fig = Figure()
     for i, (tank, v) in enumerate(md["tanks_m"].items()):
         c = TANK_COLOURS[i % len(TANK_COLOURS)]
         for ys, lab, dash in ((v["baseline"], md.get("baseline_label", "current control"), "dot"),
                               (v["best"], "optimised", "solid")):
             if ys:
                 xs, ys = m4([h / 24 for h in hours], ys)
-                fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines",
-                                         line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}"))
+                fig.add_trace(x=xs, y=ys, mode="lines",
+                                         line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}")
     _layout(fig, "m above tank bottom", height=380, xtitle="day")
-    fig.update_xaxes(dtick=1)
+    fig.update_layout(xaxis=dict(dtick=1))
     drift = md.get("drift_m_per_day") or {}
     worst = min(drift, key=drift.get) if drift else None
     summary = (f"Over {md['days']} consecutive days the rules cost {_fmt(md.get('best_mean_cost'))} "
@@ -425,10 +426,8 @@ def _table(headers: list[str], rows: list[list[Any]], tid: str, caption: str) ->
 
 @lru_cache(maxsize=1)
 def _template() -> dict[str, Any]:
-    """plotly's "plotly_white" template as JSON, read once from plotly's own package data
-    (where ``pio.templates`` reads it): set on each figure as it is written rather than on
-    the figure object, where plotly validates and copies it anew for every figure (half of
-    a report's time); read as a file, not through a figure (a quarter of a second)."""
+    """plotly's "plotly_white" template as JSON, read once from plotly's package data (where
+    plotly reads its templates) and set on each figure as it is written."""
     return json.loads(pkgutil.get_data("plotly", "package_data/templates/plotly_white.json"))
 
 
@@ -438,17 +437,23 @@ _PLOTLY_TEXT = frozenset({"name", "text", "hovertext", "ticktext"})
 
 
 def _inert(v: Any, key: str = "") -> Any:
-    """A figure's JSON with every id, label and currency in its text escaped, so that
-    plotly shows it as written (it decodes ``&lt;``, ``&gt;`` and ``&amp;``)."""
+    """A figure as strict JSON values, with every id, label and currency in its text
+    escaped, so that plotly shows it as written (it decodes ``&lt;``, ``&gt;`` and
+    ``&amp;``). A number that is not finite is null (a gap in its line), as plotly writes
+    it: ``JSON.parse`` refuses NaN."""
     if isinstance(v, dict):
         return {k: _inert(x, k) for k, x in v.items()}
-    if isinstance(v, list):
+    if isinstance(v, (list, tuple, np.ndarray)):
         return [_inert(x, key) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
     return html.escape(v, quote=False) if isinstance(v, str) and key in _PLOTLY_TEXT else v
 
 
 def _chart_html(i: int, c: Chart) -> str:
-    fig = _inert(json.loads(pio.to_json(c.fig, validate=False)))
+    fig = _inert(c.fig.to_dict())
     fig.setdefault("layout", {})["template"] = _template()
     data = json.dumps({"data": fig.get("data", []), "layout": fig.get("layout", {})},
                       separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
@@ -729,12 +734,12 @@ def fig_trend(run: RunRecord) -> Chart:
     """Cost per night: today's own control, the rules in force that night, its best."""
     rows = _trend_rows(run)
     x = [r["night"] for r in rows]
-    fig = go.Figure()
+    fig = Figure()
     for key, name, colour, dash in (("original_cost", "today's own control", CURRENT, "dot"),
                                     ("baseline_cost", "rules in force that night", TANK_COLOURS[2], "dash"),
                                     ("best_cost", "the night's best candidate", OPTIMISED, "solid")):
-        fig.add_trace(go.Scatter(x=x, y=[r.get(key) for r in rows], name=name, mode="lines+markers",
-                                 line=dict(color=colour, dash=dash)))
+        fig.add_trace(x=x, y=[r.get(key) for r in rows], name=name, mode="lines+markers",
+                                 line=dict(color=colour, dash=dash))
     _layout(fig, f"{run.currency} per day", xtitle="night")
     last = rows[-1]
     o = last.get("original_cost")
