@@ -142,7 +142,7 @@ PLOTLY_CONFIG = {"displaylogo": False, "showSendToCloud": False, "showEditInChar
 @lru_cache(maxsize=1)
 def plotly_gz_b64() -> str:
     """plotly.js, gzip-compressed, base64 (deterministic: no time stamp in the header).
-    Level 6, zlib's default: 3 kB more than level 9 on 1.4 MB, in two thirds of its time."""
+    Level 6, zlib's default: 4 kB more than level 9 on 1.9 MB, in three quarters of its time."""
     return base64.b64encode(gzip.compress(get_plotlyjs().encode("utf-8"), 6, mtime=0)).decode("ascii")
 
 
