@@ -501,7 +501,7 @@ def test_stopped_dask_worker_is_restarted_and_the_deadline_holds(tmp_path):
     from wdn_control.optimize.loop import DeadlinePassed
 
     ev, job, xs, serial = two_candidates(tmp_path, 0)
-    dx = DaskExecutor(job, 2, timeout_s=8)
+    dx = DaskExecutor(job, 2, timeout_s=HUNG_S)
     try:
         dx.evaluate_batch(xs)  # the workers open their projects
         victim_addr, victim = min(dx.client.run(os.getpid).items())
@@ -517,11 +517,12 @@ def test_stopped_dask_worker_is_restarted_and_the_deadline_holds(tmp_path):
         threading.Thread(target=stop_when_started, args=(victim_addr, victim), daemon=True).start()
         t0 = time.time()
         got = dx.evaluate_batch(xs)
-        assert time.time() - t0 < 8 + 30
+        assert time.time() - t0 < HUNG_S + 30
         assert gone(victim)
         failed = [r for r in got if r.label == "failed"]
         assert len(failed) == 1 and not failed[0].feasible
-        assert any("worker did not answer within 8 s: killed and replaced" in w for w in failed[0].reasons)
+        assert any(f"worker did not answer within {HUNG_S} s: killed and replaced" in w
+                   for w in failed[0].reasons)
         for a, b in zip(serial, got):
             if b.label != "failed":
                 assert a.cost == b.cost
