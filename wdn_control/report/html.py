@@ -193,8 +193,8 @@ def fig_best_seen(runs: list[RunRecord], currency: str) -> Chart:
     for i, run in enumerate(runs):
         ys = list(run.best_seen)
         fig.add_trace(x=list(range(1, len(ys) + 1)), y=ys, mode="lines",
-                                 line=dict(color=colours[i % 4], dash=styles[i % 4], width=2),
-                                 name=f"best safe cost, {run.acquisition} ({run.mode})")
+                      line=dict(color=colours[i % 4], dash=styles[i % 4], width=2),
+                      name=f"best safe cost, {run.acquisition} ({run.mode})")
     base = runs[0].baseline
     fig.add_hline(base.cost, dash="dash", color=OFF_LINE, text=base.label)
     fig.add_vline(runs[0].initial_design, dash="dot", color="#555")
@@ -251,7 +251,7 @@ def fig_pumps(run: RunRecord) -> Chart:
         ct, cv = change_points(tr["times_s"], tr["pumps"][p])
         xs, ys = _step(ct, [y0 + v for v in cv])
         fig.add_trace(x=xs, y=ys, mode="lines", name=f"pump {p}, {lab}",
-                                 line=dict(color=col, dash=dash, width=2.5))
+                      line=dict(color=col, dash=dash, width=2.5))
         ticks += [y0, y0 + 1]
         text += ["OFF", "ON"]
         notes.append(dict(x=0.1, y=y0 + 1.18, xref="x", yref="y", text=f"pump {p}, {lab}",
@@ -262,7 +262,7 @@ def fig_pumps(run: RunRecord) -> Chart:
             fig.add_shape(type="rect", x0=tx[i], x1=tx[i + 1], y0=0, y1=ty[i], xref="x", yref="y2",
                           fillcolor="rgba(86,180,233,0.22)", line=dict(width=0), layer="below")
         fig.add_trace(x=tx, y=ty, yaxis="y2", mode="lines", name=f"tariff, {run.currency}/kWh",
-                                 line=dict(color="#555555", width=1.2, dash="longdash"))
+                      line=dict(color="#555555", width=1.2, dash="longdash"))
         fig.update_layout(yaxis2=dict(overlaying="y", side="right", range=[0, top], showgrid=False,
                                       title=dict(text=f"{run.currency}/kWh"), tickvals=sorted(set(ty)),
                                       tickformat=".2f"))
@@ -308,13 +308,13 @@ def fig_sensors(run: RunRecord) -> list[Chart]:
         for tr, name, col, dash in ((bt, run.baseline.label, CURRENT, "dot"), (ot, "optimised", OPTIMISED, "solid")):
             xs, ys = m4([t / 3600 for t in tr["times_s"]], tr["sensors_m"][s])
             fig.add_trace(x=xs, y=ys, mode="lines", name=f"{what}, {name}",
-                                     line=dict(color=col, dash=dash, width=2))
+                          line=dict(color=col, dash=dash, width=2))
         for t in ths:
             for v, col, dash, side in ((t.on_below_m, ON_LINE, "dash", "ON below"),
                                        (t.off_above_m, OFF_LINE, "dashdot", "OFF above")):
                 xs, ys = _window_line(t, v)
                 fig.add_trace(x=xs, y=ys, mode="lines", line=dict(color=col, dash=dash, width=1.6),
-                                         name=f"{t.pump} {t.period}: {side} {v:.2f} m")
+                              name=f"{t.pump} {t.period}: {side} {v:.2f} m")
         vals = [v for v in ot["sensors_m"][s] if v is not None]
         rules = "; ".join(f"pump {t.pump} ({t.period}, {t.start}–{t.end}) switches ON below "
                           f"{t.on_below_m:.2f} m and OFF above {t.off_above_m:.2f} m" for t in ths)
@@ -340,9 +340,9 @@ def fig_tanks(run: RunRecord) -> Chart:
             xs, ys = m4([x / 3600 for x in tr["times_s"]], tr["tanks_m"][name])
             fig.add_trace(x=xs, y=ys, mode="lines", line=dict(color=c, dash=dash, width=2), name=f"tank {name}, {lab}")
         fig.add_trace(x=[0, 24], y=[t["start_m"]] * 2, mode="lines", showlegend=False,
-                                 line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start")
+                      line=dict(color=c, width=1, dash="dashdot"), name=f"tank {name} start")
         fig.add_trace(x=[0, 24], y=[t["min_limit_m"]] * 2, mode="lines", showlegend=False,
-                                 line=dict(color=c, width=1, dash="longdash"), name=f"tank {name} minimum")
+                      line=dict(color=c, width=1, dash="longdash"), name=f"tank {name} minimum")
     ends = "; ".join(f"tank {t['tank']} ends {_signed(t['end_m'] - t['start_m'])} m from its start "
                      f"({_signed(btanks[t['tank']]['end_m'] - btanks[t['tank']]['start_m'])} m under the "
                      f"{run.baseline.label})" for t in tanks if t["tank"] in btanks)
@@ -363,7 +363,7 @@ def fig_multiday(run: RunRecord) -> Chart:
             if ys:
                 xs, ys = m4([h / 24 for h in hours], ys)
                 fig.add_trace(x=xs, y=ys, mode="lines",
-                                         line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}")
+                              line=dict(color=c, dash=dash, width=1.8), name=f"tank {tank}, {lab}")
     _layout(fig, "m above tank bottom", height=380, xtitle="day")
     fig.update_layout(xaxis=dict(dtick=1))
     drift = md.get("drift_m_per_day") or {}
@@ -739,7 +739,7 @@ def fig_trend(run: RunRecord) -> Chart:
                                     ("baseline_cost", "rules in force that night", TANK_COLOURS[2], "dash"),
                                     ("best_cost", "the night's best candidate", OPTIMISED, "solid")):
         fig.add_trace(x=x, y=[r.get(key) for r in rows], name=name, mode="lines+markers",
-                                 line=dict(color=colour, dash=dash))
+                      line=dict(color=colour, dash=dash))
     _layout(fig, f"{run.currency} per day", xtitle="night")
     last = rows[-1]
     o = last.get("original_cost")
