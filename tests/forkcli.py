@@ -24,8 +24,8 @@ arguments only (no ``sys.executable -m wdn_control``), or with ``code=`` a scrip
 
 The server freezes its heap before it forks (``gc.freeze``): the preloaded modules'
 objects are then never scanned by a child's collections, whose writes to them would
-otherwise copy the server's memory into the child page by page (half a second of every
-command, most of it at its exit).
+otherwise copy the server's memory into the child page by page (0.3-0.5 s of every
+command).
 """
 
 from __future__ import annotations
