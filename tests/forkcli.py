@@ -7,8 +7,12 @@ the test reads, or its files), its environment and working folder as given, the 
 dispositions of a fresh interpreter, and the interpreter's normal shutdown (atexit,
 the multiprocessing and executor finalizers) when the command returns. A signal sent to
 it, a ``SIGKILL`` injected by ``WDN_FAULT``, its exit code: all as with ``subprocess``.
-Only the imports are shared, and none of this project's modules is among them: every
-one is imported by the child, after its environment is set.
+Only the imports are shared, and of this project's modules only the layers below the
+CLI, none of which reads the environment, the working folder or ``sys.argv`` at import
+(``wdn_control.cli`` makes its consoles at import, from ``COLUMNS`` and the terminal:
+the child imports it, after its environment is set, and the server refuses to start if
+a preload pulled it in). One per-process cache is filled before the fork, as a
+long-running service has it after its first night: plotly.js compressed for the report.
 
 What an interpreter reads at its start or at a preloaded module's import (``PYTHON*``,
 the locale, thread counts) is the server's: a command whose environment differs in it is
@@ -78,7 +82,15 @@ def _orphaned():
 def serve(path):
     import importlib
     for m in sys.argv[2:]:
-        importlib.import_module(m)
+        name, _, warm = m.partition(":")
+        try:
+            mod = importlib.import_module(name)
+        except ImportError:  # a preload only saves time: a module gone is imported by the child
+            continue
+        if warm:  # a per-process cache, filled as a long-running process has it
+            getattr(mod, warm)()
+    if any(m.startswith("wdn_control.cli") for m in sys.modules):
+        sys.exit("the preload imported wdn_control.cli, whose consoles read the environment")
     import gc
     gc.collect()
     gc.freeze()  # what the children share is never collected by them (copy-on-write)
@@ -144,9 +156,16 @@ else:  # a module __main__ of its own, as "python -c" runs its code in
 
 _PRELOAD = ("numpy", "pandas", "scipy.stats", "scipy.optimize", "sklearn.ensemble", "sklearn.svm",
             "sklearn.cluster", "sklearn.pipeline", "sklearn.preprocessing", "wntr", "epanet.toolkit",
-            "typer", "rich.console", "plotly.offline",
+            "typer", "typer._adapters", "rich.console", "plotly.offline",
             "apscheduler.schedulers.blocking", "apscheduler.triggers.cron", "apscheduler.triggers.interval",
-            "apscheduler.executors.pool", "tomllib", "sqlite3")
+            "apscheduler.executors.pool", "tomllib", "sqlite3",
+            # this project's layers below the CLI (which makes its consoles at import, from
+            # the environment): none of them reads the environment, cwd or argv at import
+            "wdn_control.model.site", "wdn_control.onboard.init", "wdn_control.ops.jobs",
+            "wdn_control.ops.nightly", "wdn_control.ops.service", "wdn_control.ops.fleet",
+            "wdn_control.ops.exports", "wdn_control.report",
+            # plotly.js compressed (0.15 s), as a report after a service's first has it
+            "wdn_control.report.html:plotly_gz_b64", "wdn_control.report.html:_template")
 
 
 class _Server:
