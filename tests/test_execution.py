@@ -27,6 +27,22 @@ def pids(px: ProcessExecutor) -> list[int]:
     """The process ids of a pool's workers (each answers a few of many small tasks)."""
     return sorted(set(px.pool.map(worker_pid, range(4 * px.workers))))
 
+def kill_in_an_evaluation(pid: int, limit: float = 60) -> None:
+    """SIGKILL pool worker ``pid`` as it starts an evaluation: seen asleep waiting for a
+    task, then on a CPU at four looks 5 ms apart (a Net6 day takes 0.25 s)."""
+    t0, run = time.time(), -1
+    while time.time() - t0 < limit:
+        try:
+            st = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return
+        run = 0 if st == "S" else run + 1 if st == "R" and run >= 0 else -1
+        if run >= 4:
+            os.kill(pid, signal.SIGKILL)
+            return
+        time.sleep(0.005)
+
+
 def points(space, n, seed=0):
     rng = np.random.default_rng(seed)
     return [space.repair(rng.uniform(space.lower_bounds, space.upper_bounds), True) for _ in range(n)]
@@ -93,7 +109,7 @@ def test_processes_equal_serial(demo_job):
 
 @pytest.mark.slow
 def test_killed_process_worker_is_retried(net6_site):
-    """Net6 days take ~0.25 s: kill a worker while the batch runs."""
+    """Net6 days take ~0.25 s: kill a worker in its first evaluation of the batch."""
     with Evaluator(net6_site.cfg, net6_site.info) as ev:
         xs = points(ev.space, 6, seed=3)
         serial = SerialExecutor(ev).evaluate_batch(xs)
@@ -101,7 +117,7 @@ def test_killed_process_worker_is_retried(net6_site):
     px = ProcessExecutor(job, 2)
     try:
         victim = pids(px)[0]
-        threading.Timer(1.0, os.kill, (victim, signal.SIGKILL)).start()
+        threading.Thread(target=kill_in_an_evaluation, args=(victim,), daemon=True).start()
         got = px.evaluate_batch(xs)
         assert victim not in pids(px)
     finally:
