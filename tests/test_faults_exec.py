@@ -37,22 +37,23 @@ from wdn_control.ops.store import Store
 pytestmark = pytest.mark.slow  # every test here runs real CLI processes
 
 WORKERS = 2  # every night here: two workers, two proposals a batch (the reference's too)
-STEP_S = 10  # [simulation] pressure_step_s of every site here
+STEP_S = 20  # [simulation] pressure_step_s of every site here
 DASK_CONNECT = "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT"
-# the waits the tests below sit through: a hung worker's time limit (ten times an
-# evaluation here, which takes 0.6 s idle and 1-2 s on a loaded machine) and a night's
-# deadline (the first two evaluations are in after 3-8 s of it)
+# the waits the tests below sit through: a hung worker's time limit (twenty times an
+# evaluation here, which takes 0.3 s idle and 0.5-1 s on a loaded machine) and a night's
+# deadline (the first two evaluations are in after 2-5 s of it)
 HUNG_S = 6
-DEADLINE_S = 18
+DEADLINE_S = 14
 
 
 # -- helpers (copied from test_faults.py, and a few of their own) -------------------------------
-def make_site(tmp_path: Path, *, budget: int = 4, executor: str = "processes",
+def make_site(tmp_path: Path, *, budget: int = 6, executor: str = "processes",
               scheduler: str | None = None, timeout_s: float | None = None,
               deadline_minutes: float | None = None, batch: int = WORKERS) -> Path:
     """The small demo night (3 scenarios) with an ``[execution]`` table of its own, its
-    evaluations made slower (a 10-s hydraulic step while a threshold reads a pressure:
-    0.6 s an evaluation instead of 0.06) so that a worker can be caught inside one."""
+    evaluations made slower (a 20-s hydraulic step while a threshold reads a pressure:
+    0.3 s an evaluation instead of 0.06) so that a worker can be caught inside one, and
+    a scheduler or the workers killed while batches are still to come (three batches)."""
     cfg = nightly_site(tmp_path, budget=budget, margin=0.01)
     head, rest = cfg.read_text().split("[execution]\n", 1)
     rest = rest.split("\n\n", 1)[1]  # the demo's own [execution] lines
@@ -133,13 +134,13 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def running(pid: int) -> bool:
-    """Whether the process's main thread is on a CPU (state R): a pool worker inside an
-    evaluation; an idle one sleeps in a read of the pool's queue."""
+def state(pid: int) -> str:
+    """The process's main thread's state: R on a CPU (or waiting for one), S asleep (a pool
+    worker waiting for a task sleeps in a read of the pool's queue), "" gone."""
     try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "R"
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except OSError:
-        return False
+        return ""
 
 
 def pool_workers(pid: int) -> list[int]:
@@ -159,10 +160,12 @@ def pool_workers(pid: int) -> list[int]:
 
 
 def stop_a_busy_worker(pid: int, limit: float = 60) -> int:
-    """SIGSTOP one of ``pid``'s pool workers while it is evaluating: on a CPU at four
-    looks 5 ms apart (an evaluation takes 0.6 s; the pool's messages a millisecond)."""
+    """SIGSTOP one of ``pid``'s pool workers as it starts an evaluation: seen asleep
+    waiting for a task, then on a CPU at four looks 5 ms apart. An evaluation takes
+    0.3 s, the pool's messages a millisecond: the worker is stopped in the first tenth of
+    an evaluation, never in its last moments (it would answer, and nothing would hang)."""
     t0 = time.time()
-    seen: dict[int, int] = {}
+    runs: dict[int, int] = {}  # looks on a CPU since last seen asleep; -1: not seen asleep yet
     ws: list[int] = []
     for k in itertools.count():
         if time.time() - t0 > limit:
@@ -170,12 +173,18 @@ def stop_a_busy_worker(pid: int, limit: float = 60) -> int:
         if k % 50 == 0:
             ws = pool_workers(pid)
         for w in ws:
-            seen[w] = seen.get(w, 0) + 1 if running(w) else 0
-            if seen[w] >= 4:
-                os.kill(w, signal.SIGSTOP)
-                return w
+            st = state(w)
+            if st == "S":
+                runs[w] = 0
+            elif st == "R" and runs.get(w, -1) >= 0:
+                runs[w] += 1
+                if runs[w] >= 4:
+                    os.kill(w, signal.SIGSTOP)
+                    return w
+            else:
+                runs[w] = -1
         time.sleep(0.005)
-    raise AssertionError("no busy pool worker found")
+    raise AssertionError("no pool worker seen starting an evaluation")
 
 
 def gone(pid: int) -> bool:
@@ -188,7 +197,7 @@ def gone(pid: int) -> bool:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> list[tuple]:
-    """The uninterrupted night (two worker processes, two proposals a batch, budget 4):
+    """The uninterrupted night (two worker processes, two proposals a batch, budget 6):
     its stored evaluations."""
     def build(d: Path) -> None:  # once for every worker
         (d / "tmp").mkdir()
