@@ -21,9 +21,9 @@ from wdn_control.ops.nightly import run_night
 from wdn_control.ops.store import Store, night_lock
 
 
-def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str = "") -> Path:
-    # the demo's own forests: these nights must find rules that pass the gate
-    return nightly_site(tmp_path, budget=budget, margin=margin, extra=extra, n_trees=100)
+def make_site(tmp_path: Path, budget: int = 20, margin: float = 0.01, extra: str = "",
+              n_trees: int = 20) -> Path:
+    return nightly_site(tmp_path, budget=budget, margin=margin, extra=extra, n_trees=n_trees)
 
 
 def cli(*args, timeout=600, **kw):
@@ -38,7 +38,9 @@ def latest(tmp_path: Path) -> Path:
 
 @pytest.mark.slow
 def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_path):
-    cfg = make_site(tmp_path)
+    # the demo's own forests: night 2 must beat night 1's rules (20 trees find rules on
+    # night 1 that 20 more evaluations do not beat)
+    cfg = make_site(tmp_path, n_trees=100)
     r = cli("nightly", "--config", str(cfg), "--once")
     assert r.returncode == 0, r.stderr
     assert "published" in r.stdout and "report:" in r.stdout
@@ -54,7 +56,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     # night 2: deployed rules are the baseline and the warm start; with no margin to beat,
     # any point strictly cheaper than them passes the gate (its 20 evaluations find one on
     # this site; 4 do not: they find the deployed rules again)
-    site = load_site(make_site(tmp_path, margin=0.0))
+    site = load_site(make_site(tmp_path, margin=0.0, n_trees=100))
     out2 = run_night(site, again=True)  # the same date: once more, on purpose
     assert out2.gate.passed and latest(tmp_path) == out2.folder
     run2 = json.loads((out2.folder / "run.json").read_text())
@@ -73,7 +75,7 @@ def test_first_night_publishes_then_gate_failure_keeps_latest_then_rollback(tmp_
     assert first_x == pytest.approx(deployed)  # the deployed thresholds were evaluated first
     # night 3: an impossible margin: the gate fails, latest stays, the report says why
     # (whatever a budget finds: a small one)
-    cfg3 = make_site(tmp_path, budget=2, margin=0.99)
+    cfg3 = make_site(tmp_path, budget=2, margin=0.99, n_trees=100)
     out3 = run_night(load_site(cfg3), again=True)
     assert not out3.gate.passed and latest(tmp_path) == out2.folder
     assert not (out3.folder / "rules.inp").exists() and (out3.folder / "report.html").exists()
