@@ -128,6 +128,33 @@ def demo_report(demo_site, tmp_path_factory):
     return out, json.loads((out / "run.json").read_text())
 
 
+def dump_dom(chromium: str, path: Path, tmp_path: Path, *flags: str) -> str:
+    """The page at ``path`` as headless Chromium has it after its scripts ran (offline:
+    no host resolves, so a chart that needed the network could not render)."""
+    import subprocess
+
+    r = subprocess.run([chromium, *flags, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                        "--no-first-run", "--disable-background-networking",
+                        "--disable-component-update", "--disable-sync",
+                        f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
+                        "--host-resolver-rules=MAP * ~NOTFOUND",
+                        "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout
+
+
+@pytest.fixture(scope="session")
+def demo_dom(chromium, demo_report, tmp_path_factory) -> str:
+    """The DOM of :func:`demo_report`'s report.html in Chromium: dumped once per test run
+    (:func:`shared_folder`), read by every test that checks that page as drawn."""
+    out, _ = demo_report
+
+    def build(d: Path) -> None:
+        (d / "dom.html").write_text(dump_dom(chromium, out / "report.html", d), encoding="utf-8")
+
+    return (shared_folder(tmp_path_factory, "demo_dom", build) / "dom.html").read_text(encoding="utf-8")
+
+
 def site_text(*replace: tuple[str, str]) -> str:
     """The demo config's text with some lines replaced (old, new), network path absolute."""
     text = DEMO.read_text().replace('"../../sample_networks/net3/Net3.inp"', f'"{NET3_INP}"')

@@ -4,7 +4,6 @@ error, headline numbers equal to run.json, and no network resource referenced.""
 from __future__ import annotations
 
 import re
-import subprocess
 
 import forkcli
 import pytest
@@ -13,22 +12,10 @@ from wdn_control.records.run import RunRecord
 from wdn_control.report.html import _fmt
 
 
-def dump_dom(chromium, path, tmp_path, *flags: str) -> str:
-    r = subprocess.run([chromium, *flags, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                        "--no-first-run", "--disable-background-networking",
-                        "--disable-component-update", "--disable-sync",
-                        f"--user-data-dir={tmp_path / 'chrome'}", "--virtual-time-budget=8000",
-                        # no host resolves: a chart that needed the network could not render
-                        "--host-resolver-rules=MAP * ~NOTFOUND",
-                        "--dump-dom", path.as_uri()], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return r.stdout
-
-
 @pytest.mark.slow
-def test_report_renders_in_chromium(chromium, demo_report, tmp_path):
+def test_report_renders_in_chromium(demo_dom, demo_report):
     out, run = demo_report
-    dom = dump_dom(chromium, out / "report.html", tmp_path)
+    dom = demo_dom
     n_sensors = len({t["sensor"] for t in run["best"]["thresholds"]})
     # pump timeline, one per sensor, tanks, tanks over the multi-day check, best seen
     expected = 4 + n_sensors
@@ -68,9 +55,8 @@ def test_report_is_self_contained(demo_report):
 
 
 @pytest.mark.slow
-def test_report_stays_self_contained_in_chromium(chromium, demo_report, tmp_path):
-    out, _ = demo_report
-    dom = dump_dom(chromium, out / "report.html", tmp_path)  # after the scripts ran
+def test_report_stays_self_contained_in_chromium(demo_dom):
+    dom = demo_dom  # after the scripts ran
     assert not re.search(NETWORK_REF, _markup(dom), re.I)
 
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import wntr
-from conftest import NET3_INP, REQUIRE_BROWSER, site_text
-from test_report import _markup, dump_dom
+from conftest import NET3_INP, REQUIRE_BROWSER, dump_dom, site_text
+from test_report import _markup
 
 from wdn_control.errors import ConfigError
 from wdn_control.export.scada import scada_frame
@@ -51,9 +51,9 @@ def _table_rows(dom: str, tid: str) -> list[list[str]]:
 
 # -- in the browser --------------------------------------------------------------------------
 @pytest.mark.slow
-def test_recommendation_limits_periods_and_tariff_in_dom(chromium, demo_report, demo_site, tmp_path):
+def test_recommendation_limits_periods_and_tariff_in_dom(demo_dom, demo_report, demo_site):
     out, run = demo_report
-    dom = dump_dom(chromium, out / "report.html", tmp_path)
+    dom = demo_dom
     # the first thing on the page is the decision, with the night it is valid from
     first = dom.split("<main>", 1)[1]
     assert first.lstrip().startswith('<div class="decision ok" id="recommendation"')
@@ -138,9 +138,8 @@ def test_held_night_offers_nothing_to_load(chromium, demo_report, tmp_path):
 
 
 @pytest.mark.slow
-def test_no_element_offers_sending_to_a_cloud(chromium, demo_report, tmp_path):
-    out, _ = demo_report
-    dom = _markup(dump_dom(chromium, out / "report.html", tmp_path))
+def test_no_element_offers_sending_to_a_cloud(demo_dom):
+    dom = _markup(demo_dom)
     # the toolbar is there (the check could not pass on a page without it) ...
     assert dom.count('data-title="Download plot as a PNG"') >= 4
     # ... and offers neither plotly's cloud export nor a link to its chart studio
