@@ -27,6 +27,7 @@ def pids(px: ProcessExecutor) -> list[int]:
     """The process ids of a pool's workers (each answers a few of many small tasks)."""
     return sorted(set(px.pool.map(worker_pid, range(4 * px.workers))))
 
+
 def kill_in_an_evaluation(pid: int, limit: float = 60) -> None:
     """SIGKILL pool worker ``pid`` as it starts an evaluation: seen asleep waiting for a
     task, then on a CPU at four looks 5 ms apart (a Net6 day takes 0.25 s)."""
