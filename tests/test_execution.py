@@ -28,19 +28,28 @@ def pids(px: ProcessExecutor) -> list[int]:
     return sorted(set(px.pool.map(worker_pid, range(4 * px.workers))))
 
 
-def kill_in_an_evaluation(pid: int, limit: float = 60) -> None:
-    """SIGKILL pool worker ``pid`` as it starts an evaluation: seen asleep waiting for a
-    task, then on a CPU at four looks 5 ms apart (a Net6 day takes 0.25 s)."""
+def kill_in_an_evaluation(pid: int, idle: threading.Event, limit: float = 60) -> None:
+    """SIGKILL pool worker ``pid`` in its first evaluation: seen asleep waiting for a
+    task (``idle`` is set then, and the batch may start), then on a CPU at four looks
+    5 ms apart. Its three evaluations of the batch (0.25 s each) follow one another
+    without a pause long enough to be seen, hence the look before the batch starts."""
     t0, run = time.time(), -1
     while time.time() - t0 < limit:
         try:
             st = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
         except OSError:
             return
-        run = 0 if st == "S" else run + 1 if st == "R" and run >= 0 else -1
-        if run >= 4:
-            os.kill(pid, signal.SIGKILL)
-            return
+        if not idle.is_set():
+            if st == "S":
+                run = 0
+                idle.set()
+        elif st == "R":
+            run += 1
+            if run >= 4:
+                os.kill(pid, signal.SIGKILL)
+                return
+        else:
+            run = 0
         time.sleep(0.005)
 
 
@@ -118,7 +127,9 @@ def test_killed_process_worker_is_retried(net6_site):
     px = ProcessExecutor(job, 2)
     try:
         victim = pids(px)[0]
-        threading.Thread(target=kill_in_an_evaluation, args=(victim,), daemon=True).start()
+        idle = threading.Event()
+        threading.Thread(target=kill_in_an_evaluation, args=(victim, idle), daemon=True).start()
+        assert idle.wait(30), "the worker was never seen waiting for a task"
         got = px.evaluate_batch(xs)
         assert victim not in pids(px)
     finally:
