@@ -454,13 +454,12 @@ def _inert(v: Any, key: str = "") -> Any:
 
 def _chart_html(i: int, c: Chart) -> str:
     fig = _inert(c.fig.to_dict())
-    fig.setdefault("layout", {})["template"] = _template()
-    data = json.dumps({"data": fig.get("data", []), "layout": fig.get("layout", {})},
-                      separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
+    fig["layout"]["template"] = _template()
+    data = json.dumps(fig, separators=(",", ":")).replace("<", "\\u003c")  # never closes the script
     label = html.escape(f"{c.title}. {c.summary}", quote=True)
     return (f"<figure class='chart' id='figure-{i}'><h3>{html.escape(c.title)}</h3>"
             f"<div class='plot' role='img' aria-label='{label}'><div id='chart-{i}' "
-            f"style='height:{int(fig.get('layout', {}).get('height', 320))}px;width:100%'></div></div>"
+            f"style='height:{int(fig['layout'].get('height', 320))}px;width:100%'></div></div>"
             f"<script type='application/json' data-figure='chart-{i}'>{data}</script>"
             f"<p class='summary'>{html.escape(c.summary)}</p></figure>")
 
