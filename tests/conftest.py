@@ -128,6 +128,16 @@ def demo_report(demo_site, tmp_path_factory):
     return out, json.loads((out / "run.json").read_text())
 
 
+def proc_state(pid: int) -> str:
+    """A process's state as ``/proc`` has it (its main thread's): R on a CPU or waiting
+    for one, S asleep (a pool worker waiting for a task sleeps in a read of its queue),
+    Z a zombie, T stopped; "" gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return ""
+
+
 def dump_dom(chromium: str, path: Path, tmp_path: Path, *flags: str) -> str:
     """The page at ``path`` as headless Chromium has it after its scripts ran (offline:
     no host resolves, so a chart that needed the network could not render)."""

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import proc_state
 
 from wdn_control.ops.execution import DaskExecutor, Job, ProcessExecutor, SerialExecutor, job_of
 from wdn_control.optimize.journal import JsonlJournal
@@ -35,9 +36,8 @@ def kill_in_an_evaluation(pid: int, idle: threading.Event, limit: float = 60) ->
     without a pause long enough to be seen, hence the look before the batch starts."""
     t0, run = time.time(), -1
     while time.time() - t0 < limit:
-        try:
-            st = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
-        except OSError:
+        st = proc_state(pid)
+        if not st:
             return
         if not idle.is_set():
             if st == "S":

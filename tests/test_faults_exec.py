@@ -30,7 +30,7 @@ from pathlib import Path
 import forkcli
 import numpy as np
 import pytest
-from conftest import clear_error, consistent, nightly_site, shared_folder
+from conftest import clear_error, consistent, nightly_site, proc_state, shared_folder
 
 from wdn_control.ops.store import Store
 
@@ -134,15 +134,6 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def state(pid: int) -> str:
-    """The process's main thread's state: R on a CPU (or waiting for one), S asleep (a pool
-    worker waiting for a task sleeps in a read of the pool's queue), "" gone."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return ""
-
-
 def pool_workers(pid: int) -> list[int]:
     """Process ``pid``'s pool workers: the children of its fork server (which are forks of
     it, so have its command line), or its own spawned ones (``multiprocessing.spawn``)."""
@@ -173,7 +164,7 @@ def stop_a_busy_worker(pid: int, limit: float = 60) -> int:
         if k % 50 == 0:
             ws = pool_workers(pid)
         for w in ws:
-            st = state(w)
+            st = proc_state(w)
             if st == "S":
                 runs[w] = 0
             elif st == "R" and runs.get(w, -1) >= 0:
@@ -188,11 +179,7 @@ def stop_a_busy_worker(pid: int, limit: float = 60) -> int:
 
 
 def gone(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return True
-    return state == "Z"  # a zombie: dead, only its exit status left
+    return proc_state(pid) in ("", "Z")  # a zombie: dead, only its exit status left
 
 
 @pytest.fixture(scope="module")
