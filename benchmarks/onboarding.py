@@ -168,7 +168,7 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
                     row["runs"].append({
                         "method": m, "seed": s, "optimizer": run.optimizer,
                         "best": run.best.cost if run.best else None, "improved": run.improved,
-                        "improved_reason": run.improved_reason,
+                        "improved_reason": run.improved_reason, "export_gap_pct": _export_gap(run),
                         "evaluations": run.evaluations, "feasible_evaluations": run.feasible_evaluations,
                         "sources": dict(run.proposal_sources),
                         "optimize_s": round(time.perf_counter() - t2, 1)})
@@ -184,6 +184,7 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
         row["horizon_days"] = run.horizon_days
         row["week_today"], row["week_best"] = md.get("baseline_mean_cost"), md.get("best_mean_cost")
         row["improved"], row["improved_reason"] = run.improved, run.improved_reason
+        row["export_gap_pct"] = _export_gap(run)
         row["today"] = run.baseline.cost
         row["today_feasible"] = run.baseline.feasible
         row["evaluations"] = run.evaluations
@@ -193,6 +194,18 @@ def run_one(name: str, path: Path, budget: int, sensors: str = "auto",
         row["optimize_s"] = round(time.perf_counter() - t1, 1)
         row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
+
+
+def _export_gap(run) -> float | None:
+    """How far (%) EPANET's run of the exported INP is from the evaluator's cost of the
+    best on the same scenario (the gate holds beyond 0.5 %)."""
+    b = run.best
+    if b is None or b.exported_inp_cost is None or not b.per_scenario:
+        return None
+    scored = b.per_scenario[0].get("energy_cost")
+    if not scored:
+        return None
+    return round(100 * (b.exported_inp_cost - scored) / abs(scored), 4)
 
 
 def _few(items: list[str], n: int = 4) -> str:

@@ -79,8 +79,10 @@ def render_evaluation(con: Console, site: Site, outcome: EvaluateOutcome) -> Non
         con.print(f"current control: {outcome.baseline.cost:.2f} {cur}/day; difference "
                   f"{d:+.2f} {cur}/day")
     if outcome.exported_inp is not None:
-        con.print(f"wrote {outcome.exported_inp} (its cost under the evaluator: "
+        con.print(f"wrote {outcome.exported_inp} (EPANET's run of it alone: "
                   f"{outcome.exported_inp_cost:.2f} {cur}/day)")
+    if outcome.export_warning is not None:
+        con.print(Text.assemble(("warning", "yellow"), f": {outcome.export_warning}"))
 
 
 class OptimizeProgress:

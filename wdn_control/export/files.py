@@ -60,7 +60,7 @@ def render(site: Site, run: RunRecord, fmt: str, unit: str | None = None) -> str
     space = ThresholdSpace(site.cfg.pumps)
     x = best_vector(run, space)
     if fmt == "rules":  # the threshold lines of rules.inp, under their section's header
-        head, text, _ = threshold_block(space, space.to_set(x), site.info.flow_units,
+        head, text, _ = threshold_block(space, space.to_set(x), site.info,
                                         standalone_form(space), None if unit == inp_unit else unit)
         return head + "\n" + text + "\n"
     if fmt == "inp":

@@ -4,7 +4,8 @@ Both come from the site's INP through WNTR (the model and writer), set to a 24-h
 with the tariff in ``[ENERGY]`` (price 1 per kWh times a price pattern holding the
 tariff), ``ENERGY YES`` in ``[REPORT]``, and per-pump prices removed so that the site
 tariff applies to every pump. For threshold control, the controls and rules acting on
-the controlled pumps are removed (all others kept) and the thresholds written in one of
+the controlled pumps are removed (all others kept), so are their speed patterns (each
+runs at its run speed, :func:`drop_speed_patterns`), and the thresholds written in one of
 two forms (:mod:`wdn_control.formats.rules`): simple controls at the head of
 ``[CONTROLS]`` (what the evaluator runs, periods switched by it; standalone where every
 period is the whole day), or rules at the head of ``[RULES]`` with a 2-s rule step (the
@@ -65,16 +66,40 @@ def standalone_form(space: ThresholdSpace) -> str:
     return CONTROLS if all(q.period.whole_day for q in space.pairs) else RULES
 
 
-def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, flow_units: str,
+def run_speeds(info: NetworkInfo, space: ThresholdSpace) -> dict[str, float]:
+    """The controlled pumps that threshold control starts at a speed setting other than
+    1 (a speed pattern's, :func:`~wdn_control.model.network.run_speed`): pump id -> speed."""
+    controlled = {q.pump for q in space.pairs}
+    return {p.id: p.run_speed for p in info.pumps
+            if p.id in controlled and p.speed_pattern and p.run_speed != 1.0}
+
+
+def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, info: NetworkInfo,
                     form: str, unit: str | None = None) -> tuple[str, str, tuple[ControlSlot, ...]]:
     """The section header and the threshold lines of ``form`` (what heads that section
     in the INP, and ``rules.txt``), and for controls where each threshold sits;
     ``unit``: pressures in that unit instead of the INP's (``rules.txt``)."""
+    fu, speeds = info.flow_units, run_speeds(info, space)
     if form == RULES:
-        return "[RULES]", rules_block(space, thresholds, flow_units, exact=True, unit=unit)[0], ()
+        return "[RULES]", rules_block(space, thresholds, fu, exact=True, unit=unit, speeds=speeds)[0], ()
     if form == CONTROLS:
-        return ("[CONTROLS]", *controls_block(space, thresholds, flow_units, unit))
+        return ("[CONTROLS]", *controls_block(space, thresholds, fu, unit, speeds=speeds))
     raise ValueError(f"unknown form {form!r}")
+
+
+def drop_speed_patterns(wn: wntr.network.WaterNetworkModel, info: NetworkInfo,
+                        pumps: Sequence[str]) -> None:
+    """Each of ``pumps`` that has a speed pattern runs at its run speed instead: EPANET
+    sets such a pump from its pattern at every hydraulic step, which would re-open it
+    after every rule that stops it (the thresholds now say when it runs)."""
+    wanted = set(pumps)
+    for p in info.pumps:
+        if p.id in wanted and p.speed_pattern:
+            link = wn.get_link(p.id)
+            link.speed_timeseries.pattern_name = None
+            link.base_speed = p.run_speed
+            if link.initial_setting:  # a pump open at 00:00 starts at that speed
+                link.initial_setting = p.run_speed
 
 
 def controls_replaced(wn: wntr.network.WaterNetworkModel, pumps: Sequence[str]) -> list[str]:
@@ -125,11 +150,12 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
         pump = wn.get_link(p)
         pump.energy_price = None
         pump.energy_pattern = None
+    speeds = run_speeds(info, space) if space is not None else {}
     for lid, on in (initial_status or {}).items():
         link = wn.get_link(lid)
         link.initial_status = LinkStatus.Open if on else LinkStatus.Closed
         if on and link.link_type == "Pump" and not link.initial_setting:
-            link.initial_setting = 1.0
+            link.initial_setting = speeds.get(lid, 1.0)
     slots: tuple[ControlSlot, ...] = ()
     block = ""
     if space is not None:
@@ -137,7 +163,8 @@ def write_inp(cfg: SiteConfig, info: NetworkInfo, *,
             raise ValueError("threshold control needs thresholds")
         for name in controls_replaced(wn, [x for q in space.pairs for x in (q.pump, *q.bypass)]):
             wn.remove_control(name)
-        _, block, slots = threshold_block(space, thresholds, info.flow_units, form)
+        drop_speed_patterns(wn, info, [q.pump for q in space.pairs])
+        _, block, slots = threshold_block(space, thresholds, info, form)
         if form == RULES:
             wn.options.time.rule_timestep = STANDALONE_RULE_STEP_S
     text = _written(wn, info)

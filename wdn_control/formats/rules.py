@@ -35,6 +35,7 @@ seconds of the controls' exact time.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -170,7 +171,8 @@ def _windows(period: Period) -> list[list[str]]:
 
 
 def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
-                exact: bool = False, unit: str | None = None) -> tuple[str, tuple[RuleSlot, ...]]:
+                exact: bool = False, unit: str | None = None,
+                speeds: Mapping[str, float] | None = None) -> tuple[str, tuple[RuleSlot, ...]]:
     """The rules for a candidate, and where each coordinate sits.
 
     Parameters
@@ -183,6 +185,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
         at the thresholds themselves, as the evaluator's controls do.
     unit : write pressures in this unit (m, bar, psi) and levels in its level unit instead
         of the INP's (``rules.txt`` in the site's export unit; EPANET reads the INP's).
+    speeds : pump id -> the speed setting its ON action gives (:func:`on_action`); a pump
+        not named is opened (speed 1).
 
     Returns
     -------
@@ -215,7 +219,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
                     prem[0] = "IF " + prem[0]
                 lines.append(f"RULE {rid}")
                 lines.extend(prem)
-                lines.append(f"THEN PUMP {q.pump} STATUS = {action}")
+                lines.append(f"THEN PUMP {q.pump} " + (_rule_on(q.pump, speeds) if action == "OPEN"
+                                                        else "STATUS = CLOSED"))
                 for b in q.bypass:  # a bypass is closed while its pump runs
                     if status == "OPEN" and q.bypass_open_setting is not None:  # throttled
                         lines.append(f"AND LINK {b} SETTING = {q.bypass_open_setting:.6g}")
@@ -230,7 +235,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
 
 
 def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
-                   unit: str | None = None) -> tuple[str, tuple[ControlSlot, ...]]:
+                   unit: str | None = None,
+                   speeds: Mapping[str, float] | None = None) -> tuple[str, tuple[ControlSlot, ...]]:
     """The simple controls of a candidate, and where each sits.
 
     Per pump and period: ``LINK pump OPEN IF NODE sensor BELOW on`` and ``LINK pump
@@ -244,6 +250,7 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
     ts : thresholds, metres.
     flow_units : the INP's flow units, which fix the pressure and length units.
     unit : as for :func:`rules_block` (text for an operator, not for EPANET).
+    speeds : as for :func:`rules_block`.
 
     Returns
     -------
@@ -263,13 +270,26 @@ def controls_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
                          "in force in that window only (the evaluator switches them)")
         opened = "OPEN" if q.bypass_open_setting is None else f"{q.bypass_open_setting:.6g}"
         for coord, value, word, pump_action, bypass_action in (
-                (j, t.on_below_m, "BELOW", "OPEN", "CLOSED"),
+                (j, t.on_below_m, "BELOW", on_action(q.pump, speeds), "CLOSED"),
                 (j + tau, t.off_above_m, "ABOVE", "CLOSED", opened)):
             v = f"{_value(value, flow_units, q.sensor_is_tank, unit):.6g}"
             for link, action in ((q.pump, pump_action), *((b, bypass_action) for b in q.bypass)):
                 lines.append(f"LINK {link} {action} IF NODE {q.sensor} {word} {v}")
                 slots.append(ControlSlot(coord, 1 + len(slots), gate))
     return "\n".join(lines), tuple(slots)
+
+
+def on_action(pump: str, speeds: Mapping[str, float] | None) -> str:
+    """What a simple control that starts ``pump`` sets: ``OPEN`` (EPANET gives speed 1),
+    or the pump's speed setting where it runs at another (a control's setting opens a
+    closed pump)."""
+    v = (speeds or {}).get(pump, 1.0)
+    return "OPEN" if v == 1.0 else f"{v:.6g}"
+
+
+def _rule_on(pump: str, speeds: Mapping[str, float] | None) -> str:
+    a = on_action(pump, speeds)
+    return "STATUS = OPEN" if a == "OPEN" else f"SETTING = {a}"
 
 
 _TANK_CONTROL = re.compile(

@@ -18,7 +18,7 @@ import wntr
 
 from wdn_control.epanet import NEGATIVE_PRESSURES
 from wdn_control.model.config import MAX_HORIZON_DAYS
-from wdn_control.model.network import NetworkInfo
+from wdn_control.model.network import NetworkInfo, PumpInfo
 from wdn_control.model.tariff import DAY_S, Tariff
 from wdn_control.model.units import US_FLOW_UNITS, length_from_metres
 from wdn_control.onboard.today import TodayRun
@@ -117,9 +117,43 @@ def zero_speed(wn: wntr.network.WaterNetworkModel) -> list[Finding]:
             hours = [hhmm(k * step) for k in np.flatnonzero(zero)[:SHOWN]]
             out.append(Finding(
                 WARNING, "zero_speed", f"pump {pid}: speed pattern {pump.speed_pattern_name} is "
-                f"zero at {int(zero.sum())} of {zero.size} steps; rules cannot run it then",
+                f"zero at {int(zero.sum())} of {zero.size} steps, when today it cannot run; "
+                "threshold control does not keep that schedule (see speed_pattern)",
                 (pid,), ", ".join(hours) + (" ..." if zero.sum() > SHOWN else ""),
-                "check the speed pattern"))
+                "if the pump must stay off then, leave it out of the site's [[pumps]]"))
+    return out
+
+
+def speed_patterns(info: NetworkInfo) -> list[Finding]:
+    """Pumps with a speed pattern: threshold control runs them at one speed instead (one
+    note per constant speed, one warning per pump whose pattern varies)."""
+    out = []
+    why = ("EPANET sets a pump from its speed pattern at every hydraulic step, which would "
+           "re-open it after every rule that stops it")
+    constant: dict[float, list[PumpInfo]] = {}
+    for p in info.pumps:
+        if not p.speed_pattern or p.run_speed <= 0.0:  # zero: zero_speed says it
+            continue
+        v = f"{p.run_speed:g}"
+        if p.run_speed_constant:
+            constant.setdefault(p.run_speed, []).append(p)
+            continue
+        out.append(Finding(
+            WARNING, "speed_pattern", f"pump {p.id} follows speed pattern {p.speed_pattern}, "
+            f"speeds {p.speed_min:g} to {v}: {why}; where the pump gets thresholds, they "
+            f"replace that schedule, and it runs at speed {v} (the pattern's highest) "
+            "whenever they say ON", (p.id,), "00:00-24:00",
+            "if the pump's speed must follow the schedule, leave it out of the site's "
+            "[[pumps]] (its pattern is then kept)"))
+    for speed, pumps in constant.items():
+        ids = [p.id for p in pumps]
+        one = len(ids) == 1
+        names = ", ".join(dict.fromkeys(p.speed_pattern for p in pumps))
+        out.insert(0, Finding(
+            INFO, "speed_pattern", f"pump{'' if one else 's'} {', '.join(_ids(ids))} "
+            f"follow{'s' if one else ''} speed pattern{'' if one else 's'} {names} at speed "
+            f"{speed:g} all day: {why}; where a pump gets thresholds, its INPs (the evaluator's "
+            f"and every export) run it at speed {speed:g} with no pattern", _ids(ids), "00:00-24:00"))
     return out
 
 
@@ -434,7 +468,7 @@ def diagnose(wn: wntr.network.WaterNetworkModel, info: NetworkInfo, today: Today
              tariff: Tariff | None = None) -> list[Finding]:
     """Every check on the model and on today's 24-h run, fatal findings first."""
     found = (no_pumps(info, wn) + run_failed(today) + unconnected(wn) + time_steps(info, tariff)
-             + zero_speed(wn) + never_run(today, info) + tanks_at_minimum(info)
+             + zero_speed(wn) + speed_patterns(info) + never_run(today, info) + tanks_at_minimum(info)
              + levels_out_of_range(wn) + snapshot(info)
              + short_duration(info) + pressures(today, info) + warnings_today(today)
              + diameters(wn) + demand_patterns(wn, info) + unbalanced_stop(wn))

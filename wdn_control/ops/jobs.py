@@ -29,7 +29,7 @@ from wdn_control.onboard.check import check_site
 from wdn_control.onboard.diagnosis import Diagnosis
 from wdn_control.onboard.init import propose
 from wdn_control.ops.execution import ClusterLost, lost_summary, make_executor, warm_up
-from wdn_control.ops.gate import gate
+from wdn_control.ops.gate import export_disagreement, gate
 from wdn_control.ops.publish import write_run_folder
 from wdn_control.optimize.journal import Journal, JsonlJournal, Record
 from wdn_control.optimize.limits import limits_cost
@@ -179,6 +179,7 @@ class EvaluateOutcome:
     exported_inp: Path | None
     exported_inp_cost: float
     as_json: dict[str, Any]
+    export_warning: str | None = None  # EPANET's run of the INP disagrees with the evaluator
 
 
 def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
@@ -195,12 +196,16 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
         text = ev.inp_text(x)
         out = write_atomic(export_inp, text.text) if export_inp is not None else None
         cost = inp_cost(site, text)
-        d = result_json(result_record(res, ev.space))
+        rec = result_record(res, ev.space, exported_inp_cost=cost)
+        why = export_disagreement(rec, site.cfg.currency)
+        d = result_json(rec)
         d.pop("trace", None)
         d["exported_inp_cost"] = round(cost, 6)
+        if why is not None:
+            d["export_warning"] = why
         if x is not None:
             d["baseline_cost"] = round(base.cost, 6)
-        return EvaluateOutcome(res, base, out, cost, d)
+        return EvaluateOutcome(res, base, out, cost, d, why)
 
 
 @dataclass(frozen=True)

@@ -133,6 +133,7 @@ class Simulator:
         self._sensor_tank = np.array([self.tank_ids.index(s) if s in self.tank_ids else -1
                                       for s in self.sensor_ids], dtype=int)
         self._link_index: dict[str, tuple[int, bool, float]] = {}  # id -> index, pump?, speed
+        self._pump_info = {x.id: x for x in info.pumps}
         # per slot: the control's (type, link, setting, node), which EN_setcontrol repeats
         read = [p.control(s.control) for s in self.slots]
         self._controls = [c[:4] for c in read]
@@ -182,15 +183,18 @@ class Simulator:
 
         A pump closed in the INP has speed setting 0, and ``EN_INITSTATUS`` alone would
         open it at speed 0 (it runs, drawing no power): an opened pump gets its INP speed,
-        or 1 (as :func:`~wdn_control.formats.inpfile.write_inp` writes it), and a closed
-        one setting 0 (a run never depends on the one before).
+        or its run speed (1 but for a speed pattern's, as
+        :func:`~wdn_control.formats.inpfile.write_inp` writes it), and a closed one
+        setting 0 (a run never depends on the one before).
         """
         for lid, on in status.items():
             if lid not in self._link_index:
                 k = self.p.link_index(lid)
                 pump = self.p.link_type(k) == epanet.PUMP
                 speed = self.p.link_value(k, epanet.INITSETTING) if pump else 0.0
-                self._link_index[lid] = (k, pump, speed if speed > 0 else 1.0)
+                info = self._pump_info.get(lid)
+                run = info.run_speed if info is not None and info.speed_pattern else 1.0
+                self._link_index[lid] = (k, pump, speed if speed > 0 else run)
             k, pump, speed = self._link_index[lid]
             self.p.set_link_value(k, epanet.INITSTATUS, 1.0 if on else 0.0)
             if pump:  # a closed pump's setting is 0, as EPANET reads one from an INP: a
