@@ -81,7 +81,9 @@ def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, info: Netwo
     ``unit``: pressures in that unit instead of the INP's (``rules.txt``)."""
     fu, speeds = info.flow_units, run_speeds(info, space)
     if form == RULES:
-        return "[RULES]", rules_block(space, thresholds, fu, exact=True, unit=unit, speeds=speeds)[0], ()
+        tanks = {t.id: (t.min_level_m, t.max_level_m) for t in info.tanks}
+        return "[RULES]", rules_block(space, thresholds, fu, exact=True, unit=unit, speeds=speeds,
+                                      tank_range=tanks)[0], ()
     if form == CONTROLS:
         return ("[CONTROLS]", *controls_block(space, thresholds, fu, unit, speeds=speeds))
     raise ValueError(f"unknown form {form!r}")
@@ -225,7 +227,9 @@ def _tank_controls_with_rules(wn: wntr.network.WaterNetworkModel, info: NetworkI
     kept = "\n".join(ln for ln in body.splitlines() if ln not in drop)
     text = head + sep + kept + rest[len(body):]
     rules = ["; the INP's own level controls on the threshold tanks, as rules (one clock)"]
-    rules += [c.rule(k + 1) for k, c in enumerate(moved)]
+    lim = {t.id: (level_to_inp(t.min_level_m, info.flow_units), level_to_inp(t.max_level_m, info.flow_units))
+           for t in info.tanks}
+    rules += [c.rule(k + 1, lim.get(c.tank)) for k, c in enumerate(moved)]
     return text, block + "\n" + "\n".join(rules)
 
 

@@ -29,7 +29,10 @@ A window across midnight is two rules, ``..._ON1`` from its start to midnight an
 ``..._ON2`` from midnight to its end: no rule mixes OR with AND, so a PLC that binds AND
 before OR reads the text as EPANET does (EPANET folds premises left to right). Rules
 are checked every rule time step; written with a 2-s step (:data:`STANDALONE_RULE_STEP_S`) they switch within two
-seconds of the controls' exact time.
+seconds of the controls' exact time. A premise's value is moved by EPANET's tolerance so
+that the rule switches at the threshold itself, and a threshold at its tank's minimum or
+maximum level is written just inside it (:func:`exact_premise`): a full tank never passes
+its maximum.
 """
 
 from __future__ import annotations
@@ -144,6 +147,22 @@ def _value(value_m: float, flow_units: str, tank: bool, unit: str | None) -> flo
     return float(f"{v:.6g}")
 
 
+def exact_premise(value: float, below: bool, limit: float | None = None) -> float:
+    """The premise value at which a rule switches where a control at ``value`` does.
+
+    EPANET holds ``x < v`` up to ``v + RULE_TOL`` and ``x > v`` from ``v - RULE_TOL``: the
+    value is moved by :data:`RULE_TOL` the other way. A tank's level reaches its own
+    minimum or maximum (``limit``, the one on the switching side) and never passes it,
+    so a threshold within :data:`RULE_TOL` of it is moved that far inside instead: the
+    rule then holds at the empty or full tank, as the control does (EPANET's control is
+    lenient by a second's flow), where at the limit itself it would hold or not by
+    rounding.
+    """
+    if limit is not None and abs(value - limit) <= RULE_TOL:
+        return limit + RULE_TOL if below else limit - RULE_TOL
+    return value - RULE_TOL if below else value + RULE_TOL
+
+
 def _unit_line(kind: str, flow_units: str, unit: str | None) -> str:
     """The header comment that says the block's units (and when they are not the INP's)."""
     p = unit or inp_pressure_unit(flow_units)
@@ -172,7 +191,9 @@ def _windows(period: Period) -> list[list[str]]:
 
 def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
                 exact: bool = False, unit: str | None = None,
-                speeds: Mapping[str, float] | None = None) -> tuple[str, tuple[RuleSlot, ...]]:
+                speeds: Mapping[str, float] | None = None,
+                tank_range: Mapping[str, tuple[float, float]] | None = None,
+                ) -> tuple[str, tuple[RuleSlot, ...]]:
     """The rules for a candidate, and where each coordinate sits.
 
     Parameters
@@ -187,6 +208,8 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
         of the INP's (``rules.txt`` in the site's export unit; EPANET reads the INP's).
     speeds : pump id -> the speed setting its ON action gives (:func:`on_action`); a pump
         not named is opened (speed 1).
+    tank_range : tank id -> its minimum and maximum level (m): with ``exact``, a threshold
+        at a tank's limit is written to hold there (:func:`exact_premise`).
 
     Returns
     -------
@@ -208,7 +231,10 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
             what = f"TANK {q.sensor} LEVEL" if q.sensor_is_tank else f"JUNCTION {q.sensor} PRESSURE"
             v = _value(value, flow_units, q.sensor_is_tank, unit)
             if exact:  # EPANET holds "< v" up to v + 0.001: the premise at v - 0.001 holds below v
-                v = v - RULE_TOL if op == "<" else v + RULE_TOL
+                lim = (tank_range or {}).get(q.sensor) if q.sensor_is_tank else None
+                edge = None if lim is None else _value(lim[0] if op == "<" else lim[1],
+                                                       flow_units, True, unit)
+                v = exact_premise(v, op == "<", edge)
             for k, window in enumerate(windows, 1):
                 rid = rule_id(q.pump, q.period.name, kind if len(windows) == 1 else f"{kind}{k}")
                 prem = list(window)
@@ -318,9 +344,11 @@ class TankControl:
         a = self.action.upper()
         return True if a == "OPEN" else False if a == "CLOSED" else None
 
-    def rule(self, k: int) -> str:
-        """The control as a rule that switches where it does, in the standalone form."""
-        v = self.level - RULE_TOL if self.below else self.level + RULE_TOL
+    def rule(self, k: int, limits: tuple[float, float] | None = None) -> str:
+        """The control as a rule that switches where it does, in the standalone form;
+        ``limits``: the tank's minimum and maximum level (INP units, :func:`exact_premise`)."""
+        edge = None if limits is None else limits[0] if self.below else limits[1]
+        v = exact_premise(self.level, self.below, edge)
         obj = self.kind.upper() if self.kind.upper() in ("PUMP", "PIPE", "VALVE") else "LINK"
         a = self.action.upper()
         act = f"STATUS = {a}" if a in ("OPEN", "CLOSED") else f"SETTING = {self.action}"
