@@ -64,6 +64,10 @@ def readme_text(run: RunRecord, unit: str, exported: bool, why: str, back: str) 
         "Columns of scada.csv:"]
     width = max(len(c) for c in COLUMN_HELP)
     lines += [f"  {c.ljust(width)}  {h}" for c, h in COLUMN_HELP.items()]
+    if run.best is not None and any(t.quantity == "level" for t in run.best.thresholds):
+        lines += ["", "A tank's level never passes its maximum or minimum: a switch_off_above equal",
+                  "to the tank's maximum level means when the tank is full (compare with >= there),",
+                  "a switch_on_below equal to its minimum, when it is empty."]
     lines += ["", "A text cell that begins with ' was written so to stop a spreadsheet from",
               "reading it as a formula: the ' is not part of the id.", "",
               back[:1].upper() + back[1:] + ".", ""]

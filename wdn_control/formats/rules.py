@@ -31,8 +31,8 @@ before OR reads the text as EPANET does (EPANET folds premises left to right). R
 are checked every rule time step; written with a 2-s step (:data:`STANDALONE_RULE_STEP_S`) they switch within two
 seconds of the controls' exact time. A premise's value is moved by EPANET's tolerance so
 that the rule switches at the threshold itself, and a threshold at its tank's minimum or
-maximum level is written just inside it (:func:`exact_premise`): a full tank never passes
-its maximum.
+maximum level is written to hold at the full (empty) tank (:func:`exact_premise`): a
+full tank never passes its maximum.
 """
 
 from __future__ import annotations
@@ -55,6 +55,9 @@ MAX_ID = 31  # EPANET's MAXID
 # its minimum never fills (ky4's T-2: 22.5 pump hours instead of today's 12.3).
 STANDALONE_RULE_STEP_S = 2
 RULE_TOL = 1e-3  # EPANET's tolerance on a rule premise's value, in the INP's units
+# how near its own limit a full (empty) tank's level must come for a rule there to hold,
+# INP units: far above EPANET's rounding of a tank's level, far below any switching error
+LIMIT_EPS = 1e-6
 
 
 @dataclass(frozen=True)
@@ -153,13 +156,13 @@ def exact_premise(value: float, below: bool, limit: float | None = None) -> floa
     EPANET holds ``x < v`` up to ``v + RULE_TOL`` and ``x > v`` from ``v - RULE_TOL``: the
     value is moved by :data:`RULE_TOL` the other way. A tank's level reaches its own
     minimum or maximum (``limit``, the one on the switching side) and never passes it,
-    so a threshold within :data:`RULE_TOL` of it is moved that far inside instead: the
-    rule then holds at the empty or full tank, as the control does (EPANET's control is
-    lenient by a second's flow), where at the limit itself it would hold or not by
-    rounding.
+    and a full tank's level may read a hair below its maximum: a threshold within
+    :data:`RULE_TOL` of the limit is written to hold from :data:`LIMIT_EPS` inside it, at
+    the full (empty) tank, as EPANET's control there does (it is lenient by a second's
+    flow), where at the limit itself the rule would hold or not by rounding.
     """
     if limit is not None and abs(value - limit) <= RULE_TOL:
-        return limit + RULE_TOL if below else limit - RULE_TOL
+        return limit - RULE_TOL + LIMIT_EPS if below else limit + RULE_TOL - LIMIT_EPS
     return value - RULE_TOL if below else value + RULE_TOL
 
 
@@ -238,7 +241,7 @@ def rules_block(space: ThresholdSpace, ts: ThresholdSet, flow_units: str,
             for k, window in enumerate(windows, 1):
                 rid = rule_id(q.pump, q.period.name, kind if len(windows) == 1 else f"{kind}{k}")
                 prem = list(window)
-                prem.append(f"{'AND' if prem else 'IF'} {what} {op} {v:.6g}")
+                prem.append(f"{'AND' if prem else 'IF'} {what} {op} {v:.10g}")
                 slots.append(RuleSlot(coord, rid, len(prem)))
                 prem.append(f"AND PUMP {q.pump} STATUS = {status}")
                 if not prem[0].startswith("IF"):
@@ -353,7 +356,7 @@ class TankControl:
         a = self.action.upper()
         act = f"STATUS = {a}" if a in ("OPEN", "CLOSED") else f"SETTING = {self.action}"
         return "\n".join([f"RULE WDN_TANK_CONTROL_{k}",
-                          f"IF TANK {self.tank} LEVEL {'<' if self.below else '>'} {v:.6g}",
+                          f"IF TANK {self.tank} LEVEL {'<' if self.below else '>'} {v:.10g}",
                           f"THEN {obj} {self.link} {act}", ""])
 
 
