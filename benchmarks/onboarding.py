@@ -254,8 +254,8 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
     L = ["| network | init chose (pump:sensor) | "
          + ("" if auto_only else "with tank sensors | ")
          + "check | today EUR/day | best EUR/day | saving | 7-day check: today / best, gate | "
-         "feasible | evaluations | wall |",
-         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |" + ("" if auto_only else " --- |")]
+         "rules.inp in EPANET vs scored | feasible | evaluations | wall |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |" + ("" if auto_only else " --- |")]
     for r in rows:
         chk = r["check"]
         if chk.get("fatal"):
@@ -287,8 +287,9 @@ def table(rows: list[dict], left_out: list[tuple[str, str]]) -> str:
                      "nothing cheaper" if r.get("best") is not None and r.get("today") is not None
                      and r["best"] >= r["today"] - 1e-9 else f"refused ({why})"))
         today = f"{r['today']:.2f}" if "today" in r else "-"
+        gap = f"{r['export_gap_pct']:+.2f} %" if r.get("export_gap_pct") is not None else "-"
         L.append(f"| {r['network']} | {init} | " + ("" if auto_only else f"{auto} | ")
-                 + f"{c} | {today} | {best} | {sav} | {wk} | {fe} | {ev} | {r['wall_s']:.0f} s |")
+                 + f"{c} | {today} | {best} | {sav} | {wk} | {gap} | {fe} | {ev} | {r['wall_s']:.0f} s |")
     dates = sorted(r["date"] for r in rows if "date" in r)
     machines = sorted({r["machine"] for r in rows if "machine" in r})
     if dates:
