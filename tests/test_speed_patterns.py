@@ -103,20 +103,29 @@ def test_speed_patterns_are_told_at_init(tmp_path):
     assert w.severity == WARNING and "speeds 0.8 to 1" in w.what and "[[pumps]]" in w.todo
 
 
-def _run(scored: float | None, exported: float | None) -> RunRecord:
-    day = {"name": "reference", "energy_cost": scored}
-    best = ResultRecord("optimised", 90.0, True, None, "mean", (day,), exported_inp_cost=exported)
-    base = ResultRecord("current control", 100.0, True, None, "mean", ({"name": "reference"},))
+def _run(scored: float | None, exported: float | None, base_cost: float = 100.0,
+         best_cost: float = 90.0) -> RunRecord:
+    """A run whose best scored ``scored`` (energy) and ``best_cost`` (storage-fair) on
+    the reference scenario, against today's ``base_cost`` there."""
+    day = {"name": "reference", "energy_cost": scored, "cost": best_cost}
+    best = ResultRecord("optimised", best_cost, True, None, "mean", (day,), exported_inp_cost=exported)
+    base = ResultRecord("current control", base_cost, True, None, "mean",
+                        ({"name": "reference", "energy_cost": base_cost, "cost": base_cost},))
     return RunRecord("n.inp", "h", "t", "s", "discrete", "ei", 1, "EUR", (), "mean", (), base, best, None)
 
 
 def test_gate_refuses_an_export_that_epanet_runs_at_another_cost():
-    """Hand cases: within 0.5 % passes; 16,468.86 against 16,011.58 (what the exported
-    INP of WNTR's Anytown cost while its speed patterns were kept) is refused, with both
-    figures in the reason."""
-    assert gate(_run(90.0, 90.3), 0.0).passed
+    """Hand cases. Within 1 % and dearer by less than the saving: passes. 16,468.86
+    against 16,011.58 (what the exported INP of WNTR's Anytown cost while its speed
+    patterns were kept) is refused, with both figures in the reason; so is an export
+    0.5 % dearer than scored where the rules save 0.1 % (Net6 with a rule that never held
+    at its tank's top: 7,001.42 against 6,965.60 scored, today 6,980.83)."""
+    assert gate(_run(90.0, 90.8), 0.0).passed and gate(_run(90.0, 89.2), 0.0).passed
     assert gate(_run(90.0, None), 0.0).passed and gate(_run(None, 95.0), 0.0).passed
-    g = gate(_run(16011.58, 16468.86), 0.0)
+    g = gate(_run(16011.58, 16468.86, 16435.90, 15978.62), 0.0)
     assert not g.passed
     assert "16468.86 EUR/day" in g.reason and "16011.58 (2.9 %)" in g.reason and "reference" in g.reason
+    g = gate(_run(6965.60, 7001.42, 6980.83, 6973.36), 0.0)
+    assert not g.passed and "35.82 more, which is more than the 7.47 EUR/day" in g.reason
+    assert gate(_run(6965.60, 6970.00, 6980.83, 6973.36), 0.0).passed  # 4.40 dearer, 7.47 saved
     assert not gate(_run(0.0, 0.02), 0.0).passed and gate(_run(0.0, 0.005), 0.0).passed

@@ -6,30 +6,42 @@ from wdn_control.records.run import GateRecord, ResultRecord, RunRecord
 from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, drift_refusal
 
 # How far EPANET's run of the exported INP may differ from the evaluator's cost of the
-# same day before the export is not trusted: EPANET checks rules every 2 s, where the
-# evaluator's controls switch at every hydraulic solution (measured within 0.1 % on
-# every network of the onboarding benchmark).
-EXPORT_TOLERANCE = 0.005  # fraction of the day's energy cost
+# same day before the export is not trusted. EPANET checks rules every 2 s where the
+# evaluator's controls switch at every hydraulic solution: a switch a step apart on a
+# junction's pressure carries over the days (Net3 on junction sensors, written in LPM:
+# 0.27 % over 7 days; every network of the onboarding benchmark within 0.03 % on tanks).
+EXPORT_TOLERANCE = 0.01  # fraction of the day's energy cost
 EXPORT_TOLERANCE_ABS = 0.01  # currency per day: a bill of a few cents
 
 
-def export_disagreement(best: ResultRecord, currency: str) -> str | None:
-    """Why the exported INP cannot be trusted, or None: EPANET's run of it (its cost is
-    ``exported_inp_cost``) must cost what the evaluator found on the same scenario (the
-    first) within :data:`EXPORT_TOLERANCE`."""
+def export_disagreement(best: ResultRecord, currency: str,
+                        baseline: ResultRecord | None = None) -> str | None:
+    """Why the exported INP cannot be trusted, or None.
+
+    EPANET's run of it alone (``exported_inp_cost``) must cost what the evaluator found
+    for the same rules on the same scenario (the first) within :data:`EXPORT_TOLERANCE`,
+    and, where the rules save on that scenario against ``baseline``, be dearer than
+    scored by less than that saving (else the file an operator loads saves nothing).
+    """
     if best.exported_inp_cost is None or not best.per_scenario:
         return None
     day = best.per_scenario[0]
     scored = day.get("energy_cost")
     if scored is None:
         return None
-    gap = abs(best.exported_inp_cost - scored)
-    if gap <= max(EXPORT_TOLERANCE * abs(scored), EXPORT_TOLERANCE_ABS):
-        return None
-    share = f" ({100 * gap / abs(scored):.1f} %)" if scored else ""
-    return (f"EPANET runs the exported INP at {best.exported_inp_cost:.2f} {currency}/day on "
-            f"scenario {day.get('name', '?')}, the evaluator scored the same rules "
-            f"{scored:.2f}{share}: the exported rules would not do what was scored")
+    over = best.exported_inp_cost - scored
+    share = f" ({100 * abs(over) / abs(scored):.1f} %)" if scored else ""
+    said = (f"EPANET runs the exported INP at {best.exported_inp_cost:.2f} {currency}/day on "
+            f"scenario {day.get('name', '?')}, the evaluator scored the same rules {scored:.2f}{share}")
+    if abs(over) > max(EXPORT_TOLERANCE * abs(scored), EXPORT_TOLERANCE_ABS):
+        return f"{said}: the exported rules would not do what was scored"
+    base = baseline.per_scenario[0] if baseline is not None and baseline.per_scenario else {}
+    if base.get("cost") is not None and day.get("cost") is not None:
+        saved = base["cost"] - day["cost"]
+        if saved > 0 and over >= saved:
+            return (f"{said}: {over:.2f} more, which is more than the {saved:.2f} {currency}/day "
+                    "the rules save there: the exported rules would save nothing")
+    return None
 
 
 def gate(run: RunRecord, margin: float, run_id: int | None = None,
@@ -63,7 +75,7 @@ def _verdict(run: RunRecord, margin: float, run_id: int | None, max_drift: float
     if not best.feasible:  # pragma: no cover - best is chosen among feasible ones
         return GateRecord(False, "kept the deployed rules: the best candidate is not feasible", run_id)
     n = len(best.per_scenario)
-    why = export_disagreement(best, cur)
+    why = export_disagreement(best, cur, base)
     if why is not None:  # what an operator would load is not what was judged
         return GateRecord(False, f"kept the deployed rules: {why}", run_id)
     # the day first: a candidate that is not cheaper on tonight's scenarios is refused for

@@ -197,7 +197,7 @@ def evaluate_job(site: Site, thresholds_csv: str | Path | None = None,
         out = write_atomic(export_inp, text.text) if export_inp is not None else None
         cost = inp_cost(site, text)
         rec = result_record(res, ev.space, exported_inp_cost=cost)
-        why = export_disagreement(rec, site.cfg.currency)
+        why = export_disagreement(rec, site.cfg.currency, result_record(base, ev.space))
         d = result_json(rec)
         d.pop("trace", None)
         d["exported_inp_cost"] = round(cost, 6)
