@@ -129,3 +129,5 @@ def test_gate_refuses_an_export_that_epanet_runs_at_another_cost():
     assert not g.passed and "35.82 more, which is more than the 7.47 EUR/day" in g.reason
     assert gate(_run(6965.60, 6970.00, 6980.83, 6973.36), 0.0).passed  # 4.40 dearer, 7.47 saved
     assert not gate(_run(0.0, 0.02), 0.0).passed and gate(_run(0.0, 0.005), 0.0).passed
+    g = gate(_run(90.0, float("nan")), 0.0)  # EPANET failed on the exported file
+    assert not g.passed and "could not run the exported INP" in g.reason

@@ -36,7 +36,7 @@ class PumpInfo:
     discharge: str
     initial_status: str
     speed_pattern: str | None = None  # the INP's speed pattern of the pump, if any
-    run_speed: float = 1.0  # the speed setting threshold control runs it at (run_speed())
+    run_speed: float = 1.0  # the speed setting threshold control runs it at (speed_range())
     speed_min: float = 1.0  # the speed pattern's lowest value (run_speed without one)
 
     @property
@@ -45,21 +45,17 @@ class PumpInfo:
         return self.speed_min == self.run_speed
 
 
-def run_speed(wn: wntr.network.WaterNetworkModel, pid: str) -> float:
-    """The speed setting a pump runs at when threshold control switches it ON.
+def speed_range(wn: wntr.network.WaterNetworkModel, pid: str) -> tuple[float, float]:
+    """The speed setting a pump runs at when threshold control switches it ON (its run
+    speed), and its speed pattern's lowest value.
 
     EPANET sets a pump with a speed pattern to the pattern's value at every hydraulic
     step, and so re-opens it after every rule that stopped it: threshold control drops
     the pattern and runs the pump at one speed, the pattern's own where it is constant,
     else its highest (never less capacity than the schedule gave). The pattern's values
     are the speed itself (the [PUMPS] SPEED is only where it starts). Without a pattern:
-    1, what EPANET's OPEN gives, as today's controls do.
+    1 and 1, what EPANET's OPEN gives, as today's controls do.
     """
-    return _speed_range(wn, pid)[0]
-
-
-def _speed_range(wn: wntr.network.WaterNetworkModel, pid: str) -> tuple[float, float]:
-    """A pump's run speed (:func:`run_speed`) and its speed pattern's lowest value."""
     name = wn.get_link(pid).speed_pattern_name
     if not name:
         return 1.0, 1.0
@@ -306,7 +302,7 @@ def describe(wn: wntr.network.WaterNetworkModel, path: str | Path) -> NetworkInf
     pumps = tuple(
         PumpInfo(p, wn.get_link(p).start_node_name, wn.get_link(p).end_node_name,
                  str(wn.get_link(p).initial_status), wn.get_link(p).speed_pattern_name or None,
-                 *_speed_range(wn, p))
+                 *speed_range(wn, p))
         for p in wn.pump_name_list)
     tanks = tuple(
         TankInfo(t, wn.get_node(t).elevation, wn.get_node(t).init_level,

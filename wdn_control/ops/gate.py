@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from wdn_control.records.run import GateRecord, ResultRecord, RunRecord
 from wdn_control.simulation.multiday import MAX_DRIFT_M_PER_DAY, drift_refusal
 
@@ -29,6 +31,9 @@ def export_disagreement(best: ResultRecord, currency: str,
     scored = day.get("energy_cost")
     if scored is None:
         return None
+    if not math.isfinite(best.exported_inp_cost):  # the run failed: nothing to load
+        return (f"EPANET could not run the exported INP through the day on scenario "
+                f"{day.get('name', '?')}: the exported rules cannot be loaded as scored")
     over = best.exported_inp_cost - scored
     share = f" ({100 * abs(over) / abs(scored):.1f} %)" if scored else ""
     said = (f"EPANET runs the exported INP at {best.exported_inp_cost:.2f} {currency}/day on "
