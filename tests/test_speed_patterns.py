@@ -131,3 +131,43 @@ def test_gate_refuses_an_export_that_epanet_runs_at_another_cost():
     assert not gate(_run(0.0, 0.02), 0.0).passed and gate(_run(0.0, 0.005), 0.0).passed
     g = gate(_run(90.0, float("nan")), 0.0)  # EPANET failed on the exported file
     assert not g.passed and "could not run the exported INP" in g.reason
+
+
+def _epanet_starts_per_day(inp: Path, days: int, pump: str) -> list[int]:
+    """Starts of ``pump`` in each day of a ``days``-day run of the INP as it is, counted by
+    EPANET's toolkit loop itself (a rise of the pump's power from 0 between two steps)."""
+    from epanet import toolkit as tk
+
+    p = tk.createproject()
+    tk.open(p, str(inp), str(inp.with_suffix(".rpt")), "")
+    tk.settimeparam(p, tk.DURATION, days * 86400)
+    k = tk.getlinkindex(p, pump)
+    tk.openH(p)
+    tk.initH(p, 0)
+    out, last = [0] * days, None
+    while True:
+        t = tk.runH(p)
+        on = tk.getlinkvalue(p, k, tk.ENERGY) > 0.0
+        if last is False and on and t < days * 86400:
+            out[t // 86400] += 1
+        last = on
+        if tk.nextH(p) <= 0:
+            break
+    tk.closeH(p)
+    tk.deleteproject(p)
+    return out
+
+
+def test_init_allows_the_starts_of_todays_busiest_day(tmp_path):
+    """Net1 with pump 9 on a varying speed pattern: EPANET re-opens it from the pattern,
+    and on later days of the week today's control starts it more often than on the
+    first. ``init`` sets ``max_starts_per_day`` to twice the busiest day's starts (EPANET's
+    own count over the 7 days), so ``check`` finds today's control a feasible baseline."""
+    from wdn_control.onboard.check import check_site
+
+    inp = _net1_with_speed_pattern(tmp_path, "0.8\t0.8\t0.9\t1.0\t1.0\t0.9", "net1_vsd.inp")
+    per_day = _epanet_starts_per_day(inp, 7, "9")
+    assert max(per_day) > per_day[0]  # the first day is not the busiest
+    res = init_site(inp, tmp_path / "site.toml")
+    assert res.proposal.feasibility.max_starts_per_day == max(6, 2 * max(per_day))
+    assert check_site(load_site(tmp_path / "site.toml")).ok

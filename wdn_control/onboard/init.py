@@ -71,7 +71,7 @@ from wdn_control.onboard.plan import (
     pump_periods,
     tariff_periods,
 )
-from wdn_control.onboard.replay import finding, replay_today, why_not_today
+from wdn_control.onboard.replay import finding, horizon_starts, replay_today, why_not_today
 from wdn_control.onboard.site_toml import render_toml
 from wdn_control.onboard.tariff import example_tariff, inp_tariff
 from wdn_control.onboard.today import TodayRun, run_today, run_without
@@ -424,6 +424,29 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
     return check_config(cfg, info)
 
 
+def _starts_over_horizon(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility,
+                         choices: list[Choice]) -> tuple[Feasibility, list[Choice]]:
+    """``max_starts_per_day`` raised to twice the most starts of a controlled pump on any
+    day of the horizon under today's control, where a later day starts it more often than
+    the first (else ``check`` would find today's control infeasible)."""
+    ctl = {pl.pump for pl in plans if pl.controlled and pl.grids is not None}
+    if not ctl or feas.max_starts_per_day is None:
+        return feas, choices
+    try:
+        most = horizon_starts(_site(info, plans, tariff, feas), info)
+    except WdnError:  # a site the TOML cannot hold: loading it will say why
+        return feas, choices
+    top = max((n for p, n in most.items() if p in ctl), default=0)
+    if 2 * top <= feas.max_starts_per_day:
+        return feas, choices
+    pump = max((p for p in most if p in ctl), key=lambda p: most[p])
+    why = (f"twice the most starts of a controlled pump in a day of the {HORIZON_DAYS} under "
+           f"today's control ({top}, pump {pump}; the first day's are fewer): keeps rules from chattering")
+    out = [Choice(c.subject, str(2 * top), why) if c.subject == "max_starts_per_day" else c
+           for c in choices]
+    return replace(feas, max_starts_per_day=2 * top), out
+
+
 def _hours_off(rep) -> float:
     return sum(abs(r - t) for _, t, r in rep.hours)
 
@@ -585,6 +608,7 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     if today.ok:
         feas, rch, replayed, plans = _replay(info, plans, tariff, feas)
         choices += rch
+        feas, choices = _starts_over_horizon(info, plans, tariff, feas, choices)
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))
         found = found or replayed  # today's own failure says more than its translation's

@@ -129,6 +129,20 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
     return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out), tuple(worst.values()))
 
 
+def horizon_starts(cfg: SiteConfig, info: NetworkInfo) -> dict[str, int]:
+    """Today's control over the site's horizon (``[objective] days``, tanks carried
+    over): each pump's most starts in one day, which ``max_starts_per_day`` must allow
+    for today's control to be a feasible baseline (a day after the first may start a
+    pump more often than the first)."""
+    with Evaluator(cfg, info) as ev:
+        base = ev.baseline()
+    most: dict[str, int] = {}
+    for sc in base.per_scenario:
+        for p in sc.run.pumps:
+            most[p.pump] = max(most.get(p.pump, 0), p.starts)
+    return most
+
+
 _TIMED = re.compile(r"\b(?:AT\s+(?:CLOCK)?TIME|CLOCKTIME|SYSTEM\s+TIME)\b", re.I)
 
 

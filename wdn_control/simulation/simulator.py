@@ -384,9 +384,12 @@ class Simulator:
             peak_total = float(np.mean([total[day[:-1] == d].max(initial=0.0) for d in range(days)]))
         else:
             peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
-        rise = on[1:] > on[:-1]
+        # a start at the end of the run (its last row, the state at 24:00, lasts no time)
+        # is the next day's, outside the run
+        end = n - 1 if n > 1 and times[-1] >= self.duration else n
+        rise = on[1:end] > on[:end - 1]
         starts = (rise.sum(axis=0) if days == 1 else
-                  np.max([rise[day[1:] == d].sum(axis=0) for d in range(days)], axis=0))
+                  np.max([rise[day[1:end] == d].sum(axis=0) for d in range(days)], axis=0))
         on_h = hours @ on[:-1] / days
         pumped = (3600.0 * hours) @ flow[:-1] / days if trace else np.full(kw.shape[1], np.nan)
         n_j = pj.shape[1]
