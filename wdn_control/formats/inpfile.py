@@ -70,8 +70,7 @@ def run_speeds(info: NetworkInfo, space: ThresholdSpace) -> dict[str, float]:
     """The controlled pumps that threshold control starts at a speed setting other than
     1 (a speed pattern's, :func:`~wdn_control.model.network.speed_range`): pump id -> speed."""
     controlled = {q.pump for q in space.pairs}
-    return {p.id: p.run_speed for p in info.pumps
-            if p.id in controlled and p.speed_pattern and p.run_speed != 1.0}
+    return {p.id: p.run_speed for p in info.pumps if p.id in controlled and p.run_speed != 1.0}
 
 
 def threshold_block(space: ThresholdSpace, thresholds: ThresholdSet, info: NetworkInfo,

@@ -425,17 +425,20 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
 
 
 def _starts_over_horizon(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility,
-                         choices: list[Choice]) -> tuple[Feasibility, list[Choice]]:
+                         choices: list[Choice], most: dict[str, int] | None
+                         ) -> tuple[Feasibility, list[Choice]]:
     """``max_starts_per_day`` raised to twice the most starts of a controlled pump on any
     day of the horizon under today's control, where a later day starts it more often than
-    the first (else ``check`` would find today's control infeasible)."""
+    the first (else ``check`` would find today's control infeasible); ``most``: those
+    starts per pump where the replay ran today's horizon already (None: run it here)."""
     ctl = {pl.pump for pl in plans if pl.controlled and pl.grids is not None}
     if not ctl or feas.max_starts_per_day is None:
         return feas, choices
-    try:
-        most = horizon_starts(_site(info, plans, tariff, feas), info)
-    except WdnError:  # a site the TOML cannot hold: loading it will say why
-        return feas, choices
+    if most is None:
+        try:
+            most = horizon_starts(_site(info, plans, tariff, feas), info)
+        except WdnError:  # a site the TOML cannot hold: loading it will say why
+            return feas, choices
     top = max((n for p, n in most.items() if p in ctl), default=0)
     if 2 * top <= feas.max_starts_per_day:
         return feas, choices
@@ -452,22 +455,24 @@ def _hours_off(rep) -> float:
 
 
 def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
-            feas: Feasibility) -> tuple[Feasibility, list[Choice], list[Finding], list[PumpPlan]]:
+            feas: Feasibility
+            ) -> tuple[Feasibility, list[Choice], list[Finding], list[PumpPlan], dict[str, int] | None]:
     """Today's control run as the proposed thresholds: the pressure allowance it needs to
-    stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not.
+    stay a feasible start (:mod:`wdn_control.onboard.replay`), or a finding why it is not;
+    and today's most starts per pump in a day of the horizon (None where it did not run).
 
     Where it is not today (cost within 0.1 %, every pump's hours within 0.1 h) and a pump
     that runs differently has bypass links, it is run again with those links left to
     today's own controls; the plans that reproduce today more closely are kept, and said.
     """
     if not any(p.controlled and p.grids is not None for p in plans):
-        return feas, [], [], plans
+        return feas, [], [], plans, None
     try:
         rep = replay_today(_site(info, plans, tariff, feas), info)
     except WdnError:  # a site the TOML cannot hold: loading it will say why
-        return feas, [], [], plans
+        return feas, [], [], plans, None
     if rep is None:
-        return feas, [], [], plans
+        return feas, [], [], plans, None
     ch = []
     tied = {p for p, _, _ in rep.differing()} & {pl.pump for pl in plans if pl.bypass}
     if not rep.reproduced and tied:
@@ -522,7 +527,7 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             "exactly and checks rules each second): a junction below the service pressure today "
             "may go this much lower, so that today's control stays a feasible start")))
     why = why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})
-    return feas, ch, finding(rep, why), plans
+    return feas, ch, finding(rep, why), plans, dict(rep.today_starts)
 
 
 def _pump_choices(plans: list[PumpPlan], switched: set[str]) -> list[Choice]:
@@ -606,9 +611,9 @@ def propose(network: str | Path, sensors: str = "auto") -> Proposal:
     feas, fch = _feasibility(info, today, plans)
     choices += fch
     if today.ok:
-        feas, rch, replayed, plans = _replay(info, plans, tariff, feas)
+        feas, rch, replayed, plans, starts = _replay(info, plans, tariff, feas)
         choices += rch
-        feas, choices = _starts_over_horizon(info, plans, tariff, feas, choices)
+        feas, choices = _starts_over_horizon(info, plans, tariff, feas, choices, starts)
         limits = feasibility.calibrate(today.run, info.demand_junctions, feas)
         found = today_infeasible(feasibility.check(today.run, limits))
         found = found or replayed  # today's own failure says more than its translation's

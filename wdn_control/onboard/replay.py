@@ -28,7 +28,7 @@ from wdn_control.model.today import today_point
 from wdn_control.onboard.diagnosis import WARNING, Finding
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.evaluator import Evaluator
-from wdn_control.simulation.results import Violation
+from wdn_control.simulation.results import EvaluationResult, Violation
 
 MAX_ALLOWANCE_M = 0.1  # a pressure reading's resolution: more is not a timing difference
 CM = 0.01
@@ -55,6 +55,8 @@ class Replay:
     # per pump of the INP: (today's hours ON, the replay's), on the scenario where they
     # differ most
     hours: tuple[tuple[str, float, float], ...] = ()
+    # per pump of the INP: today's most starts in one day of the horizon (any scenario)
+    today_starts: tuple[tuple[str, int], ...] = ()
 
     @property
     def feasible(self) -> bool:
@@ -126,7 +128,8 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
             h = (pb.pump, pb.hours_on, pr.hours_on)
             if pb.pump not in worst or abs(h[2] - h[1]) > abs(worst[pb.pump][2] - worst[pb.pump][1]):
                 worst[pb.pump] = h
-    return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out), tuple(worst.values()))
+    return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out), tuple(worst.values()),
+                  tuple(_most_starts(base).items()))
 
 
 def horizon_starts(cfg: SiteConfig, info: NetworkInfo) -> dict[str, int]:
@@ -135,7 +138,11 @@ def horizon_starts(cfg: SiteConfig, info: NetworkInfo) -> dict[str, int]:
     for today's control to be a feasible baseline (a day after the first may start a
     pump more often than the first)."""
     with Evaluator(cfg, info) as ev:
-        base = ev.baseline()
+        return _most_starts(ev.baseline())
+
+
+def _most_starts(base: EvaluationResult) -> dict[str, int]:
+    """Each pump's most starts in one day of a result, over its scenarios."""
     most: dict[str, int] = {}
     for sc in base.per_scenario:
         for p in sc.run.pumps:

@@ -133,7 +133,7 @@ class Simulator:
         self._sensor_tank = np.array([self.tank_ids.index(s) if s in self.tank_ids else -1
                                       for s in self.sensor_ids], dtype=int)
         self._link_index: dict[str, tuple[int, bool, float]] = {}  # id -> index, pump?, speed
-        self._pump_info = {x.id: x for x in info.pumps}
+        self._run_speed = {x.id: x.run_speed for x in info.pumps}  # 1 but for a speed pattern's
         # per slot: the control's (type, link, setting, node), which EN_setcontrol repeats
         read = [p.control(s.control) for s in self.slots]
         self._controls = [c[:4] for c in read]
@@ -192,8 +192,7 @@ class Simulator:
                 k = self.p.link_index(lid)
                 pump = self.p.link_type(k) == epanet.PUMP
                 speed = self.p.link_value(k, epanet.INITSETTING) if pump else 0.0
-                info = self._pump_info.get(lid)
-                run = info.run_speed if info is not None and info.speed_pattern else 1.0
+                run = self._run_speed.get(lid, 1.0)
                 self._link_index[lid] = (k, pump, speed if speed > 0 else run)
             k, pump, speed = self._link_index[lid]
             self.p.set_link_value(k, epanet.INITSTATUS, 1.0 if on else 0.0)
@@ -384,12 +383,11 @@ class Simulator:
             peak_total = float(np.mean([total[day[:-1] == d].max(initial=0.0) for d in range(days)]))
         else:
             peak_pump, peak_total = np.zeros(kw.shape[1]), 0.0
-        # a start at the end of the run (its last row, the state at 24:00, lasts no time)
-        # is the next day's, outside the run
-        end = n - 1 if n > 1 and times[-1] >= self.duration else n
-        rise = on[1:end] > on[:end - 1]
+        # a start at the run's last row (the state at its end, which lasts no time) is the
+        # next day's, outside the run
+        rise = on[1:-1] > on[:-2]
         starts = (rise.sum(axis=0) if days == 1 else
-                  np.max([rise[day[1:end] == d].sum(axis=0) for d in range(days)], axis=0))
+                  np.max([rise[day[1:-1] == d].sum(axis=0) for d in range(days)], axis=0))
         on_h = hours @ on[:-1] / days
         pumped = (3600.0 * hours) @ flow[:-1] / days if trace else np.full(kw.shape[1], np.nan)
         n_j = pj.shape[1]
