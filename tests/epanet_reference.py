@@ -16,6 +16,11 @@ from pathlib import Path
 from epanet import toolkit as tk
 
 
+def without_write_time(text: str) -> list[str]:
+    """An INP's lines but WNTR's ``; Created:`` header, stamped with the second it was written."""
+    return [ln for ln in text.splitlines() if not ln.startswith("; Created")]
+
+
 @dataclass(frozen=True)
 class EnergyReport:
     """EPANET's energy report: cost per pump per day, demand charge and total, and each

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import shared_folder
-from epanet_reference import epanet_energy_report, epanet_status_log
+from epanet_reference import epanet_energy_report, epanet_status_log, without_write_time
 
 from wdn_control.export.files import write_exports
 from wdn_control.export.scada import COLUMNS
@@ -230,9 +230,7 @@ def test_export_command(demo_out, fmt, name, tmp_path):
     target = tmp_path / f"x_{name}"
     r = _cli("export", "--run", str(demo_out), "--format", fmt, "--out", str(target))
     assert r.returncode == 0, r.stderr
-    def body(t):  # WNTR stamps its INP header with the writing time
-        return [ln for ln in t.splitlines() if not ln.startswith("; Created")]
-    assert body(target.read_text()) == body((demo_out / name).read_text())
+    assert without_write_time(target.read_text()) == without_write_time((demo_out / name).read_text())
 
 
 @pytest.mark.slow

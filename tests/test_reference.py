@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from epanet_reference import epanet_energy_report
+from epanet_reference import epanet_energy_report, without_write_time
 from independent import wntr_day, wntr_feasible
 
 from wdn_control.fileio import write_atomic
@@ -97,10 +97,7 @@ def test_demand_charge_against_epanet(demo_site, tmp_path):
     with Evaluator(cfg, demo_site.info) as ev:
         c = NET3_CASES[0]  # its day thresholds
         x = np.array([c[0], c[2], c[4], c[6]])
-        def body(t):  # WNTR stamps its INP header with the writing time, to the second
-            return [ln for ln in t.splitlines() if not ln.startswith("; Created")]
-
-        assert body(ev.inp_text(x).text) == body(ev.engine_text(x).text)
+        assert without_write_time(ev.inp_text(x).text) == without_write_time(ev.engine_text(x).text)
         res = ev.evaluate(x)
         inp = write_atomic(tmp_path / "dc.inp", ev.inp_text(x).text)
         rep = epanet_energy_report(inp)

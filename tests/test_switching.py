@@ -17,7 +17,7 @@ from dataclasses import replace
 import forkcli
 import numpy as np
 import pytest
-from epanet_reference import epanet_status_log
+from epanet_reference import epanet_status_log, without_write_time
 from test_export import switches_from_epanet, switches_from_trace
 
 from wdn_control.fileio import write_atomic
@@ -110,7 +110,8 @@ def test_level_thresholds_switch_at_the_hand_computed_second(tmp_path):
         mine = switches_from_trace(tr, "PU")
         text = ev.inp_text(x).text
         # one whole-day period: the file EPANET runs alone is the evaluator's own controls
-        assert text == ev.engine_text(x).text and "LINK PU OPEN IF NODE T BELOW 4" in text
+        assert without_write_time(text) == without_write_time(ev.engine_text(x).text)
+        assert "LINK PU OPEN IF NODE T BELOW 4" in text
     assert [s for _, s in mine] == ["open", "closed"]
     assert mine[0][0] == pytest.approx(T_ON, abs=1) and mine[1][0] == pytest.approx(T_OFF, abs=1)
     # EPANET's own level controls (the INP's, today's control at the same levels)
