@@ -104,3 +104,30 @@ def epanet_status_log(inp: str | Path) -> list[StatusChange]:
         h, mi, s = (int(g) for g in m.group(1, 2, 3))
         out.append(StatusChange(h * 3600 + mi * 60 + s, m.group(4), m.group(5), m.group(6), m.group(7)))
     return out
+
+
+def epanet_pump_hours(inp: str | Path, pumps: list[str], duration_s: int = 86400) -> dict[str, float]:
+    """Hours each of ``pumps`` is open over the first ``duration_s`` of the INP as it is,
+    from EPANET's own hydraulic loop (each step's status held until the next step; the
+    loop steps at every control, rule and tank event, so a switch is timed exactly)."""
+    p = tk.createproject()
+    with tempfile.TemporaryDirectory() as tmp:
+        tk.open(p, str(inp), str(Path(tmp) / "h.rpt"), "")
+        try:
+            tk.settimeparam(p, tk.DURATION, duration_s)
+            idx = {q: tk.getlinkindex(p, q) for q in pumps}
+            on_s = dict.fromkeys(pumps, 0.0)
+            tk.openH(p)
+            tk.initH(p, 0)
+            while True:
+                t = tk.runH(p)
+                status = {q: tk.getlinkvalue(p, k, tk.STATUS) > 0.0 for q, k in idx.items()}
+                step = tk.nextH(p)
+                for q, on in status.items():
+                    on_s[q] += step * on if t < duration_s else 0.0
+                if step <= 0:
+                    break
+            tk.closeH(p)
+        finally:
+            tk.deleteproject(p)
+    return {q: s / 3600 for q, s in on_s.items()}

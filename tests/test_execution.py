@@ -145,22 +145,25 @@ def test_dask_worker_killed_mid_run_loses_and_doubles_nothing(demo_job, tmp_path
     space = SearchSpace(ev.space, True)
     opt = make_optimizer(space, "ei", 5, 6)
     dx = DaskExecutor(job, 2)
+    log = tmp_path / "log.jsonl"
     killed = []
 
-    def kill_one():
+    def kill_one():  # a worker killed once three batches are in: 14 evaluations still to come
+        while not (log.exists() and log.read_text().count("\n") >= 6):
+            time.sleep(0.02)
         pids = list(dx.client.run(os.getpid).values())
         os.kill(pids[0], signal.SIGKILL)
         killed.append(pids[0])
 
     try:
-        threading.Timer(4.0, kill_one).start()
-        out = run_loop(opt, dx, JsonlJournal(tmp_path / "log.jsonl", ev.space.names), 40, batch_size=2)
+        threading.Thread(target=kill_one, daemon=True).start()
+        out = run_loop(opt, dx, JsonlJournal(log, ev.space.names), 20, batch_size=2)
         time.sleep(0.5)
         assert killed and killed[0] not in dx.client.run(os.getpid).values()
     finally:
         dx.close()
-    recs = JsonlJournal(tmp_path / "log.jsonl", ev.space.names).replay()
-    assert [r.index for r in recs] == list(range(40)) and len(out.records) == 40
+    recs = JsonlJournal(log, ev.space.names).replay()
+    assert [r.index for r in recs] == list(range(20)) and len(out.records) == 20
     assert out.stopped == "budget"
     # nothing lost: every evaluation has its simulated result (a worker loss would say so)
     assert all("worker" not in " ".join(r.trial.reasons) for r in recs)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import wntr
+from epanet_reference import epanet_pump_hours
 
 from wdn_control.formats.rules import controls_block, rules_block
 from wdn_control.model.config import DEFAULT_PERIODS, Grid, PumpControl
@@ -68,7 +69,7 @@ def test_net6_plus_today_is_reproduced_with_its_bypass_left_to_todays_controls(t
     TANK-3326, which today's own rule never does (EPANET: the tank stays at 29.5 ft): the
     pump ran 13.6 h against today's 8.1 h. ``init`` leaves the valve to today's controls
     and says so; today's control as thresholds then costs what today costs and runs every
-    pump the same hours, and today's hours are WNTR's EPANET run of the INP itself."""
+    pump the same hours, and today's hours are EPANET's own hydraulic loop on the INP itself."""
     from wdn_control.formats.thresholds_csv import read_thresholds_csv
     from wdn_control.model.site import load_site
     from wdn_control.onboard.init import init_site
@@ -91,11 +92,5 @@ def test_net6_plus_today_is_reproduced_with_its_bypass_left_to_todays_controls(t
     hb = {p.pump: p.hours_on for p in base.per_scenario[0].run.pumps}
     hg = {p.pump: p.hours_on for p in got.per_scenario[0].run.pumps}
     assert max(abs(hg[p] - hb[p]) for p in hb) <= 0.1
-    wn = wntr.network.WaterNetworkModel(str(NET6_PLUS))
-    wn.options.time.duration = 86400
-    wn.options.time.hydraulic_timestep = wn.options.time.report_timestep = 60  # minute status
-    sim = wntr.sim.EpanetSimulator(wn).run_sim(file_prefix=str(tmp_path / "ref"))
-    status = sim.link["status"]["PUMP-3829"]
-    t = status.index.to_numpy(float)
-    on_h = float(np.sum(np.diff(t) * (status.to_numpy()[:-1] > 0))) / 3600
+    on_h = epanet_pump_hours(NET6_PLUS, ["PUMP-3829"])["PUMP-3829"]
     assert on_h == pytest.approx(hb["PUMP-3829"], abs=0.1)
