@@ -221,6 +221,32 @@ def test_kys4_translation_is_todays_control(tmp_path):
     assert t2["rules"] == pytest.approx(t2["today"], abs=0.01)
 
 
+@pytest.mark.slow
+def test_kys4_on_a_junction_sensor_init_says_todays_translation_fails(tmp_path):
+    """ky4 with junction sensors: ~@Pump-1's tank thresholds on T-3 become pressures at
+    J-375, the junction beside it. Run as the evaluator's controls there, EPANET's own
+    loop never has the pump open on the first day (today: 7 h), and the 7 days empty the
+    tanks. ``init`` runs that translation, as it does today's tank thresholds, and says it
+    fails the site's limits and is not today, naming the sensor and the tank sensor that
+    keeps today's control."""
+    from epanet_reference import epanet_pump_hours
+
+    from wdn_control.formats.thresholds_csv import read_thresholds_csv
+
+    ky4 = NET6.with_name("ky4.inp")
+    res = init_site(ky4, tmp_path / "site.toml", sensors="junction")
+    codes = {f.code: f for f in res.proposal.diagnosis.findings}
+    bad = codes["today_point_infeasible"]
+    assert "J-375" in bad.where and "a tank sensor (init's default) keeps today's control" in bad.todo
+    assert "pump ~@Pump-1 runs 0.00 h" in codes["today_not_reproduced"].what
+    site = load_site(res.path)
+    with Evaluator(site.cfg, site.info) as ev:
+        inp = tmp_path / "translated.inp"
+        inp.write_text(ev.engine_text(read_thresholds_csv(res.today_csv, ev.space)).text)
+    assert epanet_pump_hours(inp, ["~@Pump-1"])["~@Pump-1"] == 0.0
+    assert epanet_pump_hours(ky4, ["~@Pump-1"])["~@Pump-1"] > 5.0
+
+
 def test_a_control_level_above_the_tank_keeps_the_grid_within_the_tank(tmp_path):
     """Net1 with tank 2's maximum cut from 150 to 130 ft: today's ``CLOSED IF NODE 2 ABOVE
     140`` is never reached (the pump stops when EPANET finds the tank full). init warns,

@@ -424,6 +424,14 @@ def _site(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasib
     return check_config(cfg, info)
 
 
+def _on_junctions(plans: list[PumpPlan]) -> dict[str, tuple[float, float]]:
+    """Today's thresholds on each controlled pump's junction sensor (m), as the site's
+    today CSV writes them; none for a pump on a tank or run by a timer."""
+    return {pl.pump: pl.today_m for pl in plans
+            if pl.controlled and pl.grids is not None and pl.sensor_kind == "junction"
+            and pl.today_m is not None and not pl.timer}
+
+
 def _starts_over_horizon(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff, feas: Feasibility,
                          choices: list[Choice], most: dict[str, int] | None
                          ) -> tuple[Feasibility, list[Choice]]:
@@ -468,7 +476,7 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
     if not any(p.controlled and p.grids is not None for p in plans):
         return feas, [], [], plans, None
     try:
-        rep = replay_today(_site(info, plans, tariff, feas), info)
+        rep = replay_today(_site(info, plans, tariff, feas), info, translated=_on_junctions(plans))
     except WdnError:  # a site the TOML cannot hold: loading it will say why
         return feas, [], [], plans, None
     if rep is None:
@@ -479,7 +487,8 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
         untied = [replace(pl, bypass=(), bypass_open_setting=None) if pl.pump in tied else pl
                   for pl in plans]
         try:
-            again = replay_today(_site(info, untied, tariff, feas), info)
+            again = replay_today(_site(info, untied, tariff, feas), info,
+                                 translated=_on_junctions(untied))
         except WdnError:
             again = None
         if again is not None and (again.reproduced or _hours_off(again) < _hours_off(rep)):
@@ -513,7 +522,7 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
         kept = [kept_plan(pl) for pl in plans]
         try:  # (a site left with no pump to control keeps them: a start that is not today
             # beats nothing to learn, and the replay's finding says how far it is)
-            again = (replay_today(_site(info, kept, tariff, feas), info)
+            again = (replay_today(_site(info, kept, tariff, feas), info, translated=_on_junctions(kept))
                      if any(pl.controlled for pl in kept) else None)
         except WdnError:
             again = None

@@ -16,7 +16,7 @@ difference: it is reported (:func:`finding`), never absorbed.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -24,6 +24,7 @@ import numpy as np
 from wdn_control.model.config import Feasibility, SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import NetworkInfo
+from wdn_control.model.problem import ThresholdSpace
 from wdn_control.model.today import today_point
 from wdn_control.onboard.diagnosis import WARNING, Finding
 from wdn_control.simulation import feasibility
@@ -57,6 +58,9 @@ class Replay:
     hours: tuple[tuple[str, float, float], ...] = ()
     # per pump of the INP: today's most starts in one day of the horizon (any scenario)
     today_starts: tuple[tuple[str, int], ...] = ()
+    # ``x`` is init's translation of today's tank thresholds onto junction sensors, not
+    # today's control itself
+    translated: bool = False
 
     @property
     def feasible(self) -> bool:
@@ -91,7 +95,8 @@ def _shortfall(run, base, junctions: tuple[str, ...], settings: Feasibility) -> 
 
 def replay_today(cfg: SiteConfig, info: NetworkInfo,
                  scenarios: Sequence[DemandScenario] = (REFERENCE,),
-                 fit_allowance: bool = True) -> Replay | None:
+                 fit_allowance: bool = True,
+                 translated: Mapping[str, tuple[float, float]] | None = None) -> Replay | None:
     """Run today's control as thresholds on the site (``cfg``, sensors resolved).
 
     Parameters
@@ -101,13 +106,20 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
     fit_allowance : set the pressure allowance to the shortfall, rounded up to the
         centimetre, when it is at most :data:`MAX_ALLOWANCE_M` (``init``); otherwise the
         site's own allowance is kept (``check``).
+    translated : pump id -> today's ON-below / OFF-above on its sensor (m), in every
+        period: run where today's control is not a point of the space (``init``'s
+        translation of a tank's thresholds onto a junction beside it).
 
     Returns
     -------
-    Replay, or None when today's control is not a point of the site's space.
+    Replay, or None when today's control is not a point of the site's space and
+    ``translated`` does not give every controlled pump's pair.
     """
     with Evaluator(cfg, info, scenarios) as ev:
         x = today_point(ev.space, info.path)
+        shifted = x is None
+        if shifted:
+            x = _translated_point(ev.space, translated or {})
         if x is None:
             return None
         base, res = ev.baseline(), ev.evaluate(x)
@@ -129,7 +141,19 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
             if pb.pump not in worst or abs(h[2] - h[1]) > abs(worst[pb.pump][2] - worst[pb.pump][1]):
                 worst[pb.pump] = h
     return Replay(x, res.cost, base.cost, short, where, allowance, tuple(out), tuple(worst.values()),
-                  tuple(_most_starts(base).items()))
+                  tuple(_most_starts(base).items()), shifted)
+
+
+def _translated_point(space: ThresholdSpace, translated: Mapping[str, tuple[float, float]]
+                      ) -> np.ndarray | None:
+    """The point of ``space`` with each pair at its pump's ``translated`` thresholds (m),
+    or None when a pump has none."""
+    if not all(q.pump in translated for q in space.pairs):
+        return None
+    x = np.empty(space.dim)
+    for j, q in enumerate(space.pairs):
+        x[j], x[j + space.tau] = translated[q.pump]
+    return x
 
 
 def horizon_starts(cfg: SiteConfig, info: NetworkInfo) -> dict[str, int]:
@@ -210,6 +234,10 @@ def finding(rep: Replay, why: dict[str, str] | None = None) -> list[Finding]:
     if rep.shortfall_m > MAX_ALLOWANCE_M:
         todo += (f"; it falls {rep.shortfall_m:.3f} m below today's minimum pressure, more than "
                  f"a timing difference ({MAX_ALLOWANCE_M:g} m)")
+    if rep.translated:
+        todo += ("; on a junction sensor today's tank levels are taken as the junction's pressure "
+                 "at them (today's median offset), which the pump's own flow and an emptied "
+                 "tank move: a tank sensor (init's default) keeps today's control")
     return [Finding(WARNING, "today_point_infeasible",
                     f"today's control run as threshold rules (cost {rep.cost:.2f} against "
                     f"today's {rep.today_cost:.2f}) fails the site's limits: " + "; ".join(msgs[:4])
