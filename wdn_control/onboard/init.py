@@ -530,11 +530,13 @@ def _replay(info: NetworkInfo, plans: list[PumpPlan], tariff: Tariff,
             plans, rep = kept, again
     if rep.allowance_m > feas.pressure_allowance_m:
         feas = replace(feas, pressure_allowance_m=rep.allowance_m)
+        cause = ("its junction sensors' pressures are not the tanks' levels" if rep.translated
+                 else "EPANET times level controls exactly and checks rules each second")
         ch.append(Choice("pressure_allowance_m", f"{rep.allowance_m:g}", (
             f"today's control run as threshold rules falls {rep.shortfall_m * 1000:.1f} mm below "
-            f"today's minimum pressure at junction {rep.shortfall_at} (EPANET times level controls "
-            "exactly and checks rules each second): a junction below the service pressure today "
-            "may go this much lower, so that today's control stays a feasible start")))
+            f"today's minimum pressure at junction {rep.shortfall_at} ({cause}): a junction below "
+            "the service pressure today may go this much lower, so that today's control stays a "
+            "feasible start")))
     why = why_not_today(info, {pl.pump: pl.bypass for pl in plans if pl.controlled})
     return feas, ch, finding(rep, why), plans, dict(rep.today_starts)
 
