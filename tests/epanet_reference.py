@@ -106,28 +106,36 @@ def epanet_status_log(inp: str | Path) -> list[StatusChange]:
     return out
 
 
-def epanet_pump_hours(inp: str | Path, pumps: list[str], duration_s: int = 86400) -> dict[str, float]:
-    """Hours each of ``pumps`` is open over the first ``duration_s`` of the INP as it is,
-    from EPANET's own hydraulic loop (each step's status held until the next step; the
-    loop steps at every control, rule and tank event, so a switch is timed exactly)."""
+def epanet_steps(inp: str | Path, links: list[str], duration_s: int, code: int = tk.STATUS):
+    """EPANET's own hydraulic loop over the first ``duration_s`` of the INP as it is:
+    ``(t, step, {link: value})`` at every step (s; the loop steps at every control, rule
+    and tank event, so a switch is timed exactly), ``value`` the link's ``code``."""
     p = tk.createproject()
     with tempfile.TemporaryDirectory() as tmp:
         tk.open(p, str(inp), str(Path(tmp) / "h.rpt"), "")
         try:
             tk.settimeparam(p, tk.DURATION, duration_s)
-            idx = {q: tk.getlinkindex(p, q) for q in pumps}
-            on_s = dict.fromkeys(pumps, 0.0)
+            idx = {q: tk.getlinkindex(p, q) for q in links}
             tk.openH(p)
             tk.initH(p, 0)
             while True:
                 t = tk.runH(p)
-                status = {q: tk.getlinkvalue(p, k, tk.STATUS) > 0.0 for q, k in idx.items()}
+                values = {q: tk.getlinkvalue(p, k, code) for q, k in idx.items()}
                 step = tk.nextH(p)
-                for q, on in status.items():
-                    on_s[q] += step * on if t < duration_s else 0.0
+                yield t, step, values
                 if step <= 0:
                     break
             tk.closeH(p)
         finally:
             tk.deleteproject(p)
+
+
+def epanet_pump_hours(inp: str | Path, pumps: list[str], duration_s: int = 86400) -> dict[str, float]:
+    """Hours each of ``pumps`` is open over the first ``duration_s`` of the INP as it is,
+    from EPANET's own hydraulic loop (:func:`epanet_steps`; a step's status holds until
+    the next step)."""
+    on_s = dict.fromkeys(pumps, 0.0)
+    for _, step, status in epanet_steps(inp, pumps, duration_s):
+        for q, v in status.items():
+            on_s[q] += step * (v > 0.0)
     return {q: s / 3600 for q, s in on_s.items()}

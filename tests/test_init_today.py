@@ -222,7 +222,7 @@ def test_kys4_translation_is_todays_control(tmp_path):
 
 
 @pytest.mark.slow
-def test_kys4_on_a_junction_sensor_init_says_todays_translation_fails(tmp_path):
+def test_ky4_on_a_junction_sensor_init_says_todays_translation_fails(tmp_path):
     """ky4 with junction sensors: ~@Pump-1's tank thresholds on T-3 become pressures at
     J-375, the junction beside it. Run as the evaluator's controls there, EPANET's own
     loop never has the pump open on the first day (today: 7 h), and the 7 days empty the

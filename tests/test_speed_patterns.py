@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import wntr
 from conftest import ROOT
-from epanet_reference import parse_energy_report, run_file
+from epanet import toolkit as tk
+from epanet_reference import epanet_steps, parse_energy_report, run_file
 
 from wdn_control.model.network import describe, load_model
 from wdn_control.model.site import load_site
@@ -136,25 +137,12 @@ def test_gate_refuses_an_export_that_epanet_runs_at_another_cost():
 def _epanet_starts_per_day(inp: Path, days: int, pump: str) -> list[int]:
     """Starts of ``pump`` in each day of a ``days``-day run of the INP as it is, counted by
     EPANET's toolkit loop itself (a rise of the pump's power from 0 between two steps)."""
-    from epanet import toolkit as tk
-
-    p = tk.createproject()
-    tk.open(p, str(inp), str(inp.with_suffix(".rpt")), "")
-    tk.settimeparam(p, tk.DURATION, days * 86400)
-    k = tk.getlinkindex(p, pump)
-    tk.openH(p)
-    tk.initH(p, 0)
     out, last = [0] * days, None
-    while True:
-        t = tk.runH(p)
-        on = tk.getlinkvalue(p, k, tk.ENERGY) > 0.0
+    for t, _, kw in epanet_steps(inp, [pump], days * 86400, tk.ENERGY):
+        on = kw[pump] > 0.0
         if last is False and on and t < days * 86400:
             out[t // 86400] += 1
         last = on
-        if tk.nextH(p) <= 0:
-            break
-    tk.closeH(p)
-    tk.deleteproject(p)
     return out
 
 
