@@ -20,7 +20,8 @@ forked from a server started with that environment (one per such environment; an
 in-process Dask cluster, for one, sets ``OMP_NUM_THREADS`` and ``PYTHONHASHSEED`` in the
 test process's own environment). Dask is not preloaded, so its settings are the
 child's. A command runs as a plain subprocess with a ``preexec_fn``, ``fork=False``, or
-``WDN_FORK=0`` for the whole run.
+``WDN_FORK=0`` for the whole run; ``file_size_limit=`` (``ulimit -f``, SIGXFSZ ignored so
+that a write past it fails with EFBIG) is set in the forked child itself.
 
 Use :func:`run` and :class:`Popen` like their ``subprocess`` namesakes, with the CLI's
 arguments only (no ``sys.executable -m wdn_control``), or with ``code=`` a script run as
@@ -73,6 +74,11 @@ def _reap(pid, conn):
     except OSError:
         pass
     conn.close()
+
+def _file_size_limit(nbytes):
+    import resource
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past it fail with EFBIG instead
+    resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
 
 def _orphaned():
     while os.read(0, 1024):  # the test process gone (its end of the pipe closed): so is this
@@ -134,6 +140,8 @@ def child(req):
                                        errors="backslashreplace")
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if req["fsize"] is not None:
+        _file_size_limit(req["fsize"])
     if req["code"] is None:
         sys.path[0] = os.getcwd()  # as "python -m" has it
         sys.argv = ["-m", *req["args"]]
@@ -218,7 +226,7 @@ class Popen:
     def __init__(self, args: list[str], *, stdin: Any = None, stdout: Any = None, stderr: Any = None,
                  text: bool = False, env: dict[str, str] | None = None, cwd: str | Path | None = None,
                  start_new_session: bool = False, preexec_fn: Any = None, fork: bool = True,
-                 code: str | None = None) -> None:
+                 code: str | None = None, file_size_limit: int | None = None) -> None:
         self.args = ([sys.executable, "-m", "wdn_control"] if code is None
                      else [sys.executable, "-c", code]) + list(map(str, args))
         env = dict(os.environ if env is None else env)
@@ -227,6 +235,10 @@ class Popen:
         self._plain: subprocess.Popen | None = None
         self._rc: int | None = None
         if server is None:
+            if file_size_limit is not None:
+                if preexec_fn is not None:
+                    raise ValueError("give file_size_limit or preexec_fn, not both")
+                preexec_fn = _limit_file_size(file_size_limit)
             self._plain = subprocess.Popen(self.args, stdin=stdin, stdout=stdout, stderr=stderr,
                                            text=text, env=env, cwd=cwd, start_new_session=start_new_session,
                                            preexec_fn=preexec_fn)
@@ -240,7 +252,7 @@ class Popen:
         self.stdout = self._reader(self._out_r) if stdout == PIPE else None
         self.stderr = self._reader(self._err_r) if stderr == PIPE else None
         req = pickle.dumps(dict(args=list(map(str, args)), env=env, cwd=str(cwd or os.getcwd()),
-                                new_session=start_new_session, code=code))
+                                new_session=start_new_session, code=code, fsize=file_size_limit))
         self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._conn.connect(server.path)
         self._conn.sendall(struct.pack("!I", len(req)))
@@ -354,16 +366,28 @@ class Popen:
         self.send_signal(signal.SIGKILL)
 
 
+def _limit_file_size(nbytes: int) -> Any:
+    """A ``preexec_fn`` doing what a forked child does for ``file_size_limit``."""
+    def limit() -> None:
+        import resource
+        import signal
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
+    return limit
+
+
 def run(args: list[str], *, capture_output: bool = False, text: bool = False, timeout: float | None = None,
         env: dict[str, str] | None = None, cwd: str | Path | None = None, check: bool = False,
         stdout: Any = None, stderr: Any = None, preexec_fn: Any = None,
-        fork: bool = True, code: str | None = None) -> subprocess.CompletedProcess:
+        fork: bool = True, code: str | None = None,
+        file_size_limit: int | None = None) -> subprocess.CompletedProcess:
     """``subprocess.run([sys.executable, "-m", "wdn_control", *args], ...)``, or with
     ``code``, ``subprocess.run([sys.executable, "-c", code, *args], ...)``."""
     if capture_output:
         stdout = stderr = PIPE
     p = Popen(args, stdout=stdout, stderr=stderr, text=text, env=env, cwd=cwd, preexec_fn=preexec_fn,
-              fork=fork, code=code)
+              fork=fork, code=code, file_size_limit=file_size_limit)
     try:
         out, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:

@@ -19,14 +19,13 @@ from wdn_control.optimize.methods import make_optimizer
 from wdn_control.optimize.space import SearchSpace
 from wdn_control.simulation.evaluator import Evaluator
 
-
-def worker_pid(_: int = 0) -> int:
-    return os.getpid()
-
+# what a worker is asked here is a builtin (os.getpid, eval), never a function of this
+# module: unpickling one would import this module and its conftest in every worker
 
 def pids(px: ProcessExecutor) -> list[int]:
     """The process ids of a pool's workers (each answers a few of many small tasks)."""
-    return sorted(set(px.pool.map(worker_pid, range(4 * px.workers))))
+    tasks = [px.pool.submit(os.getpid) for _ in range(4 * px.workers)]
+    return sorted({t.result() for t in tasks})
 
 
 def kill_in_an_evaluation(pid: int, idle: threading.Event, limit: float = 60) -> None:
@@ -71,10 +70,7 @@ def demo_job(demo_site):
     ev.close()
 
 
-def wntr_loaded() -> bool:
-    import sys
-
-    return "wntr" in sys.modules
+WNTR_LOADED = "'wntr' in __import__('sys').modules"
 
 
 @pytest.mark.slow
@@ -91,7 +87,7 @@ def test_dask_local_cluster_equals_serial(demo_job):
         assert dx.workers == 2
         got = dx.evaluate_batch(xs)
         pids = set(dx.client.run(os.getpid).values())
-        loaded = dx.client.run(wntr_loaded)
+        loaded = dx.client.run(eval, WNTR_LOADED)
     finally:
         dx.close()
     assert len(pids) == 2 and os.getpid() not in pids
@@ -220,7 +216,7 @@ def test_pool_broken_between_batches_is_retried_on_a_fresh_pool(demo_job):
             time.sleep(0.05)
         assert px.pool._broken, "the pool did not notice its dead worker"
         with pytest.raises(Exception):  # the fault as it reaches submit
-            px.pool.submit(worker_pid).result()
+            px.pool.submit(os.getpid).result()
         got = px.evaluate_batch(xs)
     finally:
         px.close()
@@ -300,9 +296,11 @@ def test_a_pool_worker_imports_no_optimizer_model():
 
 
 def test_a_pool_worker_runs_the_runs_own_inp_texts_without_wntr(demo_job):
-    """A run's pool workers are given its evaluator's two INP texts (``Job.engines``):
-    they give the serial evaluator's numbers, and after evaluating they have imported
-    neither WNTR nor pandas nor the optimizer (the INP was read once, in the run)."""
+    """A run's pool workers are given its evaluator's two INP texts and today's control's
+    calibration of each scenario (``Job.engines``): they give the serial evaluator's
+    numbers, and after evaluating they have imported neither WNTR nor pandas nor the
+    optimizer (the INP was read once, in the run), nor opened today's control (it was
+    run once, in the run)."""
     from wdn_control.ops.execution import make_executor
 
     ev, _ = demo_job
@@ -313,9 +311,13 @@ def test_a_pool_worker_runs_the_runs_own_inp_texts_without_wntr(demo_job):
         for got, x in zip(px.evaluate_batch(xs), xs):
             same(got, ev.evaluate(x))
         loaded = px.pool.submit(eval, f"[m for m in {HEAVY!r} if m in __import__('sys').modules]").result()
+        today_opened = px.pool.submit(eval, "[e._base is not None for e in __import__("
+                                      "'wdn_control.ops.execution').ops.execution._WORKER['evaluators']"
+                                      ".values()]").result()
     finally:
         px.close()
     assert loaded == []
+    assert today_opened == [False]
 
 
 @pytest.mark.slow

@@ -12,12 +12,10 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
 import signal
 import sqlite3
 import subprocess
-import sys
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -238,12 +236,7 @@ def test_full_outbox_keeps_the_night_resumable(tmp_path):
     written (EFBIG). The night's evaluations stay stored, nothing half is left, and the
     next start publishes without evaluating again."""
     cfg = make_site(tmp_path)
-
-    def limit():
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
-
-    r = night(cfg, preexec_fn=limit)
+    r = night(cfg, file_size_limit=1 << 20)
     clear_error(r, "could not be written", "nothing was published")
     assert [p.name for p in (tmp_path / "outbox").iterdir()] == []
     n = len(evaluations(tmp_path / "store.sqlite"))
@@ -390,10 +383,10 @@ def test_ctrl_c_leaves_no_worker_traceback(tmp_path):
     cfg = make_site(tmp_path, budget=60, executor="processes")
     env = {**os.environ, "COLUMNS": "200"}
     env.pop("WDN_FAULT", None)
-    p = subprocess.Popen([sys.executable, "-m", "wdn_control", "nightly", "--config", str(cfg), "--once"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                         start_new_session=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # a new session (so that the whole group can be interrupted), with Python's own
+    # KeyboardInterrupt handler (forkcli's child sets it, as a terminal's command has it)
+    p = forkcli.Popen(["nightly", "--config", str(cfg), "--once"], stdout=subprocess.PIPE,
+                      stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
     db = tmp_path / "store.sqlite"
     t0 = time.time()
     while time.time() - t0 < 180:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
 import signal
 import sqlite3
@@ -275,17 +274,10 @@ def test_dangling_latest_is_said_plainly(tmp_path):
 
 
 # -- 10: the store on a full disk (a file size limit) ----------------------------------------------
-def _limit(nbytes: int):
-    def set_limit():
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes fail with EFBIG instead
-        resource.setrlimit(resource.RLIMIT_FSIZE, (nbytes, nbytes))
-    return set_limit
-
-
 def test_store_creation_on_a_full_disk_leaves_nothing(tmp_path):
     cfg = make_site(tmp_path)
     db = tmp_path / "store.sqlite"
-    r = night(cfg, preexec_fn=_limit(30000))  # a new store needs 32 kB
+    r = night(cfg, file_size_limit=30000)  # a new store needs 32 kB
     clear_error(r, str(db), "could not be created", "file size limit (ulimit -f) is 30000 bytes",
                 "SQLite: disk I/O error", "nothing of it was kept")
     assert not db.exists() and list(tmp_path.glob(".store.sqlite.*")) == []  # no .new left
@@ -300,7 +292,7 @@ def test_store_write_on_a_full_disk_is_rolled_back(tmp_path):
     deployed_runs(tmp_path, cfg, 2)
     with Store(db) as st:
         before = [(r.id, r.status) for r in st.runs("demo")]
-    r = night(cfg, preexec_fn=_limit(db.stat().st_size + 8192))  # room for two pages of log
+    r = night(cfg, file_size_limit=db.stat().st_size + 8192)  # room for two pages of log
     clear_error(r, str(db), "could not be written", "file size limit (ulimit -f)",
                 "rolled back whole", "raise the file size limit")
     st = intact(tmp_path)

@@ -249,12 +249,11 @@ def test_same_seed_same_run(demo_run, tmp_path):
 def test_ctrl_c_keeps_evaluations_and_resume_finishes(tmp_path):
     out = tmp_path / "r"
     env = {**os.environ, "COLUMNS": "200"}
-    # as from a terminal: a shell without job control starts background jobs with SIGINT
-    # ignored, and Python then installs no KeyboardInterrupt handler
-    p = forkcli.Popen(["optimize", "--config", str(DEMO),
-                          "--budget", "200", "--out", str(out)], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # as from a terminal, with Python's KeyboardInterrupt handler: forkcli's child sets it
+    # (a shell without job control starts background jobs with SIGINT ignored, and Python
+    # then installs none)
+    p = forkcli.Popen(["optimize", "--config", str(DEMO), "--budget", "200", "--out", str(out)],
+                      env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     log = out / "evaluations.jsonl"
     t0 = time.time()
     while time.time() - t0 < 120:

@@ -44,7 +44,7 @@ import tempfile
 import threading
 import time
 import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from concurrent.futures.process import BrokenProcessPool
@@ -62,7 +62,7 @@ from wdn_control.model.demand import DemandScenario
 from wdn_control.model.network import NetworkInfo
 from wdn_control.ops.faults import fault
 from wdn_control.optimize.deadline import DeadlinePassed
-from wdn_control.simulation.evaluator import Evaluator
+from wdn_control.simulation.evaluator import Calibration, Evaluator
 from wdn_control.simulation.margins import HARD_M
 from wdn_control.simulation.results import (
     DayRun,
@@ -96,17 +96,25 @@ class ClusterLost(WdnError):
 
 @dataclass(frozen=True)
 class Engines:
-    """A run's two INP texts (:meth:`Evaluator.engine_texts`), compressed once: every task
+    """A run's two INP texts (:meth:`Evaluator.engine_texts`) and what today's control
+    fixes on each scenario (:meth:`Evaluator.calibrations`), compressed once: every task
     carries its job, and a large network's texts are megabytes (Net6's 2.2 MB are 0.3 MB
-    compressed)."""
+    compressed). A worker given them neither reads an INP nor runs today's control."""
 
     packed: bytes
 
     @classmethod
-    def of(cls, texts: tuple[InpText, InpText]) -> Engines:
-        return cls(zlib.compress(pickle.dumps(texts), 1))
+    def of(cls, texts: tuple[InpText, InpText],
+           calibrations: Mapping[str, Calibration] | None = None) -> Engines:
+        return cls(zlib.compress(pickle.dumps((texts, dict(calibrations or {}))), 1))
 
     def texts(self) -> tuple[InpText, InpText]:
+        return self._unpacked()[0]
+
+    def calibrations(self) -> dict[str, Calibration]:
+        return self._unpacked()[1]
+
+    def _unpacked(self) -> tuple[tuple[InpText, InpText], dict[str, Calibration]]:
         return pickle.loads(zlib.decompress(self.packed))  # noqa: S301 - our own bytes
 
 
@@ -177,13 +185,14 @@ def _evaluator(job: Job) -> Evaluator:
     ev = cache.get(key)
     if ev is None:
         if job.cfg is not None and job.info is not None and job.engines is not None:
-            ev = Evaluator(job.cfg, job.info, job.scenarios, job.objective, job.days, job.engines.texts())
+            ev = Evaluator(job.cfg, job.info, job.scenarios, job.objective, job.days,
+                           job.engines.texts(), job.engines.calibrations())
         else:  # the INP read here (WNTR imported on first use)
             from wdn_control.model.site import load_site, site_of
 
             site = load_site(job.config) if job.cfg is None else site_of(job.cfg)
             ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective, job.days)
-        ev.baseline()
+        ev.calibrations()  # today's control, where the job did not bring it
         cache[key] = ev
     return ev
 
@@ -978,9 +987,11 @@ def _collect(xs: list[np.ndarray], tasks: list[tuple[int, Job]], done: list[Any]
 
 def job_of(ev: Evaluator) -> Job:
     """The recipe of ``ev`` for its workers: its parsed config, network description,
-    horizon and INP texts, so that a worker runs exactly what ``ev`` runs and reads no file."""
+    horizon, INP texts and today's control's calibration of every scenario (run here if
+    not yet), so that a worker runs exactly what ``ev`` runs, reads no file and runs
+    today's control not again."""
     return Job(str(ev.cfg.path), ev.scenarios, ev.objective, cfg=ev.cfg, info=ev.info, days=ev.days,
-               engines=Engines.of(ev.engine_texts()))
+               engines=Engines.of(ev.engine_texts(), ev.calibrations()))
 
 
 def make_executor(kind: str, ev: Evaluator, workers: int = 2, scheduler: str | None = None,

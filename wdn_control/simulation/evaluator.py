@@ -22,8 +22,8 @@ the night.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from dataclasses import replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,9 +37,27 @@ from wdn_control.model.problem import ThresholdSet, ThresholdSpace
 from wdn_control.simulation import feasibility
 from wdn_control.simulation.margins import day_margin
 from wdn_control.simulation.multiday import horizon_text
-from wdn_control.simulation.results import DayRun, EvaluationResult, ScenarioResult
+from wdn_control.simulation.results import DayRun, EvaluationResult, Limits, ScenarioResult
 from wdn_control.simulation.simulator import STEP_LIMIT, Simulator
 from wdn_control.simulation.storage import NO_STORAGE, StoragePrices, storage_prices
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What today's control on one scenario fixes for every candidate on it.
+
+    ``limits`` its feasibility limits, ``storage`` the price of its stored water,
+    ``start_sensors_m`` and ``start_pumps`` today's sensor values (m) and pump statuses
+    at 00:00, ``steps`` its hydraulic steps (the step limit's base). Computed once, by
+    :meth:`Evaluator.baseline`; a worker given them evaluates without running today's
+    control itself.
+    """
+
+    limits: Limits
+    storage: StoragePrices
+    start_sensors_m: Mapping[str, float]
+    start_pumps: Mapping[str, bool]
+    steps: int
 
 
 class Evaluator:
@@ -56,12 +74,16 @@ class Evaluator:
     engines : the two projects' INP texts (:meth:`engine_texts` of an evaluator of the same
         site, days and thresholds): a pool worker is given them, so that it runs exactly
         the texts its run wrote and needs no INP reader (WNTR) of its own.
+    calibrations : scenario name -> :class:`Calibration` (:meth:`calibrations` of an
+        evaluator of the same site, days and engines): given, those scenarios' candidates
+        are evaluated without running today's control here (a worker's start).
     """
 
     def __init__(self, cfg: SiteConfig, info: NetworkInfo,
                  scenarios: Sequence[DemandScenario] = (REFERENCE,),
                  objective: str = "mean", days: int | None = None,
-                 engines: tuple[InpText, InpText] | None = None) -> None:
+                 engines: tuple[InpText, InpText] | None = None,
+                 calibrations: Mapping[str, Calibration] | None = None) -> None:
         if not scenarios:
             raise ValueError("at least one scenario is needed")
         self.cfg, self.info = cfg, info
@@ -79,6 +101,21 @@ class Evaluator:
         self._baseline: EvaluationResult | None = None
         self._base_steps: dict[str, int] = {}  # per scenario, today's hydraulic steps
         self._texts: list[InpText | None] = list(engines) if engines else [None, None]
+        for name, c in (calibrations or {}).items():
+            self._calibrated(name, c)
+
+    def _calibrated(self, name: str, c: Calibration) -> None:
+        self._limits[name], self._storage[name] = c.limits, c.storage
+        self._start[name] = (dict(c.start_sensors_m), dict(c.start_pumps))
+        self._base_steps[name] = c.steps
+
+    def calibrations(self) -> dict[str, Calibration]:
+        """Per scenario, what today's control fixes for candidates (runs it if not yet)."""
+        if any(sc.name not in self._limits for sc in self.scenarios):
+            self.baseline()
+        return {sc.name: Calibration(self._limits[sc.name], self._storage[sc.name],
+                                     *self._start[sc.name], self._base_steps[sc.name])
+                for sc in self.scenarios}
 
     # -- engines (opened on first use, once) -----------------------------------------------
     def engine_texts(self) -> tuple[InpText, InpText]:
@@ -177,7 +214,7 @@ class Evaluator:
         x = np.asarray(x, dtype=float)
         if not self.space.satisfies_c2(x, band=False):  # the band binds what is proposed
             raise ValueError("thresholds violate on_below < off_above (c2)")
-        if not self._limits:
+        if any(sc.name not in self._limits for sc in self.scenarios):
             self.baseline()
         t0 = time.perf_counter()
         sim = self._rules_sim()

@@ -27,6 +27,7 @@ import re
 import shutil
 import tempfile
 import time
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -60,6 +61,13 @@ def temp_dir() -> str:
     """A new ``wdn-sim-<pid>-*`` folder (the pid lets :func:`sweep_stale_temp` tell a
     killed process's folder from a live one's)."""
     return tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=TEMP_ROOT)
+
+
+def _remove_own(folder: str, pid: int) -> None:
+    """Remove ``folder`` if this is the process that made it (a forked child exiting
+    normally runs its parent's exit hooks too)."""
+    if os.getpid() == pid:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def pid_alive(pid: int) -> bool:
@@ -109,6 +117,8 @@ class Simulator:
         self.slots = inp.slots
         self.last_steps = 0  # hydraulic steps of the last run, also of one stopped early
         self._dir = temp_dir()
+        # removed by close(), else when this object goes or at the interpreter's exit
+        self._remove = weakref.finalize(self, _remove_own, self._dir, os.getpid())
         path = Path(self._dir) / "model.inp"
         path.write_text(inp.text)
         self.p = epanet.Project(path)
@@ -159,7 +169,7 @@ class Simulator:
 
     def close(self) -> None:
         self.p.close()
-        shutil.rmtree(self._dir, ignore_errors=True)
+        self._remove()
 
     def __enter__(self) -> "Simulator":
         return self
