@@ -98,13 +98,14 @@ def test_dask_local_cluster_equals_serial(demo_job):
 
 @pytest.mark.slow
 def test_processes_equal_serial(demo_job):
-    """Two local workers give the serial numbers, given the run's INP texts or (a job of
-    the config's path alone) reading the site themselves."""
+    """Local workers give the serial numbers, given the run's INP texts (two workers) or,
+    a job of the config's path alone, reading the site themselves (one: each such
+    worker imports WNTR, seconds of a test's time, and two read alike)."""
     ev, given = demo_job
     xs = points(ev.space, 5, seed=1)
     serial = SerialExecutor(ev).evaluate_batch(xs)
-    for job in (given, Job(str(ev.cfg.path), ev.scenarios, ev.objective)):
-        px = ProcessExecutor(job, 2)
+    for job, workers in ((given, 2), (Job(str(ev.cfg.path), ev.scenarios, ev.objective), 1)):
+        px = ProcessExecutor(job, workers)
         try:
             got = px.evaluate_batch(xs)
         finally:
