@@ -47,6 +47,14 @@ def chromium() -> str:
     return exe
 
 
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto``: one test process more than the cores this run may use. The fault tests
+    wait on purpose (a stopped worker's time limit, a night's deadline, a signal's
+    effect) while a core idles; the extra process fills those waits."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return cores + 1
+
+
 def pytest_terminal_summary(terminalreporter) -> None:
     """Say it at the end, even under -q: the browser tests were skipped, and why. Read from
     the skip reports, which pytest-xdist's workers send back to this process (the
