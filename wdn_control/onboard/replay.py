@@ -24,7 +24,7 @@ import numpy as np
 from wdn_control.model.config import Feasibility, SiteConfig
 from wdn_control.model.demand import REFERENCE, DemandScenario
 from wdn_control.model.network import NetworkInfo
-from wdn_control.model.problem import ThresholdSpace
+from wdn_control.model.problem import OFF, ON, ThresholdSpace
 from wdn_control.model.today import today_point
 from wdn_control.onboard.diagnosis import WARNING, Finding
 from wdn_control.simulation import feasibility
@@ -147,13 +147,12 @@ def replay_today(cfg: SiteConfig, info: NetworkInfo,
 def _translated_point(space: ThresholdSpace, translated: Mapping[str, tuple[float, float]]
                       ) -> np.ndarray | None:
     """The point of ``space`` with each pair at its pump's ``translated`` thresholds (m),
-    or None when a pump has none."""
+    or None when a pump has none (or its ON is not below its OFF)."""
     if not all(q.pump in translated for q in space.pairs):
         return None
-    x = np.empty(space.dim)
-    for j, q in enumerate(space.pairs):
-        x[j], x[j + space.tau] = translated[q.pump]
-    return x
+    named = {space.coordinate_name(q.pump, q.period.name, kind): v for q in space.pairs
+             for kind, v in zip((ON, OFF), translated[q.pump])}
+    return space.vector_of(named)
 
 
 def horizon_starts(cfg: SiteConfig, info: NetworkInfo) -> dict[str, int]:

@@ -104,9 +104,8 @@ class Engines:
     packed: bytes
 
     @classmethod
-    def of(cls, texts: tuple[InpText, InpText],
-           calibrations: Mapping[str, Calibration] | None = None) -> Engines:
-        return cls(zlib.compress(pickle.dumps((texts, dict(calibrations or {}))), 1))
+    def of(cls, texts: tuple[InpText, InpText], calibrations: Mapping[str, Calibration]) -> Engines:
+        return cls(zlib.compress(pickle.dumps((texts, dict(calibrations))), 1))
 
     def texts(self) -> tuple[InpText, InpText]:
         return self._unpacked()[0]
@@ -192,7 +191,7 @@ def _evaluator(job: Job) -> Evaluator:
 
             site = load_site(job.config) if job.cfg is None else site_of(job.cfg)
             ev = Evaluator(site.cfg, site.info, job.scenarios, job.objective, job.days)
-        ev.calibrations()  # today's control, where the job did not bring it
+            ev.baseline()  # today's control calibrates it, as in the run
         cache[key] = ev
     return ev
 
